@@ -1,0 +1,49 @@
+"""Distances between points and obstacle outlines (polygons or polylines)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def outline_edges(outline: np.ndarray, closed: bool) -> tuple[np.ndarray, np.ndarray]:
+    """Edge start and end points of an outline; a closed one gains its closing edge."""
+    pts = np.asarray(outline, dtype=float)
+    ends = np.roll(pts, -1, axis=0) if closed else pts[1:]
+    starts = pts if closed else pts[:-1]
+    return starts, ends
+
+
+def distance_to_edges(points: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> np.ndarray:
+    """(M,) distance from each point to the nearest of the segments starts[k]-ends[k]."""
+    p = np.atleast_2d(np.asarray(points, dtype=float))[:, None, :]
+    d = ends - starts
+    len2 = np.maximum(np.sum(d * d, axis=1), 1e-300)
+    t = np.clip(np.sum((p - starts) * d, axis=2) / len2, 0.0, 1.0)
+    nearest = starts + t[..., None] * d
+    return np.min(np.linalg.norm(p - nearest, axis=2), axis=1)
+
+
+def inside_polygon(points: np.ndarray, polygon: np.ndarray) -> np.ndarray:
+    """(M,) True where a point lies strictly inside the closed polygon (crossing rule)."""
+    p = np.atleast_2d(np.asarray(points, dtype=float))
+    a = np.asarray(polygon, dtype=float)
+    b = np.roll(a, -1, axis=0)
+    x, y = p[:, :1], p[:, 1:]
+    straddles = (a[:, 1] > y) != (b[:, 1] > y)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        x_cross = a[:, 0] + (y - a[:, 1]) * (b[:, 0] - a[:, 0]) / (b[:, 1] - a[:, 1])
+    return np.sum(straddles & (x < x_cross), axis=1) % 2 == 1
+
+
+def signed_distance(points: np.ndarray, outline: np.ndarray, closed: bool) -> np.ndarray:
+    """(M,) distance from points to an outline, negative inside a closed outline."""
+    dist = distance_to_edges(points, *outline_edges(outline, closed))
+    if closed:
+        dist = np.where(inside_polygon(points, outline), -dist, dist)
+    return dist
+
+
+def signed_area(polygon: np.ndarray) -> float:
+    """Shoelace area: positive for a counter-clockwise polygon."""
+    x, y = np.asarray(polygon, dtype=float).T
+    return 0.5 * float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y))

@@ -1,0 +1,476 @@
+"""Scenario files: parsing, defaults and validation.
+
+A scenario is YAML (or the same structure as JSON).  Loading normalises it into a plain dict
+with every default filled in (:meth:`Scenario.to_dict`), which is what recordings embed, so a
+recording alone is enough to rebuild the run.  Every problem is reported as one
+:class:`ScenarioError` line ``<file>: <key.path>: <what is wrong>``.
+
+Angles may be written as numbers (radians) or as multiples of pi: ``7pi/4``, ``-pi/4``,
+``3*pi/2``.
+"""
+
+from __future__ import annotations
+
+import copy
+import difflib
+import math
+import re
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from flowform.fitting import FitError
+from flowform.obstacles import Obstacle, build_obstacle
+from flowform.geometry import inside_polygon
+
+
+class ScenarioError(ValueError):
+    """A scenario file is invalid; the message is one line naming the file and key."""
+
+
+# Defaults for every optional key; a key absent here is required or not allowed.
+DEFAULTS: dict[str, Any] = {
+    "name": "scenario",
+    "seed": 0,
+    "tc": 0.01,
+    "duration": 300.0,
+    "panels_per_obstacle": 10,
+    "robot": {"radius": 0.2, "safety_margin": 1.0},
+    "flow": {"free_stream": [0.0, 0.0]},
+    "leader": {
+        "max_speed": 1.0,
+        "max_turn_rate": 1.5,
+        "heading_gain": 3.0,
+        "capture_radius": 1.0,
+        "stagnation_speed": 0.02,
+    },
+    "formation": {
+        "gains": [0.15, 0.25],
+        "max_speed": 2.0,
+        "max_turn_rate": 3.0,
+        "min_bearing_sine": 0.1,
+        "followers": [],
+    },
+    "estimator": {
+        "bearing_noise_var": 0.03,
+        "heading_noise_var": 0.03,
+        "initial_distance": 1.0,
+        "initial_std": [1.0, 0.3, 0.3],
+        "process_std": [0.05, 0.05, 0.02],
+        "observability_threshold": 0.02,
+        "sigma_alpha": 0.5,
+        "sigma_beta": 2.0,
+        "sigma_kappa": 0.0,
+    },
+}
+FOLLOWER_DEFAULTS: dict[str, Any] = {"heading": None, "initial_distance": None}
+OBSTACLE_DEFAULTS: dict[str, Any] = {"name": None, "closed": True, "panels": None}
+ALLOWED_TOP = {"name", "seed", "tc", "duration", "panels_per_obstacle", "robot", "flow",
+               "obstacles", "leader", "formation", "estimator", "description"}
+
+_PI_RE = re.compile(r"^\s*([+-]?\d*\.?\d*)\s*\*?\s*pi\s*(?:/\s*(\d+\.?\d*))?\s*$")
+
+
+@dataclass(frozen=True)
+class FollowerSpec:
+    """Follower i (i >= 2) follows robot i-1.
+
+    ``start_offset`` is its start position minus the leader R1's start (world frame);
+    ``distance``/``bearing`` are the desired rho_d / phi_d (conventions.py).
+    """
+
+    index: int
+    start_offset: np.ndarray
+    heading: float
+    distance: float
+    bearing: float
+    initial_distance: float
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A validated scenario.  Build it with :func:`load_scenario` or :func:`scenario_from_dict`."""
+
+    data: dict[str, Any]
+    origin: str
+
+    # -- convenience views of `data` (one source of truth) --------------------------------
+    @property
+    def name(self) -> str:
+        return self.data["name"]
+
+    @property
+    def seed(self) -> int:
+        return self.data["seed"]
+
+    @property
+    def tc(self) -> float:
+        return self.data["tc"]
+
+    @property
+    def duration(self) -> float:
+        return self.data["duration"]
+
+    @property
+    def max_ticks(self) -> int:
+        return int(round(self.duration / self.tc))
+
+    @property
+    def robot_radius(self) -> float:
+        return self.data["robot"]["radius"]
+
+    @property
+    def clearance(self) -> float:
+        return self.data["robot"]["radius"] + self.data["robot"]["safety_margin"]
+
+    @property
+    def flow(self) -> dict[str, Any]:
+        return self.data["flow"]
+
+    @property
+    def leader(self) -> dict[str, Any]:
+        return self.data["leader"]
+
+    @property
+    def formation(self) -> dict[str, Any]:
+        return self.data["formation"]
+
+    @property
+    def estimator(self) -> dict[str, Any]:
+        return self.data["estimator"]
+
+    @property
+    def n_robots(self) -> int:
+        return 1 + len(self.data["formation"]["followers"])
+
+    @property
+    def followers(self) -> list[FollowerSpec]:
+        est = self.data["estimator"]
+        out = []
+        for k, f in enumerate(self.data["formation"]["followers"]):
+            out.append(FollowerSpec(
+                index=k + 2,
+                start_offset=np.array(f["start_offset"], dtype=float),
+                heading=f["heading"],
+                distance=f["distance"],
+                bearing=f["bearing"],
+                initial_distance=f["initial_distance"] if f["initial_distance"] is not None
+                else est["initial_distance"],
+            ))
+        return out
+
+    def start_poses(self) -> np.ndarray:
+        """(n, 3) initial poses of robots 1..n."""
+        lead = np.array(self.leader["start"], dtype=float)
+        poses = [lead]
+        for f in self.followers:
+            poses.append(np.array([lead[0] + f.start_offset[0], lead[1] + f.start_offset[1], f.heading]))
+        return np.array(poses)
+
+    def obstacles(self) -> list[Obstacle]:
+        """Fitted and inflated obstacles (see obstacles.py for the safety rule)."""
+        return [
+            build_obstacle(np.array(o["points"]), o["closed"],
+                           o["panels"] or self.data["panels_per_obstacle"], self.clearance)
+            for o in self.data["obstacles"]
+        ]
+
+    def to_dict(self) -> dict[str, Any]:
+        """The normalised scenario (all defaults filled in), safe to serialise as JSON."""
+        return copy.deepcopy(self.data)
+
+    def with_overrides(self, seed: int | None = None, followers: int | None = None) -> Scenario:
+        """A copy with another seed and/or formation size (the last follower spec repeats,
+        each copy starting one step further along the line of the last two robots' starts)."""
+        data = self.to_dict()
+        if seed is not None:
+            data["seed"] = seed
+        if followers is not None:
+            specs = data["formation"]["followers"]
+            if followers < 0:
+                raise ScenarioError(f"{self.origin}: --followers: must be >= 0, got {followers}")
+            if followers > len(specs) and not specs:
+                raise ScenarioError(f"{self.origin}: formation.followers: no follower to repeat")
+            while len(specs) < followers:
+                last = specs[-1]
+                prev = specs[-2]["start_offset"] if len(specs) >= 2 else [0.0, 0.0]
+                step = [last["start_offset"][0] - prev[0], last["start_offset"][1] - prev[1]]
+                if step == [0.0, 0.0]:
+                    step = [0.0, -2.0]
+                nxt = copy.deepcopy(last)
+                nxt["start_offset"] = [last["start_offset"][0] + step[0], last["start_offset"][1] + step[1]]
+                specs.append(nxt)
+            del specs[followers:]
+        return scenario_from_dict(data, self.origin)
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Read and validate a scenario file; raises :class:`ScenarioError` (one line)."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ScenarioError(f"{path}: cannot read: {exc.strerror or exc}") from None
+    try:
+        raw = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+        problem = getattr(exc, "problem", None) or "invalid YAML"
+        raise ScenarioError(f"{path}: not valid YAML{where}: {problem}") from None
+    return scenario_from_dict(raw, str(path))
+
+
+def scenario_from_dict(raw: Any, origin: str = "<scenario>") -> Scenario:
+    """Validate a scenario given as a plain dict (as parsed from YAML or JSON)."""
+    data = _Validator(origin).scenario(raw)
+    scenario = Scenario(data=data, origin=origin)
+    _check_geometry(scenario)
+    return scenario
+
+
+class _Validator:
+    def __init__(self, origin: str) -> None:
+        self.origin = origin
+
+    def fail(self, path: str, message: str) -> None:
+        raise ScenarioError(f"{self.origin}: {path}: {message}")
+
+    def mapping(self, path: str, value: Any, defaults: dict[str, Any], required: set[str],
+                allowed: set[str] | None = None) -> dict[str, Any]:
+        if not isinstance(value, dict):
+            self.fail(path or "(top level)", f"expected a mapping, got {_kind(value)}")
+        allowed = allowed if allowed is not None else set(defaults) | required
+        for key in value:
+            if key not in allowed:
+                hint = _closest(str(key), allowed)
+                self.fail(_join(path, str(key)), "unknown key" + (f" (did you mean '{hint}'?)" if hint else ""))
+        for key in sorted(required):
+            if key not in value:
+                self.fail(_join(path, key), "missing required key")
+        out = copy.deepcopy(defaults)
+        for key, item in value.items():
+            if isinstance(out.get(key), dict) and isinstance(item, dict):
+                out[key].update(item)
+            else:
+                out[key] = item
+        return out
+
+    def number(self, path: str, value: Any, *, positive: bool = False, nonneg: bool = False,
+               angle: bool = False, integer: bool = False) -> float:
+        if angle and isinstance(value, str):
+            value = _parse_pi(value, lambda: self.fail(path, f"cannot read angle '{value}' (use radians or forms like 7pi/4)"))
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            self.fail(path, f"expected a number, got {_kind(value)}")
+        if not math.isfinite(value):
+            self.fail(path, f"must be finite, got {value}")
+        if integer and (not isinstance(value, int) and not float(value).is_integer()):
+            self.fail(path, f"expected an integer, got {value}")
+        if positive and value <= 0:
+            self.fail(path, f"must be > 0, got {value}")
+        if nonneg and value < 0:
+            self.fail(path, f"must be >= 0, got {value}")
+        return int(value) if integer else float(value)
+
+    def vector(self, path: str, value: Any, size: int, **kw: bool) -> list[float]:
+        if not isinstance(value, (list, tuple)) or len(value) != size:
+            self.fail(path, f"expected a list of {size} numbers, got {_kind(value)}")
+        return [self.number(f"{path}[{k}]", v, angle=(kw.get("angle_last", False) and k == size - 1))
+                for k, v in enumerate(value)]
+
+    def scenario(self, raw: Any) -> dict[str, Any]:
+        if raw is None:
+            self.fail("(top level)", "file is empty")
+        top = self.mapping("", raw, DEFAULTS, {"flow", "leader", "obstacles"}, ALLOWED_TOP)
+        top.pop("description", None)
+        if not isinstance(top["name"], str) or not re.fullmatch(r"[A-Za-z0-9_.-]+", top["name"]):
+            self.fail("name", "must be letters, digits, '_', '.' or '-'")
+        top["seed"] = self.number("seed", top["seed"], nonneg=True, integer=True)
+        top["tc"] = self.number("tc", top["tc"], positive=True)
+        top["duration"] = self.number("duration", top["duration"], positive=True)
+        if top["duration"] < top["tc"]:
+            self.fail("duration", f"shorter than one tick ({top['tc']} s)")
+        top["panels_per_obstacle"] = self.number("panels_per_obstacle", top["panels_per_obstacle"],
+                                                 positive=True, integer=True)
+        robot = self.mapping("robot", top["robot"], DEFAULTS["robot"], set())
+        robot["radius"] = self.number("robot.radius", robot["radius"], positive=True)
+        robot["safety_margin"] = self.number("robot.safety_margin", robot["safety_margin"], nonneg=True)
+        top["robot"] = robot
+        top["flow"] = self.flow(top["flow"])
+        top["obstacles"] = self.obstacles(top["obstacles"])
+        top["leader"] = self.leader(top["leader"])
+        top["formation"] = self.formation(top["formation"])
+        for f in top["formation"]["followers"]:
+            if f["heading"] is None:  # default: the leader's start heading
+                f["heading"] = top["leader"]["start"][2]
+        top["estimator"] = self.estimator(top["estimator"])
+        return top
+
+    def flow(self, raw: Any) -> dict[str, Any]:
+        flow = self.mapping("flow", raw, DEFAULTS["flow"], {"source", "sink"})
+        flow["free_stream"] = self.vector("flow.free_stream", flow["free_stream"], 2)
+        for key in ("source", "sink"):
+            item = self.mapping(f"flow.{key}", flow[key], {}, {"position", "strength"})
+            item["position"] = self.vector(f"flow.{key}.position", item["position"], 2)
+            item["strength"] = self.number(f"flow.{key}.strength", item["strength"], nonneg=True)
+            flow[key] = item
+        return flow
+
+    def obstacles(self, raw: Any) -> list[dict[str, Any]]:
+        if not isinstance(raw, list):
+            self.fail("obstacles", f"expected a list, got {_kind(raw)}")
+        out = []
+        for k, item in enumerate(raw):
+            path = f"obstacles[{k}]"
+            ob = self.mapping(path, item, OBSTACLE_DEFAULTS, {"points"})
+            pts = ob["points"]
+            if not isinstance(pts, list):
+                self.fail(f"{path}.points", f"expected a list of [x, y] points, got {_kind(pts)}")
+            if len(pts) < 3:
+                self.fail(f"{path}.points", f"need at least 3 points, got {len(pts)}")
+            ob["points"] = [self.vector(f"{path}.points[{j}]", p, 2) for j, p in enumerate(pts)]
+            if not isinstance(ob["closed"], bool):
+                self.fail(f"{path}.closed", f"expected true or false, got {_kind(ob['closed'])}")
+            if ob["panels"] is not None:
+                ob["panels"] = self.number(f"{path}.panels", ob["panels"], positive=True, integer=True)
+            if ob["name"] is None:
+                ob["name"] = f"obstacle{k + 1}"
+            elif not isinstance(ob["name"], str):
+                self.fail(f"{path}.name", f"expected a string, got {_kind(ob['name'])}")
+            out.append(ob)
+        return out
+
+    def leader(self, raw: Any) -> dict[str, Any]:
+        lead = self.mapping("leader", raw, DEFAULTS["leader"], {"start", "goal"})
+        lead["start"] = self.vector("leader.start", lead["start"], 3, angle_last=True)
+        lead["goal"] = self.vector("leader.goal", lead["goal"], 2)
+        for key in ("max_speed", "max_turn_rate", "heading_gain", "capture_radius"):
+            lead[key] = self.number(f"leader.{key}", lead[key], positive=True)
+        lead["stagnation_speed"] = self.number("leader.stagnation_speed", lead["stagnation_speed"], nonneg=True)
+        return lead
+
+    def formation(self, raw: Any) -> dict[str, Any]:
+        form = self.mapping("formation", raw, DEFAULTS["formation"], set())
+        gains = self.vector("formation.gains", form["gains"], 2)
+        for k, g in enumerate(gains):
+            if g <= 0:
+                self.fail(f"formation.gains[{k}]", f"must be > 0, got {g}")
+        form["gains"] = gains
+        form["max_speed"] = self.number("formation.max_speed", form["max_speed"], positive=True)
+        form["max_turn_rate"] = self.number("formation.max_turn_rate", form["max_turn_rate"], positive=True)
+        form["min_bearing_sine"] = self.number("formation.min_bearing_sine", form["min_bearing_sine"], positive=True)
+        if form["min_bearing_sine"] >= 1.0:
+            self.fail("formation.min_bearing_sine", "must be < 1")
+        if not isinstance(form["followers"], list):
+            self.fail("formation.followers", f"expected a list, got {_kind(form['followers'])}")
+        followers = []
+        for k, item in enumerate(form["followers"]):
+            path = f"formation.followers[{k}]"
+            f = self.mapping(path, item, FOLLOWER_DEFAULTS, {"start_offset", "distance", "bearing"})
+            f["start_offset"] = self.vector(f"{path}.start_offset", f["start_offset"], 2)
+            f["distance"] = self.number(f"{path}.distance", f["distance"], positive=True)
+            f["bearing"] = self.number(f"{path}.bearing", f["bearing"], angle=True)
+            # B(s) is singular when sin(phi) = 0: the leader abeam (conventions.py, control.py).
+            if abs(math.sin(f["bearing"])) < form["min_bearing_sine"]:
+                self.fail(f"{path}.bearing", f"desired bearing {f['bearing']:.4g} rad puts the leader abeam, "
+                          "where the controller is singular (|sin(phi)| < formation.min_bearing_sine)")
+            if f["heading"] is not None:
+                f["heading"] = self.number(f"{path}.heading", f["heading"], angle=True)
+            if f["initial_distance"] is not None:
+                f["initial_distance"] = self.number(f"{path}.initial_distance", f["initial_distance"], positive=True)
+            followers.append(f)
+        form["followers"] = followers
+        return form
+
+    def estimator(self, raw: Any) -> dict[str, Any]:
+        est = self.mapping("estimator", raw, DEFAULTS["estimator"], set())
+        for key in ("bearing_noise_var", "heading_noise_var", "initial_distance", "sigma_alpha"):
+            est[key] = self.number(f"estimator.{key}", est[key], positive=True)
+        for key in ("observability_threshold", "sigma_beta"):
+            est[key] = self.number(f"estimator.{key}", est[key], nonneg=True)
+        est["sigma_kappa"] = self.number("estimator.sigma_kappa", est["sigma_kappa"])
+        for key in ("initial_std", "process_std"):
+            vec = self.vector(f"estimator.{key}", est[key], 3)
+            for k, v in enumerate(vec):
+                if v <= 0:
+                    self.fail(f"estimator.{key}[{k}]", f"must be > 0, got {v}")
+            est[key] = vec
+        return est
+
+
+def _check_geometry(scenario: Scenario) -> None:
+    """Start, goal, source, sink and robots must lie in free space, outside every boundary."""
+    origin = scenario.origin
+    try:
+        obstacles = scenario.obstacles()
+    except FitError as exc:
+        k = _failing_obstacle(scenario)
+        raise ScenarioError(f"{origin}: obstacles[{k}].points: {exc}") from None
+    checks = [("leader.start", scenario.leader["start"][:2]), ("leader.goal", scenario.leader["goal"]),
+              ("flow.source.position", scenario.flow["source"]["position"]),
+              ("flow.sink.position", scenario.flow["sink"]["position"])]
+    poses = scenario.start_poses()
+    checks += [(f"formation.followers[{k}].start_offset", poses[k + 1, :2]) for k in range(len(poses) - 1)]
+    for path, point in checks:
+        for k, ob in enumerate(obstacles):
+            if inside_polygon(np.array([point]), ob.boundary[:-1])[0]:
+                raise ScenarioError(
+                    f"{origin}: {path}: point ({point[0]:g}, {point[1]:g}) lies inside obstacles[{k}] "
+                    f"or its safety boundary (outline + robot radius + safety margin)")
+    for i in range(len(poses)):
+        for j in range(i):
+            if np.hypot(*(poses[i, :2] - poses[j, :2])) < 2.0 * scenario.robot_radius:
+                raise ScenarioError(f"{origin}: formation.followers[{i - 1}].start_offset: robot {i + 1} "
+                                    f"starts overlapping robot {j + 1}")
+    goal = np.array(scenario.leader["goal"])
+    if np.hypot(*(poses[0, :2] - goal)) <= scenario.leader["capture_radius"]:
+        raise ScenarioError(f"{origin}: leader.goal: the leader starts within capture_radius of the goal")
+
+
+def _failing_obstacle(scenario: Scenario) -> int:
+    for k, o in enumerate(scenario.data["obstacles"]):
+        try:
+            build_obstacle(np.array(o["points"]), o["closed"], 4, scenario.clearance)
+        except FitError:
+            return k
+    return -1
+
+
+def _parse_pi(text: str, fail: Any) -> float:
+    match = _PI_RE.match(text)
+    if not match:
+        fail()
+    coef = match.group(1)
+    coef = 1.0 if coef in ("", "+") else -1.0 if coef == "-" else float(coef)
+    den = float(match.group(2)) if match.group(2) else 1.0
+    if den == 0:
+        fail()
+    return coef * math.pi / den
+
+
+def _join(path: str, key: str) -> str:
+    return f"{path}.{key}" if path else key
+
+
+def _kind(value: Any) -> str:
+    if value is None:
+        return "nothing"
+    if isinstance(value, bool):
+        return f"boolean {value}"
+    if isinstance(value, (int, float)):
+        return f"number {value}"
+    if isinstance(value, str):
+        return f"text '{value}'"
+    if isinstance(value, list):
+        return f"a list of {len(value)}"
+    if isinstance(value, dict):
+        return "a mapping"
+    return type(value).__name__
+
+
+def _closest(key: str, allowed: set[str]) -> str | None:
+    match = difflib.get_close_matches(key, sorted(allowed), n=1, cutoff=0.6)
+    return match[0] if match else None
