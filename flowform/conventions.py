@@ -30,9 +30,11 @@ Relative state of follower F to its leader L (paper Eq. 15, re-derived in kinema
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
-TWO_PI = 2.0 * np.pi
+TWO_PI = 2.0 * math.pi
 
 #: Offset from the heading to the axis that bearings are measured from (local +y).
 BEARING_REFERENCE = 0.5 * np.pi
@@ -40,5 +42,7 @@ BEARING_REFERENCE = 0.5 * np.pi
 
 def wrap(angle: float | np.ndarray) -> float | np.ndarray:
     """Wrap an angle (or array of angles) to [-pi, pi)."""
+    if isinstance(angle, (float, int)):  # the per-tick hot path: plain float arithmetic
+        return (angle + math.pi) % TWO_PI - math.pi
     wrapped = np.mod(np.asarray(angle, dtype=float) + np.pi, TWO_PI) - np.pi
     return float(wrapped) if np.ndim(wrapped) == 0 else wrapped

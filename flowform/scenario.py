@@ -59,7 +59,7 @@ DEFAULTS: dict[str, Any] = {
         "heading_noise_var": 0.03,
         "initial_distance": 1.0,
         "initial_std": [1.0, 0.3, 0.3],
-        "process_std": [0.05, 0.05, 0.02],
+        "process_std": [0.01, 0.01, 0.01],
         "observability_threshold": 0.02,
         "sigma_alpha": 0.5,
         "sigma_beta": 2.0,

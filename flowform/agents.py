@@ -1,0 +1,87 @@
+"""The robots' per-tick algorithms, shared by the in-process runner and the services.
+
+Each agent is a plain object with a ``step`` that takes what the robot receives in one tick
+and returns what it sends (the time model is in world.py).  No I/O, no clocks: the same
+inputs give the same outputs bit for bit, which is what replay checks.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from flowform.control import formation_command
+from flowform.estimator import RelativeStateEstimator
+from flowform.kinematics import line_of_sight_rate
+from flowform.navigation import LeaderCommand, LeaderController, build_field, trace_streamline
+from flowform.panel import PanelField
+from flowform.scenario import Scenario
+
+
+@dataclass(frozen=True)
+class Plan:
+    """What the leader plans at start-up: the field and the streamline through its start."""
+
+    field: PanelField
+    streamline: np.ndarray
+
+
+class LeaderAgent:
+    """Robot 1: panel-method field + streamline tracking (navigation.py)."""
+
+    def __init__(self, scenario: Scenario) -> None:
+        field = build_field(scenario)
+        lead = scenario.leader
+        streamline = trace_streamline(field, np.array(lead["start"][:2]), np.array(lead["goal"]),
+                                      lead["capture_radius"])
+        self.plan = Plan(field, streamline)
+        self.controller = LeaderController(scenario, field)
+
+    def step(self, pose: np.ndarray) -> LeaderCommand:
+        """Command for the true pose of this tick."""
+        return self.controller.command(pose)
+
+
+@dataclass(frozen=True)
+class FollowerOutput:
+    v: float
+    omega: float
+    estimate: np.ndarray     # (rho, phi, alpha) after the update
+    covariance: np.ndarray   # 3x3
+    observability: float     # line-of-sight rate on the estimate, rad/s
+
+
+class FollowerAgent:
+    """Robot i >= 2: UKF on the relative state to robot i-1, then feedback-linearising control.
+
+    ``step(y_k, U_{i-1}(k-1))``: predict over the last tick with U_{i-1}(k-1) and its own
+    U_i(k-1), update with y_k, command U_i(k) from the estimate.  At tick 0 the filter starts
+    from y_0 and the guessed distance; the robots were at rest before it (U(-1) = 0).
+    """
+
+    def __init__(self, scenario: Scenario, index: int) -> None:
+        spec = scenario.followers[index - 2]
+        form = scenario.formation
+        self.index = index
+        self.tc = scenario.tc
+        self.desired = (spec.distance, spec.bearing)
+        self.gains = tuple(form["gains"])
+        self.limits = (form["max_speed"], form["max_turn_rate"], form["min_bearing_sine"])
+        self.initial_distance = spec.initial_distance
+        self.params = scenario.estimator
+        self.filter: RelativeStateEstimator | None = None
+        self.last_command = (0.0, 0.0)
+
+    def step(self, measurement: tuple[float, float], leader_previous: tuple[float, float]) -> FollowerOutput:
+        if self.filter is None:
+            self.filter = RelativeStateEstimator(self.tc, measurement, self.initial_distance, self.params)
+        else:
+            self.filter.predict(leader_previous, self.last_command)
+            self.filter.update(measurement)
+        x = self.filter.x
+        state = (float(x[0]), float(x[1]), float(x[2]))
+        v, omega = formation_command(state, leader_previous, self.desired, self.gains, *self.limits)
+        observability = line_of_sight_rate(x, leader_previous, self.last_command)
+        self.last_command = (v, omega)
+        return FollowerOutput(v, omega, x.copy(), self.filter.P.copy(), observability)

@@ -1,0 +1,146 @@
+"""Bearing-only estimation of the relative state with an Unscented Kalman Filter (2.3.2.1).
+
+State   s = (rho, phi, alpha)        distance, bearing, relative heading (conventions.py)
+Process s_{k+1} = s_k + tc * f(s_k, U_L, U_F) + w_k,   w_k ~ N(0, Q)      (Eq. 17, 19)
+        f is :func:`flowform.kinematics.relative_rates`; U_L and U_F are the inputs applied
+        over the tick (the leader's is communicated, the follower's is its own).
+Measure y_k = G s_k + n_k,  G = [[0, 1, 0], [0, 0, 1]],  n_k ~ N(0, R)          (Eq. 18)
+        bearing and relative heading only: the distance is never measured.
+
+Noise:  R = diag(bearing_noise_var, heading_noise_var) (paper: h = 3e-2 rad^2 on both);
+        Q = diag(process_std)^2 * tc, i.e. ``process_std`` is a white-noise density per
+        sqrt(second), so the filter's tuning does not depend on the tick.
+
+Angles: phi and alpha live on the circle.  The sigma-point means are circular means and every
+residual is wrapped to [-pi, pi), so the filter is unaffected when an angle crosses +-pi.
+Sigma points with rho below ``RHO_MIN`` are evaluated at ``RHO_MIN`` (phi' divides by rho)
+and the posterior rho is kept >= ``RHO_MIN``.
+
+filterpy's :class:`~filterpy.kalman.UnscentedKalmanFilter` does the filtering; this module
+only supplies the model and the angle arithmetic.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
+
+from flowform.conventions import wrap
+
+#: Smallest distance (m) the filter's model evaluates; a closer guess is clamped.
+RHO_MIN = 0.05
+
+_ANGLES_X = np.array([False, True, True])
+
+
+_PI = math.pi
+_TWO_PI = 2.0 * math.pi
+
+
+def _wrap_vec(v: np.ndarray) -> np.ndarray:
+    return np.mod(v + np.pi, 2.0 * np.pi) - np.pi
+
+
+# The residuals run once per sigma point inside filterpy; plain float arithmetic on the two
+# angle components is several times faster than numpy on arrays of two.
+def residual_x(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a - b with the two angle components wrapped."""
+    d = a - b
+    d[1] = (float(d[1]) + _PI) % _TWO_PI - _PI
+    d[2] = (float(d[2]) + _PI) % _TWO_PI - _PI
+    return d
+
+
+def residual_z(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a - b for measurements (phi, alpha), wrapped."""
+    d = a - b
+    d[0] = (float(d[0]) + _PI) % _TWO_PI - _PI
+    d[1] = (float(d[1]) + _PI) % _TWO_PI - _PI
+    return d
+
+
+def _cholesky_upper(m: np.ndarray) -> np.ndarray:
+    """Upper-triangular U with U^T U = m, the form filterpy's sigma points expect."""
+    return np.linalg.cholesky(m).T
+
+
+def mean_x(sigmas: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """Weighted mean of state sigma points: arithmetic for rho, circular for the angles."""
+    out = np.empty(3)
+    out[0] = weights @ sigmas[:, 0]
+    out[1:] = np.arctan2(weights @ np.sin(sigmas[:, 1:]), weights @ np.cos(sigmas[:, 1:]))
+    return out
+
+
+def mean_z(sigmas: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """Circular weighted mean of measurement sigma points."""
+    return np.arctan2(weights @ np.sin(sigmas), weights @ np.cos(sigmas))
+
+
+def process_model(s: np.ndarray, dt: float, leader_input: tuple[float, float],
+                  follower_input: tuple[float, float]) -> np.ndarray:
+    """One Euler step of the relative kinematics (Eq. 19) for one sigma point."""
+    rho, phi, alpha = float(s[0]), float(s[1]), float(s[2])
+    v_l, w_l = leader_input
+    v_f, w_f = follower_input
+    delta = phi - alpha
+    r = rho if rho > RHO_MIN else RHO_MIN
+    return np.array([
+        rho + dt * (v_f * math.sin(phi) - v_l * math.sin(delta)),
+        phi + dt * ((v_f * math.cos(phi) - v_l * math.cos(delta)) / r - w_f),
+        alpha + dt * (w_l - w_f),
+    ])
+
+
+def measurement_model(s: np.ndarray) -> np.ndarray:
+    """y = G s: the bearing and the relative heading (Eq. 18)."""
+    return s[1:].copy()
+
+
+class RelativeStateEstimator:
+    """UKF on (rho, phi, alpha) for one follower.
+
+    Args:
+        tc: tick, s.
+        first_measurement: (phi, alpha) measured at tick 0; the angles start there.
+        initial_distance: the guess of rho at tick 0 (not the truth).
+        params: the scenario's ``estimator`` section.
+    """
+
+    def __init__(self, tc: float, first_measurement: tuple[float, float], initial_distance: float,
+                 params: dict) -> None:
+        points = MerweScaledSigmaPoints(3, alpha=params["sigma_alpha"], beta=params["sigma_beta"],
+                                        kappa=params["sigma_kappa"], subtract=residual_x,
+                                        sqrt_method=_cholesky_upper)
+        ukf = UnscentedKalmanFilter(dim_x=3, dim_z=2, dt=tc, hx=measurement_model, fx=process_model,
+                                    points=points, x_mean_fn=mean_x, z_mean_fn=mean_z,
+                                    residual_x=residual_x, residual_z=residual_z)
+        ukf.x = np.array([initial_distance, wrap(first_measurement[0]), wrap(first_measurement[1])])
+        ukf.P = np.diag(np.square(params["initial_std"]))
+        ukf.Q = np.diag(np.square(params["process_std"])) * tc
+        ukf.R = np.diag([params["bearing_noise_var"], params["heading_noise_var"]])
+        self.ukf = ukf
+
+    @property
+    def x(self) -> np.ndarray:
+        """Current estimate (rho, phi, alpha)."""
+        return self.ukf.x
+
+    @property
+    def P(self) -> np.ndarray:
+        """Current 3x3 covariance."""
+        return self.ukf.P
+
+    def predict(self, leader_input: tuple[float, float], follower_input: tuple[float, float]) -> None:
+        """Propagate over one tick under the inputs applied during it."""
+        self.ukf.predict(leader_input=leader_input, follower_input=follower_input)
+
+    def update(self, measurement: tuple[float, float]) -> None:
+        """Correct with a measured (phi, alpha)."""
+        self.ukf.update(np.asarray(measurement, dtype=float))
+        x = self.ukf.x
+        x[1:] = _wrap_vec(x[1:])
+        if x[0] < RHO_MIN:
+            x[0] = RHO_MIN

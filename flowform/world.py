@@ -1,0 +1,112 @@
+"""The world: true robot poses, sensing, integration and the end of the run.
+
+Time model (one tick k, t = k * tc; the same in-process and over the bus):
+
+1. ``observe(k)``: the world publishes every true pose p_i(k) and, for each follower i,
+   the noisy measurement y_i(k) = (phi, alpha) + n, n ~ N(0, diag(h_phi, h_alpha)),
+   with the noise drawn in follower order from the world's seeded stream.
+2. The leader computes U_1(k) from p_1(k); follower i computes U_i(k) from y_i(k), its
+   leader's command U_{i-1}(k-1) (communicated one tick earlier) and its own U_i(k-1).
+3. ``advance(k, U(k))``: the world checks collisions at p(k), decides whether the run ends,
+   and otherwise integrates p(k+1) = Euler(p(k), U(k), tc) (Eq. 19).
+
+Followers use the leader's command of the previous tick so that all followers of a tick can
+compute in parallel (one bus hop per tick instead of n); over one tick the inputs the UKF
+propagates with are exact, only the controller's feed-forward is one tick old.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from flowform.conventions import wrap
+from flowform.geometry import signed_distance
+from flowform.kinematics import relative_state, step_pose
+from flowform.navigation import Status
+from flowform.randomness import MEASUREMENT_NOISE, make_rng
+from flowform.scenario import Scenario
+
+#: Clearance (m) below which the world computes exact distances to an outline.
+BROAD_PHASE = 1.0
+
+
+@dataclass
+class Outcome:
+    """Why and when the run ended (``status`` is RUNNING while it goes on)."""
+
+    status: Status
+    tick: int
+    message: str
+
+
+class World:
+    """True state of all robots; the only owner of randomness during a run."""
+
+    def __init__(self, scenario: Scenario) -> None:
+        self.scenario = scenario
+        self.tc = scenario.tc
+        self.poses = scenario.start_poses()
+        self.n = len(self.poses)
+        self.radius = scenario.robot_radius
+        self._rng = make_rng(scenario.seed, MEASUREMENT_NOISE)
+        est = scenario.estimator
+        self._noise_std = np.sqrt([est["bearing_noise_var"], est["heading_noise_var"]])
+        self._outlines = [(np.array(o["points"]), o["closed"], o["name"]) for o in scenario.data["obstacles"]]
+        # Bounding circle of each outline: robots far outside it skip the exact distance.
+        self._bounds = [(pts.mean(axis=0), float(np.max(np.linalg.norm(pts - pts.mean(axis=0), axis=1))))
+                        for pts, _, _ in self._outlines]
+
+    def true_relative_state(self, index: int) -> tuple[float, float, float]:
+        """(rho, phi, alpha) of robot ``index`` (2..n) to its leader, from true poses."""
+        return relative_state(self.poses[index - 2], self.poses[index - 1])
+
+    def measure(self) -> list[tuple[float, float]]:
+        """Noisy (phi, alpha) for followers 2..n, in that order (step 1)."""
+        noise = self._rng.standard_normal((self.n - 1, 2)) * self._noise_std
+        out = []
+        for k in range(self.n - 1):
+            _, phi, alpha = self.true_relative_state(k + 2)
+            out.append((wrap(phi + noise[k, 0]), wrap(alpha + noise[k, 1])))
+        return out
+
+    def clearances(self) -> np.ndarray:
+        """(n,) distance from each robot's disc to the nearest true obstacle outline; exact
+        below ``BROAD_PHASE`` metres, a lower bound (from bounding circles) above it."""
+        xy = self.poses[:, :2]
+        out = np.full(self.n, np.inf)
+        for (outline, closed, _), (center, reach) in zip(self._outlines, self._bounds):
+            bound = np.hypot(xy[:, 0] - center[0], xy[:, 1] - center[1]) - reach - self.radius
+            near = bound < BROAD_PHASE
+            if np.any(near):
+                bound[near] = signed_distance(xy[near], outline, closed) - self.radius
+            out = np.minimum(out, bound)
+        return out
+
+    def check(self, tick: int, leader_status: Status) -> Outcome:
+        """Step 3a: does the run end at this tick?  Collision first, then the leader's status,
+        then the time limit."""
+        clear = self.clearances()
+        if np.any(clear < 0.0):
+            i = int(np.argmin(clear))
+            name = self._nearest_obstacle(i)
+            return Outcome(Status.COLLISION, tick,
+                           f"robot {i + 1} collided with obstacle '{name}' at t={tick * self.tc:.2f} s")
+        if leader_status == Status.ARRIVED:
+            return Outcome(Status.ARRIVED, tick, f"leader reached the goal at t={tick * self.tc:.2f} s")
+        if leader_status == Status.STAGNATION:
+            x, y, _ = self.poses[0]
+            return Outcome(Status.STAGNATION, tick, f"leader stopped at a stagnation point of the flow "
+                           f"at ({x:.2f}, {y:.2f}), t={tick * self.tc:.2f} s")
+        if tick >= self.scenario.max_ticks:
+            return Outcome(Status.TIMEOUT, tick, f"time-out: goal not reached within {self.scenario.duration:g} s")
+        return Outcome(Status.RUNNING, tick, "")
+
+    def advance(self, commands: list[tuple[float, float]]) -> None:
+        """Step 3b: integrate every robot over one tick with its command."""
+        self.poses = np.array([step_pose(p, v, w, self.tc) for p, (v, w) in zip(self.poses, commands)])
+
+    def _nearest_obstacle(self, robot: int) -> str:
+        dists = [signed_distance(self.poses[robot : robot + 1, :2], o, c)[0] for o, c, _ in self._outlines]
+        return self._outlines[int(np.argmin(dists))][2]

@@ -1,0 +1,1 @@
+"""The ``flowform`` command line: runs, recordings, reports, figures, benchmarks."""

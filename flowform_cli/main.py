@@ -1,0 +1,210 @@
+"""``flowform``: one entry point, one subcommand per job.
+
+Exit codes: 0 ok, 1 the run failed (collision, stagnation, time-out, a service fault) or a
+check found a difference, 2 bad input (scenario, flag, recording).  Errors are one line on
+stderr.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import textwrap
+from pathlib import Path
+
+from flowform.scenario import ScenarioError, load_scenario
+from protocol.codec import MessageError
+from protocol.recording import RecordingError
+
+EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
+
+
+class UsageError(Exception):
+    """Bad command-line input (exit 2)."""
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="flowform",
+        description="Panel-method navigation and bearing-only cascade formation control: "
+                    "run, record, replay and inspect.",
+        epilog="exit codes: 0 ok, 1 run failed or check found a difference, 2 bad input",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+
+    def add(name: str, help_: str, examples: str) -> argparse.ArgumentParser:
+        return sub.add_parser(name, help=help_, description=help_,
+                              epilog="examples:\n" + textwrap.indent(examples.strip(), "  "),
+                              formatter_class=argparse.RawDescriptionHelpFormatter)
+
+    p = add("run", "run a scenario and record it to MCAP",
+            "flowform run scenarios/paper.yaml --bus none --out out/paper.mcap\n"
+            "flowform run scenarios/paper.yaml --bus none --followers 9 --seed 3 --out out/ten.mcap")
+    p.add_argument("scenario", type=Path, help="scenario YAML file")
+    p.add_argument("--out", type=Path, help="recording to write (default: out/<run_id>.mcap)")
+    p.add_argument("--bus", choices=["none"], default="none",
+                   help="'none': all nodes in this process")
+    p.add_argument("--followers", type=int, help="number of followers (repeats the last follower spec)")
+    p.add_argument("--seed", type=int, help="override the scenario's seed")
+    p.add_argument("--run-id", help="run id (default: <name>-<seed>)")
+    p.add_argument("--quiet", action="store_true", help="no progress, no summary")
+    p.add_argument("--json", action="store_true", help="print the report as JSON")
+
+    p = add("report", "print a recording's metrics (computed from the recording alone)",
+            "flowform report out/paper.mcap\nflowform report out/paper.mcap --json")
+    p.add_argument("recording", type=Path)
+    p.add_argument("--json", action="store_true", help="machine-readable output")
+
+    p = add("info", "summarise a recording: scenario, ticks, topics, message counts, truncation",
+            "flowform info out/paper.mcap")
+    p.add_argument("recording", type=Path)
+    p.add_argument("--json", action="store_true", help="machine-readable output")
+
+    p = add("panels", "fit the obstacles, solve the panel system, print circles and strengths",
+            "flowform panels scenarios/paper.yaml")
+    p.add_argument("scenario", type=Path)
+    p.add_argument("--json", action="store_true", help="machine-readable output")
+
+    p = add("plot", "write the paper's figures (PNG) from a recording",
+            "flowform plot out/paper.mcap --out out/figures")
+    p.add_argument("recording", type=Path)
+    p.add_argument("--out", type=Path, default=Path("out/figures"), help="output folder")
+
+    p = add("bench", "benchmarks; print medians and ratios",
+            "flowform bench panel\nflowform bench runner")
+    p.add_argument("what", choices=["panel", "runner"])
+    p.add_argument("--repeats", type=int, default=5)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = _parser()
+    args = parser.parse_args(argv)
+    if args.command is None:
+        parser.print_help()
+        return EXIT_BAD_INPUT
+    try:
+        return _dispatch(args)
+    except (ScenarioError, RecordingError, MessageError, UsageError) as exc:
+        print(f"flowform {args.command}: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        print(f"flowform {args.command}: interrupted", file=sys.stderr)
+        return 130
+    except OSError as exc:
+        print(f"flowform {args.command}: error: {exc.strerror or exc}: {exc.filename or ''}".rstrip(": "),
+              file=sys.stderr)
+        return EXIT_BAD_INPUT
+
+
+def _dispatch(args: argparse.Namespace) -> int:
+    if args.command == "run":
+        return _cmd_run(args)
+    if args.command == "report":
+        return _cmd_report(args)
+    if args.command == "info":
+        return _cmd_info(args)
+    if args.command == "panels":
+        from flowform_cli.panels import print_panels
+
+        return print_panels(load_scenario(args.scenario), as_json=args.json)
+    if args.command == "plot":
+        from flowform_cli.plot import write_figures
+
+        for path in write_figures(args.recording, args.out):
+            print(path)
+        return EXIT_OK
+    if args.command == "bench":
+        from flowform_cli import bench
+
+        return bench.run(args.what, args.repeats)
+    raise UsageError(f"unknown command {args.command}")
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from flowform_cli.progress import Progress
+    from flowform_cli.runner import default_run_id, run_in_process
+
+    if args.followers is not None and args.followers < 0:
+        raise UsageError(f"--followers must be >= 0, got {args.followers}")
+    if args.seed is not None and args.seed < 0:
+        raise UsageError(f"--seed must be >= 0, got {args.seed}")
+    scenario = load_scenario(args.scenario).with_overrides(seed=args.seed, followers=args.followers)
+    run_id = args.run_id or default_run_id(scenario)
+    if not all(c.isalnum() or c in "_.-" for c in run_id):
+        raise UsageError(f"--run-id may hold letters, digits, '_', '.', '-' only, got '{run_id}'")
+    out = args.out or Path("out") / f"{run_id}.mcap"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    progress = Progress(scenario.tc, scenario.max_ticks, enabled=not args.quiet)
+    result = run_in_process(scenario, out, run_id, progress=progress.update)
+    progress.close()
+    if not args.quiet:
+        _print_report(out, as_json=args.json)
+    return EXIT_OK if result.outcome.status.value == "arrived" else EXIT_FAILED
+
+
+def _cmd_report(args: argparse.Namespace) -> int:
+    return _print_report(args.recording, as_json=args.json)
+
+
+def _print_report(path: Path, as_json: bool) -> int:
+    from flowform.metrics import compute_metrics
+    from protocol.recording import read_recording
+
+    rec = read_recording(path)
+    metrics = compute_metrics(rec.scenario, rec.messages)
+    metrics["truncated"] = rec.truncated
+    if as_json:
+        print(json.dumps(metrics, indent=2))
+    else:
+        print(format_report(metrics))
+    return EXIT_OK if metrics["goal_reached"] else EXIT_FAILED
+
+
+def format_report(m: dict) -> str:
+    def f(value: float | None, unit: str = "", digits: int = 3) -> str:
+        return "n/a" if value is None else f"{value:.{digits}f}{unit}"
+
+    lines = [
+        f"run {m['run_id']} ({m['scenario']}, {m['n_robots']} robots): {m['outcome']} - {m['outcome_message']}",
+        f"  ticks {m['ticks']}, sim time {m['sim_time']:.2f} s, time to goal {f(m['time_to_goal'], ' s', 2)}",
+        f"  min clearance {f(m['min_clearance'], ' m')}, robots that collided: {m['collisions']}",
+    ]
+    if m.get("truncated"):
+        lines.append("  recording is TRUNCATED: metrics cover the ticks it holds")
+    if m["followers"]:
+        lines.append("  follower  max|e_phi| rad  max|e_rho| m  rms(rho-rho_d) m  rms(phi-phi_d) rad  unobservable")
+        for i, fm in m["followers"].items():
+            lines.append(f"  R{i:<8} {f(fm['max_bearing_estimation_error']):>13} {f(fm['max_distance_estimation_error']):>13}"
+                         f" {f(fm['rms_distance_error']):>16} {f(fm['rms_bearing_error']):>18}"
+                         f" {f(fm['unobservable_fraction'] * 100 if fm['unobservable_fraction'] is not None else None, '%', 1):>12}")
+        lines.append("  (estimation errors after 10 s, formation errors after 20 s)")
+    return "\n".join(lines)
+
+
+def _cmd_info(args: argparse.Namespace) -> int:
+    from protocol.recording import read_recording
+
+    rec = read_recording(args.recording)
+    info = {
+        "path": str(rec.path), "run_id": rec.run_id, "scenario": rec.scenario["name"],
+        "seed": rec.scenario["seed"], "tc": rec.scenario["tc"], "n_robots": rec.n_robots,
+        "ticks": rec.ticks, "truncated": rec.truncated, "truncation_reason": rec.truncation_reason,
+        "topics": rec.counts(),
+    }
+    if args.json:
+        print(json.dumps(info, indent=2))
+        return EXIT_OK
+    print(f"{info['path']}: run {info['run_id']}, scenario {info['scenario']} (seed {info['seed']}), "
+          f"{info['n_robots']} robots, tc {info['tc']} s")
+    print(f"  {info['ticks']} ticks ({info['ticks'] * info['tc']:.2f} s of sim time)"
+          + (f", TRUNCATED: {info['truncation_reason']}" if rec.truncated else ", complete"))
+    for topic, count in info["topics"].items():
+        print(f"  {topic:<24} {count:>8} messages")
+    return EXIT_OK
+
+
+if __name__ == "__main__":
+    sys.exit(main())

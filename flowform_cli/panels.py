@@ -1,0 +1,42 @@
+"""``flowform panels``: fitted circles and the panel strengths (the paper's Tables 1-2)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+
+from flowform.navigation import build_field
+from flowform.scenario import Scenario
+
+
+def print_panels(scenario: Scenario, as_json: bool = False) -> int:
+    obstacles = scenario.obstacles()
+    field = build_field(scenario, obstacles)
+    result = {"scenario": scenario.name, "condition_number": field.condition_number, "obstacles": []}
+    for spec, ob, sl in zip(scenario.data["obstacles"], obstacles, field.panel_slices):
+        result["obstacles"].append({
+            "name": spec["name"], "kind": ob.kind,
+            "center": [float(c) for c in ob.center], "fitted_radius": float(ob.radius),
+            "boundary_radius": float(np.max(np.linalg.norm(ob.boundary - ob.center, axis=1))),
+            "panels": [{"vortex": [float(v) for v in field.vortex_points[j]],
+                        "collocation": [float(c) for c in field.collocation_points[j]],
+                        "strength": float(field.strengths[j])} for j in range(sl.start, sl.stop)],
+            "circulation": float(field.strengths[sl].sum()),
+        })
+    if as_json:
+        print(json.dumps(result, indent=2))
+        return 0
+    print(f"scenario {scenario.name}: {field.n_panels} panels, "
+          f"condition number of the panel system {field.condition_number:.4g}")
+    print(f"clearance added to each boundary: robot radius + safety margin = {scenario.clearance:g} m")
+    for ob in result["obstacles"]:
+        cx, cy = ob["center"]
+        print(f"\n{ob['name']} ({ob['kind']}): least-squares centre ({cx:.3f}, {cy:.3f}), radius "
+              f"{ob['fitted_radius']:.3f} m; panel boundary radius {ob['boundary_radius']:.3f} m")
+        print("  panel   vortex (x, y)          collocation (x, y)     strength gamma (m^2/s, clockwise +)")
+        for j, p in enumerate(ob["panels"], start=1):
+            print(f"  {j:>5}   ({p['vortex'][0]:8.3f}, {p['vortex'][1]:8.3f})   "
+                  f"({p['collocation'][0]:8.3f}, {p['collocation'][1]:8.3f})   {p['strength']:10.4f}")
+        print(f"  total circulation {ob['circulation']:.4g}")
+    return 0

@@ -1,0 +1,55 @@
+"""Encoding: UTF-8 JSON, one object per message, compact separators.
+
+Floats are written with Python's shortest round-trip repr, so a decoded float is bit-identical
+to the one encoded (replay and the in-process/bus equality rely on it).  NaN and infinity are
+refused: they are not JSON.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+from importlib import resources
+from typing import Any
+
+import jsonschema
+
+MESSAGE_ENCODING = "json"
+SCHEMA_ENCODING = "jsonschema"
+
+
+class MessageError(ValueError):
+    """A message that is not valid JSON or does not match its schema (one line)."""
+
+
+def encode(payload: dict[str, Any]) -> bytes:
+    return json.dumps(payload, separators=(",", ":"), allow_nan=False).encode()
+
+
+def decode(data: bytes) -> dict[str, Any]:
+    try:
+        value = json.loads(data)
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise MessageError(f"not valid JSON: {exc}") from None
+    if not isinstance(value, dict):
+        raise MessageError(f"expected a JSON object, got {type(value).__name__}")
+    return value
+
+
+@functools.cache
+def schema_bytes(kind: str) -> bytes:
+    """The JSON Schema of a message kind, as shipped in protocol/schemas/."""
+    return resources.files("protocol").joinpath("schemas", f"{kind}.schema.json").read_bytes()
+
+
+@functools.cache
+def _validator(kind: str) -> jsonschema.Draft202012Validator:
+    return jsonschema.Draft202012Validator(json.loads(schema_bytes(kind)))
+
+
+def validate(kind: str, payload: dict[str, Any]) -> None:
+    """Raise :class:`MessageError` naming the first offending field."""
+    error = jsonschema.exceptions.best_match(_validator(kind).iter_errors(payload))
+    if error is not None:
+        where = ".".join(str(p) for p in error.absolute_path) or "(message)"
+        raise MessageError(f"{kind} message: {where}: {error.message}")

@@ -1,0 +1,164 @@
+"""Recordings: one run in one MCAP file.
+
+Layout (deterministic: the same messages give the same bytes)
+    header      profile "", library "flowform"
+    schemas     one per message kind, encoding ``jsonschema`` (the files in protocol/schemas)
+    channels    one per topic, registered in canonical order (protocol.topics), encoding ``json``
+    metadata    ``scenario`` {"json": normalised scenario}, ``run`` {"run_id", "n_robots", "tc"}
+    attachment  ``scenario.json`` (the same JSON, for tools that read attachments)
+    messages    tick by tick in canonical order; log_time = publish_time = sim time in ns
+                (tick * round(tc * 1e9)), sequence = tick; zstd chunks, closed and flushed to
+                disk every second of sim time, so a killed run keeps everything up to the
+                last whole second.
+
+Reading uses the sequential stream reader, so a truncated file (no summary) yields every
+complete chunk and is flagged ``truncated``.
+"""
+
+from __future__ import annotations
+
+import json
+import struct
+from collections import defaultdict
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, BinaryIO
+
+from mcap.exceptions import McapError
+from mcap.records import Attachment, Channel, DataEnd, Footer, Message, Metadata
+from mcap.stream_reader import StreamReader
+from mcap.writer import CompressionType, Writer
+
+from protocol import codec, topics
+
+LIBRARY = "flowform"
+CHUNK_SIZE = 4 * 1024 * 1024  # bytes; chunks normally close on the sim-time schedule first
+
+
+def scenario_json(scenario_dict: dict[str, Any]) -> str:
+    """Canonical JSON of a normalised scenario (sorted keys, compact)."""
+    return json.dumps(scenario_dict, sort_keys=True, separators=(",", ":"))
+
+
+class RecordingWriter:
+    """Writes one run; give it each tick's messages in any order with :meth:`write_tick`."""
+
+    def __init__(self, path: str | Path, scenario_dict: dict[str, Any], run_id: str) -> None:
+        self.path = Path(path)
+        self.n = 1 + len(scenario_dict["formation"]["followers"])
+        tc = scenario_dict["tc"]
+        self.tick_ns = round(tc * 1e9)
+        self.flush_every = max(1, round(1.0 / tc))
+        self.rank = topics.topic_rank(self.n)
+        self._file: BinaryIO = open(self.path, "wb")  # noqa: SIM115 - closed in close()
+        self._writer = Writer(self._file, chunk_size=CHUNK_SIZE, compression=CompressionType.ZSTD)
+        self._writer.start(profile="", library=LIBRARY)
+        schema_ids = {kind: self._writer.register_schema(f"flowform.{kind}", codec.SCHEMA_ENCODING,
+                                                         codec.schema_bytes(kind))
+                      for kind in topics.KINDS}
+        self.channels = {topic: self._writer.register_channel(topic, codec.MESSAGE_ENCODING, schema_ids[kind])
+                         for topic, kind in topics.channel_topics(self.n)}
+        text = scenario_json(scenario_dict)
+        self._writer.add_metadata("scenario", {"json": text})
+        self._writer.add_metadata("run", {"run_id": run_id, "n_robots": str(self.n), "tc": repr(tc)})
+        self._writer.add_attachment(0, 0, "scenario.json", "application/json", text.encode())
+        self._writer.flush()
+        self.ticks_written = 0
+        self.closed = False
+
+    def write_tick(self, tick: int, messages: list[tuple[str, dict[str, Any]]]) -> None:
+        """Write one tick's messages in canonical order (events keep their relative order)."""
+        ordered = sorted(messages, key=lambda m: self.rank[m[0]])
+        log_time = tick * self.tick_ns
+        for topic, payload in ordered:
+            self._writer.add_message(self.channels[topic], log_time, codec.encode(payload), log_time, tick)
+        self.ticks_written = tick + 1
+        if (tick + 1) % self.flush_every == 0:
+            self._writer.flush()
+
+    def write_encoded(self, tick: int, messages: list[tuple[str, bytes]]) -> None:
+        """As :meth:`write_tick` for messages already encoded (the logger's bus samples)."""
+        ordered = sorted(messages, key=lambda m: self.rank[m[0]])
+        log_time = tick * self.tick_ns
+        for topic, data in ordered:
+            self._writer.add_message(self.channels[topic], log_time, data, log_time, tick)
+        self.ticks_written = tick + 1
+        if (tick + 1) % self.flush_every == 0:
+            self._writer.flush()
+
+    def flush(self) -> None:
+        self._writer.flush()
+
+    def close(self) -> None:
+        if not self.closed:
+            self._writer.finish()
+            self._file.close()
+            self.closed = True
+
+
+class RecordingError(ValueError):
+    """A file that is not a flowform recording (one line)."""
+
+
+@dataclass
+class Recording:
+    """A recording read back: the scenario, and every message by topic in tick order."""
+
+    path: Path
+    scenario: dict[str, Any]
+    run: dict[str, str]
+    messages: dict[str, list[dict[str, Any]]] = field(default_factory=lambda: defaultdict(list))
+    truncated: bool = False
+    truncation_reason: str = ""
+
+    @property
+    def run_id(self) -> str:
+        return self.run["run_id"]
+
+    @property
+    def n_robots(self) -> int:
+        return int(self.run["n_robots"])
+
+    @property
+    def ticks(self) -> int:
+        return len(self.messages.get(topics.CLOCK, []))
+
+    def counts(self) -> dict[str, int]:
+        return {t: len(m) for t, m in self.messages.items()}
+
+
+def read_recording(path: str | Path) -> Recording:
+    """Read a recording, complete or truncated; :class:`RecordingError` if it is not one."""
+    path = Path(path)
+    try:
+        stream = open(path, "rb")  # noqa: SIM115 - closed below
+    except OSError as exc:
+        raise RecordingError(f"{path}: cannot read: {exc.strerror or exc}") from None
+    channels: dict[int, str] = {}
+    metadata: dict[str, dict[str, str]] = {}
+    messages: dict[str, list[dict[str, Any]]] = defaultdict(list)
+    finished, reason = False, ""
+    with stream:
+        try:
+            for record in StreamReader(stream, record_size_limit=1 << 30).records:
+                if isinstance(record, Message):
+                    messages[channels[record.channel_id]].append(codec.decode(record.data))
+                elif isinstance(record, Channel):
+                    channels[record.id] = record.topic
+                elif isinstance(record, Metadata):
+                    metadata[record.name] = dict(record.metadata)
+                elif isinstance(record, (DataEnd, Footer)):
+                    finished = True
+                elif isinstance(record, Attachment):
+                    pass
+        except (McapError, struct.error, EOFError, ValueError, KeyError) as exc:
+            reason = str(exc) or type(exc).__name__
+            if not metadata:
+                raise RecordingError(f"{path}: not an MCAP recording ({reason})") from None
+    if "scenario" not in metadata or "run" not in metadata:
+        raise RecordingError(f"{path}: MCAP file without flowform scenario/run metadata")
+    truncated = not finished
+    if truncated and not reason:
+        reason = "file ends before the MCAP footer"
+    return Recording(path, json.loads(metadata["scenario"]["json"]), metadata["run"], messages,
+                     truncated, reason if truncated else "")

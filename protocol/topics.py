@@ -1,0 +1,75 @@
+"""Topic names, their message kinds and their canonical order.
+
+A topic is the same string in a recording (MCAP channel topic) and on the bus, where it is
+prefixed by the run: key expression ``flowform/<run_id><topic>``, e.g.
+``flowform/paper-7/robot/2/bearing``.  Two runs with different ids never share a key.
+
+Canonical order: within a tick every recording lists messages in the order of
+:func:`channel_topics` (clock, poses 1..n, bearings 2..n, commands 1..n, estimates 2..n, plan,
+events), whoever produced them and whenever they arrived.
+"""
+
+from __future__ import annotations
+
+import re
+
+KINDS = ("clock", "pose", "bearing", "cmd", "estimate", "plan", "event")
+
+CLOCK = "/clock"
+PLAN = "/leader/plan"
+EVENTS = "/events"
+_ROBOT = re.compile(r"^/robot/(\d+)/(pose|bearing|cmd|estimate)$")
+
+
+def pose(i: int) -> str:
+    return f"/robot/{i}/pose"
+
+
+def bearing(i: int) -> str:
+    return f"/robot/{i}/bearing"
+
+
+def cmd(i: int) -> str:
+    return f"/robot/{i}/cmd"
+
+
+def estimate(i: int) -> str:
+    return f"/robot/{i}/estimate"
+
+
+def channel_topics(n_robots: int) -> list[tuple[str, str]]:
+    """(topic, kind) of every channel of an n-robot run, in canonical order."""
+    out = [(CLOCK, "clock")]
+    out += [(pose(i), "pose") for i in range(1, n_robots + 1)]
+    out += [(bearing(i), "bearing") for i in range(2, n_robots + 1)]
+    out += [(cmd(i), "cmd") for i in range(1, n_robots + 1)]
+    out += [(estimate(i), "estimate") for i in range(2, n_robots + 1)]
+    out += [(PLAN, "plan"), (EVENTS, "event")]
+    return out
+
+
+def kind_of(topic: str) -> str:
+    """Message kind of a topic ('pose', 'cmd', ...); ValueError for an unknown topic."""
+    fixed = {CLOCK: "clock", PLAN: "plan", EVENTS: "event"}
+    if topic in fixed:
+        return fixed[topic]
+    match = _ROBOT.match(topic)
+    if not match:
+        raise ValueError(f"unknown topic '{topic}'")
+    return match.group(2)
+
+
+def robot_of(topic: str) -> int | None:
+    """Robot index of a /robot/<i>/... topic, else None."""
+    match = _ROBOT.match(topic)
+    return int(match.group(1)) if match else None
+
+
+def topic_rank(n_robots: int) -> dict[str, int]:
+    """Topic -> position in the canonical order."""
+    return {topic: k for k, (topic, _) in enumerate(channel_topics(n_robots))}
+
+
+def key_expr(run_id: str, topic: str) -> str:
+    """Zenoh key expression of a topic in a run."""
+    return f"flowform/{run_id}{topic}"

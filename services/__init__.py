@@ -1,0 +1,1 @@
+"""One entry point per co-simulation process (world, leader, follower, logger)."""
