@@ -1,0 +1,151 @@
+"""``flowform bench``: figures for the speed and memory targets (medians over repeats).
+
+Measured side by side in one process; absolute times vary with the machine's load, ratios
+much less.  Nothing here asserts: the numbers are printed for the README and the notes.
+"""
+
+from __future__ import annotations
+
+import statistics
+import time
+import tracemalloc
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from flowform import estimator, panel
+from flowform.navigation import LeaderController, build_field
+from flowform.panel import PanelField, circle_nodes
+from flowform.randomness import make_rng
+from flowform.scenario import load_scenario
+
+PAPER = Path(__file__).resolve().parent.parent / "scenarios" / "paper.yaml"
+
+
+def _median_time(fn: Callable[[], object], repeats: int) -> float:
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - start)
+    return statistics.median(times)
+
+
+def _peak_memory(fn: Callable[[], object]) -> float:
+    """Peak traced allocation (MB) while ``fn`` runs (numpy reports its buffers to tracemalloc)."""
+    tracemalloc.start()
+    tracemalloc.reset_peak()
+    fn()
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    return peak / 1e6
+
+
+def _obstacle_field(n_panels: int, n_obstacles: int = 4) -> PanelField:
+    """``n_obstacles`` circles across a 100 m field sharing ``n_panels`` panels."""
+    per = n_panels // n_obstacles
+    centers = [(20.0 + 20.0 * k, 15.0 + 22.0 * (k % 2)) for k in range(n_obstacles)]
+    boundaries = [circle_nodes(c, 6.0, per) for c in centers]
+    return PanelField(boundaries, (0.75, 0.66), [((-40.0, -10.0), 20.0)], [((60.0, 60.0), 40.0)])
+
+
+def bench_panel(repeats: int) -> None:
+    print("panel method (median of %d)" % repeats)
+    print("  solve (assemble + LU) of the N x N system:")
+    for n in (100, 500, 2000):
+        nodes = _obstacle_field(n).collocation_points  # warm-up and geometry
+        del nodes
+        t = _median_time(lambda n=n: _obstacle_field(n), repeats)
+        print(f"    N = {n:>5}: {t * 1e3:8.1f} ms   (target for 2000: <= 200 ms)")
+
+    rng = make_rng(0, "bench")
+    cases = [
+        ("4 obstacles x 500 panels, points over the 100 m field", _obstacle_field(2000),
+         rng.uniform([-30.0, -20.0], [70.0, 70.0], (100_000, 2))),
+        ("1 circle x 2000 panels, points within 5 radii", PanelField([circle_nodes((0.0, 0.0), 1.0, 2000)], (1.0, 0.0)),
+         rng.uniform(-5.0, 5.0, (100_000, 2))),
+    ]
+    print("  velocity at 10^5 points x 2000 panels (target <= 1 s, peak < 300 MB):")
+    for label, field, pts in cases:
+        field.velocity(pts[:1000])
+        fast = _median_time(lambda f=field, p=pts: f.velocity(p), repeats)
+        mem = _peak_memory(lambda f=field, p=pts: f.velocity(p))
+        saved = panel.DIRECT_PAIRS
+        panel.DIRECT_PAIRS = 1 << 62  # force the plain blocked direct sum
+        try:
+            direct = _median_time(lambda f=field, p=pts: f.velocity(p), max(1, repeats // 2))
+            ref = field.velocity(pts)
+        finally:
+            panel.DIRECT_PAIRS = saved
+        err = float(np.max(np.abs(field.velocity(pts) - ref)) / np.max(np.abs(ref)))
+        print(f"    {label}:\n      {fast:6.3f} s, peak {mem:5.1f} MB; blocked direct sum {direct:6.3f} s "
+              f"(expansion is {direct / fast:4.1f}x faster, max rel. difference {err:.1e})")
+
+    scenario = load_scenario(PAPER)
+    controller = LeaderController(scenario, build_field(scenario))
+    pose = np.array(scenario.leader["start"])
+    per_tick = _median_time(lambda: [controller.command(pose) for _ in range(1000)], repeats) / 1000
+    print(f"  leader field evaluation + tracking law, paper scenario "
+          f"({controller.field.n_panels} panels): {per_tick * 1e6:6.1f} us per tick")
+
+
+def bench_runner(repeats: int, seconds: float = 5.0) -> None:
+    """Per-tick cost of the in-process runner, and the share spent in the UKF."""
+    from flowform.nodes import FollowerNode, LeaderNode, WorldNode
+    from protocol import topics
+
+    ukf_time = [0.0]
+    original = (estimator.RelativeStateEstimator.predict, estimator.RelativeStateEstimator.update)
+
+    def timed(fn):  # noqa: ANN001, ANN202 - a local wrapper
+        def wrapper(*args, **kwargs):  # noqa: ANN002, ANN003, ANN202
+            start = time.perf_counter()
+            fn(*args, **kwargs)
+            ukf_time[0] += time.perf_counter() - start
+        return wrapper
+
+    print(f"in-process runner, {seconds:g} s of the paper scenario (median of {repeats}); recording excluded")
+    print("  robots  us/tick  us/follower/tick  UKF share   (target <= 400 us per follower)")
+    estimator.RelativeStateEstimator.predict = timed(original[0])
+    estimator.RelativeStateEstimator.update = timed(original[1])
+    try:
+        for n in (3, 10, 30):
+            scenario = load_scenario(PAPER).with_overrides(followers=n - 1)
+            data = scenario.to_dict()
+            data["duration"] = seconds
+            from flowform.scenario import scenario_from_dict
+
+            scenario = scenario_from_dict(data, "bench")
+            per_tick, shares = [], []
+            for _ in range(repeats):
+                world, leader = WorldNode(scenario, "bench"), LeaderNode(scenario, "bench")
+                followers = [FollowerNode(scenario, "bench", i) for i in range(2, n + 1)]
+                previous: dict[int, dict] = {}
+                ukf_time[0] = 0.0
+                start = time.perf_counter()
+                while not world.done:
+                    sent = world.start_tick()
+                    inbox = dict(sent)
+                    sent += leader.on_tick(inbox[topics.pose(1)])
+                    for node in followers:
+                        sent += node.on_tick(inbox[topics.bearing(node.index)], previous.get(node.index - 1))
+                    commands = {topics.robot_of(t): p for t, p in sent if t.endswith("/cmd")}
+                    world.finish_tick(commands)
+                    previous = commands
+                elapsed = time.perf_counter() - start
+                ticks = world.tick + 1
+                per_tick.append(elapsed / ticks)
+                shares.append(ukf_time[0] / elapsed)
+            t = statistics.median(per_tick)
+            print(f"  {n:>6} {t * 1e6:8.0f} {t / (n - 1) * 1e6:17.0f} {statistics.median(shares) * 100:9.0f} %")
+    finally:
+        estimator.RelativeStateEstimator.predict, estimator.RelativeStateEstimator.update = original
+
+
+def run(what: str, repeats: int) -> int:
+    if what == "panel":
+        bench_panel(repeats)
+    elif what == "runner":
+        bench_runner(repeats)
+    return 0

@@ -1,0 +1,84 @@
+"""The bearing-only UKF (estimator.py)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from flowform.conventions import wrap
+from flowform.estimator import RelativeStateEstimator, mean_x, residual_x, residual_z
+from flowform.kinematics import line_of_sight_rate, relative_state, step_pose
+from flowform.randomness import make_rng
+from flowform.scenario import DEFAULTS
+
+PARAMS = dict(DEFAULTS["estimator"])
+H = PARAMS["bearing_noise_var"]  # the paper's 3e-2 rad^2
+
+
+def run_filter(leader_input, follower_input, leader, follower, seconds, guess, tc=0.01, seed=0):
+    """Drive two robots with fixed inputs; filter noisy (phi, alpha). Returns truth, estimates, sigma_rho."""
+    rng = make_rng(seed, "test-estimator")
+    noise = np.sqrt(H)
+    truth, est, sig = [], [], []
+    ukf = None
+    for _ in range(int(seconds / tc)):
+        s = np.array(relative_state(leader, follower))
+        y = (wrap(s[1] + noise * rng.standard_normal()), wrap(s[2] + noise * rng.standard_normal()))
+        if ukf is None:
+            ukf = RelativeStateEstimator(tc, y, guess, PARAMS)
+        else:
+            ukf.predict(leader_input, follower_input)
+            ukf.update(y)
+        truth.append(s)
+        est.append(ukf.x.copy())
+        sig.append(np.sqrt(ukf.P[0, 0]))
+        leader = step_pose(leader, *leader_input, tc)
+        follower = step_pose(follower, *follower_input, tc)
+    return np.array(truth), np.array(est), np.array(sig)
+
+
+def test_residuals_and_means_wrap():
+    a, b = np.array([1.0, 3.1, -3.1]), np.array([1.0, -3.1, 3.1])
+    np.testing.assert_allclose(residual_x(a, b), [0.0, 6.2 - 2 * np.pi, 2 * np.pi - 6.2], atol=1e-12)
+    np.testing.assert_allclose(residual_z(a[1:], b[1:]), [6.2 - 2 * np.pi, 2 * np.pi - 6.2], atol=1e-12)
+    sigmas = np.array([[1.0, 3.1, -3.1], [3.0, -3.1, 3.1]])
+    m = mean_x(sigmas, np.array([0.5, 0.5]))
+    assert m[0] == 2.0
+    assert abs(abs(m[1]) - np.pi) < 1e-9 and abs(abs(m[2]) - np.pi) < 1e-9  # not 0: the circular mean
+
+
+def test_angles_are_tracked_across_plus_minus_pi():
+    """The follower spins in place and the leader circles: phi and alpha cross +-pi many times."""
+    truth, est, _ = run_filter((0.3, 0.4), (0.0, -0.6), np.array([2.0, 0.0, 0.0]), np.array([0.0, 0.0, 0.0]),
+                               seconds=40.0, guess=1.5)
+    crossings = np.sum(np.abs(np.diff(truth[:, 1])) > np.pi) + np.sum(np.abs(np.diff(truth[:, 2])) > np.pi)
+    assert crossings >= 6
+    after = slice(300, None)
+    err_phi = np.abs(wrap(est[after, 1] - truth[after, 1]))
+    err_alpha = np.abs(wrap(est[after, 2] - truth[after, 2]))
+    # the measurement noise is 0.17 rad (1 sigma); the filtered angles stay well inside it
+    assert err_phi.max() < 0.25 and err_alpha.max() < 0.25
+    assert np.sqrt(np.mean(err_phi ** 2)) < 0.08
+    assert np.all(np.abs(est[:, 1:]) <= np.pi)
+
+
+def test_distance_converges_from_a_wrong_guess_when_the_leader_turns():
+    """A turning leader makes rho observable: the estimate converges from half the truth."""
+    leader, follower = np.array([2.0, 0.0, 0.0]), np.array([0.0, 0.0, 0.0])
+    truth, est, sig = run_filter((0.8, 0.5), (0.3, 0.0), leader, follower, seconds=30.0, guess=1.0)
+    late = slice(int(20 / 0.01), None)
+    assert abs(est[0, 0] - truth[0, 0]) > 0.9  # started wrong
+    assert np.max(np.abs(est[late, 0] - truth[late, 0])) < 0.15
+    assert sig[-1] < 0.15  # and the filter knows it learned (sigma_rho from 1.0)
+
+
+def test_distance_is_unobservable_in_parallel_straight_motion():
+    """Same velocity, no turning: bearings carry no range information; the indicator says so."""
+    leader, follower = np.array([0.6, 0.6, 0.0]), np.array([0.0, 0.0, 0.0])
+    u = (0.8, 0.0)
+    truth, est, sig = run_filter(u, u, leader, follower, seconds=20.0, guess=0.5)
+    assert np.all(np.abs(np.diff(truth[:, 0])) < 1e-9)  # rho is constant
+    assert abs(est[-1, 0] - truth[-1, 0]) > 0.2  # the guess is not corrected
+    assert sig[-1] > 0.4  # and it knows it has not (compare < 0.15 when the leader turns)
+    assert line_of_sight_rate(truth[-1], u, u) < 1e-9
+    # while a turning leader gives a clearly non-zero indicator
+    assert line_of_sight_rate(np.array([1.0, -np.pi / 4, 0.5]), (0.8, 0.5), (0.8, 0.0)) > 0.1

@@ -1,0 +1,65 @@
+"""Recordings: layout, truncation, bad files."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+from conftest import paper_scenario
+from flowform_cli.runner import run_in_process
+from protocol import topics
+from protocol.recording import read_recording
+
+
+def flowform(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "flowform_cli.main", *args], capture_output=True, text=True,
+                          timeout=120)
+
+
+def test_truncated_recording_keeps_every_flushed_second(tmp_path):
+    path = tmp_path / "run.mcap"
+    run_in_process(paper_scenario(duration=5.0), path)
+    data = path.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: int(len(data) * 0.7)])  # killed mid-write: no summary, no footer
+    rec = read_recording(cut)
+    assert rec.truncated
+    full = read_recording(path)
+    # chunks close every second of sim time: a prefix of whole seconds survives
+    assert 100 <= rec.ticks < full.ticks and rec.ticks % 100 == 0
+    for topic, msgs in rec.messages.items():
+        if topic in (topics.EVENTS, topics.PLAN):
+            continue
+        assert msgs == full.messages[topic][: len(msgs)]
+        assert [m["tick"] for m in msgs] == list(range(len(msgs)))
+    info = flowform("info", str(cut))
+    assert info.returncode == 0 and "TRUNCATED" in info.stdout
+    report = flowform("report", str(cut), "--json")
+    assert report.returncode == 1 and '"truncated": true' in report.stdout  # goal not reached in the file
+
+
+def test_not_a_recording_is_one_clear_line(tmp_path):
+    bogus = tmp_path / "bogus.mcap"
+    bogus.write_bytes(b"hello, not mcap")
+    for command in ("info", "report"):
+        out = flowform(command, str(bogus))
+        assert out.returncode == 2
+        assert out.stderr.count("\n") == 1 and "not an MCAP recording" in out.stderr
+        assert "Traceback" not in out.stderr
+    missing = flowform("info", str(tmp_path / "missing.mcap"))
+    assert missing.returncode == 2 and "cannot read" in missing.stderr
+
+
+def test_cli_run_reports_and_rejects_bad_flags(tmp_path):
+    out = tmp_path / "cli.mcap"
+    scenario = tmp_path / "short.yaml"
+    import json
+
+    scenario.write_text(json.dumps(paper_scenario(duration=1.0).to_dict()))
+    ok = flowform("run", str(scenario), "--bus", "none", "--out", str(out), "--json")
+    assert ok.returncode == 1  # a 1 s run times out before the goal: "run failed"
+    assert json.loads(ok.stdout)["outcome"] == "timeout"
+    bad = flowform("run", str(scenario), "--bus", "none", "--followers", "-1")
+    assert bad.returncode == 2 and "--followers" in bad.stderr and bad.stderr.count("\n") == 1
+    missing = flowform("run", str(tmp_path / "nope.yaml"), "--bus", "none")
+    assert missing.returncode == 2 and "nope.yaml" in missing.stderr and "Traceback" not in missing.stderr
