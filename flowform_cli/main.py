@@ -40,12 +40,18 @@ def _parser() -> argparse.ArgumentParser:
                               formatter_class=argparse.RawDescriptionHelpFormatter)
 
     p = add("run", "run a scenario and record it to MCAP",
+            "flowform run scenarios/paper.yaml --out out/paper.mcap\n"
             "flowform run scenarios/paper.yaml --bus none --out out/paper.mcap\n"
+            "flowform run scenarios/paper.yaml --followers 9 --realtime --out out/ten.mcap\n"
             "flowform run scenarios/paper.yaml --bus none --followers 9 --seed 3 --out out/ten.mcap")
     p.add_argument("scenario", type=Path, help="scenario YAML file")
     p.add_argument("--out", type=Path, help="recording to write (default: out/<run_id>.mcap)")
-    p.add_argument("--bus", choices=["none"], default="none",
-                   help="'none': all nodes in this process")
+    p.add_argument("--bus", choices=["zenoh", "none"], default="zenoh",
+                   help="'zenoh': one process per service over a Zenoh bus on loopback (default); "
+                        "'none': all nodes in this process")
+    p.add_argument("--realtime", action="store_true", help="zenoh bus: pace one tick per tc of wall time")
+    p.add_argument("--tick-timeout", type=float, default=10.0,
+                   help="zenoh bus: seconds without progress before the run is declared stalled")
     p.add_argument("--followers", type=int, help="number of followers (repeats the last follower spec)")
     p.add_argument("--seed", type=int, help="override the scenario's seed")
     p.add_argument("--run-id", help="run id (default: <name>-<seed>)")
@@ -138,11 +144,33 @@ def _cmd_run(args: argparse.Namespace) -> int:
     out = args.out or Path("out") / f"{run_id}.mcap"
     out.parent.mkdir(parents=True, exist_ok=True)
     progress = Progress(scenario.tc, scenario.max_ticks, enabled=not args.quiet)
-    result = run_in_process(scenario, out, run_id, progress=progress.update)
-    progress.close()
+    if args.bus == "none":
+        if args.realtime:
+            raise UsageError("--realtime needs --bus zenoh")
+        result = run_in_process(scenario, out, run_id, progress=progress.update)
+        progress.close()
+        arrived = result.outcome.status.value == "arrived"
+    else:
+        from flowform_cli.cosim import free_port, run_cosim, service_commands
+
+        commands = service_commands(args.scenario, scenario, out, run_id, f"tcp/127.0.0.1:{free_port()}",
+                                    args.seed, args.followers, args.realtime, args.tick_timeout)
+        cosim = run_cosim(commands, progress=progress.update)
+        progress.close()
+        if not cosim.ok:
+            for line in cosim.errors[:1]:
+                print(f"flowform run: error: {line}", file=sys.stderr)
+            if not args.quiet and out.exists():
+                print(f"flowform run: the recording so far is in {out}", file=sys.stderr)
+            return EXIT_FAILED
+        arrived = cosim.summary.get("done") == "arrived"
+        if args.realtime and not args.quiet:
+            s = cosim.summary
+            print(f"realtime: {s['ticks']} ticks, worst lateness {s['max_lateness'] * 1e3:.2f} ms, "
+                  f"{s['late_ticks']} ticks later than 2 ms", file=sys.stderr)
     if not args.quiet:
         _print_report(out, as_json=args.json)
-    return EXIT_OK if result.outcome.status.value == "arrived" else EXIT_FAILED
+    return EXIT_OK if arrived else EXIT_FAILED
 
 
 def _cmd_report(args: argparse.Namespace) -> int:

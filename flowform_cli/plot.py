@@ -81,10 +81,6 @@ def _heading_marker(theta: float) -> Any:
     return MarkerStyle(triangle, transform=Affine2D().rotate(theta))
 
 
-def _times(rec: Recording, scenario: Scenario) -> np.ndarray:
-    return np.array([m["t"] for m in rec.messages.get(topics.pose(1), [])])
-
-
 def _poses(rec: Recording, n: int) -> list[np.ndarray]:
     """(T, 3) poses of robots 1..n, cut to the shortest (a truncated file may end mid-tick)."""
     poses = [pose_array(rec.messages, i) for i in range(1, n + 1)]
@@ -204,7 +200,7 @@ def _formation_figure(rec: Recording, scenario: Scenario) -> Any:
 
     n = scenario.n_robots
     poses = _poses(rec, n)
-    t = _times(rec, scenario)[: len(poses[0])]
+    t = np.array([m["t"] for m in rec.messages.get(topics.pose(1), [])])[: len(poses[0])]
     colors = _robot_colors(n)
     count = len(t)
     snaps = np.unique(np.linspace(0, count - 1, SNAPSHOTS).round().astype(int)) if count else np.zeros(0, int)
@@ -226,7 +222,7 @@ def _formation_figure(rec: Recording, scenario: Scenario) -> Any:
     for k in snaps:
         _draw_formation(ax, poses, k, colors, size=9)
         ax.annotate(f"t={t[k]:.0f} s", poses[0][k, :2], textcoords="offset points", xytext=(8, -12),
-                    fontsize=8, zorder=6)
+                    fontsize=8, zorder=6, bbox={"fc": "white", "ec": "none", "alpha": 0.7, "pad": 1})
     ax.plot(*scenario.leader["goal"], "*", ms=12, mfc="gold", mec="black", zorder=3)
     ax.set_aspect("equal")
     ax.set_xlabel("x [m]")
@@ -235,7 +231,7 @@ def _formation_figure(rec: Recording, scenario: Scenario) -> Any:
     ax.grid(alpha=0.3)
     ax.legend(loc="best", fontsize=8, ncol=1 if n <= 5 else 2, framealpha=0.9)
 
-    # Zoom: the last ZOOM_SECONDS of the run, with formations every ZOOM_SECONDS / 4.
+    # Zoom: the last ZOOM_SECONDS of the run, with the formation at five times.
     if count:
         last = t >= t[-1] - ZOOM_SECONDS
         for i, p in enumerate(poses):
@@ -243,10 +239,11 @@ def _formation_figure(rec: Recording, scenario: Scenario) -> Any:
         ticks = np.flatnonzero(last)
         for k in ticks[np.linspace(0, len(ticks) - 1, 5).round().astype(int)]:
             _draw_formation(zoom, poses, k, colors, size=11)
-        (zx0, zx1), (zy0, zy1) = _padded_limits(np.vstack([p[last, :2] for p in poses]), 0.12, 2.0, square=True)
+        recent = np.vstack([p[last, :2] for p in poses])
+        (zx0, zx1), (zy0, zy1) = _padded_limits(recent, 0.12, 2.0, square=True)
         zoom.set_xlim(zx0, zx1)
         zoom.set_ylim(zy0, zy1)
-        zoom.set_title(f"Last {ZOOM_SECONDS:g} s (t = {t[ticks[0]]:.1f} to {t[-1]:.1f} s)")
+        zoom.set_title(f"End of the run: t = {t[ticks[0]]:.1f} to {t[-1]:.1f} s")
     zoom.set_aspect("equal", adjustable="box")
     zoom.set_xlabel("x [m]")
     zoom.set_ylabel("y [m]")
@@ -283,12 +280,14 @@ def _estimation_errors(rec: Recording, scenario: Scenario, i: int, which: str
     sigma = np.sqrt(np.array([m["covariance"][4 * col] for m in est]))
     error = value - truth[ticks, col] if len(ticks) else np.zeros(0)
     if which == "phi":
-        error = wrap(error) if len(error) else error
+        error = wrap(error)
     return ticks * scenario.tc, np.asarray(error, dtype=float), sigma
 
 
 def _estimation_error_figure(rec: Recording, scenario: Scenario, which: str) -> Any:
     import matplotlib.pyplot as plt
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
 
     label, unit = ("bearing", "rad") if which == "phi" else ("distance", "m")
     symbol = r"\mathrm{wrap}(\hat\phi - \phi)" if which == "phi" else r"\hat\rho - \rho"
@@ -306,18 +305,19 @@ def _estimation_error_figure(rec: Recording, scenario: Scenario, which: str) -> 
     if len(followers) <= SUBPLOT_LIMIT:
         fig, axes = plt.subplots(len(followers), 1, figsize=(9, 1.2 + 2.3 * len(followers)), sharex=True,
                                  squeeze=False)
-        for ax, i in zip(axes[:, 0], followers):
+        for ax, i in zip(axes[:, 0], followers, strict=True):
             t, err, sigma = _estimation_errors(rec, scenario, i, which)
-            ax.fill_between(t, -2 * sigma, 2 * sigma, color=colors[i - 1], alpha=0.15, lw=0,
-                            label=r"$\pm 2\sigma$ (filter covariance)")
-            ax.plot(t, err, color=colors[i - 1], lw=0.8, label="error")
+            ax.fill_between(t, -2 * sigma, 2 * sigma, color=colors[i - 1], alpha=0.15, lw=0)
+            ax.plot(t, err, color=colors[i - 1], lw=0.8)
             ax.axhline(0.0, color="black", lw=0.6)
             ax.set_ylabel(f"R{i}: ${symbol}$ [{unit}]", fontsize=9)
             ax.grid(alpha=0.3)
             _limit_to_errors(ax, err)
-            ax.legend(loc="upper right", fontsize=8)
         axes[-1, 0].set_xlabel("time [s]")
-        axes[0, 0].set_title(title)
+        axes[0, 0].set_title(title, loc="left")
+        proxies = [Patch(color="0.5", alpha=0.3, lw=0), Line2D([], [], color="0.3", lw=0.8)]
+        axes[0, 0].legend(proxies, [r"$\pm 2\sigma$ (filter covariance)", "estimate - truth"],
+                          loc="lower right", bbox_to_anchor=(1.0, 1.0), ncol=2, fontsize=8, frameon=False)
     else:
         fig, ax = plt.subplots(figsize=(10, 4.8))
         errors = []

@@ -48,8 +48,44 @@ def _validator(kind: str) -> jsonschema.Draft202012Validator:
 
 
 def validate(kind: str, payload: dict[str, Any]) -> None:
-    """Raise :class:`MessageError` naming the first offending field."""
+    """Full JSON Schema validation; raise :class:`MessageError` naming the first bad field."""
     error = jsonschema.exceptions.best_match(_validator(kind).iter_errors(payload))
     if error is not None:
         where = ".".join(str(p) for p in error.absolute_path) or "(message)"
         raise MessageError(f"{kind} message: {where}: {error.message}")
+
+
+@functools.cache
+def _fast_rules(kind: str) -> tuple[frozenset[str], dict[str, Any]]:
+    schema = json.loads(schema_bytes(kind))
+    return frozenset(schema["required"]), schema["properties"]
+
+
+def _fits(value: Any, rule: dict[str, Any]) -> bool:
+    kind = rule.get("type")
+    if kind == "number":
+        ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+    elif kind == "integer":
+        ok = isinstance(value, int) and not isinstance(value, bool) and value >= rule.get("minimum", value)
+    elif kind == "string":
+        ok = isinstance(value, str)
+    elif kind == "array":
+        ok = (isinstance(value, list) and rule.get("minItems", 0) <= len(value) <= rule.get("maxItems", len(value))
+              and all(_fits(v, rule["items"]) for v in value))
+    else:
+        ok = True
+    return ok and ("enum" not in rule or value in rule["enum"])
+
+
+def check(kind: str, payload: Any) -> dict[str, Any]:
+    """Validate a message on the hot path: the schemas' required keys, known keys, types and
+    enums are checked in plain Python; only a message that fails is run through the full
+    JSON Schema validator, for its one-line error.  Returns the payload."""
+    required, properties = _fast_rules(kind)
+    if (not isinstance(payload, dict) or not required <= payload.keys()
+            or not all(k in properties and _fits(v, properties[k]) for k, v in payload.items())):
+        if not isinstance(payload, dict):
+            raise MessageError(f"{kind} message: expected a JSON object")
+        validate(kind, payload)
+        raise MessageError(f"{kind} message: does not match its schema")
+    return payload

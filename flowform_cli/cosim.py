@@ -1,0 +1,136 @@
+"""``flowform run --bus zenoh``: every service as its own process, over a real Zenoh bus.
+
+Starts the world (router, listening on a free loopback port), the logger, the leader and one
+follower process per follower; shows the world's progress; waits for the end.  If any process
+fails, the others are stopped (the world first records a fault event and the logger closes the
+file), and no process is left behind.  Ctrl-C stops them all the same way.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from flowform.scenario import Scenario
+
+
+@dataclass
+class CosimResult:
+    ok: bool
+    errors: list[str] = field(default_factory=list)
+    summary: dict = field(default_factory=dict)
+    wall_time: float = 0.0
+
+
+def free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+def service_commands(scenario_path: Path, scenario: Scenario, out: Path, run_id: str, endpoint: str,
+                     seed: int | None, followers: int | None, realtime: bool,
+                     tick_timeout: float) -> dict[str, list[str]]:
+    """Command line of every process, world first."""
+    py = [sys.executable, "-m"]
+    common = ["--run-id", run_id, "--tick-timeout", str(tick_timeout)]
+    world = py + ["services.world", "--scenario", str(scenario_path), "--listen", endpoint, "--progress"] + common
+    if seed is not None:
+        world += ["--seed", str(seed)]
+    if followers is not None:
+        world += ["--followers", str(followers)]
+    if realtime:
+        world.append("--realtime")
+    client = ["--connect", endpoint] + common
+    cmds = {"world": world,
+            "logger": py + ["services.logger", "--out", str(out)] + client,
+            "leader": py + ["services.leader"] + client}
+    for i in range(2, scenario.n_robots + 1):
+        cmds[f"follower-{i}"] = py + ["services.follower", "--index", str(i)] + client
+    return cmds
+
+
+def run_cosim(commands: dict[str, list[str]], progress=None, env: dict | None = None,  # noqa: ANN001
+              grace: float = 10.0) -> CosimResult:
+    """Run the processes to the end; ``progress(tick, wall)`` is fed from the world."""
+    start = time.perf_counter()
+    procs: dict[str, subprocess.Popen] = {}
+    summary: dict = {}
+    env = {**os.environ, **(env or {})}
+
+    def read_world(stream) -> None:  # noqa: ANN001
+        for line in stream:
+            try:
+                msg = json.loads(line)
+            except json.JSONDecodeError:
+                continue
+            if "done" in msg:
+                summary.update(msg)
+            elif progress is not None:
+                progress(msg["tick"], msg["wall"])
+
+    logs = {name: tempfile.TemporaryFile(mode="w+") for name in commands}  # stderr, never a full pipe
+    try:
+        for name, cmd in commands.items():
+            procs[name] = subprocess.Popen(cmd, stdout=subprocess.PIPE if name == "world" else subprocess.DEVNULL,
+                                           stderr=logs[name], text=True, env=env, start_new_session=True)
+            if name == "world":
+                reader = threading.Thread(target=read_world, args=(procs[name].stdout,), daemon=True)
+                reader.start()
+        failed_at: float | None = None
+        while True:
+            codes = {name: p.poll() for name, p in procs.items()}
+            if all(c is not None for c in codes.values()):
+                break
+            if failed_at is None and any(c not in (None, 0) for c in codes.values()):
+                failed_at = time.monotonic()  # give the others a moment to record and close
+            if failed_at is not None and time.monotonic() - failed_at > grace:
+                break
+            time.sleep(0.05)
+    except KeyboardInterrupt:
+        for p in procs.values():
+            if p.poll() is None:
+                p.send_signal(signal.SIGINT)
+        _wait_all(procs, grace)
+        raise
+    finally:
+        _stop_all(procs, grace)
+    errors = []
+    for name, p in procs.items():
+        logs[name].seek(0)
+        lines = logs[name].read().strip().splitlines()
+        logs[name].close()
+        if p.returncode not in (0, None):
+            errors.append(lines[-1] if lines else f"{name}: exited with code {p.returncode}")
+    ok = all(p.returncode == 0 for p in procs.values())
+    return CosimResult(ok, errors, summary, time.perf_counter() - start)
+
+
+def _wait_all(procs: dict[str, subprocess.Popen], timeout: float) -> None:
+    deadline = time.monotonic() + timeout
+    for p in procs.values():
+        try:
+            p.wait(timeout=max(0.0, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            pass
+
+
+def _stop_all(procs: dict[str, subprocess.Popen], grace: float) -> None:
+    """Terminate what still runs (SIGTERM lets services close files), then kill."""
+    for p in procs.values():
+        if p.poll() is None:
+            p.terminate()
+    _wait_all(procs, grace)
+    for p in procs.values():
+        if p.poll() is None:
+            p.kill()
+            p.wait()

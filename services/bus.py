@@ -1,0 +1,228 @@
+"""What every service shares: the Zenoh session, its keys, and failing with one clear line.
+
+Topology: the world opens its session in ``router`` mode and listens (default
+``tcp/127.0.0.1:7447``); every other service opens a ``client`` session connected to it.
+Multicast scouting is off; endpoints are explicit and configurable (``--listen``,
+``--connect``, or FLOWFORM_LISTEN / FLOWFORM_CONNECT, comma-separated) for multi-host runs.
+
+Lockstep traffic is RELIABLE with BLOCK congestion control and ``express`` (no batching
+delay).  Subscriber callbacks only put ``(topic, bytes)`` on a queue: the service's own
+thread does the work (Zenoh's callback thread must stay free).
+
+Control keys (not recorded), under ``flowform/<run_id>/control/``:
+``scenario`` (queryable, world: the normalised scenario as JSON), ``claim`` (queryable, world:
+a free follower index), ``logged`` (logger -> world: last tick written), ``shutdown``
+(world -> all: the run is over).  Liveliness tokens ``flowform/<run_id>/alive/<service>``
+tell everyone who is up, and who died.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import queue
+import signal
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import zenoh
+
+from protocol import codec
+from protocol.topics import key_expr
+
+DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+DEFAULT_RUN_ID = "default"
+
+
+class ServiceError(Exception):
+    """The service cannot go on; the message names the service, the cause and the tick."""
+
+
+def control_key(run_id: str, name: str) -> str:
+    return f"flowform/{run_id}/control/{name}"
+
+
+def alive_key(run_id: str, service: str) -> str:
+    return f"flowform/{run_id}/alive/{service}"
+
+
+def topic_of(run_id: str, key: str) -> str:
+    """The topic ('/robot/2/cmd') of a key expression of this run."""
+    return key[len(f"flowform/{run_id}"):]
+
+
+def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--run-id", default=os.environ.get("FLOWFORM_RUN_ID", DEFAULT_RUN_ID),
+                        help="run id: the key prefix flowform/<run_id>/ (env FLOWFORM_RUN_ID)")
+    parser.add_argument("--connect", default=os.environ.get("FLOWFORM_CONNECT", DEFAULT_ENDPOINT),
+                        help="endpoint(s) of the world, comma-separated (env FLOWFORM_CONNECT)")
+    parser.add_argument("--startup-timeout", type=float,
+                        default=float(os.environ.get("FLOWFORM_STARTUP_TIMEOUT", "20")),
+                        help="seconds to wait for the peers at start-up")
+    parser.add_argument("--tick-timeout", type=float, default=float(os.environ.get("FLOWFORM_TICK_TIMEOUT", "10")),
+                        help="seconds without progress before the run is declared stalled")
+
+
+def zenoh_config(mode: str, listen: list[str] | None = None, connect: list[str] | None = None) -> zenoh.Config:
+    config = zenoh.Config()
+    config.insert_json5("mode", json.dumps(mode))
+    config.insert_json5("scouting/multicast/enabled", "false")
+    config.insert_json5("listen/endpoints", json.dumps(listen or []))
+    config.insert_json5("connect/endpoints", json.dumps(connect or []))
+    return config
+
+
+def split_endpoints(text: str) -> list[str]:
+    return [e.strip() for e in text.split(",") if e.strip()]
+
+
+@dataclass
+class Inbound:
+    topic: str
+    data: bytes
+
+
+class Bus:
+    """One service's session: publishers by topic, an inbox queue, liveliness, control keys."""
+
+    def __init__(self, service: str, run_id: str, session: zenoh.Session) -> None:
+        self.service = service
+        self.run_id = run_id
+        self.session = session
+        self.inbox: queue.Queue[Inbound | tuple[str, str]] = queue.Queue()
+        self._publishers: dict[str, zenoh.Publisher] = {}
+        self._declared: list[Any] = []
+        self._token: zenoh.LivelinessToken | None = None
+
+    # -- opening --------------------------------------------------------------------------
+    @classmethod
+    def open_client(cls, service: str, run_id: str, connect: str, timeout: float) -> Bus:
+        """Client session to the world's router, retried until ``timeout`` seconds."""
+        endpoints = split_endpoints(connect)
+        deadline = time.monotonic() + timeout
+        while True:
+            try:
+                return cls(service, run_id, zenoh.open(zenoh_config("client", connect=endpoints)))
+            except zenoh.ZError as exc:
+                if time.monotonic() > deadline:
+                    raise ServiceError(f"{service}: cannot reach the world at {connect} within {timeout:g} s "
+                                       f"({str(exc).splitlines()[0][:80]})") from None
+                time.sleep(0.1)
+
+    @classmethod
+    def open_router(cls, service: str, run_id: str, listen: str) -> Bus:
+        try:
+            return cls(service, run_id, zenoh.open(zenoh_config("router", listen=split_endpoints(listen))))
+        except zenoh.ZError as exc:
+            raise ServiceError(f"{service}: cannot listen on {listen}: {str(exc).splitlines()[0][:120]}") from None
+
+    # -- data -----------------------------------------------------------------------------
+    def publish(self, topic: str, payload: dict[str, Any]) -> bytes:
+        data = codec.encode(payload)
+        self.publish_bytes(topic, data)
+        return data
+
+    def publish_bytes(self, topic: str, data: bytes) -> None:
+        pub = self._publishers.get(topic)
+        if pub is None:
+            pub = self.session.declare_publisher(key_expr(self.run_id, topic),
+                                                 congestion_control=zenoh.CongestionControl.BLOCK,
+                                                 reliability=zenoh.Reliability.RELIABLE, express=True)
+            self._publishers[topic] = pub
+        pub.put(data)
+
+    def subscribe(self, topic_pattern: str) -> None:
+        """Queue every sample of ``flowform/<run_id><topic_pattern>`` as (topic, bytes)."""
+        prefix = len(f"flowform/{self.run_id}")
+        inbox = self.inbox
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            inbox.put(Inbound(str(sample.key_expr)[prefix:], sample.payload.to_bytes()))
+
+        self._declared.append(self.session.declare_subscriber(key_expr(self.run_id, topic_pattern), on_sample))
+
+    def watch_liveliness(self) -> None:
+        """Queue ('alive', service) / ('gone', service) for every service token of the run."""
+        prefix = len(alive_key(self.run_id, ""))
+        inbox = self.inbox
+
+        def on_token(sample: zenoh.Sample) -> None:
+            kind = "alive" if sample.kind == zenoh.SampleKind.PUT else "gone"
+            inbox.put((kind, str(sample.key_expr)[prefix:]))
+
+        self._declared.append(self.session.liveliness().declare_subscriber(
+            alive_key(self.run_id, "**"), on_token, history=True))
+
+    def declare_alive(self) -> None:
+        self._token = self.session.liveliness().declare_token(alive_key(self.run_id, self.service))
+
+    def on_control(self, name: str, callback: Callable[[bytes], None]) -> None:
+        self._declared.append(self.session.declare_subscriber(
+            control_key(self.run_id, name), lambda s: callback(s.payload.to_bytes())))
+
+    def serve(self, name: str, reply: Callable[[str], bytes]) -> None:
+        """A queryable on control/<name>; ``reply(parameters)`` gives the payload."""
+        key = control_key(self.run_id, name)
+
+        def on_query(query: zenoh.Query) -> None:
+            query.reply(key, reply(str(query.parameters)))
+
+        self._declared.append(self.session.declare_queryable(key, on_query))
+
+    def query(self, name: str, timeout: float, parameters: str = "") -> bytes:
+        """Ask control/<name>, retried until ``timeout``; ServiceError if nobody answers."""
+        deadline = time.monotonic() + timeout
+        selector = control_key(self.run_id, name) + (f"?{parameters}" if parameters else "")
+        while time.monotonic() < deadline:
+            for reply in self.session.get(selector, timeout=min(1.0, max(0.05, deadline - time.monotonic()))):
+                if reply.ok is not None:
+                    return reply.ok.payload.to_bytes()
+            time.sleep(0.05)
+        raise ServiceError(f"{self.service}: no answer from the world on control/{name} within {timeout:g} s "
+                           f"(run id '{self.run_id}')")
+
+    def control(self, name: str, payload: dict[str, Any]) -> None:
+        self.session.put(control_key(self.run_id, name), codec.encode(payload),
+                         congestion_control=zenoh.CongestionControl.BLOCK)
+
+    # -- closing --------------------------------------------------------------------------
+    def close(self) -> None:
+        """Undeclare everything first (a session with live subscribers can hang at close)."""
+        for entity in self._declared:
+            try:
+                entity.undeclare()
+            except zenoh.ZError:
+                pass
+        self._declared.clear()
+        if self._token is not None:
+            try:
+                self._token.undeclare()
+            except zenoh.ZError:
+                pass
+            self._token = None
+        for pub in self._publishers.values():
+            try:
+                pub.undeclare()
+            except zenoh.ZError:
+                pass
+        self._publishers.clear()
+        self.session.close()
+
+
+def fetch_scenario(bus: Bus, timeout: float) -> dict[str, Any]:
+    """The run's normalised scenario, served by the world (one source of truth)."""
+    return codec.decode(bus.query("scenario", timeout))
+
+
+def install_signal_handlers() -> None:
+    """SIGTERM behaves like Ctrl-C: the service's finally-blocks close files and sessions."""
+    signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
+
+
+def fail(message: str) -> int:
+    print(message, file=sys.stderr, flush=True)
+    return 1

@@ -1,0 +1,50 @@
+"""Leader service: panel-method planner and streamline tracking for robot 1.
+
+    python -m services.leader [--connect tcp/127.0.0.1:7447] [--run-id ID]
+
+Receives /robot/1/pose of tick k, publishes /robot/1/cmd of tick k (and /leader/plan at k=0).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from flowform.nodes import LeaderNode
+from flowform.scenario import scenario_from_dict
+from protocol import topics
+from services.agent_loop import decoded, run_agent
+from services.bus import Bus, Inbound, ServiceError, add_bus_arguments, fail, fetch_scenario, install_signal_handlers
+
+SERVICE = "leader"
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m services.leader", description=__doc__.splitlines()[0])
+    add_bus_arguments(parser)
+    args = parser.parse_args(argv)
+    install_signal_handlers()
+    try:
+        bus = Bus.open_client(SERVICE, args.run_id, args.connect, args.startup_timeout)
+    except ServiceError as exc:
+        return fail(str(exc))
+    try:
+        bus.watch_liveliness()
+        node = LeaderNode(scenario_from_dict(fetch_scenario(bus, args.startup_timeout), "world"), args.run_id)
+        bus.subscribe(topics.pose(1))
+        bus.declare_alive()
+
+        def on_message(item: Inbound) -> list:
+            return node.on_tick(decoded("pose", item, SERVICE))
+
+        return run_agent(bus, args.tick_timeout, on_message)
+    except ServiceError as exc:
+        return fail(str(exc))
+    except KeyboardInterrupt:
+        return fail(f"{SERVICE}: interrupted")
+    finally:
+        bus.close()
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,210 @@
+"""World service: clock master, owner of the true state and of all randomness.
+
+    python -m services.world --scenario scenarios/paper.yaml [--listen tcp/127.0.0.1:7447]
+        [--run-id ID] [--seed S] [--followers N] [--realtime]
+
+Per tick k (flowform.world): publish /clock, every /robot/<i>/pose and /robot/<i>/bearing;
+wait until it holds /robot/<i>/cmd of tick k from every robot; integrate; next tick.  At the
+end it waits until the logger confirms the last tick is written, then tells everyone to shut
+down.  A service that dies (its liveliness token disappears) or stalls (no command within
+--tick-timeout) ends the run with an error event naming the service and the tick; exit 1.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import queue
+import sys
+import time
+
+from flowform.nodes import WorldNode
+from flowform.scenario import ScenarioError, load_scenario
+from protocol import codec, topics
+from protocol.codec import MessageError
+from protocol.recording import scenario_json
+from services.bus import Bus, Inbound, ServiceError, add_bus_arguments, fail, install_signal_handlers
+
+SERVICE = "world"
+
+
+def expected_services(n_robots: int) -> set[str]:
+    return {"leader", "logger"} | {f"follower-{i}" for i in range(2, n_robots + 1)}
+
+
+class WorldService:
+    def __init__(self, args: argparse.Namespace) -> None:
+        self.args = args
+        scenario = load_scenario(args.scenario).with_overrides(seed=args.seed, followers=args.followers)
+        self.scenario = scenario
+        self.run_id = args.run_id
+        self.node = WorldNode(scenario, self.run_id)
+        self.n = scenario.n_robots
+        self.bus = Bus.open_router(SERVICE, self.run_id, args.listen)
+        self.alive: set[str] = set()
+        self.claimed: set[int] = set()
+        self.logged_tick = -1
+        self.lateness: list[float] = []
+
+    def _claim(self, _params: str) -> bytes:
+        """A free follower index for a replica that was not given one (compose --scale)."""
+        free = [i for i in range(2, self.n + 1) if i not in self.claimed and f"follower-{i}" not in self.alive]
+        if not free:
+            return codec.encode({"index": None})
+        self.claimed.add(free[0])
+        return codec.encode({"index": free[0]})
+
+    def setup(self) -> None:
+        bus = self.bus
+        text = scenario_json(self.scenario.to_dict()).encode()
+        bus.serve("scenario", lambda _params: text)
+        bus.serve("claim", self._claim)
+        bus.subscribe("/robot/*/cmd")
+        bus.on_control("logged", lambda data: bus.inbox.put(("logged", data.decode())))
+        bus.watch_liveliness()
+        bus.declare_alive()
+
+    def wait_for_services(self) -> None:
+        needed = expected_services(self.n)
+        deadline = time.monotonic() + self.args.startup_timeout
+        while not needed <= self.alive:
+            item = self._next(deadline - time.monotonic())
+            if item is None:
+                missing = ", ".join(sorted(needed - self.alive))
+                raise ServiceError(f"world: services not up within {self.args.startup_timeout:g} s: {missing}")
+            self._handle_control(item, tick=0)
+
+    def _next(self, timeout: float) -> Inbound | tuple[str, str] | None:
+        try:
+            return self.bus.inbox.get(timeout=max(0.0, timeout))
+        except queue.Empty:
+            return None
+
+    def _handle_control(self, item: tuple[str, str] | Inbound, tick: int) -> None:
+        if isinstance(item, Inbound):
+            return
+        kind, value = item
+        if kind == "alive":
+            self.alive.add(value)
+        elif kind == "gone":
+            self.alive.discard(value)
+            if value in expected_services(self.n):
+                raise ServiceError(f"world: service {value} disappeared (liveliness lost) at tick {tick}")
+        elif kind == "logged":
+            self.logged_tick = json.loads(value)["tick"]
+
+    def run_ticks(self) -> None:
+        node, bus = self.node, self.bus
+        tc = self.scenario.tc
+        start = time.perf_counter()
+        last_progress = 0.0
+        while not node.done:
+            k = node.tick
+            if self.args.realtime:
+                due = start + k * tc
+                now = time.perf_counter()
+                if now < due:
+                    time.sleep(due - now)
+                self.lateness.append(max(0.0, time.perf_counter() - due))
+            for topic, payload in node.start_tick():
+                bus.publish(topic, payload)
+            commands = self._collect_commands(k)
+            for topic, payload in node.finish_tick(commands):
+                bus.publish(topic, payload)
+            if self.args.progress and time.perf_counter() - last_progress > 0.25:
+                last_progress = time.perf_counter()
+                print(json.dumps({"tick": k, "t": k * tc, "wall": last_progress - start}), flush=True)
+        self.wall = time.perf_counter() - start
+
+    def _collect_commands(self, k: int) -> dict[int, dict]:
+        commands: dict[int, dict] = {}
+        deadline = time.monotonic() + self.args.tick_timeout
+        while len(commands) < self.n:
+            item = self._next(deadline - time.monotonic())
+            if item is None:
+                missing = [("leader" if i == 1 else f"follower-{i}") for i in range(1, self.n + 1) if i not in commands]
+                raise ServiceError(f"world: no command from {', '.join(missing)} for tick {k} within "
+                                   f"{self.args.tick_timeout:g} s (stalled)")
+            if not isinstance(item, Inbound):
+                self._handle_control(item, k)
+                continue
+            robot = topics.robot_of(item.topic)
+            try:
+                payload = codec.check("cmd", codec.decode(item.data))
+            except MessageError as exc:
+                raise ServiceError(f"world: bad message on {item.topic} at tick {k}: {exc}") from None
+            if payload["tick"] == k and robot is not None and 1 <= robot <= self.n:
+                commands[robot] = payload
+        return commands
+
+    def finish(self, ok: bool, reason: str) -> None:
+        """Wait for the logger to confirm the last tick, then shut everyone down."""
+        deadline = time.monotonic() + self.args.tick_timeout
+        while self.logged_tick < self.node.tick and time.monotonic() < deadline and "logger" in self.alive:
+            item = self._next(min(0.1, deadline - time.monotonic()))
+            if item is not None and not isinstance(item, Inbound):
+                kind, value = item
+                if kind == "logged":
+                    self.logged_tick = json.loads(value)["tick"]
+                elif kind == "gone":
+                    self.alive.discard(value)
+        self.bus.control("shutdown", {"ok": ok, "reason": reason})
+        # Stay up until the others have left: a client that saw the world vanish before the
+        # shutdown message would report a fault.
+        deadline = time.monotonic() + 5.0
+        while self.alive & expected_services(self.n) and time.monotonic() < deadline:
+            item = self._next(min(0.1, deadline - time.monotonic()))
+            if isinstance(item, tuple) and item[0] == "gone":
+                self.alive.discard(item[1])
+
+    def fault(self, message: str) -> None:
+        """Record the fault as an event (the logger writes it), then shut down."""
+        try:
+            topic, payload = self.node.event("error", "fault", message)
+            self.bus.publish(topic, payload)
+            self.finish(False, message)
+        except Exception:  # noqa: BLE001 - best effort: the session may already be gone
+            pass
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m services.world", description=__doc__.splitlines()[0])
+    parser.add_argument("--scenario", required=True, help="scenario YAML")
+    parser.add_argument("--listen", default=os.environ.get("FLOWFORM_LISTEN", "tcp/127.0.0.1:7447"),
+                        help="endpoint(s) to listen on (env FLOWFORM_LISTEN)")
+    parser.add_argument("--seed", type=int)
+    parser.add_argument("--followers", type=int)
+    parser.add_argument("--realtime", action="store_true", help="one tick per tc of wall time")
+    parser.add_argument("--progress", action="store_true", help="JSON progress lines on stdout")
+    add_bus_arguments(parser)
+    args = parser.parse_args(argv)
+    install_signal_handlers()
+    try:
+        service = WorldService(args)
+    except (ScenarioError, ServiceError) as exc:
+        return fail(f"world: {exc}" if isinstance(exc, ScenarioError) else str(exc))
+    try:
+        service.setup()
+        service.wait_for_services()
+        service.run_ticks()
+        outcome = service.node.outcome
+        service.finish(True, outcome.message)
+        late = service.lateness
+        summary = {"done": outcome.status.value, "ticks": outcome.tick + 1, "wall": service.wall,
+                   "max_lateness": max(late) if late else None,
+                   "late_ticks": sum(1 for x in late if x > 0.002) if late else None}
+        print(json.dumps(summary), flush=True)
+        return 0
+    except ServiceError as exc:
+        service.fault(str(exc))
+        return fail(str(exc))
+    except KeyboardInterrupt:
+        service.fault(f"world: interrupted at tick {service.node.tick}")
+        return fail(f"world: interrupted at tick {service.node.tick}")
+    finally:
+        service.bus.close()
+
+
+if __name__ == "__main__":
+    sys.exit(main())
