@@ -47,3 +47,21 @@ def signed_area(polygon: np.ndarray) -> float:
     """Shoelace area: positive for a counter-clockwise polygon."""
     x, y = np.asarray(polygon, dtype=float).T
     return 0.5 * float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y))
+
+
+def polygons_overlap(a: np.ndarray, b: np.ndarray) -> bool:
+    """True when two closed polygons (vertices, first not repeated) cross or one contains the other."""
+    a = np.asarray(a, dtype=float)
+    b = np.asarray(b, dtype=float)
+    if inside_polygon(a[:1], b)[0] or inside_polygon(b[:1], a)[0]:
+        return True
+    p, q = a[:, None, :], np.roll(a, -1, axis=0)[:, None, :]
+    r, s = b[None, :, :], np.roll(b, -1, axis=0)[None, :, :]
+
+    def orient(o: np.ndarray, u: np.ndarray, w: np.ndarray) -> np.ndarray:
+        """Cross product (u - o) x (w - o): its sign tells which side of o-u the point w is."""
+        du, dw = u - o, w - o
+        return du[..., 0] * dw[..., 1] - du[..., 1] * dw[..., 0]
+
+    crosses = (orient(p, q, r) * orient(p, q, s) < 0.0) & (orient(r, s, p) * orient(r, s, q) < 0.0)
+    return bool(np.any(crosses))

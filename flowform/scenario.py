@@ -24,7 +24,7 @@ import yaml
 
 from flowform.fitting import FitError
 from flowform.obstacles import Obstacle, build_obstacle
-from flowform.geometry import inside_polygon
+from flowform.geometry import inside_polygon, polygons_overlap
 
 
 class ScenarioError(ValueError):
@@ -295,6 +295,8 @@ class _Validator:
             self.fail("duration", f"shorter than one tick ({top['tc']} s)")
         top["panels_per_obstacle"] = self.number("panels_per_obstacle", top["panels_per_obstacle"],
                                                  positive=True, integer=True)
+        if top["panels_per_obstacle"] < 3:  # 1 panel has zero length, 2 give a singular system
+            self.fail("panels_per_obstacle", f"need at least 3 panels, got {top['panels_per_obstacle']}")
         robot = self.mapping("robot", top["robot"], DEFAULTS["robot"], set())
         robot["radius"] = self.number("robot.radius", robot["radius"], positive=True)
         robot["safety_margin"] = self.number("robot.safety_margin", robot["safety_margin"], nonneg=True)
@@ -336,6 +338,8 @@ class _Validator:
                 self.fail(f"{path}.closed", f"expected true or false, got {_kind(ob['closed'])}")
             if ob["panels"] is not None:
                 ob["panels"] = self.number(f"{path}.panels", ob["panels"], positive=True, integer=True)
+                if ob["panels"] < 3:
+                    self.fail(f"{path}.panels", f"need at least 3 panels, got {ob['panels']}")
             if ob["name"] is None:
                 ob["name"] = f"obstacle{k + 1}"
             elif not isinstance(ob["name"], str):
@@ -420,6 +424,14 @@ def _check_geometry(scenario: Scenario) -> None:
                 raise ScenarioError(
                     f"{origin}: {path}: point ({point[0]:g}, {point[1]:g}) lies inside obstacles[{k}] "
                     f"or its safety boundary (outline + robot radius + safety margin)")
+    # Overlapping boundaries put panels inside another body: the field is meaningless there and
+    # the leader can be led straight through an obstacle.
+    for k, ob in enumerate(obstacles):
+        for j in range(k):
+            if polygons_overlap(ob.boundary[:-1], obstacles[j].boundary[:-1]):
+                raise ScenarioError(
+                    f"{origin}: obstacles[{k}]: its safety boundary overlaps that of obstacles[{j}]; "
+                    "the panel method needs disjoint boundaries (merge the outlines or move them apart)")
     for i in range(len(poses)):
         for j in range(i):
             if np.hypot(*(poses[i, :2] - poses[j, :2])) < 2.0 * scenario.robot_radius:
@@ -444,7 +456,13 @@ def _parse_pi(text: str, fail: Any) -> float:
     if not match:
         fail()
     coef = match.group(1)
-    coef = 1.0 if coef in ("", "+") else -1.0 if coef == "-" else float(coef)
+    if coef in ("", "+", "-"):
+        coef = -1.0 if coef == "-" else 1.0
+    else:
+        try:
+            coef = float(coef)
+        except ValueError:  # a lone "." matched by the pattern, as in ".pi"
+            fail()
     den = float(match.group(2)) if match.group(2) else 1.0
     if den == 0:
         fail()
