@@ -4,14 +4,16 @@ Safety rule (the paper fits circles but does not say how far the robot must stay
 a least-squares circle cuts through its outline, so points stick out.  The panel boundary is
 inflated until it encloses every outline point with room for the robot:
 
-* closed outline -> least-squares circle (centre c, radius r_fit), boundary radius
-  ``R = max_i |p_i - c| + robot_radius + safety_margin``;
+* closed outline -> least-squares circle (centre c, radius r_fit); the boundary is the
+  regular N-gon whose *edges* are ``R = max_i |p_i - c| + robot_radius + safety_margin`` from
+  c (its vertices at R / cos(pi/N));
 * open outline (a wall) -> least-squares arc (or a straight segment when the points are
-  collinear), boundary = the band of half-width
-  ``h = max_i dist(p_i, arc) + robot_radius + safety_margin`` around it (two offset arcs joined
-  by semicircular caps).  When the band would fold over the arc's centre (``h`` close to the
-  radius) it falls back to the enclosing circle above.
+  collinear); the boundary is a band around it (two offset arcs joined by semicircular caps)
+  of half-width at least ``max_i dist(p_i, arc) + robot_radius + safety_margin``, widened until
+  every outline point is that clearance inside the N-panel polygon (the chords cut the caps).
+  When the band would fold over the arc's centre it falls back to the enclosing N-gon above.
 
+So every outline point is at least ``robot_radius + safety_margin`` inside the panel polygon.
 Every boundary is a closed, counter-clockwise polygon cut into N panels of equal length.
 """
 
@@ -22,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from flowform.fitting import FitError, fit_arc, fit_circle
-from flowform.geometry import distance_to_edges, outline_edges, signed_area
+from flowform.geometry import distance_to_edges, outline_edges, signed_area, signed_distance
 from flowform.panel import circle_nodes
 
 #: Samples per curved piece when building a band boundary before resampling into panels.
@@ -65,26 +67,50 @@ def build_obstacle(points: np.ndarray, closed: bool, n_panels: int, clearance: f
         return _segment_obstacle(pts, n_panels, clearance)
     sweep = end - start
     angles = start + sweep * np.linspace(0.0, 1.0, _DENSE)
-    spine = center + radius * np.column_stack([np.cos(angles), np.sin(angles)])
-    half_width = float(np.max(distance_to_edges(pts, *outline_edges(spine, closed=False)))) + clearance
-    if radius - half_width < 0.25 * half_width or abs(sweep) > 2.0 * np.pi - 1e-9:
-        return _circle_obstacle(pts, center, radius, n_panels, clearance, kind="arc",
-                                start=start, end=end)
-    outer = center + (radius + half_width) * np.column_stack([np.cos(angles), np.sin(angles)])
-    inner = center + (radius - half_width) * np.column_stack([np.cos(angles), np.sin(angles)])[::-1]
+    unit = np.column_stack([np.cos(angles), np.sin(angles)])
+    spine = center + radius * unit
     direction = np.sign(sweep)
-    end_cap = _cap(spine[-1], angles[-1], direction, half_width)
-    start_cap = _cap(spine[0], angles[0] + np.pi, direction, half_width)
-    ring = np.concatenate([outer, end_cap, inner, start_cap])
-    return Obstacle(pts, False, "arc", center, radius, start, end, clearance,
-                    _resample_closed(ring, n_panels))
 
+    def ring(half_width: float) -> np.ndarray:
+        return np.concatenate([
+            center + (radius + half_width) * unit,
+            _cap(spine[-1], angles[-1], direction, half_width),
+            center + (radius - half_width) * unit[::-1],
+            _cap(spine[0], angles[0] + np.pi, direction, half_width),
+        ])
+
+    half_width = float(np.max(distance_to_edges(pts, *outline_edges(spine, closed=False)))) + clearance
+    boundary = None
+    if abs(sweep) < 2.0 * np.pi - 1e-9:
+        boundary = _widen_until_clear(pts, ring, half_width, clearance, n_panels,
+                                      max_half_width=radius / 1.25)
+    if boundary is None:  # the band would fold over the arc's centre: enclose it in a circle
+        return _circle_obstacle(pts, center, radius, n_panels, clearance, kind="arc", start=start, end=end)
+    return Obstacle(pts, False, "arc", center, radius, start, end, clearance, boundary)
+
+
+def _widen_until_clear(pts: np.ndarray, ring, half_width: float, clearance: float,  # noqa: ANN001
+                       n_panels: int, max_half_width: float = np.inf) -> np.ndarray | None:
+    """Panel nodes of ``ring(h)``, with h grown until every outline point lies ``clearance``
+    inside the panel polygon (its chords cut the curved band); None past ``max_half_width``."""
+    for _ in range(50):
+        if half_width > max_half_width:
+            return None
+        nodes = _resample_closed(ring(half_width), n_panels)
+        depth = -signed_distance(pts, nodes[:-1], closed=True)  # > 0 inside
+        deficit = clearance - float(np.min(depth))
+        if deficit <= 1e-9 * max(1.0, clearance):
+            return nodes
+        half_width += deficit + 1e-6 * half_width
+    return None
 
 def _circle_obstacle(pts: np.ndarray, center: np.ndarray, radius: float, n_panels: int,
                      clearance: float, kind: str, start: float = 0.0,
                      end: float = 2.0 * np.pi) -> Obstacle:
     enclosing = float(np.max(np.linalg.norm(pts - center, axis=1)))
-    boundary = circle_nodes(center, enclosing + clearance, n_panels)
+    # The N-gon's edges are cos(pi/N) times its vertex radius from the centre: size the
+    # vertices so the edges, not only the corners, keep the clearance.
+    boundary = circle_nodes(center, (enclosing + clearance) / np.cos(np.pi / n_panels), n_panels)
     return Obstacle(pts, kind == "circle", kind, center, radius, start, end, clearance, boundary)
 
 
@@ -104,14 +130,17 @@ def _segment_obstacle(pts: np.ndarray, n_panels: int, clearance: float) -> Obsta
     half_width = float(np.max(distance_to_edges(pts, a[None], b[None]))) + clearance
     normal = np.array([axis[1], -axis[0]])
     heading = float(np.arctan2(axis[1], axis[0]))
-    ring = np.concatenate([
-        [a + half_width * normal, b + half_width * normal],
-        _cap(b, heading - 0.5 * np.pi, 1.0, half_width),
-        [b - half_width * normal, a - half_width * normal],
-        _cap(a, heading + 0.5 * np.pi, 1.0, half_width),
-    ])
-    return Obstacle(pts, False, "segment", 0.5 * (a + b), float("inf"), heading, heading,
-                    clearance, _resample_closed(ring, n_panels))
+
+    def ring(h: float) -> np.ndarray:
+        return np.concatenate([
+            [a + h * normal, b + h * normal],
+            _cap(b, heading - 0.5 * np.pi, 1.0, h),
+            [b - h * normal, a - h * normal],
+            _cap(a, heading + 0.5 * np.pi, 1.0, h),
+        ])
+
+    boundary = _widen_until_clear(pts, ring, half_width, clearance, n_panels)
+    return Obstacle(pts, False, "segment", 0.5 * (a + b), float("inf"), heading, heading, clearance, boundary)
 
 
 def _resample_closed(ring: np.ndarray, n_panels: int) -> np.ndarray:

@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 import yaml
 
+from flowform.conventions import BEARING_REFERENCE, wrap
 from flowform.fitting import FitError
 from flowform.obstacles import Obstacle, build_obstacle
 from flowform.geometry import inside_polygon, polygons_overlap
@@ -182,27 +183,40 @@ class Scenario:
         """The normalised scenario (all defaults filled in), safe to serialise as JSON."""
         return copy.deepcopy(self.data)
 
-    def with_overrides(self, seed: int | None = None, followers: int | None = None) -> Scenario:
-        """A copy with another seed and/or formation size (the last follower spec repeats,
-        each copy starting one step further along the line of the last two robots' starts)."""
+    def with_overrides(self, seed: int | None = None, followers: int | None = None,
+                       duration: float | None = None) -> Scenario:
+        """A copy with another seed, duration and/or formation size.
+
+        Extra followers repeat the last follower spec; follower i starts at its desired slot
+        (distance, bearing) behind robot i-1's start, at twice the desired distance, with
+        robot i-1's start heading, so every added robot starts behind its own leader.
+        """
         data = self.to_dict()
         if seed is not None:
             data["seed"] = seed
+        if duration is not None:
+            data["duration"] = duration
         if followers is not None:
             specs = data["formation"]["followers"]
             if followers < 0:
                 raise ScenarioError(f"{self.origin}: --followers: must be >= 0, got {followers}")
             if followers > len(specs) and not specs:
                 raise ScenarioError(f"{self.origin}: formation.followers: no follower to repeat")
+            starts = [np.array(data["leader"]["start"], dtype=float)]
+            for f in specs:
+                starts.append(np.array([starts[0][0] + f["start_offset"][0], starts[0][1] + f["start_offset"][1],
+                                        f["heading"]]))
             while len(specs) < followers:
-                last = specs[-1]
-                prev = specs[-2]["start_offset"] if len(specs) >= 2 else [0.0, 0.0]
-                step = [last["start_offset"][0] - prev[0], last["start_offset"][1] - prev[1]]
-                if step == [0.0, 0.0]:
-                    step = [0.0, -2.0]
-                nxt = copy.deepcopy(last)
-                nxt["start_offset"] = [last["start_offset"][0] + step[0], last["start_offset"][1] + step[1]]
+                nxt = copy.deepcopy(specs[-1])
+                lead = starts[-1]
+                # the follower sees its leader at bearing phi_d: line of sight theta + pi/2 + phi_d
+                sight = lead[2] + BEARING_REFERENCE + nxt["bearing"]
+                gap = 2.0 * nxt["distance"]
+                start = np.array([lead[0] - gap * np.cos(sight), lead[1] - gap * np.sin(sight), lead[2]])
+                nxt["start_offset"] = [float(start[0] - starts[0][0]), float(start[1] - starts[0][1])]
+                nxt["heading"] = float(lead[2])
                 specs.append(nxt)
+                starts.append(start)
             del specs[followers:]
         return scenario_from_dict(data, self.origin)
 
@@ -267,6 +281,8 @@ class _Validator:
             self.fail(path, f"expected a number, got {_kind(value)}")
         if not math.isfinite(value):
             self.fail(path, f"must be finite, got {value}")
+        if angle:  # every angle the code holds is in [-pi, pi) (conventions.py)
+            return float(wrap(float(value)))
         if integer and (not isinstance(value, int) and not float(value).is_integer()):
             self.fail(path, f"expected an integer, got {value}")
         if positive and value <= 0:

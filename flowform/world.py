@@ -4,7 +4,7 @@ Time model (one tick k, t = k * tc; the same in-process and over the bus):
 
 1. ``observe(k)``: the world publishes every true pose p_i(k) and, for each follower i,
    the noisy measurement y_i(k) = (phi, alpha) + n, n ~ N(0, diag(h_phi, h_alpha)),
-   with the noise drawn in follower order from the world's seeded stream.
+   drawn from follower i's own seeded stream (randomness.py).
 2. The leader computes U_1(k) from p_1(k); follower i computes U_i(k) from y_i(k), its
    leader's command U_{i-1}(k-1) (communicated one tick earlier) and its own U_i(k-1).
 3. ``advance(k, U(k))``: the world checks collisions at p(k), decides whether the run ends,
@@ -50,7 +50,8 @@ class World:
         self.poses = scenario.start_poses()
         self.n = len(self.poses)
         self.radius = scenario.robot_radius
-        self._rng = make_rng(scenario.seed, MEASUREMENT_NOISE)
+        # One stream per follower: adding robots does not change the others' noise.
+        self._rngs = [make_rng(scenario.seed, f"{MEASUREMENT_NOISE}/{i}") for i in range(2, self.n + 1)]
         est = scenario.estimator
         self._noise_std = np.sqrt([est["bearing_noise_var"], est["heading_noise_var"]])
         self._outlines = [(np.array(o["points"]), o["closed"], o["name"]) for o in scenario.data["obstacles"]]
@@ -64,11 +65,11 @@ class World:
 
     def measure(self) -> list[tuple[float, float]]:
         """Noisy (phi, alpha) for followers 2..n, in that order (step 1)."""
-        noise = self._rng.standard_normal((self.n - 1, 2)) * self._noise_std
         out = []
-        for k in range(self.n - 1):
+        for k, rng in enumerate(self._rngs):
+            noise = rng.standard_normal(2) * self._noise_std
             _, phi, alpha = self.true_relative_state(k + 2)
-            out.append((wrap(phi + noise[k, 0]), wrap(alpha + noise[k, 1])))
+            out.append((wrap(phi + float(noise[0])), wrap(alpha + float(noise[1]))))
         return out
 
     def clearances(self) -> np.ndarray:

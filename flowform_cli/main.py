@@ -58,6 +58,16 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="no progress, no summary")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
 
+    p = add("replay", "re-run the algorithms on a recording's inputs and compare outputs bit for bit",
+            "flowform replay recordings/paper-short.mcap --check\n"
+            "flowform replay recordings/paper-short.mcap --check --service follower --index 3")
+    p.add_argument("recording", type=Path)
+    p.add_argument("--check", action="store_true", required=True,
+                   help="compare every replayed output with the recorded one (exit 1 on a difference)")
+    p.add_argument("--service", choices=["leader", "follower"],
+                   help="replay one real service process over Zenoh instead of all nodes in process")
+    p.add_argument("--index", type=int, help="follower index for --service follower")
+
     p = add("report", "print a recording's metrics (computed from the recording alone)",
             "flowform report out/paper.mcap\nflowform report out/paper.mcap --json")
     p.add_argument("recording", type=Path)
@@ -110,6 +120,8 @@ def _dispatch(args: argparse.Namespace) -> int:
         return _cmd_run(args)
     if args.command == "report":
         return _cmd_report(args)
+    if args.command == "replay":
+        return _cmd_replay(args)
     if args.command == "info":
         return _cmd_info(args)
     if args.command == "panels":
@@ -171,6 +183,34 @@ def _cmd_run(args: argparse.Namespace) -> int:
     if not args.quiet:
         _print_report(out, as_json=args.json)
     return EXIT_OK if arrived else EXIT_FAILED
+
+
+def _cmd_replay(args: argparse.Namespace) -> int:
+    from flowform_cli.replay import check_in_process, check_service
+    from protocol.recording import read_recording
+
+    rec = read_recording(args.recording)
+    if args.service is None:
+        if args.index is not None:
+            raise UsageError("--index needs --service follower")
+        diff, compared = check_in_process(rec)
+        where = "all nodes in process"
+    else:
+        try:
+            diff, compared = check_service(rec, args.service, args.index)
+        except ValueError as exc:
+            raise UsageError(str(exc)) from None
+        except RuntimeError as exc:
+            print(f"flowform replay: error: {exc}", file=sys.stderr)
+            return EXIT_FAILED
+        where = f"service {args.service}" + (f" {args.index}" if args.index else "")
+    note = " (truncated recording: checked the ticks it holds)" if rec.truncated else ""
+    if diff is not None:
+        print(f"flowform replay: {args.recording}: {diff}", file=sys.stderr)
+        return EXIT_FAILED
+    print(f"{args.recording}: replay of {where} matches the recording bit for bit "
+          f"({rec.ticks} ticks, {compared} topic-ticks compared){note}")
+    return EXIT_OK
 
 
 def _cmd_report(args: argparse.Namespace) -> int:

@@ -1,6 +1,5 @@
-"""The safety rule of flowform.obstacles: every outline point lies inside the panel boundary
-with room for the robot (robot radius + safety margin), up to the discretisation of the
-boundary into panels."""
+"""The safety rule of flowform.obstacles: every outline point lies inside the panel polygon
+with room for the robot (robot radius + safety margin) to each of its edges."""
 
 from __future__ import annotations
 
@@ -48,11 +47,9 @@ def test_closed_outline_inside_boundary_with_clearance(seed):
     node_radius = np.linalg.norm(ob.boundary[:-1] - center, axis=1)
     big_r = float(node_radius.mean())
     np.testing.assert_allclose(node_radius, big_r, rtol=1e-12)
-    # ... so the polygon is inscribed in it and cuts in by at most the sagitta R (1 - cos(pi/N)).
-    sagitta = big_r * (1.0 - np.cos(np.pi / n_panels))
-    assert np.all(clearance_to_boundary(pts, ob.boundary) >= clearance - sagitta - 1e-9 * big_r)
-    if clearance > sagitta:
-        assert np.all(inside_polygon(pts, ob.boundary[:-1]))
+    # ... and every outline point is inside the polygon, at least the clearance from every edge.
+    assert np.all(inside_polygon(pts, ob.boundary[:-1]))
+    assert np.all(clearance_to_boundary(pts, ob.boundary) >= clearance - 1e-9 * big_r)
 
 
 def test_closed_outline_boundary_radius_is_enclosing_plus_clearance():
@@ -60,7 +57,9 @@ def test_closed_outline_boundary_radius_is_enclosing_plus_clearance():
     pts = np.array([[1.0, 1.0], [-1.0, 1.0], [-1.0, -1.0], [1.0, -1.0]]) * 3.0 + [10.0, -4.0]
     ob = build_obstacle(pts, closed=True, n_panels=12, clearance=1.5)
     np.testing.assert_allclose(ob.center, [10.0, -4.0], atol=1e-12)
-    np.testing.assert_allclose(np.linalg.norm(ob.boundary - [10.0, -4.0], axis=1), 3.0 * np.sqrt(2) + 1.5)
+    # the 12-gon's edges (not only its vertices) are half-diagonal + clearance from the centre
+    np.testing.assert_allclose(np.linalg.norm(ob.boundary - [10.0, -4.0], axis=1) * np.cos(np.pi / 12),
+                               3.0 * np.sqrt(2) + 1.5)
 
 
 def band_tolerance(boundary, half_width):
@@ -92,7 +91,7 @@ def _straight_wall(reverse):
 @pytest.mark.parametrize("reverse", [False, True])
 @pytest.mark.parametrize(("make", "kind"), [(_arc_wall, "arc"), (_noisy_arc_wall, "arc"),
                                             (_straight_wall, "segment")])
-@pytest.mark.parametrize("n_panels", [96, 200])
+@pytest.mark.parametrize("n_panels", [10, 96, 200])
 def test_open_outline_inside_band_with_clearance(make, kind, reverse, n_panels):
     pts = make(reverse)
     clearance = 1.2
@@ -110,11 +109,14 @@ def test_open_outline_inside_band_with_clearance(make, kind, reverse, n_panels):
         arc = ob.center + ob.radius * np.column_stack([np.cos(angles), np.sin(angles)])
         spine = outline_edges(arc, closed=False)
     half_width = float(np.max(distance_to_edges(pts, *spine))) + clearance
-    tol = band_tolerance(ob.boundary, half_width)
-    assert tol < 0.1 * clearance  # fine enough panels for the check to mean something
-    assert np.all(clearance_to_boundary(pts, ob.boundary) >= clearance - tol)
-    # ... and the band is no fatter than its half-width (again up to the discretisation).
-    assert np.all(distance_to_edges(ob.boundary, *spine) <= half_width + tol)
+    # Every outline point keeps the clearance to the polygon's edges, whatever N ...
+    assert np.all(clearance_to_boundary(pts, ob.boundary) >= clearance - 1e-9)
+    # ... and with fine panels the band is no fatter than needed: widened at most by the chords'
+    # sagitta (with 10 panels on a long wall the chords are long and the band must widen a lot).
+    if n_panels >= 96:
+        tol = band_tolerance(ob.boundary, half_width)
+        assert tol < 0.1 * clearance
+        assert np.all(distance_to_edges(ob.boundary, *spine) <= half_width + 2.0 * tol)
 
 
 def test_arc_wall_that_would_fold_falls_back_to_enclosing_circle():
@@ -122,9 +124,9 @@ def test_arc_wall_that_would_fold_falls_back_to_enclosing_circle():
     pts = 3.0 * np.column_stack([np.cos(t), np.sin(t)])  # small radius, large clearance
     ob = build_obstacle(pts, closed=False, n_panels=32, clearance=2.5)
     check_closed_ring(ob.boundary, 32)
-    np.testing.assert_allclose(np.linalg.norm(ob.boundary - ob.center, axis=1), 3.0 + 2.5, rtol=1e-9)
-    sagitta = 5.5 * (1.0 - np.cos(np.pi / 32))
-    assert np.all(clearance_to_boundary(pts, ob.boundary) >= 2.5 - sagitta - 1e-9)
+    np.testing.assert_allclose(np.linalg.norm(ob.boundary - ob.center, axis=1) * np.cos(np.pi / 32), 3.0 + 2.5,
+                               rtol=1e-9)
+    assert np.all(clearance_to_boundary(pts, ob.boundary) >= 2.5 - 1e-9)
 
 
 def test_polygons_overlap():

@@ -242,28 +242,42 @@ def test_bad_angles_rejected(text, paper_raw):
 
 @pytest.mark.parametrize("n", [0, 1, 2, 3, 6])
 def test_with_overrides_followers(paper, n):
+    from flowform.kinematics import relative_state
+
     specs = paper.data["formation"]["followers"]
     more = paper.with_overrides(followers=n)
     assert more.n_robots == n + 1
     got = more.data["formation"]["followers"]
     assert got[: min(n, 2)] == specs[: min(n, 2)]
-    step = np.subtract(specs[-1]["start_offset"], specs[-2]["start_offset"])
+    poses = more.start_poses()
     for k in range(2, n):
         extra = got[k]
-        expected_offset = np.array(specs[-1]["start_offset"]) + (k - 1) * step
-        np.testing.assert_allclose(extra["start_offset"], expected_offset)
-        assert {key: v for key, v in extra.items() if key != "start_offset"} == \
-            {key: v for key, v in specs[-1].items() if key != "start_offset"}
+        # the last spec repeats, except where the robot starts ...
+        assert {key: v for key, v in extra.items() if key not in ("start_offset", "heading")} == \
+            {key: v for key, v in specs[-1].items() if key not in ("start_offset", "heading")}
+        # ... which is its desired slot behind its own leader, at twice the desired distance
+        rho, phi, alpha = relative_state(poses[k], poses[k + 1])  # spec k is robot k + 2
+        assert rho == pytest.approx(2.0 * extra["distance"])
+        assert phi == pytest.approx(extra["bearing"])
+        assert alpha == pytest.approx(0.0, abs=1e-12)
     rest = {key: v for key, v in more.to_dict().items() if key != "formation"}
     assert rest == {key: v for key, v in paper.to_dict().items() if key != "formation"}
 
 
-def test_with_overrides_single_follower_continues_from_leader(paper_raw):
+def test_with_overrides_single_follower_queues_behind_the_leader(paper_raw):
+    from flowform.kinematics import relative_state
+
     raw = copy.deepcopy(paper_raw)
-    raw["formation"]["followers"] = raw["formation"]["followers"][:1]  # offset (0, -2) from R1
+    raw["formation"]["followers"] = raw["formation"]["followers"][1:]  # one queue follower, 3pi/2
     more = scenario_from_dict(raw).with_overrides(followers=3)
-    offsets = [f["start_offset"] for f in more.data["formation"]["followers"]]
-    np.testing.assert_allclose(offsets, [[0.0, -2.0], [0.0, -4.0], [0.0, -6.0]])
+    poses = more.start_poses()
+    for i in (2, 3):
+        rho, phi, _ = relative_state(poses[i - 1], poses[i])
+        assert rho == pytest.approx(1.8) and phi == pytest.approx(-np.pi / 2)
+
+
+def test_with_overrides_duration(paper):
+    assert paper.with_overrides(duration=5.0).max_ticks == 500
 
 
 def test_with_overrides_errors(paper, paper_raw):

@@ -1,0 +1,205 @@
+"""``flowform replay``: re-run the algorithms on a recording's inputs and compare, bit for bit.
+
+In process (default): every node is fed what it received in the recording, tick by tick:
+
+    world     the recorded commands of tick k          -> clock, poses, bearings, events
+    leader    the recorded /robot/1/pose of tick k     -> /robot/1/cmd (and the plan at k=0)
+    follower  /robot/<i>/bearing of k, /robot/<i-1>/cmd of k-1 -> /robot/<i>/cmd, estimate
+
+and each output is compared with the recorded one (JSON floats round-trip exactly, so equal
+payloads mean equal bits).  The first difference (earliest tick, canonical topic order) is
+reported.
+
+Over the bus (``--service leader`` or ``--service follower --index I``): the replayer plays
+the world's part on a fresh Zenoh router, starts the real service process, sends it its
+recorded inputs tick by tick and compares what it publishes.
+"""
+
+from __future__ import annotations
+
+import queue
+import subprocess
+import sys
+import time
+from collections import defaultdict
+from dataclasses import dataclass
+from typing import Any
+
+from flowform.nodes import FollowerNode, LeaderNode, Message, WorldNode
+from flowform.scenario import scenario_from_dict
+from protocol import codec, topics
+from protocol.recording import Recording, scenario_json
+
+
+@dataclass
+class Difference:
+    tick: int
+    topic: str
+    detail: str
+
+    def __str__(self) -> str:
+        return f"first difference at tick {self.tick} on {self.topic}: {self.detail}"
+
+
+def _by_tick(messages: list[dict[str, Any]]) -> dict[int, list[dict[str, Any]]]:
+    out: dict[int, list[dict[str, Any]]] = defaultdict(list)
+    for m in messages:
+        out[m["tick"]].append(m)
+    return out
+
+
+def _describe(recorded: dict | None, replayed: dict | None) -> str:
+    if recorded is None:
+        return "replay produced a message the recording does not have"
+    if replayed is None:
+        return "the recording has a message the replay did not produce"
+    for key in sorted(set(recorded) | set(replayed)):
+        if recorded.get(key) != replayed.get(key):
+            return f"field '{key}': recorded {recorded.get(key)!r}, replayed {replayed.get(key)!r}"
+    return "messages differ"
+
+
+class Checker:
+    """Accumulates the earliest difference between recorded and replayed messages."""
+
+    def __init__(self, recording: Recording) -> None:
+        self.recorded = {t: _by_tick(m) for t, m in recording.messages.items()}
+        self.rank = topics.topic_rank(recording.n_robots)
+        self.first: Difference | None = None
+        self.compared = 0
+
+    def compare(self, tick: int, produced: list[Message], topics_expected: list[str]) -> None:
+        got: dict[str, list[dict]] = defaultdict(list)
+        for topic, payload in produced:
+            got[topic].append(payload)
+        for topic in sorted(set(topics_expected) | set(got), key=lambda t: self.rank.get(t, 1 << 30)):
+            rec = self.recorded.get(topic, {}).get(tick, [])
+            rep = got.get(topic, [])
+            self.compared += 1
+            for a, b in zip(rec + [None] * len(rep), rep + [None] * len(rec)):
+                if a is None and b is None:
+                    break
+                if a != b:
+                    self._found(Difference(tick, topic, _describe(a, b)))
+                    return
+
+    def _found(self, diff: Difference) -> None:
+        if self.first is None or (diff.tick, self.rank.get(diff.topic, 0)) < (
+                self.first.tick, self.rank.get(self.first.topic, 0)):
+            self.first = diff
+
+
+def check_in_process(recording: Recording) -> tuple[Difference | None, int]:
+    """Replay every node; returns (first difference or None, number of comparisons)."""
+    scenario = scenario_from_dict(recording.scenario, f"{recording.path} (embedded scenario)")
+    run_id, n, ticks = recording.run_id, recording.n_robots, recording.ticks
+    checker = Checker(recording)
+    rec = checker.recorded
+
+    def recorded_one(topic: str, tick: int) -> dict | None:
+        items = rec.get(topic, {}).get(tick, [])
+        return items[0] if items else None
+
+    # world: commands in, observations and events out
+    world = WorldNode(scenario, run_id)
+    for k in range(ticks):
+        produced = world.start_tick()
+        commands = {i: recorded_one(topics.cmd(i), k) for i in range(1, n + 1)}
+        if any(c is None for c in commands.values()):
+            checker.compare(k, produced, [t for t, _ in produced])
+            break  # a truncated last tick: nothing to integrate
+        produced += world.finish_tick(commands)  # type: ignore[arg-type]
+        expected = [topics.CLOCK] + [topics.pose(i) for i in range(1, n + 1)] + \
+                   [topics.bearing(i) for i in range(2, n + 1)] + [topics.EVENTS]
+        checker.compare(k, produced, expected)
+        if world.done:
+            break
+
+    leader = LeaderNode(scenario, run_id)
+    for k in range(ticks):
+        pose = recorded_one(topics.pose(1), k)
+        if pose is None:
+            break
+        checker.compare(k, leader.on_tick(pose), [topics.cmd(1)] + ([topics.PLAN] if k == 0 else []))
+
+    for i in range(2, n + 1):
+        node = FollowerNode(scenario, run_id, i)
+        for k in range(ticks):
+            bearing = recorded_one(topics.bearing(i), k)
+            if bearing is None:
+                break
+            lead = recorded_one(topics.cmd(i - 1), k - 1) if k > 0 else None
+            checker.compare(k, node.on_tick(bearing, lead), [topics.cmd(i), topics.estimate(i)])
+    return checker.first, checker.compared
+
+
+def _next(bus: Any, timeout: float, what: str) -> Any:
+    try:
+        return bus.inbox.get(timeout=max(0.01, timeout))
+    except queue.Empty:
+        raise RuntimeError(f"{what} within {timeout:g} s") from None
+
+
+def check_service(recording: Recording, service: str, index: int | None, timeout: float = 10.0
+                  ) -> tuple[Difference | None, int]:
+    """Replay one service's recorded inputs to the real process over Zenoh."""
+    from flowform_cli.cosim import free_port
+    from services.bus import Bus, Inbound
+
+    n = recording.n_robots
+    if service == "follower":
+        if index is None or not 2 <= index <= n:
+            raise ValueError(f"--index must be in 2..{n} for --service follower")
+        inputs = [(topics.bearing(index), 0), (topics.cmd(index - 1), -1)]  # (topic, tick offset)
+        outputs = [topics.cmd(index), topics.estimate(index)]
+        name, module, extra = f"follower-{index}", "services.follower", ["--index", str(index)]
+    elif service == "leader":
+        inputs, outputs = [(topics.pose(1), 0)], [topics.cmd(1)]
+        name, module, extra = "leader", "services.leader", []
+    else:
+        raise ValueError(f"--service must be 'leader' or 'follower', got '{service}'")
+    run_id = recording.run_id
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    bus = Bus.open_router("replay", run_id, endpoint)
+    checker = Checker(recording)
+    rec = checker.recorded
+    proc = None
+    try:
+        text = scenario_json(recording.scenario).encode()
+        bus.serve("scenario", lambda _p: text)
+        for topic in outputs + ([topics.PLAN] if service == "leader" else []):
+            bus.subscribe(topic)
+        bus.watch_liveliness()
+        proc = subprocess.Popen([sys.executable, "-m", module, "--connect", endpoint, "--run-id", run_id,
+                                 "--tick-timeout", str(timeout), *extra],
+                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        deadline = time.monotonic() + timeout
+        while _next(bus, deadline - time.monotonic(), f"{name} did not come up") != ("alive", name):
+            pass
+        for k in range(recording.ticks):
+            sent = False
+            for topic, offset in inputs:
+                for payload in rec.get(topic, {}).get(k + offset, []):
+                    bus.publish(topic, payload)
+                    sent = True
+            if not sent and k > 0:
+                break
+            want = len(outputs) + (1 if service == "leader" and k == 0 else 0)
+            produced: list[Message] = []
+            while len(produced) < want:
+                item = _next(bus, timeout, f"no output from {name} for tick {k}")
+                if isinstance(item, Inbound):
+                    produced.append((item.topic, codec.decode(item.data)))
+                elif item == ("gone", name):
+                    raise RuntimeError(f"{name} exited during the replay at tick {k}")
+            checker.compare(k, produced, outputs)
+            if checker.first is not None:
+                break
+        bus.control("shutdown", {"ok": True, "reason": "replay finished"})
+        proc.wait(timeout=timeout)
+        return checker.first, checker.compared
+    finally:
+        if proc is not None and proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        bus.close()

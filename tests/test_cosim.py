@@ -1,0 +1,171 @@
+"""The co-simulation over real Zenoh sessions and real processes (loopback only)."""
+
+from __future__ import annotations
+
+import filecmp
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from conftest import paper_scenario
+from flowform_cli.cosim import free_port, run_cosim, service_commands
+from flowform_cli.runner import run_in_process
+from protocol import topics
+from protocol.recording import read_recording
+
+pytestmark = pytest.mark.slow
+
+
+def write_scenario(tmp_path: Path, **changes: object) -> Path:
+    path = tmp_path / "scenario.json"  # JSON is YAML
+    path.write_text(json.dumps(paper_scenario(**changes).to_dict()))
+    return path
+
+
+def cosim(tmp_path: Path, scenario_path: Path, out: Path, run_id: str, followers: int | None = None,
+          tick_timeout: float = 10.0):
+    from flowform.scenario import load_scenario
+
+    scenario = load_scenario(scenario_path).with_overrides(followers=followers)
+    cmds = service_commands(scenario_path, scenario, out, run_id, f"tcp/127.0.0.1:{free_port()}",
+                            None, followers, False, tick_timeout)
+    return run_cosim(cmds)
+
+
+def processes_of(run_id: str) -> list[int]:
+    out = subprocess.run(["pgrep", "-f", f"--run-id {run_id}"], capture_output=True, text=True)
+    return [int(p) for p in out.stdout.split()]
+
+
+def test_bus_recording_equals_in_process_byte_for_byte(tmp_path):
+    scenario_path = write_scenario(tmp_path, duration=3.0)
+    bus, local = tmp_path / "bus.mcap", tmp_path / "local.mcap"
+    result = cosim(tmp_path, scenario_path, bus, "eq-test")
+    assert result.ok, result.errors
+    run_in_process(paper_scenario(duration=3.0), local, "eq-test")
+    assert filecmp.cmp(bus, local, shallow=False)
+    assert read_recording(bus).ticks == 301
+
+
+def test_two_bus_runs_give_identical_recordings_with_more_followers(tmp_path):
+    scenario_path = write_scenario(tmp_path, duration=1.5)
+    a, b = tmp_path / "a.mcap", tmp_path / "b.mcap"
+    for out in (a, b):
+        result = cosim(tmp_path, scenario_path, out, "twice", followers=5)
+        assert result.ok, result.errors
+    assert filecmp.cmp(a, b, shallow=False)
+    assert read_recording(a).n_robots == 6
+
+
+def test_killing_a_follower_ends_the_run_cleanly(tmp_path):
+    scenario_path = write_scenario(tmp_path)  # the full run: long enough to kill mid-way
+    out = tmp_path / "killed.mcap"
+    run_id = f"kill-{os.getpid()}"
+    holder = {}
+    thread = threading.Thread(target=lambda: holder.update(r=cosim(tmp_path, scenario_path, out, run_id)))
+    thread.start()
+    victim = None
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline and victim is None:
+        time.sleep(0.2)
+        if out.exists() and out.stat().st_size > 20_000:  # the run is under way
+            found = subprocess.run(["pgrep", "-f", f"services.follower --index 3 .*--run-id {run_id}"],
+                                   capture_output=True, text=True).stdout.split()
+            victim = int(found[0]) if found else None
+    assert victim is not None, "the run did not start"
+    killed_at = time.monotonic()
+    os.kill(victim, signal.SIGKILL)
+    thread.join(timeout=30)
+    assert not thread.is_alive()
+    assert time.monotonic() - killed_at < 10.0
+    result = holder["r"]
+    assert not result.ok
+    assert "follower-3" in result.errors[0] and "tick" in result.errors[0]
+    assert processes_of(run_id) == []
+    rec = read_recording(out)  # readable, with the fault recorded
+    faults = [e for e in rec.messages[topics.EVENTS] if e["kind"] == "fault"]
+    assert faults and "follower-3" in faults[0]["message"]
+    assert rec.ticks > 10
+
+
+def test_a_stalled_follower_is_reported_by_tick(tmp_path):
+    scenario_path = write_scenario(tmp_path)
+    out = tmp_path / "stalled.mcap"
+    run_id = f"stall-{os.getpid()}"
+    holder = {}
+    thread = threading.Thread(target=lambda: holder.update(
+        r=cosim(tmp_path, scenario_path, out, run_id, tick_timeout=2.0)))
+    thread.start()
+    victim = None
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline and victim is None:
+        time.sleep(0.2)
+        if out.exists() and out.stat().st_size > 20_000:
+            found = subprocess.run(["pgrep", "-f", f"services.follower --index 2 .*--run-id {run_id}"],
+                                   capture_output=True, text=True).stdout.split()
+            victim = int(found[0]) if found else None
+    assert victim is not None
+    os.kill(victim, signal.SIGSTOP)  # hung, not dead: its link stays up
+    try:
+        thread.join(timeout=40)
+    finally:
+        try:
+            os.kill(victim, signal.SIGCONT)
+        except ProcessLookupError:
+            pass  # already stopped for good by the launcher
+    assert not thread.is_alive()
+    result = holder["r"]
+    assert not result.ok
+    assert "stalled" in result.errors[0] and "follower-2" in result.errors[0]
+    time.sleep(0.5)
+    assert processes_of(run_id) == []
+    assert not read_recording(out).truncated
+
+
+def test_a_service_that_cannot_reach_the_world_says_so(tmp_path):
+    port = free_port()
+    start = time.monotonic()
+    out = subprocess.run([sys.executable, "-m", "services.leader", "--connect", f"tcp/127.0.0.1:{port}",
+                          "--startup-timeout", "1.5"], capture_output=True, text=True, timeout=30)
+    assert out.returncode == 1
+    assert time.monotonic() - start < 15
+    lines = out.stderr.strip().splitlines()
+    assert lines and "leader: cannot reach the world" in lines[-1] and str(port) in lines[-1]
+
+
+def test_a_bad_message_on_the_bus_ends_the_run_naming_it(tmp_path):
+    """A rogue publisher sends a malformed command: the world stops with one clear line."""
+    from services.bus import Bus
+
+    scenario_path = write_scenario(tmp_path)
+    out = tmp_path / "bad.mcap"
+    run_id = f"bad-{os.getpid()}"
+    from flowform.scenario import load_scenario
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    cmds = service_commands(scenario_path, load_scenario(scenario_path), out, run_id, endpoint, None, None,
+                            False, 10.0)
+    holder = {}
+    thread = threading.Thread(target=lambda: holder.update(r=run_cosim(cmds)))
+    thread.start()
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline and not (out.exists() and out.stat().st_size > 20_000):
+        time.sleep(0.2)
+    rogue = Bus.open_client("rogue", run_id, endpoint, 10.0)
+    try:
+        for _ in range(20):
+            rogue.publish_bytes(topics.cmd(2), b'{"run_id": "x", "tick": "soon", "v": 1}')
+            time.sleep(0.05)
+    finally:
+        rogue.close()
+    thread.join(timeout=30)
+    result = holder["r"]
+    assert not result.ok
+    assert "bad message on /robot/2/cmd" in result.errors[0] and "tick" in result.errors[0]
