@@ -39,7 +39,7 @@ def free_port() -> int:
 
 def service_commands(scenario_path: Path, scenario: Scenario, out: Path, run_id: str, endpoint: str,
                      seed: int | None, followers: int | None, realtime: bool,
-                     tick_timeout: float) -> dict[str, list[str]]:
+                     tick_timeout: float, duration: float | None = None) -> dict[str, list[str]]:
     """Command line of every process, world first."""
     py = [sys.executable, "-m"]
     common = ["--run-id", run_id, "--tick-timeout", str(tick_timeout)]
@@ -48,6 +48,8 @@ def service_commands(scenario_path: Path, scenario: Scenario, out: Path, run_id:
         world += ["--seed", str(seed)]
     if followers is not None:
         world += ["--followers", str(followers)]
+    if duration is not None:
+        world += ["--duration", repr(duration)]
     if realtime:
         world.append("--realtime")
     client = ["--connect", endpoint] + common

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import textwrap
 from pathlib import Path
@@ -54,6 +55,7 @@ def _parser() -> argparse.ArgumentParser:
                    help="zenoh bus: seconds without progress before the run is declared stalled")
     p.add_argument("--followers", type=int, help="number of followers (repeats the last follower spec)")
     p.add_argument("--seed", type=int, help="override the scenario's seed")
+    p.add_argument("--duration", type=float, help="override the scenario's time limit, s")
     p.add_argument("--run-id", help="run id (default: <name>-<seed>)")
     p.add_argument("--quiet", action="store_true", help="no progress, no summary")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
@@ -109,6 +111,9 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"flowform {args.command}: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # `flowform ... | head`: the reader left; not an error
+        sys.stdout = open(os.devnull, "w")  # noqa: SIM115 - silence the interpreter's flush at exit
+        return EXIT_OK
     except OSError as exc:
         print(f"flowform {args.command}: error: {exc.strerror or exc}: {exc.filename or ''}".rstrip(": "),
               file=sys.stderr)
@@ -149,7 +154,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
         raise UsageError(f"--followers must be >= 0, got {args.followers}")
     if args.seed is not None and args.seed < 0:
         raise UsageError(f"--seed must be >= 0, got {args.seed}")
-    scenario = load_scenario(args.scenario).with_overrides(seed=args.seed, followers=args.followers)
+    if args.duration is not None and not args.duration > 0:
+        raise UsageError(f"--duration must be > 0, got {args.duration}")
+    scenario = load_scenario(args.scenario).with_overrides(seed=args.seed, followers=args.followers,
+                                                           duration=args.duration)
     run_id = args.run_id or default_run_id(scenario)
     if not all(c.isalnum() or c in "_.-" for c in run_id):
         raise UsageError(f"--run-id may hold letters, digits, '_', '.', '-' only, got '{run_id}'")
@@ -166,7 +174,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
         from flowform_cli.cosim import free_port, run_cosim, service_commands
 
         commands = service_commands(args.scenario, scenario, out, run_id, f"tcp/127.0.0.1:{free_port()}",
-                                    args.seed, args.followers, args.realtime, args.tick_timeout)
+                                    args.seed, args.followers, args.realtime, args.tick_timeout,
+                                    duration=args.duration)
         cosim = run_cosim(commands, progress=progress.update)
         progress.close()
         if not cosim.ok:

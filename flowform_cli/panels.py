@@ -6,6 +6,7 @@ import json
 
 import numpy as np
 
+from flowform.geometry import distance_to_edges, outline_edges
 from flowform.navigation import build_field
 from flowform.scenario import Scenario
 
@@ -18,7 +19,9 @@ def print_panels(scenario: Scenario, as_json: bool = False) -> int:
         result["obstacles"].append({
             "name": spec["name"], "kind": ob.kind,
             "center": [float(c) for c in ob.center], "fitted_radius": float(ob.radius),
-            "boundary_radius": float(np.max(np.linalg.norm(ob.boundary - ob.center, axis=1))),
+            "start_angle": float(ob.start_angle), "end_angle": float(ob.end_angle),
+            "boundary_perimeter": float(np.sum(np.linalg.norm(np.diff(ob.boundary, axis=0), axis=1))),
+            "outline_depth": float(np.min(distance_to_edges(ob.outline, *outline_edges(ob.boundary[:-1], True)))),
             "panels": [{"vortex": [float(v) for v in field.vortex_points[j]],
                         "collocation": [float(c) for c in field.collocation_points[j]],
                         "strength": float(field.strengths[j])} for j in range(sl.start, sl.stop)],
@@ -32,8 +35,16 @@ def print_panels(scenario: Scenario, as_json: bool = False) -> int:
     print(f"clearance added to each boundary: robot radius + safety margin = {scenario.clearance:g} m")
     for ob in result["obstacles"]:
         cx, cy = ob["center"]
-        print(f"\n{ob['name']} ({ob['kind']}): least-squares centre ({cx:.3f}, {cy:.3f}), radius "
-              f"{ob['fitted_radius']:.3f} m; panel boundary radius {ob['boundary_radius']:.3f} m")
+        if ob["kind"] == "circle":
+            fit = f"least-squares circle: centre ({cx:.3f}, {cy:.3f}), radius {ob['fitted_radius']:.3f} m"
+        elif ob["kind"] == "arc":
+            fit = (f"least-squares arc: centre ({cx:.3f}, {cy:.3f}), radius {ob['fitted_radius']:.3f} m, "
+                   f"from {np.degrees(ob['start_angle']):.1f} to {np.degrees(ob['end_angle']):.1f} deg")
+        else:
+            fit = f"straight wall (collinear points): midpoint ({cx:.3f}, {cy:.3f})"
+        print(f"\n{ob['name']}: {fit}")
+        print(f"  panel boundary: {len(ob['panels'])} panels, perimeter {ob['boundary_perimeter']:.2f} m; "
+              f"every outline point is >= {ob['outline_depth']:.3f} m inside it")
         print("  panel   vortex (x, y)          collocation (x, y)     strength gamma (m^2/s, clockwise +)")
         for j, p in enumerate(ob["panels"], start=1):
             print(f"  {j:>5}   ({p['vortex'][0]:8.3f}, {p['vortex'][1]:8.3f})   "

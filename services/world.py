@@ -36,7 +36,8 @@ def expected_services(n_robots: int) -> set[str]:
 class WorldService:
     def __init__(self, args: argparse.Namespace) -> None:
         self.args = args
-        scenario = load_scenario(args.scenario).with_overrides(seed=args.seed, followers=args.followers)
+        scenario = load_scenario(args.scenario).with_overrides(seed=args.seed, followers=args.followers,
+                                                               duration=args.duration)
         self.scenario = scenario
         self.run_id = args.run_id
         self.node = WorldNode(scenario, self.run_id)
@@ -175,6 +176,7 @@ def main(argv: list[str] | None = None) -> int:
                         help="endpoint(s) to listen on (env FLOWFORM_LISTEN)")
     parser.add_argument("--seed", type=int)
     parser.add_argument("--followers", type=int)
+    parser.add_argument("--duration", type=float, help="override the scenario's time limit, s")
     parser.add_argument("--realtime", action="store_true", help="one tick per tc of wall time")
     parser.add_argument("--progress", action="store_true", help="JSON progress lines on stdout")
     add_bus_arguments(parser)

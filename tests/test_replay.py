@@ -1,0 +1,118 @@
+"""Replay: golden recordings re-run bit for bit; a tampered recording is caught and named."""
+
+from __future__ import annotations
+
+import filecmp
+import subprocess
+import sys
+from collections import defaultdict
+from pathlib import Path
+
+import pytest
+
+from conftest import ROOT
+from flowform.scenario import scenario_from_dict
+from flowform_cli.replay import check_in_process, check_service
+from flowform_cli.runner import run_in_process
+from protocol import topics
+from protocol.recording import RecordingWriter, read_recording
+
+GOLDEN = sorted((ROOT / "recordings").glob("*.mcap"))
+
+
+def rewrite(src: Path, dst: Path, tamper=None) -> None:  # noqa: ANN001
+    """Copy a recording message by message, letting ``tamper(topic, payload)`` edit payloads."""
+    rec = read_recording(src)
+    ticks: dict[int, list] = defaultdict(list)
+    for topic, msgs in rec.messages.items():
+        for payload in msgs:
+            if tamper is not None:
+                payload = tamper(topic, dict(payload))
+            ticks[payload["tick"]].append((topic, payload))
+    writer = RecordingWriter(dst, rec.scenario, rec.run_id)
+    for tick in sorted(ticks):
+        writer.write_tick(tick, ticks[tick])
+    writer.close()
+
+
+def test_there_are_golden_recordings():
+    assert {p.name for p in GOLDEN} >= {"paper-5s.mcap", "cascade10-2s.mcap", "walls-5s.mcap"}
+    assert sum(p.stat().st_size for p in GOLDEN) < 5_000_000
+
+
+@pytest.mark.parametrize("golden", GOLDEN, ids=lambda p: p.name)
+def test_golden_replays_bit_for_bit(golden):
+    rec = read_recording(golden)
+    assert not rec.truncated
+    diff, compared = check_in_process(rec)
+    assert diff is None, str(diff)
+    assert compared >= rec.ticks * (4 * rec.n_robots - 3)
+
+
+@pytest.mark.parametrize("golden", GOLDEN, ids=lambda p: p.name)
+def test_golden_is_what_the_code_records_today(golden, tmp_path):
+    """If this fails after an intended change, run recordings/regenerate.sh."""
+    rec = read_recording(golden)
+    again = tmp_path / golden.name
+    run_in_process(scenario_from_dict(rec.scenario, "golden"), again, rec.run_id)
+    assert filecmp.cmp(golden, again, shallow=False)
+
+
+def test_copying_a_recording_is_exact(tmp_path):
+    copy = tmp_path / "copy.mcap"
+    rewrite(GOLDEN[0], copy)
+    assert filecmp.cmp(GOLDEN[0], copy, shallow=False)
+
+
+def test_an_altered_command_is_caught_and_named(tmp_path):
+    golden = ROOT / "recordings" / "paper-5s.mcap"
+    bad = tmp_path / "tampered.mcap"
+
+    def tamper(topic, payload):  # noqa: ANN001, ANN202
+        if topic == topics.cmd(2) and payload["tick"] == 123:
+            payload["v"] = float.fromhex(payload["v"].hex()) * (1 + 2 ** -52)  # one ulp
+        return payload
+
+    rewrite(golden, bad, tamper)
+    diff, _ = check_in_process(read_recording(bad))
+    assert diff is not None and diff.tick == 123 and diff.topic == topics.cmd(2)
+    assert "field 'v'" in diff.detail
+    out = subprocess.run([sys.executable, "-m", "flowform_cli.main", "replay", str(bad), "--check"],
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 1
+    assert "tick 123" in out.stderr and "/robot/2/cmd" in out.stderr
+
+
+def test_truncated_recording_replays_the_ticks_it_holds(tmp_path):
+    golden = ROOT / "recordings" / "paper-5s.mcap"
+    cut = tmp_path / "cut.mcap"
+    data = golden.read_bytes()
+    cut.write_bytes(data[: len(data) // 2])
+    rec = read_recording(cut)
+    assert rec.truncated and 0 < rec.ticks < 500
+    diff, _ = check_in_process(rec)
+    assert diff is None, str(diff)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("service", "index"), [("follower", 3), ("leader", None)])
+def test_replay_to_the_real_service_over_zenoh(service, index):
+    rec = read_recording(ROOT / "recordings" / "paper-5s.mcap")
+    diff, compared = check_service(rec, service, index)
+    assert diff is None, str(diff)
+    assert compared == (2 * rec.ticks if service == "follower" else rec.ticks + 1)  # + the plan at tick 0
+
+
+@pytest.mark.slow
+def test_replay_to_the_real_service_catches_an_altered_input(tmp_path):
+    golden = ROOT / "recordings" / "paper-5s.mcap"
+    bad = tmp_path / "tampered.mcap"
+
+    def tamper(topic, payload):  # noqa: ANN001, ANN202
+        if topic == topics.bearing(3) and payload["tick"] == 200:
+            payload["phi"] += 1e-3
+        return payload
+
+    rewrite(golden, bad, tamper)
+    diff, _ = check_service(read_recording(bad), "follower", 3)
+    assert diff is not None and diff.tick == 200 and diff.topic in (topics.cmd(3), topics.estimate(3))
