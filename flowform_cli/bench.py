@@ -143,9 +143,59 @@ def bench_runner(repeats: int, seconds: float = 5.0) -> None:
         estimator.RelativeStateEstimator.predict, estimator.RelativeStateEstimator.update = original
 
 
+def bench_bus(repeats: int, seconds: float = 20.0, realtime_seconds: float = 10.0) -> None:
+    """Co-simulation over Zenoh against the in-process runner, same scenario, side by side."""
+    import json
+    import tempfile
+
+    from flowform_cli.cosim import free_port, run_cosim, service_commands
+    from flowform_cli.runner import run_in_process
+
+    print(f"bus overhead: {seconds:g} s of the paper scenario, median of {repeats} "
+          "(tick loop only; process start-up excluded and shown apart)")
+    print("  robots  in-process s  zenoh s  ratio  zenoh ticks/s  start-up s")
+    with tempfile.TemporaryDirectory() as tmp:
+        for n in (3, 10):
+            scenario = load_scenario(PAPER).with_overrides(followers=n - 1, duration=seconds)
+            path = Path(tmp) / f"s{n}.json"
+            path.write_text(json.dumps(scenario.to_dict()))
+            local, bus, startup = [], [], []
+            for r in range(repeats):
+                local.append(run_in_process(scenario, Path(tmp) / "local.mcap", "bench").wall_time)
+                cmds = service_commands(path, scenario, Path(tmp) / "bus.mcap", f"bench{n}-{r}",
+                                        f"tcp/127.0.0.1:{free_port()}", None, None, False, 20.0)
+                result = run_cosim(cmds)
+                if not result.ok:
+                    print(f"  n={n}: co-simulation failed: {result.errors[:1]}")
+                    return
+                bus.append(result.summary["wall"])
+                startup.append(result.wall_time - result.summary["wall"])
+            ticks = scenario.max_ticks + 1
+            lm, bm = statistics.median(local), statistics.median(bus)
+            print(f"  {n:>6} {lm:13.2f} {bm:8.2f} {bm / lm:6.2f} {ticks / bm:14.0f} {statistics.median(startup):11.2f}")
+
+        print(f"realtime (--realtime, tc = {load_scenario(PAPER).tc * 1e3:g} ms): {realtime_seconds:g} s of sim time")
+        print("  robots  ticks  wall s  ticks/s  worst lateness ms  ticks > 2 ms late")
+        for n in (3, 10):
+            scenario = load_scenario(PAPER).with_overrides(followers=n - 1, duration=realtime_seconds)
+            path = Path(tmp) / f"rt{n}.json"
+            path.write_text(json.dumps(scenario.to_dict()))
+            cmds = service_commands(path, scenario, Path(tmp) / "rt.mcap", f"rt{n}",
+                                    f"tcp/127.0.0.1:{free_port()}", None, None, True, 20.0)
+            result = run_cosim(cmds)
+            s = result.summary
+            if not result.ok or not s:
+                print(f"  n={n}: realtime run failed: {result.errors[:1]}")
+                continue
+            print(f"  {n:>6} {s['ticks']:6d} {s['wall']:7.2f} {s['ticks'] / s['wall']:8.1f} "
+                  f"{s['max_lateness'] * 1e3:18.2f} {s['late_ticks']:18d}")
+
+
 def run(what: str, repeats: int) -> int:
     if what == "panel":
         bench_panel(repeats)
     elif what == "runner":
         bench_runner(repeats)
+    elif what == "bus":
+        bench_bus(repeats)
     return 0

@@ -60,6 +60,20 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="no progress, no summary")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
 
+    p = add("up", "run the services of compose.yaml as local processes (no container engine)",
+            "flowform up\n"
+            "flowform up --scale follower=4 --out out/compose\n"
+            "FLOWFORM_SCENARIO=scenarios/walls.yaml FLOWFORM_RUN_ID=walls flowform up -f compose.yaml")
+    p.add_argument("-f", "--file", type=Path, action="append", dest="files",
+                   help="compose file (default: ./compose.yaml); repeat to merge overrides")
+    p.add_argument("--scale", action="append", default=[], metavar="SERVICE=N",
+                   help="replicas of a service (follower=N also sets FLOWFORM_FOLLOWERS for the world)")
+    p.add_argument("--out", type=Path,
+                   help="host folder for the recordings (default: the compose file's bind mount, ./out)")
+    p.add_argument("--dry-run", action="store_true", help="print the local commands, run nothing")
+    p.add_argument("--quiet", action="store_true", help="no progress, no summary")
+    p.add_argument("--json", action="store_true", help="print the report as JSON")
+
     p = add("replay", "re-run the algorithms on a recording's inputs and compare outputs bit for bit",
             "flowform replay recordings/paper-short.mcap --check\n"
             "flowform replay recordings/paper-short.mcap --check --service follower --index 3")
@@ -91,8 +105,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, default=Path("out/figures"), help="output folder")
 
     p = add("bench", "benchmarks; print medians and ratios",
-            "flowform bench panel\nflowform bench runner")
-    p.add_argument("what", choices=["panel", "runner"])
+            "flowform bench panel\nflowform bench runner\nflowform bench bus --repeats 3")
+    p.add_argument("what", choices=["panel", "runner", "bus"])
     p.add_argument("--repeats", type=int, default=5)
     return parser
 
@@ -123,6 +137,11 @@ def main(argv: list[str] | None = None) -> int:
 def _dispatch(args: argparse.Namespace) -> int:
     if args.command == "run":
         return _cmd_run(args)
+    if args.command == "up":
+        from flowform_cli.up import run_up
+
+        return run_up(args.files, args.scale, args.out, quiet=args.quiet, as_json=args.json,
+                      dry_run=args.dry_run)
     if args.command == "report":
         return _cmd_report(args)
     if args.command == "replay":

@@ -131,7 +131,7 @@ class Bus:
         if pub is None:
             pub = self.session.declare_publisher(key_expr(self.run_id, topic),
                                                  congestion_control=zenoh.CongestionControl.BLOCK,
-                                                 reliability=zenoh.Reliability.RELIABLE, express=False)
+                                                 reliability=zenoh.Reliability.RELIABLE, express=True)
             self._publishers[topic] = pub
         pub.put(data)
 

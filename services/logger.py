@@ -92,6 +92,9 @@ def main(argv: list[str] | None = None) -> int:
     add_bus_arguments(parser)
     args = parser.parse_args(argv)
     install_signal_handlers()
+    # The logger is off the tick's critical path (nobody waits for it until the end): on a
+    # machine with fewer cores than processes it yields the CPU to the robots and the world.
+    os.nice(10)
     try:
         bus = Bus.open_client(SERVICE, args.run_id, args.connect, args.startup_timeout)
     except ServiceError as exc:
