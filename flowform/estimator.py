@@ -129,7 +129,7 @@ class RelativeStateEstimator:
         return self.ukf.x
 
     @property
-    def P(self) -> np.ndarray:
+    def P(self) -> np.ndarray:  # noqa: N802 - filterpy's name for the covariance
         """Current 3x3 covariance."""
         return self.ukf.P
 

@@ -32,7 +32,7 @@ from flowform.panel import PanelField
 from flowform.scenario import Scenario
 
 
-class Status(str, enum.Enum):
+class Status(enum.StrEnum):
     RUNNING = "running"
     ARRIVED = "arrived"
     STAGNATION = "stagnation"

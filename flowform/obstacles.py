@@ -89,7 +89,7 @@ def build_obstacle(points: np.ndarray, closed: bool, n_panels: int, clearance: f
     return Obstacle(pts, False, "arc", center, radius, start, end, clearance, boundary)
 
 
-def _widen_until_clear(pts: np.ndarray, ring, half_width: float, clearance: float,  # noqa: ANN001
+def _widen_until_clear(pts: np.ndarray, ring, half_width: float, clearance: float,
                        n_panels: int, max_half_width: float = np.inf) -> np.ndarray | None:
     """Panel nodes of ``ring(h)``, with h grown until every outline point lies ``clearance``
     inside the panel polygon (its chords cut the curved band); None past ``max_half_width``."""

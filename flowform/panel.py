@@ -203,7 +203,7 @@ class PanelField:
             w = self._w_inf + _direct_sum(z, self._z_all, self._c_all)
         else:
             w = self._w_inf + _direct_sum(z, self._z_bg, self._c_bg)
-            for s, far in zip(self.panel_slices, self._far):
+            for s, far in zip(self.panel_slices, self._far, strict=True):
                 is_far = np.abs(z - far.center) > 2.0 * far.radius
                 w[is_far] += far.evaluate(z[is_far])
                 near = ~is_far

@@ -24,8 +24,8 @@ import yaml
 
 from flowform.conventions import BEARING_REFERENCE, wrap
 from flowform.fitting import FitError
-from flowform.obstacles import Obstacle, build_obstacle
 from flowform.geometry import inside_polygon, polygons_overlap
+from flowform.obstacles import Obstacle, build_obstacle
 
 
 class ScenarioError(ValueError):
@@ -117,7 +117,7 @@ class Scenario:
 
     @property
     def max_ticks(self) -> int:
-        return int(round(self.duration / self.tc))
+        return round(self.duration / self.tc)
 
     @property
     def robot_radius(self) -> float:
@@ -276,7 +276,8 @@ class _Validator:
     def number(self, path: str, value: Any, *, positive: bool = False, nonneg: bool = False,
                angle: bool = False, integer: bool = False) -> float:
         if angle and isinstance(value, str):
-            value = _parse_pi(value, lambda: self.fail(path, f"cannot read angle '{value}' (use radians or forms like 7pi/4)"))
+            text = value
+            value = _parse_pi(text, lambda: self.fail(path, f"cannot read angle '{text}' (radians, or like 7pi/4)"))
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             self.fail(path, f"expected a number, got {_kind(value)}")
         if not math.isfinite(value):

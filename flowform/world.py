@@ -77,7 +77,7 @@ class World:
         below ``BROAD_PHASE`` metres, a lower bound (from bounding circles) above it."""
         xy = self.poses[:, :2]
         out = np.full(self.n, np.inf)
-        for (outline, closed, _), (center, reach) in zip(self._outlines, self._bounds):
+        for (outline, closed, _), (center, reach) in zip(self._outlines, self._bounds, strict=True):
             bound = np.hypot(xy[:, 0] - center[0], xy[:, 1] - center[1]) - reach - self.radius
             near = bound < BROAD_PHASE
             if np.any(near):
@@ -106,7 +106,7 @@ class World:
 
     def advance(self, commands: list[tuple[float, float]]) -> None:
         """Step 3b: integrate every robot over one tick with its command."""
-        self.poses = np.array([step_pose(p, v, w, self.tc) for p, (v, w) in zip(self.poses, commands)])
+        self.poses = np.array([step_pose(p, v, w, self.tc) for p, (v, w) in zip(self.poses, commands, strict=True)])
 
     def _nearest_obstacle(self, robot: int) -> str:
         dists = [signed_distance(self.poses[robot : robot + 1, :2], o, c)[0] for o, c, _ in self._outlines]

@@ -51,7 +51,7 @@ def _obstacle_field(n_panels: int, n_obstacles: int = 4) -> PanelField:
 
 
 def bench_panel(repeats: int) -> None:
-    print("panel method (median of %d)" % repeats)
+    print(f"panel method (median of {repeats})")
     print("  solve (assemble + LU) of the N x N system:")
     for n in (100, 500, 2000):
         nodes = _obstacle_field(n).collocation_points  # warm-up and geometry
@@ -98,8 +98,8 @@ def bench_runner(repeats: int, seconds: float = 5.0) -> None:
     ukf_time = [0.0]
     original = (estimator.RelativeStateEstimator.predict, estimator.RelativeStateEstimator.update)
 
-    def timed(fn):  # noqa: ANN001, ANN202 - a local wrapper
-        def wrapper(*args, **kwargs):  # noqa: ANN002, ANN003, ANN202
+    def timed(fn):
+        def wrapper(*args, **kwargs):
             start = time.perf_counter()
             fn(*args, **kwargs)
             ukf_time[0] += time.perf_counter() - start

@@ -8,6 +8,7 @@ file), and no process is left behind.  Ctrl-C stops them all the same way.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -61,7 +62,7 @@ def service_commands(scenario_path: Path, scenario: Scenario, out: Path, run_id:
     return cmds
 
 
-def run_cosim(commands: dict[str, list[str]], progress=None, env: dict | None = None,  # noqa: ANN001
+def run_cosim(commands: dict[str, list[str]], progress=None, env: dict | None = None,
               grace: float = 10.0) -> CosimResult:
     """Run the processes to the end; ``progress(tick, wall)`` is fed from the world."""
     start = time.perf_counter()
@@ -69,7 +70,7 @@ def run_cosim(commands: dict[str, list[str]], progress=None, env: dict | None = 
     summary: dict = {}
     env = {**os.environ, **(env or {})}
 
-    def read_world(stream) -> None:  # noqa: ANN001
+    def read_world(stream) -> None:
         for line in stream:
             try:
                 msg = json.loads(line)
@@ -80,7 +81,8 @@ def run_cosim(commands: dict[str, list[str]], progress=None, env: dict | None = 
             elif progress is not None:
                 progress(msg["tick"], msg["wall"])
 
-    logs = {name: tempfile.TemporaryFile(mode="w+") for name in commands}  # stderr, never a full pipe
+    # stderr to files, never a pipe that could fill; closed below
+    logs = {name: tempfile.TemporaryFile(mode="w+") for name in commands}  # noqa: SIM115
     try:
         for name, cmd in commands.items():
             procs[name] = subprocess.Popen(cmd, stdout=subprocess.PIPE if name == "world" else subprocess.DEVNULL,
@@ -120,10 +122,8 @@ def run_cosim(commands: dict[str, list[str]], progress=None, env: dict | None = 
 def _wait_all(procs: dict[str, subprocess.Popen], timeout: float) -> None:
     deadline = time.monotonic() + timeout
     for p in procs.values():
-        try:
+        with contextlib.suppress(subprocess.TimeoutExpired):
             p.wait(timeout=max(0.0, deadline - time.monotonic()))
-        except subprocess.TimeoutExpired:
-            pass
 
 
 def _stop_all(procs: dict[str, subprocess.Popen], grace: float) -> None:

@@ -104,6 +104,21 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("recording", type=Path)
     p.add_argument("--out", type=Path, default=Path("out/figures"), help="output folder")
 
+    p = add("view", "show a recording in the Rerun viewer (map, estimation/formation errors, events)",
+            "flowform view out/paper.mcap                       # spawn a local viewer\n"
+            "flowform view out/paper.mcap --save out/paper.rrd  # write an .rrd, no viewer\n"
+            "rerun out/paper.rrd                                # open it later (layout included)\n"
+            "flowform view out/paper.mcap --serve               # serve for a viewer elsewhere; Ctrl-C stops\n"
+            "rerun --connect rerun+http://HOST:9876/proxy       # ... connect to it from that machine\n"
+            "(needs rerun-sdk: pip install 'flowform[viewer]')")
+    p.add_argument("recording", type=Path)
+    mode = p.add_mutually_exclusive_group()
+    mode.add_argument("--save", type=Path, metavar="FILE.rrd",
+                      help="write the converted recording and its layout to an .rrd file instead of viewing it")
+    mode.add_argument("--serve", action="store_true",
+                      help="host a gRPC server for a remote viewer, print its URL, run until Ctrl-C")
+    p.add_argument("--port", type=int, help="viewer (spawn) or gRPC server (--serve) port (default 9876)")
+
     p = add("bench", "benchmarks; print medians and ratios",
             "flowform bench panel\nflowform bench runner\nflowform bench bus --repeats 3")
     p.add_argument("what", choices=["panel", "runner", "bus"])
@@ -158,11 +173,29 @@ def _dispatch(args: argparse.Namespace) -> int:
         for path in write_figures(args.recording, args.out):
             print(path)
         return EXIT_OK
+    if args.command == "view":
+        return _cmd_view(args)
     if args.command == "bench":
         from flowform_cli import bench
 
         return bench.run(args.what, args.repeats)
     raise UsageError(f"unknown command {args.command}")
+
+
+def _cmd_view(args: argparse.Namespace) -> int:
+    from flowform_cli import view
+
+    if args.port is not None and not 0 < args.port < 65536:
+        raise UsageError(f"--port must be in 1..65535, got {args.port}")
+    if args.save is not None:
+        if args.port is not None:
+            raise UsageError("--port needs a viewer or --serve, not --save")
+        counts = view.save_rrd(args.recording, args.save)
+        print(f"{args.save}: {counts['ticks']} ticks, {sum(counts['pose_samples'].values())} pose samples, "
+              f"{len(counts['entities'])} entities, {counts['bytes'] / 1e6:.2f} MB")
+        return EXIT_OK
+    view.open_viewer(args.recording, serve=args.serve, port=args.port)
+    return EXIT_OK
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
@@ -273,9 +306,11 @@ def format_report(m: dict) -> str:
     if m["followers"]:
         lines.append("  follower  max|e_phi| rad  max|e_rho| m  rms(rho-rho_d) m  rms(phi-phi_d) rad  unobservable")
         for i, fm in m["followers"].items():
-            lines.append(f"  R{i:<8} {f(fm['max_bearing_estimation_error']):>13} {f(fm['max_distance_estimation_error']):>13}"
+            unobservable = fm["unobservable_fraction"]
+            lines.append(f"  R{i:<8} {f(fm['max_bearing_estimation_error']):>13}"
+                         f" {f(fm['max_distance_estimation_error']):>13}"
                          f" {f(fm['rms_distance_error']):>16} {f(fm['rms_bearing_error']):>18}"
-                         f" {f(fm['unobservable_fraction'] * 100 if fm['unobservable_fraction'] is not None else None, '%', 1):>12}")
+                         f" {f(None if unobservable is None else unobservable * 100, '%', 1):>12}")
         lines.append("  (estimation errors after 10 s, formation errors after 20 s)")
     return "\n".join(lines)
 

@@ -15,7 +15,7 @@ def print_panels(scenario: Scenario, as_json: bool = False) -> int:
     obstacles = scenario.obstacles()
     field = build_field(scenario, obstacles)
     result = {"scenario": scenario.name, "condition_number": field.condition_number, "obstacles": []}
-    for spec, ob, sl in zip(scenario.data["obstacles"], obstacles, field.panel_slices):
+    for spec, ob, sl in zip(scenario.data["obstacles"], obstacles, field.panel_slices, strict=True):
         result["obstacles"].append({
             "name": spec["name"], "kind": ob.kind,
             "center": [float(c) for c in ob.center], "fitted_radius": float(ob.radius),

@@ -76,7 +76,7 @@ class Checker:
             rec = self.recorded.get(topic, {}).get(tick, [])
             rep = got.get(topic, [])
             self.compared += 1
-            for a, b in zip(rec + [None] * len(rep), rep + [None] * len(rec)):
+            for a, b in zip(rec + [None] * len(rep), rep + [None] * len(rec), strict=True):
                 if a is None and b is None:
                     break
                 if a != b:

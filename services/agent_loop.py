@@ -11,7 +11,7 @@ from protocol.codec import MessageError
 from services.bus import Bus, Inbound, ServiceError
 
 
-class Stop(Exception):
+class Stop(Exception):  # noqa: N818 - a signal, not an error
     """The world said the run is over."""
 
 

@@ -19,6 +19,7 @@ tell everyone who is up, and who died.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import queue
@@ -193,22 +194,16 @@ class Bus:
     def close(self) -> None:
         """Undeclare everything first (a session with live subscribers can hang at close)."""
         for entity in self._declared:
-            try:
+            with contextlib.suppress(zenoh.ZError):
                 entity.undeclare()
-            except zenoh.ZError:
-                pass
         self._declared.clear()
         if self._token is not None:
-            try:
+            with contextlib.suppress(zenoh.ZError):
                 self._token.undeclare()
-            except zenoh.ZError:
-                pass
             self._token = None
         for pub in self._publishers.values():
-            try:
+            with contextlib.suppress(zenoh.ZError):
                 pub.undeclare()
-            except zenoh.ZError:
-                pass
         self._publishers.clear()
         self.session.close()
 

@@ -165,7 +165,7 @@ class WorldService:
             topic, payload = self.node.event("error", "fault", message)
             self.bus.publish(topic, payload)
             self.finish(False, message)
-        except Exception:  # noqa: BLE001 - best effort: the session may already be gone
+        except Exception:
             pass
 
 

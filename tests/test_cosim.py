@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import filecmp
 import json
 import os
@@ -13,8 +14,8 @@ import time
 from pathlib import Path
 
 import pytest
-
 from conftest import paper_scenario
+
 from flowform_cli.cosim import free_port, run_cosim, service_commands
 from flowform_cli.runner import run_in_process
 from protocol import topics
@@ -116,10 +117,8 @@ def test_a_stalled_follower_is_reported_by_tick(tmp_path):
     try:
         thread.join(timeout=40)
     finally:
-        try:
+        with contextlib.suppress(ProcessLookupError):  # already stopped for good by the launcher
             os.kill(victim, signal.SIGCONT)
-        except ProcessLookupError:
-            pass  # already stopped for good by the launcher
     assert not thread.is_alive()
     result = holder["r"]
     assert not result.ok

@@ -6,6 +6,7 @@ import subprocess
 import sys
 
 from conftest import paper_scenario
+
 from flowform_cli.runner import run_in_process
 from protocol import topics
 from protocol.recording import read_recording

@@ -9,8 +9,8 @@ from collections import defaultdict
 from pathlib import Path
 
 import pytest
-
 from conftest import ROOT
+
 from flowform.scenario import scenario_from_dict
 from flowform_cli.replay import check_in_process, check_service
 from flowform_cli.runner import run_in_process
@@ -20,7 +20,7 @@ from protocol.recording import RecordingWriter, read_recording
 GOLDEN = sorted((ROOT / "recordings").glob("*.mcap"))
 
 
-def rewrite(src: Path, dst: Path, tamper=None) -> None:  # noqa: ANN001
+def rewrite(src: Path, dst: Path, tamper=None) -> None:
     """Copy a recording message by message, letting ``tamper(topic, payload)`` edit payloads."""
     rec = read_recording(src)
     ticks: dict[int, list] = defaultdict(list)
@@ -68,7 +68,7 @@ def test_an_altered_command_is_caught_and_named(tmp_path):
     golden = ROOT / "recordings" / "paper-5s.mcap"
     bad = tmp_path / "tampered.mcap"
 
-    def tamper(topic, payload):  # noqa: ANN001, ANN202
+    def tamper(topic, payload):
         if topic == topics.cmd(2) and payload["tick"] == 123:
             payload["v"] = float.fromhex(payload["v"].hex()) * (1 + 2 ** -52)  # one ulp
         return payload
@@ -108,7 +108,7 @@ def test_replay_to_the_real_service_catches_an_altered_input(tmp_path):
     golden = ROOT / "recordings" / "paper-5s.mcap"
     bad = tmp_path / "tampered.mcap"
 
-    def tamper(topic, payload):  # noqa: ANN001, ANN202
+    def tamper(topic, payload):
         if topic == topics.bearing(3) and payload["tick"] == 200:
             payload["phi"] += 1e-3
         return payload

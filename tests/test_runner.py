@@ -6,8 +6,8 @@ import filecmp
 
 import numpy as np
 import pytest
-
 from conftest import PAPER, paper_scenario
+
 from flowform.metrics import compute_metrics, true_relative_states
 from flowform.navigation import Status
 from flowform.scenario import load_scenario
