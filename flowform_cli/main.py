@@ -64,7 +64,7 @@ def _parser() -> argparse.ArgumentParser:
             "flowform up\n"
             "flowform up --scale follower=4 --out out/compose\n"
             "FLOWFORM_SCENARIO=scenarios/walls.yaml FLOWFORM_RUN_ID=walls flowform up -f compose.yaml")
-    p.add_argument("-f", "--file", type=Path, action="append", dest="files",
+    p.add_argument("-f", "--file", type=Path, action="append", dest="files", metavar="FILE",
                    help="compose file (default: ./compose.yaml); repeat to merge overrides")
     p.add_argument("--scale", action="append", default=[], metavar="SERVICE=N",
                    help="replicas of a service (follower=N also sets FLOWFORM_FOLLOWERS for the world)")

@@ -276,11 +276,9 @@ def translate(doc: dict, project: Path, scale: dict[str, int], volumes_dir: Path
         argv = [translator.value(a, path_map) for a in argv]
         if _PYTHON.fullmatch(Path(argv[0]).name):
             argv[0] = sys.executable
+        default_dir = image_dir[1] if image_dir else project
         workdir = service.get("working_dir")
-        if workdir:
-            cwd = Path(translator.path(str(workdir), path_map))
-        else:
-            cwd = image_dir[1] if image_dir else project
+        cwd = Path(translator.path(str(workdir), path_map)) if workdir else default_dir
         result.append(LocalService(name, replicas, argv, env, cwd.resolve(), mounts))
     return result
 
@@ -425,8 +423,8 @@ def _check_followers(services: list[LocalService]) -> None:
         return
     replicas = sum(s.replicas for s in followers)
     if int(wanted) != replicas:
-        raise _usage(f"the world runs with --followers {wanted} but there are {replicas} follower replicas "
-                     f"(use --scale {followers[0].name}={wanted})")
+        raise _usage(f"the world runs with --followers {wanted} but {replicas} follower replica(s) would "
+                     f"run (use --scale {followers[0].name}={wanted})")
 
 
 def run_up(files: list[Path] | None, scale_items: list[str], out: Path | None = None,

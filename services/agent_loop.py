@@ -43,13 +43,17 @@ def decoded(kind: str, item: Inbound, service: str) -> dict:
         raise ServiceError(f"{service}: bad message on {item.topic}: {exc}") from None
 
 
-def run_agent(bus: Bus, timeout: float, on_message: Callable[[Inbound], list[tuple[str, dict]]]) -> int:
-    """Feed every data sample to ``on_message`` and publish what it returns, until shutdown."""
+def run_agent(bus: Bus, timeout: float, on_message: Callable[[Inbound], list[tuple[str, dict]]],
+              first_timeout: float) -> int:
+    """Feed every data sample to ``on_message`` and publish what it returns, until shutdown.
+
+    Until the first tick the wait is ``first_timeout`` (the world may still be waiting for
+    slower services to start), then ``timeout`` per message."""
     bus.on_control("shutdown", lambda data: bus.inbox.put(("shutdown", data.decode())))
     last_tick = -1
     try:
         while True:
-            item = next_message(bus, timeout, last_tick)
+            item = next_message(bus, first_timeout if last_tick < 0 else timeout, last_tick)
             for topic, payload in on_message(item):
                 bus.publish(topic, payload)
                 last_tick = payload["tick"]

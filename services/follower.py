@@ -74,7 +74,7 @@ def main(argv: list[str] | None = None) -> int:
         bus.subscribe(topics.bearing(index))
         bus.subscribe(topics.cmd(index - 1))
         bus.declare_alive()
-        return run_agent(bus, args.tick_timeout, join.on_message)
+        return run_agent(bus, args.tick_timeout, join.on_message, args.startup_timeout)
     except ServiceError as exc:
         return fail(str(exc))
     except KeyboardInterrupt:

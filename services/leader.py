@@ -37,7 +37,7 @@ def main(argv: list[str] | None = None) -> int:
         def on_message(item: Inbound) -> list:
             return node.on_tick(decoded("pose", item, SERVICE))
 
-        return run_agent(bus, args.tick_timeout, on_message)
+        return run_agent(bus, args.tick_timeout, on_message, args.startup_timeout)
     except ServiceError as exc:
         return fail(str(exc))
     except KeyboardInterrupt:

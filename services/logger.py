@@ -112,7 +112,8 @@ def main(argv: list[str] | None = None) -> int:
         bus.on_control("shutdown", lambda data: bus.inbox.put(("shutdown", data.decode())))
         bus.declare_alive()
         while not assembler.done:
-            item = next_message(bus, args.tick_timeout, assembler.next_tick - 1)
+            wait = args.startup_timeout if assembler.next_tick == 0 else args.tick_timeout
+            item = next_message(bus, wait, assembler.next_tick - 1)
             if isinstance(item, Inbound) and not item.topic.startswith("/control"):
                 assembler.add(item.topic, item.data)
         if assembler.faulted:
