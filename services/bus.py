@@ -218,6 +218,24 @@ def install_signal_handlers() -> None:
     signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
 
 
+def run_client(service: str, args: argparse.Namespace, body: Callable[[Bus], int]) -> int:
+    """Open the service's client session, run ``body(bus)``, and turn every way out into an
+    exit code with at most one line on stderr; the session is always closed."""
+    install_signal_handlers()
+    try:
+        bus = Bus.open_client(service, args.run_id, args.connect, args.startup_timeout)
+    except ServiceError as exc:
+        return fail(str(exc))
+    try:
+        return body(bus)
+    except ServiceError as exc:
+        return fail(str(exc))
+    except KeyboardInterrupt:
+        return fail(f"{bus.service}: interrupted")
+    finally:
+        bus.close()
+
+
 def fail(message: str) -> int:
     print(message, file=sys.stderr, flush=True)
     return 1

@@ -17,7 +17,7 @@ from flowform.nodes import FollowerNode
 from flowform.scenario import scenario_from_dict
 from protocol import codec, topics
 from services.agent_loop import decoded, run_agent
-from services.bus import Bus, Inbound, ServiceError, add_bus_arguments, fail, fetch_scenario, install_signal_handlers
+from services.bus import Bus, Inbound, ServiceError, add_bus_arguments, fetch_scenario, run_client
 
 
 class TickJoin:
@@ -53,13 +53,8 @@ def main(argv: list[str] | None = None) -> int:
                         if os.environ.get("FLOWFORM_INDEX") else None, help="robot index i >= 2 (env FLOWFORM_INDEX)")
     add_bus_arguments(parser)
     args = parser.parse_args(argv)
-    install_signal_handlers()
-    name = f"follower-{args.index}" if args.index else "follower"
-    try:
-        bus = Bus.open_client(name, args.run_id, args.connect, args.startup_timeout)
-    except ServiceError as exc:
-        return fail(str(exc))
-    try:
+
+    def body(bus: Bus) -> int:
         bus.watch_liveliness()
         scenario = scenario_from_dict(fetch_scenario(bus, args.startup_timeout), "world")
         index = args.index
@@ -75,12 +70,8 @@ def main(argv: list[str] | None = None) -> int:
         bus.subscribe(topics.cmd(index - 1))
         bus.declare_alive()
         return run_agent(bus, args.tick_timeout, join.on_message, args.startup_timeout)
-    except ServiceError as exc:
-        return fail(str(exc))
-    except KeyboardInterrupt:
-        return fail(f"{bus.service}: interrupted")
-    finally:
-        bus.close()
+
+    return run_client(f"follower-{args.index}" if args.index else "follower", args, body)
 
 
 if __name__ == "__main__":

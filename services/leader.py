@@ -14,7 +14,7 @@ from flowform.nodes import LeaderNode
 from flowform.scenario import scenario_from_dict
 from protocol import topics
 from services.agent_loop import decoded, run_agent
-from services.bus import Bus, Inbound, ServiceError, add_bus_arguments, fail, fetch_scenario, install_signal_handlers
+from services.bus import Bus, Inbound, add_bus_arguments, fetch_scenario, run_client
 
 SERVICE = "leader"
 
@@ -23,12 +23,8 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m services.leader", description=__doc__.splitlines()[0])
     add_bus_arguments(parser)
     args = parser.parse_args(argv)
-    install_signal_handlers()
-    try:
-        bus = Bus.open_client(SERVICE, args.run_id, args.connect, args.startup_timeout)
-    except ServiceError as exc:
-        return fail(str(exc))
-    try:
+
+    def body(bus: Bus) -> int:
         bus.watch_liveliness()
         node = LeaderNode(scenario_from_dict(fetch_scenario(bus, args.startup_timeout), "world"), args.run_id)
         bus.subscribe(topics.pose(1))
@@ -38,12 +34,8 @@ def main(argv: list[str] | None = None) -> int:
             return node.on_tick(decoded("pose", item, SERVICE))
 
         return run_agent(bus, args.tick_timeout, on_message, args.startup_timeout)
-    except ServiceError as exc:
-        return fail(str(exc))
-    except KeyboardInterrupt:
-        return fail(f"{SERVICE}: interrupted")
-    finally:
-        bus.close()
+
+    return run_client(SERVICE, args, body)
 
 
 if __name__ == "__main__":

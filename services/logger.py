@@ -23,7 +23,7 @@ from protocol import codec, topics
 from protocol.codec import MessageError
 from protocol.recording import RecordingWriter
 from services.agent_loop import Stop, next_message
-from services.bus import Bus, Inbound, ServiceError, add_bus_arguments, fail, fetch_scenario, install_signal_handlers
+from services.bus import Bus, Inbound, ServiceError, add_bus_arguments, fetch_scenario, run_client
 
 SERVICE = "logger"
 END_KINDS = {"arrived", "collision", "timeout", "stagnation", "fault"}
@@ -91,23 +91,21 @@ def main(argv: list[str] | None = None) -> int:
                         help="recording to write (env FLOWFORM_OUT; a folder means <folder>/<run_id>.mcap)")
     add_bus_arguments(parser)
     args = parser.parse_args(argv)
-    install_signal_handlers()
     # The logger is off the tick's critical path (nobody waits for it until the end): on a
     # machine with fewer cores than processes it yields the CPU to the robots and the world.
     os.nice(10)
+    return run_client(SERVICE, args, lambda bus: record(bus, args))
+
+
+def record(bus: Bus, args: argparse.Namespace) -> int:
+    """Write the run to ``args.out``; whatever happens, the file is closed and readable."""
+    bus.watch_liveliness()
+    scenario = fetch_scenario(bus, args.startup_timeout)
+    out = args.out / f"{args.run_id}.mcap" if args.out.is_dir() else args.out
+    out.parent.mkdir(parents=True, exist_ok=True)
+    writer = RecordingWriter(out, scenario, args.run_id)
+    assembler = TickAssembler(writer, writer.n)
     try:
-        bus = Bus.open_client(SERVICE, args.run_id, args.connect, args.startup_timeout)
-    except ServiceError as exc:
-        return fail(str(exc))
-    writer: RecordingWriter | None = None
-    assembler: TickAssembler | None = None
-    try:
-        bus.watch_liveliness()
-        scenario = fetch_scenario(bus, args.startup_timeout)
-        out = args.out / f"{args.run_id}.mcap" if args.out.is_dir() else args.out
-        out.parent.mkdir(parents=True, exist_ok=True)
-        writer = RecordingWriter(out, scenario, args.run_id)
-        assembler = TickAssembler(writer, writer.n)
         bus.subscribe("/**")
         bus.on_control("shutdown", lambda data: bus.inbox.put(("shutdown", data.decode())))
         bus.declare_alive()
@@ -128,16 +126,10 @@ def main(argv: list[str] | None = None) -> int:
         return 1 if assembler.faulted else 0
     except Stop:
         return 1
-    except ServiceError as exc:
-        return fail(str(exc))
-    except KeyboardInterrupt:
-        return fail(f"{SERVICE}: interrupted")
     finally:
-        if writer is not None and not writer.closed:
-            if assembler is not None:
-                assembler.flush_partial()
+        if not writer.closed:
+            assembler.flush_partial()
             writer.close()
-        bus.close()
 
 
 if __name__ == "__main__":
