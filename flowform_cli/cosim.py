@@ -101,6 +101,12 @@ def run_cosim(commands: dict[str, list[str]], progress=None, env: dict | None = 
                 break
             time.sleep(0.05)
     except KeyboardInterrupt:
+        # The world first: it records the interruption as a fault event and shuts the run down
+        # (the logger writes what it holds and closes the file); then whatever is left.
+        world = procs.get("world")
+        if world is not None and world.poll() is None:
+            world.send_signal(signal.SIGINT)
+            _wait_all({"world": world}, grace)
         for p in procs.values():
             if p.poll() is None:
                 p.send_signal(signal.SIGINT)

@@ -168,3 +168,21 @@ def test_a_bad_message_on_the_bus_ends_the_run_naming_it(tmp_path):
     result = holder["r"]
     assert not result.ok
     assert "bad message on /robot/2/cmd" in result.errors[0] and "tick" in result.errors[0]
+
+
+def test_ctrl_c_stops_every_process_and_keeps_the_recording(tmp_path):
+    scenario_path = write_scenario(tmp_path)
+    out = tmp_path / "interrupted.mcap"
+    run_id = f"int-{os.getpid()}"
+    proc = subprocess.Popen([sys.executable, "-m", "flowform_cli.main", "run", str(scenario_path), "--out", str(out),
+                             "--run-id", run_id], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline and not (out.exists() and out.stat().st_size > 20_000):
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=30)
+    assert proc.returncode == 130 and "interrupted" in err
+    assert processes_of(run_id) == []
+    rec = read_recording(out)
+    assert not rec.truncated and rec.ticks > 100
+    assert any(e["kind"] == "fault" and "interrupted" in e["message"] for e in rec.messages[topics.EVENTS])

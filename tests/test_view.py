@@ -1,0 +1,303 @@
+"""``flowform view``: a recording converted to Rerun (rerun-sdk 0.41) and read back.
+
+The .rrd files are read back with ``rerun.chunk.RrdReader`` (chunks: entity path, static or
+not, rows, Arrow record batches) and checked with the ``rerun`` CLI next to the interpreter
+(``rrd verify``, ``rrd compare --unordered``).  Without rerun-sdk these tests are skipped,
+except when ``CI`` is set: then they fail.  The "not installed" message is checked in a
+subprocess that hides rerun, so it runs either way.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from flowform.conventions import wrap
+from flowform.kinematics import relative_state
+from flowform.metrics import pose_array, true_relative_states
+from protocol import topics
+from protocol.recording import read_recording
+
+ROOT = Path(__file__).resolve().parents[1]
+GOLDEN = ROOT / "recordings" / "paper-5s.mcap"
+OTHER = ROOT / "recordings" / "walls-5s.mcap"
+RERUN_CLI = Path(sys.executable).parent / "rerun"
+MISSING = "flowform view: error: rerun-sdk is not installed: pip install 'flowform[viewer]'"
+
+try:
+    import rerun as rr
+    from rerun.chunk import RrdReader
+
+    RERUN_PROBLEM = None if RERUN_CLI.exists() else f"no rerun CLI at {RERUN_CLI}"
+except ImportError as exc:
+    rr = RrdReader = None
+    RERUN_PROBLEM = f"rerun-sdk is not importable ({exc})"
+
+
+@pytest.fixture(scope="module")
+def need_rerun() -> None:
+    if RERUN_PROBLEM:
+        if os.environ.get("CI"):
+            pytest.fail(f"{RERUN_PROBLEM}; CI is set, so the viewer tests must run")
+        pytest.skip(f"{RERUN_PROBLEM}: pip install 'flowform[viewer]'")
+
+
+def _flowform(*args: str, code: str | None = None) -> subprocess.CompletedProcess:
+    cmd = [sys.executable, "-c", code, *args] if code else [sys.executable, "-m", "flowform_cli.main", *args]
+    return subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=300)
+
+
+def _rerun(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([str(RERUN_CLI), *args], cwd=ROOT, capture_output=True, text=True, timeout=300)
+
+
+@pytest.fixture(scope="module")
+def converted(need_rerun: None, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """recordings/paper-5s.mcap converted through the command line."""
+    out = tmp_path_factory.mktemp("view") / "paper-5s.rrd"
+    proc = _flowform("view", "recordings/paper-5s.mcap", "--save", str(out))
+    assert proc.returncode == 0, proc.stderr
+    assert out.stat().st_size > 0
+    assert "1503 pose samples" in proc.stdout
+    return out
+
+
+def _chunks(rrd: Path) -> list[Any]:
+    return RrdReader(rrd).stream().to_chunks()
+
+
+def _contents(rrd: Path) -> dict[tuple[str, str, int | None], Any]:
+    """(entity, component, tick or None for static) -> value, for every component cell."""
+    out: dict[tuple[str, str, int | None], Any] = {}
+    for chunk in _chunks(rrd):
+        batch = chunk.to_record_batch()
+        names = batch.schema.names
+        ticks = batch.column("tick").to_pylist() if "tick" in names else [None] * batch.num_rows
+        for name in names:
+            if ":" in name:   # component columns are "Archetype:field"
+                for tick, value in zip(ticks, batch.column(name).to_pylist(), strict=True):
+                    out[(chunk.entity_path, name, tick)] = value
+    return out
+
+
+def _series(contents: dict, entity: str, component: str) -> dict[int, Any]:
+    return {t: v for (e, c, t), v in contents.items() if e == entity and c == component and t is not None}
+
+
+def _close(a: Any, b: Any) -> bool:
+    if isinstance(a, list) and isinstance(b, list):
+        return len(a) == len(b) and all(_close(x, y) for x, y in zip(a, b, strict=True))
+    if isinstance(a, float) and isinstance(b, float):
+        return math.isclose(a, b, rel_tol=1e-9, abs_tol=1e-12)
+    return a == b
+
+
+# -- the .rrd written by the command line ----------------------------------------------------
+
+def test_rrd_verifies(converted: Path) -> None:
+    proc = _rerun("rrd", "verify", str(converted))
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "verified without error" in proc.stdout + proc.stderr
+
+
+def test_rrd_holds_the_entities_and_every_pose(converted: Path) -> None:
+    rec = read_recording(GOLDEN)
+    chunks = _chunks(converted)
+    entities = {c.entity_path for c in chunks}
+    expected = {"/map", "/map/field", "/map/plan", "/map/goal", "/map/goal/capture", "/map/source", "/map/sink",
+                "/events", "/info"}
+    for name in ("rock", "ridge"):
+        expected |= {f"/map/obstacles/{name}/{leaf}"
+                     for leaf in ("outline", "fit", "panels", "vortices", "collocation")}
+    for i in (1, 2, 3):
+        expected |= {f"/map/robots/{i}/{leaf}" for leaf in ("pose", "body", "trail", "path")}
+        expected |= {f"/series/{i}/cmd/v", f"/series/{i}/cmd/omega"}
+    for i in (2, 3):
+        expected |= {f"/map/bearing/{i}", f"/map/slot/{i}", f"/map/estimate/{i}"}
+        expected |= {f"/series/{i}/{leaf}" for leaf in ("bearing_error", "distance_error", "bearing_2sigma",
+                                                          "distance_2sigma", "formation/rho", "formation/phi",
+                                                          "observability")}
+    assert expected <= entities, sorted(expected - entities)
+
+    static = {c.entity_path for c in chunks if c.is_static}
+    assert {"/map/field", "/map/plan", "/map/obstacles/rock/outline", "/info"} <= static
+    rows: dict[str, int] = {}
+    for c in chunks:
+        if not c.is_static:
+            assert set(c.timeline_names) == {"tick", "sim_time"}, c.entity_path
+            rows[c.entity_path] = rows.get(c.entity_path, 0) + c.num_rows
+    for i in (1, 2, 3):
+        assert rows[f"/map/robots/{i}/pose"] == len(rec.messages[topics.pose(i)]) == 501
+        assert rows[f"/map/robots/{i}/body"] == 501
+        assert rows[f"/series/{i}/cmd/v"] == len(rec.messages[topics.cmd(i)])
+        assert rows[f"/map/robots/{i}/trail"] == 51          # every 10th tick of 0..500
+    for i in (2, 3):
+        assert rows[f"/series/{i}/bearing_error"] == len(rec.messages[topics.estimate(i)])
+        assert rows[f"/map/bearing/{i}"] == 51
+    assert rows["/events"] == len(rec.messages[topics.EVENTS]) == 2
+
+    contents = _contents(converted)
+    poses = _series(contents, "/map/robots/2/pose", "Points2D:positions")
+    assert sorted(poses) == [m["tick"] for m in rec.messages[topics.pose(2)]]
+    truth = pose_array(rec.messages, 2)
+    got = np.array([poses[t][0] for t in sorted(poses)])
+    assert np.allclose(got, truth[:, :2], atol=1e-4)       # positions are float32
+    events = _series(contents, "/events", "TextLog:text")
+    assert events[0] == ["start (world): 3 robots, tc=0.01 s"]
+
+
+def test_sim_time_is_tick_times_tc(converted: Path) -> None:
+    for chunk in _chunks(converted):
+        if chunk.entity_path == "/map/robots/1/pose" and not chunk.is_static:
+            batch = chunk.to_record_batch()
+            ticks = np.array(batch.column("tick").to_pylist())
+            ns = batch.column("sim_time").cast("int64").to_numpy()
+            assert np.array_equal(ns, ticks * 10_000_000)     # tc = 0.01 s, in the MCAP's nanoseconds
+            return
+    pytest.fail("no temporal chunk for /map/robots/1/pose")
+
+
+def test_series_and_map_decorations_follow_the_conventions(converted: Path) -> None:
+    rec = read_recording(GOLDEN)
+    scenario = rec.scenario
+    contents = _contents(converted)
+    for i, spec in zip((2, 3), scenario["formation"]["followers"], strict=True):
+        truth = true_relative_states(rec.messages, i)
+        est = rec.messages[topics.estimate(i)]
+        bearing = _series(contents, f"/series/{i}/bearing_error", "Scalars:scalars")
+        distance = _series(contents, f"/series/{i}/distance_error", "Scalars:scalars")
+        expected_phi = np.asarray(wrap(np.array([m["phi"] for m in est]) - truth[:, 1]))
+        expected_rho = np.array([m["rho"] for m in est]) - truth[:, 0]
+        assert np.allclose([bearing[m["tick"]][0] for m in est], expected_phi, atol=1e-12)
+        assert np.allclose([distance[m["tick"]][0] for m in est], expected_rho, atol=1e-12)
+        formation = _series(contents, f"/series/{i}/formation/rho", "Scalars:scalars")
+        assert np.allclose([formation[k][0] for k in range(len(truth))], truth[:, 0] - spec["distance"])
+
+        # The slot, with the follower's heading, sees its leader at (rho_d, phi_d).
+        lead, foll = pose_array(rec.messages, i - 1), pose_array(rec.messages, i)
+        slots = _series(contents, f"/map/slot/{i}", "Points2D:positions")
+        assert sorted(slots) == list(range(0, 501, 10))
+        for k, value in slots.items():
+            rho, phi, _ = relative_state(lead[k], np.array([*value[0], foll[k, 2]]))
+            assert rho == pytest.approx(spec["distance"], abs=1e-4)
+            assert wrap(phi - spec["bearing"]) == pytest.approx(0.0, abs=1e-4)
+        rays = _series(contents, f"/map/bearing/{i}", "LineStrips2D:strips")
+        assert np.allclose(rays[250][0], [foll[250, :2], lead[250, :2]], atol=1e-4)
+
+    # The body triangle points along the heading.
+    poses = pose_array(rec.messages, 1)
+    bodies = _series(contents, "/map/robots/1/body", "LineStrips2D:strips")
+    radius = scenario["robot"]["radius"]
+    for k in (0, 250, 500):
+        tip = np.array(bodies[k][0][0])
+        heading = poses[k, :2] + 1.8 * radius * np.array([np.cos(poses[k, 2]), np.sin(poses[k, 2])])
+        assert np.allclose(tip, heading, atol=1e-4)
+
+
+def test_rrd_carries_the_default_blueprint(converted: Path) -> None:
+    reader = RrdReader(converted)
+    assert len(reader.recordings()) == 1
+    blueprints = reader.blueprints()
+    assert len(blueprints) == 1
+    names = set()
+    for chunk in reader.stream(store=blueprints[0]).to_chunks():
+        batch = chunk.to_record_batch()
+        if "ViewBlueprint:display_name" in batch.schema.names:
+            names.update(v[0] for v in batch.column("ViewBlueprint:display_name").to_pylist() if v)
+    assert "Map" in names
+    assert any("Fig. 5" in n for n in names) and any("Fig. 6" in n for n in names)
+    assert any("Formation" in n for n in names) and "Events" in names
+
+
+def test_two_conversions_compare_equal(converted: Path, tmp_path: Path) -> None:
+    from flowform_cli.view import save_rrd
+
+    again = tmp_path / "again.rrd"
+    counts = save_rrd(GOLDEN, again)
+    assert counts["pose_samples"] == {1: 501, 2: 501, 3: 501}
+    proc = _rerun("rrd", "compare", "--unordered", str(converted), str(again))
+    assert proc.returncode == 0, (proc.stdout + proc.stderr)[-2000:]
+    # ... and the comparison does tell recordings apart.
+    other = tmp_path / "other.rrd"
+    save_rrd(OTHER, other)
+    assert _rerun("rrd", "compare", "--unordered", str(converted), str(other)).returncode != 0
+
+
+def test_live_logging_gives_the_same_data_as_bulk(need_rerun: None, tmp_path: Path) -> None:
+    """RerunLogger in live mode (row by row, as a bus bridge would) == convert's columns."""
+    from flowform_cli.view import convert
+
+    out = {}
+    for bulk in (True, False):
+        path = tmp_path / f"bulk-{bulk}.rrd"
+        stream = rr.RecordingStream("flowform", recording_id="test-view", send_properties=False)
+        stream.set_log_time_enabled(False)
+        stream.save(path)
+        counts = convert(GOLDEN, stream, bulk=bulk)
+        stream.flush()
+        stream.disconnect()
+        assert counts["pose_samples"] == {1: 501, 2: 501, 3: 501}
+        out[bulk] = (_contents(path), counts)
+    (bulk_cells, bulk_counts), (live_cells, live_counts) = out[True], out[False]
+    assert bulk_counts["entities"] == live_counts["entities"]
+    assert bulk_counts["rows"] == live_counts["rows"]
+    assert bulk_cells.keys() == live_cells.keys()
+    differ = [k for k in bulk_cells if not _close(bulk_cells[k], live_cells[k])]
+    assert not differ, differ[:5]
+
+
+def test_truncated_recording_converts_what_it_holds(need_rerun: None, tmp_path: Path) -> None:
+    from flowform_cli.view import save_rrd
+
+    cut = tmp_path / "cut.mcap"
+    data = GOLDEN.read_bytes()
+    cut.write_bytes(data[: len(data) // 2])
+    rec = read_recording(cut)
+    assert rec.truncated and 0 < rec.ticks < 501
+    counts = save_rrd(cut, tmp_path / "cut.rrd")
+    assert counts["truncated"]
+    assert counts["pose_samples"] == {i: len(rec.messages[topics.pose(i)]) for i in (1, 2, 3)}
+    assert _rerun("rrd", "verify", str(tmp_path / "cut.rrd")).returncode == 0
+
+
+# -- without rerun-sdk -----------------------------------------------------------------------
+
+HIDE_RERUN = textwrap.dedent("""
+    import sys
+
+    class HideRerun:
+        def find_spec(self, name, path=None, target=None):
+            if name.split(".")[0] in ("rerun", "rerun_bindings", "rerun_sdk"):
+                raise ImportError(f"No module named {name!r} (hidden by the test)")
+            return None
+
+    sys.meta_path.insert(0, HideRerun())
+    from flowform_cli.main import main
+    sys.exit(main(sys.argv[1:]))
+""")
+
+
+def test_view_without_rerun_says_how_to_install(tmp_path: Path) -> None:
+    out = tmp_path / "never.rrd"
+    proc = _flowform("view", "recordings/paper-5s.mcap", "--save", str(out), code=HIDE_RERUN)
+    assert proc.returncode == 2
+    assert proc.stderr.splitlines() == [MISSING]
+    assert proc.stdout == ""
+    assert not out.exists()
+    proc = _flowform("view", "recordings/paper-5s.mcap", "--serve", code=HIDE_RERUN)
+    assert (proc.returncode, proc.stderr.splitlines()) == (2, [MISSING])
+
+
+def test_view_help_has_examples() -> None:
+    proc = _flowform("view", "--help")
+    assert proc.returncode == 0
+    assert "examples:" in proc.stdout and "--save FILE.rrd" in proc.stdout and "--serve" in proc.stdout
+    assert proc.stderr == ""
