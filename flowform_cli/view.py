@@ -82,6 +82,7 @@ TRAIL_POINTS = 150    # decorated positions in a trail (15 s at 0.1 s)
 FIELD_GRID = 40       # flow arrows along the longer side of the map
 CIRCLE_SEGMENTS = 96
 SPAWN_FLUSH_TIMEOUT = 60.0  # s for a spawned viewer to take the data
+DEFAULT_PORT = 9876         # the SDK's default viewer / gRPC port
 
 # tab10, as the matplotlib figures
 PALETTE = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189),
@@ -691,28 +692,45 @@ def _check_display() -> None:
                          "use --save FILE.rrd, or --serve and a viewer elsewhere")
 
 
+def _check_port_free(port: int) -> None:
+    """The SDK only logs a failed listen and then fails the flush: check the port first."""
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        try:
+            sock.bind(("0.0.0.0", port))
+        except OSError as exc:
+            from flowform_cli.main import UsageError
+
+            raise UsageError(f"port {port} is not free ({exc.strerror or exc}): choose another with --port") from None
+
+
 def open_viewer(recording_path: Path, serve: bool = False, port: int | None = None) -> None:
     """Show a recording: spawn a local viewer (returns once the viewer has the data), or,
     with ``serve``, host a gRPC server for a viewer elsewhere and stay until Ctrl-C."""
     rr = _import_rerun()
     recording = read_recording(recording_path)
-    if not serve:
+    if serve:
+        _check_port_free(port or DEFAULT_PORT)
+    else:
         _check_display()
     rec = _stream(rr, recording)
     blueprint = default_blueprint(recording.scenario)
     try:
         if serve:
-            url = rec.serve_grpc(grpc_port=port, default_blueprint=blueprint)
+            url = rec.serve_grpc(grpc_port=port or DEFAULT_PORT, default_blueprint=blueprint)
         else:
-            rr.spawn(port=port or 9876, default_blueprint=blueprint, recording=rec,
+            rr.spawn(port=port or DEFAULT_PORT, default_blueprint=blueprint, recording=rec,
                      executable_path=_rerun_executable())
         _name_recording(rec, recording)
         counts = _convert(recording, rec)
         try:
             rec.flush(timeout_sec=math.inf if serve else SPAWN_FLUSH_TIMEOUT)
-        except Exception:  # the SDK raises a plain error when the viewer never took the data
+        except Exception:  # the SDK raises a plain error when the data could not be sent
             from flowform_cli.main import UsageError
 
+            if serve:
+                raise UsageError("the gRPC server failed (see its messages above)") from None
             raise UsageError(f"the Rerun viewer did not take the data within {SPAWN_FLUSH_TIMEOUT:g} s "
                              "(did it start? see its messages above): use --save FILE.rrd or --serve") from None
         samples = sum(counts["pose_samples"].values())

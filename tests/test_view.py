@@ -11,9 +11,13 @@ from __future__ import annotations
 
 import math
 import os
+import signal
+import socket
 import subprocess
 import sys
 import textwrap
+import time
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -266,6 +270,53 @@ def test_truncated_recording_converts_what_it_holds(need_rerun: None, tmp_path: 
     assert counts["truncated"]
     assert counts["pose_samples"] == {i: len(rec.messages[topics.pose(i)]) for i in (1, 2, 3)}
     assert _rerun("rrd", "verify", str(tmp_path / "cut.rrd")).returncode == 0
+
+
+def _free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+def _pose_rows(rrd: Path, entity: str = "/map/robots/1/pose") -> int:
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")   # a file still being written has no footer yet
+            return sum(c.num_rows for c in _chunks(rrd) if c.entity_path == entity and not c.is_static)
+    except Exception:
+        return 0
+
+
+def test_serve_streams_to_a_viewer_elsewhere(need_rerun: None, tmp_path: Path) -> None:
+    """--serve prints its URL; a client (the rerun CLI saving what it receives, on loopback)
+    gets every pose and the layout; Ctrl-C stops the server with exit 0."""
+    port = _free_port()
+    server = subprocess.Popen([sys.executable, "-m", "flowform_cli.main", "view", "recordings/paper-5s.mcap",
+                               "--serve", "--port", str(port)], cwd=ROOT, stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True)
+    try:
+        line = server.stdout.readline()
+        assert line.rstrip().endswith(f"serving 501 ticks at rerun+http://127.0.0.1:{port}/proxy"), line
+        out = tmp_path / "served.rrd"
+        client = subprocess.Popen([str(RERUN_CLI), f"rerun+http://127.0.0.1:{port}/proxy", "--save", str(out),
+                                   "--port", str(_free_port())], cwd=tmp_path,
+                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        try:
+            deadline, rows = time.monotonic() + 60, 0
+            while rows < 501 and time.monotonic() < deadline:
+                time.sleep(0.5)
+                rows = _pose_rows(out)
+        finally:
+            client.send_signal(signal.SIGINT)
+            client.wait(timeout=30)
+        assert rows == 501
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            assert len(RrdReader(out).blueprints()) == 1
+    finally:
+        server.send_signal(signal.SIGINT)
+        _, err = server.communicate(timeout=30)
+    assert server.returncode == 0, err
 
 
 # -- without rerun-sdk -----------------------------------------------------------------------
