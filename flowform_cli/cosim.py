@@ -40,7 +40,8 @@ def free_port() -> int:
 
 def service_commands(scenario_path: Path, scenario: Scenario, out: Path, run_id: str, endpoint: str,
                      seed: int | None, followers: int | None, realtime: bool,
-                     tick_timeout: float, duration: float | None = None) -> dict[str, list[str]]:
+                     tick_timeout: float, duration: float | None = None,
+                     view: str | None = None) -> dict[str, list[str]]:
     """Command line of every process, world first."""
     py = [sys.executable, "-m"]
     common = ["--run-id", run_id, "--tick-timeout", str(tick_timeout)]
@@ -53,12 +54,16 @@ def service_commands(scenario_path: Path, scenario: Scenario, out: Path, run_id:
         world += ["--duration", repr(duration)]
     if realtime:
         world.append("--realtime")
+    if view is not None:  # "spawn", or the .rrd file to stream into
+        world += ["--wait-for", "viewer"]
     client = ["--connect", endpoint] + common
     cmds = {"world": world,
             "logger": py + ["services.logger", "--out", str(out)] + client,
             "leader": py + ["services.leader"] + client}
     for i in range(2, scenario.n_robots + 1):
         cmds[f"follower-{i}"] = py + ["services.follower", "--index", str(i)] + client
+    if view is not None:
+        cmds["viewer"] = py + ["services.viewer"] + ([] if view == "spawn" else ["--save", view]) + client
     return cmds
 
 

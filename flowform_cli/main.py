@@ -52,6 +52,11 @@ def _parser() -> argparse.ArgumentParser:
                    help="'zenoh': one process per service over a Zenoh bus on loopback (default); "
                         "'none': all nodes in this process")
     p.add_argument("--realtime", action="store_true", help="zenoh bus: pace one tick per tc of wall time")
+    view = p.add_mutually_exclusive_group()
+    view.add_argument("--view", action="store_true",
+                      help="zenoh bus: stream the run live into a spawned Rerun viewer (needs flowform[viewer])")
+    view.add_argument("--view-save", type=Path, metavar="FILE.rrd",
+                      help="zenoh bus: stream the run live into an .rrd file (no display needed)")
     p.add_argument("--tick-timeout", type=float, default=10.0,
                    help="zenoh bus: seconds without progress before the run is declared stalled")
     p.add_argument("--followers", type=int, help="number of followers (repeats the last follower spec)")
@@ -225,8 +230,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     out.parent.mkdir(parents=True, exist_ok=True)
     progress = Progress(scenario.tc, scenario.max_ticks, enabled=not args.quiet)
     if args.bus == "none":
-        if args.realtime:
-            raise UsageError("--realtime needs --bus zenoh")
+        if args.realtime or args.view or args.view_save:
+            raise UsageError("--realtime, --view and --view-save need --bus zenoh")
         result = run_in_process(scenario, out, run_id, progress=progress.update)
         progress.close()
         arrived = result.outcome.status.value == "arrived"
@@ -235,7 +240,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
         commands = service_commands(args.scenario, scenario, out, run_id, f"tcp/127.0.0.1:{free_port()}",
                                     args.seed, args.followers, args.realtime, args.tick_timeout,
-                                    duration=args.duration)
+                                    duration=args.duration, view=_view_target(args))
         cosim = run_cosim(commands, progress=progress.update)
         progress.close()
         if not cosim.ok:
@@ -252,6 +257,23 @@ def _cmd_run(args: argparse.Namespace) -> int:
     if not args.quiet:
         _print_report(out, as_json=args.json)
     return EXIT_OK if arrived else EXIT_FAILED
+
+
+def _view_target(args: argparse.Namespace) -> str | None:
+    """None, "spawn" or the .rrd path of the live view; checked before any process starts."""
+    if not (args.view or args.view_save):
+        return None
+    try:
+        import rerun  # noqa: F401
+    except ImportError:
+        raise UsageError("rerun-sdk is not installed: pip install 'flowform[viewer]'") from None
+    if args.view:
+        from flowform_cli.view import _check_display
+
+        _check_display()
+        return "spawn"
+    args.view_save.parent.mkdir(parents=True, exist_ok=True)
+    return str(args.view_save)
 
 
 def _cmd_replay(args: argparse.Namespace) -> int:

@@ -5,9 +5,12 @@ Topology: the world opens its session in ``router`` mode and listens (default
 Multicast scouting is off; endpoints are explicit and configurable (``--listen``,
 ``--connect``, or FLOWFORM_LISTEN / FLOWFORM_CONNECT, comma-separated) for multi-host runs.
 
-Lockstep traffic is RELIABLE with BLOCK congestion control and ``express`` (no batching
-delay).  Subscriber callbacks only put ``(topic, bytes)`` on a queue: the service's own
-thread does the work (Zenoh's callback thread must stay free).
+Lockstep traffic is RELIABLE with BLOCK congestion control.  Publishers are not
+``express``: a put then only queues the message and Zenoh's TX thread sends it, batched with
+the others of the tick; measured here, that made a tick 20-25 % faster than express puts,
+each of which costs a send system call in the publishing thread.  Subscriber callbacks only
+put ``(topic, bytes)`` on a queue: the service's own thread does the work (Zenoh's callback
+thread must stay free).
 
 Control keys (not recorded), under ``flowform/<run_id>/control/``:
 ``scenario`` (queryable, world: the normalised scenario as JSON), ``claim`` (queryable, world:
@@ -132,7 +135,7 @@ class Bus:
         if pub is None:
             pub = self.session.declare_publisher(key_expr(self.run_id, topic),
                                                  congestion_control=zenoh.CongestionControl.BLOCK,
-                                                 reliability=zenoh.Reliability.RELIABLE, express=True)
+                                                 reliability=zenoh.Reliability.RELIABLE, express=False)
             self._publishers[topic] = pub
         pub.put(data)
 
@@ -159,6 +162,7 @@ class Bus:
             alive_key(self.run_id, "**"), on_token, history=True))
 
     def declare_alive(self) -> None:
+        """Announce the service: set up, subscribed, and ready for tick 0."""
         self._token = self.session.liveliness().declare_token(alive_key(self.run_id, self.service))
 
     def on_control(self, name: str, callback: Callable[[bytes], None]) -> None:

@@ -91,9 +91,8 @@ def main(argv: list[str] | None = None) -> int:
                         help="recording to write (env FLOWFORM_OUT; a folder means <folder>/<run_id>.mcap)")
     add_bus_arguments(parser)
     args = parser.parse_args(argv)
-    # The logger is off the tick's critical path (nobody waits for it until the end): on a
-    # machine with fewer cores than processes it yields the CPU to the robots and the world.
-    os.nice(10)
+    # No lower CPU priority for the logger: with BLOCK congestion control a subscriber that
+    # falls behind makes its publishers wait, so a starved logger would stall the run.
     return run_client(SERVICE, args, lambda bus: record(bus, args))
 
 

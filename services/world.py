@@ -67,7 +67,9 @@ class WorldService:
         bus.declare_alive()
 
     def wait_for_services(self) -> None:
-        needed = expected_services(self.n)
+        # --wait-for names optional onlookers (the live viewer): awaited at the start, but
+        # their leaving later does not end the run.
+        needed = expected_services(self.n) | set(self.args.wait_for)
         deadline = time.monotonic() + self.args.startup_timeout
         while not needed <= self.alive:
             item = self._next(deadline - time.monotonic())
@@ -179,6 +181,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--duration", type=float, help="override the scenario's time limit, s")
     parser.add_argument("--realtime", action="store_true", help="one tick per tc of wall time")
     parser.add_argument("--progress", action="store_true", help="JSON progress lines on stdout")
+    parser.add_argument("--wait-for", action="append", default=[], metavar="SERVICE",
+                        help="also wait for this service before tick 0 (e.g. viewer); repeatable")
     add_bus_arguments(parser)
     args = parser.parse_args(argv)
     install_signal_handlers()
@@ -195,6 +199,8 @@ def main(argv: list[str] | None = None) -> int:
         late = service.lateness
         summary = {"done": outcome.status.value, "ticks": outcome.tick + 1, "wall": service.wall,
                    "max_lateness": max(late) if late else None,
+                   "worst_tick": late.index(max(late)) if late else None,
+                   "median_lateness": sorted(late)[len(late) // 2] if late else None,
                    "late_ticks": sum(1 for x in late if x > 0.002) if late else None}
         print(json.dumps(summary), flush=True)
         return 0

@@ -9,6 +9,7 @@ subprocess that hides rerun, so it runs either way.
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import signal
@@ -23,6 +24,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+import yaml
 
 from flowform.conventions import wrap
 from flowform.kinematics import relative_state
@@ -352,3 +354,22 @@ def test_view_help_has_examples() -> None:
     assert proc.returncode == 0
     assert "examples:" in proc.stdout and "--save FILE.rrd" in proc.stdout and "--serve" in proc.stdout
     assert proc.stderr == ""
+
+
+@pytest.mark.slow
+def test_live_view_streams_a_bus_run_into_an_rrd(need_rerun: None, tmp_path: Path) -> None:
+    """`flowform run --view-save`: the viewer bridge subscribes to the live bus and writes the
+    same entities as `flowform view`, every pose of every robot included."""
+    scenario = tmp_path / "short.json"
+    data = yaml.safe_load((ROOT / "scenarios" / "paper.yaml").read_text())
+    data["duration"] = 2.0
+    scenario.write_text(json.dumps(data))
+    live, out = tmp_path / "live.rrd", tmp_path / "live.mcap"
+    run = _flowform("run", str(scenario), "--out", str(out), "--view-save", str(live), "--quiet")
+    assert run.returncode == 1, run.stderr  # a 2 s run ends by time-out: "run failed", files complete
+    assert _rerun("rrd", "verify", str(live)).returncode == 0
+    ticks = read_recording(out).ticks
+    for i in (1, 2, 3):
+        assert _pose_rows(live, f"/map/robots/{i}/pose") == ticks
+    paths = {c.entity_path for c in _chunks(live)}
+    assert {"/map/plan", "/map/bearing/2", "/series/2/distance_error", "/events"} <= paths
