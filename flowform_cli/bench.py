@@ -174,8 +174,31 @@ def bench_bus(repeats: int, seconds: float = 20.0, realtime_seconds: float = 10.
             lm, bm = statistics.median(local), statistics.median(bus)
             print(f"  {n:>6} {lm:13.2f} {bm:8.2f} {bm / lm:6.2f} {ticks / bm:14.0f} {statistics.median(startup):11.2f}")
 
+        try:
+            import rerun  # noqa: F401
+
+            has_rerun = True
+        except ImportError:
+            has_rerun = False
+        if has_rerun:  # the live viewer bridge must not slow the run down
+            scenario = load_scenario(PAPER).with_overrides(duration=seconds)
+            path = Path(tmp) / "view.json"
+            path.write_text(json.dumps(scenario.to_dict()))
+            plain, viewed = [], []
+            for r in range(repeats):
+                for view, sink in ((None, plain), (str(Path(tmp) / "live.rrd"), viewed)):
+                    cmds = service_commands(path, scenario, Path(tmp) / "v.mcap", f"view{r}{view is None}",
+                                            f"tcp/127.0.0.1:{free_port()}", None, None, False, 20.0, view=view)
+                    result = run_cosim(cmds)
+                    if result.ok:
+                        sink.append(result.summary["wall"])
+            if plain and viewed:
+                p, v = statistics.median(plain), statistics.median(viewed)
+                print(f"live view (--view-save), 3 robots: tick loop {p:.2f} s without, {v:.2f} s with "
+                      f"the viewer bridge ({(v / p - 1) * 100:+.1f} %)")
+
         print(f"realtime (--realtime, tc = {load_scenario(PAPER).tc * 1e3:g} ms): {realtime_seconds:g} s of sim time")
-        print("  robots  ticks  wall s  ticks/s  worst lateness ms  ticks > 2 ms late")
+        print("  robots  ticks  wall s  ticks/s  median lateness ms  worst ms  ticks > 2 ms late")
         for n in (3, 10):
             scenario = load_scenario(PAPER).with_overrides(followers=n - 1, duration=realtime_seconds)
             path = Path(tmp) / f"rt{n}.json"
@@ -188,7 +211,7 @@ def bench_bus(repeats: int, seconds: float = 20.0, realtime_seconds: float = 10.
                 print(f"  n={n}: realtime run failed: {result.errors[:1]}")
                 continue
             print(f"  {n:>6} {s['ticks']:6d} {s['wall']:7.2f} {s['ticks'] / s['wall']:8.1f} "
-                  f"{s['max_lateness'] * 1e3:18.2f} {s['late_ticks']:18d}")
+                  f"{s['median_lateness'] * 1e3:19.2f} {s['max_lateness'] * 1e3:9.1f} {s['late_ticks']:18d}")
 
 
 def run(what: str, repeats: int) -> int:

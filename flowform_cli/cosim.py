@@ -54,16 +54,12 @@ def service_commands(scenario_path: Path, scenario: Scenario, out: Path, run_id:
         world += ["--duration", repr(duration)]
     if realtime:
         world.append("--realtime")
-    if view is not None:  # "spawn", or the .rrd file to stream into
-        world += ["--wait-for", "viewer"]
     client = ["--connect", endpoint] + common
     cmds = {"world": world,
-            "logger": py + ["services.logger", "--out", str(out)] + client,
+            "logger": py + ["services.logger", "--out", str(out)] + (["--view", view] if view else []) + client,
             "leader": py + ["services.leader"] + client}
     for i in range(2, scenario.n_robots + 1):
         cmds[f"follower-{i}"] = py + ["services.follower", "--index", str(i)] + client
-    if view is not None:
-        cmds["viewer"] = py + ["services.viewer"] + ([] if view == "spawn" else ["--save", view]) + client
     return cmds
 
 

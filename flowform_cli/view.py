@@ -458,7 +458,7 @@ class RerunLogger:
 
     def _log_series_tick(self, poses: dict[int, np.ndarray], estimates: dict[int, dict[str, Any]],
                          cmds: dict[int, dict[str, Any]], events: list[dict[str, Any]]) -> None:
-        """Live mode: the rows :func:`_send_bulk` sends as columns, for one tick."""
+        """Live mode: the rows :func:`send_bulk` sends as columns, for one tick."""
         rr = self.rr
         for i in sorted(poses):
             p = poses[i]
@@ -520,8 +520,9 @@ def _pose_table(recording: Recording, i: int) -> tuple[np.ndarray, np.ndarray]:
     return ticks, poses
 
 
-def _send_bulk(logger: RerunLogger, recording: Recording, rec: rr.RecordingStream) -> dict[str, int]:
-    """Poses, bodies, series and events of the whole recording as columns."""
+def send_bulk(logger: RerunLogger, recording: Recording, rec: rr.RecordingStream) -> dict[str, int]:
+    """Poses, bodies, series and events of a recording (or of a window of a live run: any
+    object with ``messages``) as columns."""
     rr = logger.rr
     cols = _Columns(rr, rec, logger.tick_ns)
     n = logger.n
@@ -602,7 +603,7 @@ def _convert(recording: Recording, rec: rr.RecordingStream, *, bulk: bool = True
     logger.log_static(recording.scenario, plans[0] if plans else None, report=format_report(metrics))
     rows: dict[str, int] = {}
     if bulk:
-        rows.update(_send_bulk(logger, recording, rec))
+        rows.update(send_bulk(logger, recording, rec))
         ticks = _messages_by_tick(recording, {"pose", "estimate"})
         for tick in sorted(t for t in ticks if logger.decorates(t)):
             logger.log_tick(tick, ticks[tick])

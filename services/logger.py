@@ -18,6 +18,7 @@ import os
 import sys
 from collections import defaultdict
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from protocol import codec, topics
 from protocol.codec import MessageError
@@ -25,13 +26,17 @@ from protocol.recording import RecordingWriter
 from services.agent_loop import Stop, next_message
 from services.bus import Bus, Inbound, ServiceError, add_bus_arguments, fetch_scenario, run_client
 
+if TYPE_CHECKING:
+    from services.viewer import LiveView
+
 SERVICE = "logger"
 END_KINDS = {"arrived", "collision", "timeout", "stagnation", "fault"}
 
 
 class TickAssembler:
-    def __init__(self, writer: RecordingWriter, n_robots: int) -> None:
+    def __init__(self, writer: RecordingWriter, n_robots: int, view: LiveView | None = None) -> None:
         self.writer = writer
+        self.view = view
         self.n = n_robots
         self.buffers: dict[int, list[tuple[str, bytes]]] = defaultdict(list)
         self.fixed: dict[int, int] = defaultdict(int)
@@ -71,7 +76,10 @@ class TickAssembler:
             self._write(self.next_tick)
 
     def _write(self, tick: int) -> None:
-        self.writer.write_encoded(tick, self.buffers.pop(tick, []))
+        messages = self.buffers.pop(tick, [])
+        self.writer.write_encoded(tick, messages)
+        if self.view is not None:
+            self.view.tick(tick, [(topic, codec.decode(data)) for topic, data in messages])
         self.fixed.pop(tick, None)
         self.next_tick = tick + 1
 
@@ -89,6 +97,8 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m services.logger", description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=Path(os.environ.get("FLOWFORM_OUT", "out/run.mcap")),
                         help="recording to write (env FLOWFORM_OUT; a folder means <folder>/<run_id>.mcap)")
+    parser.add_argument("--view", metavar="spawn|FILE.rrd",
+                        help="also stream every written tick to Rerun: a spawned viewer, or an .rrd file")
     add_bus_arguments(parser)
     args = parser.parse_args(argv)
     # No lower CPU priority for the logger: with BLOCK congestion control a subscriber that
@@ -102,8 +112,13 @@ def record(bus: Bus, args: argparse.Namespace) -> int:
     scenario = fetch_scenario(bus, args.startup_timeout)
     out = args.out / f"{args.run_id}.mcap" if args.out.is_dir() else args.out
     out.parent.mkdir(parents=True, exist_ok=True)
+    view = None
+    if args.view:
+        from services.viewer import LiveView
+
+        view = LiveView(scenario, args.run_id, args.view)
     writer = RecordingWriter(out, scenario, args.run_id)
-    assembler = TickAssembler(writer, writer.n)
+    assembler = TickAssembler(writer, writer.n, view)
     try:
         bus.subscribe("/**")
         bus.on_control("shutdown", lambda data: bus.inbox.put(("shutdown", data.decode())))
@@ -129,6 +144,8 @@ def record(bus: Bus, args: argparse.Namespace) -> int:
         if not writer.closed:
             assembler.flush_partial()
             writer.close()
+        if view is not None:
+            view.close()
 
 
 if __name__ == "__main__":

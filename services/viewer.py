@@ -1,11 +1,12 @@
-"""Viewer bridge: streams a running co-simulation into Rerun, live.
+"""Live view of a running co-simulation in Rerun.
 
     python -m services.viewer [--save FILE.rrd] [--connect ...] [--run-id ID]
 
-Subscribes to every topic of the run (like the logger) and logs each tick with the same
-entities and layout as ``flowform view`` (flowform_cli/view.py), either to a spawned viewer
-or, with ``--save``, into an .rrd file as it goes.  It is off the tick's critical path: the
-world waits for it to be up before tick 0 (``--wait-for viewer``), never for its output.
+:class:`LiveView` logs complete ticks with the same entities and layout as ``flowform view``
+(flowform_cli/view.py), to a spawned viewer or into an .rrd file as it goes.  ``flowform run
+--view`` hands it to the logger, which receives every message anyway; this module's ``main``
+is a stand-alone bridge with its own subscription, for watching a run from another machine
+(start it before the world's tick 0 and pass the world ``--wait-for viewer``).
 """
 
 from __future__ import annotations
@@ -23,25 +24,82 @@ SERVICE = "viewer"
 END_KINDS = {"arrived", "collision", "timeout", "stagnation", "fault"}
 
 
-def stream(bus: Bus, args: argparse.Namespace) -> int:
-    try:
-        import rerun as rr
+#: Ticks sent to Rerun at once: columns for a window cost far less CPU than rows per tick.
+WINDOW = 50
 
-        from flowform_cli.view import APP_ID, RerunLogger, _rerun_executable, default_blueprint
-    except ImportError:
-        raise ServiceError("viewer: rerun-sdk is not installed: pip install 'flowform[viewer]'") from None
+
+class _Window:
+    """The messages of a few ticks, shaped like a Recording for ``send_bulk``."""
+
+    def __init__(self) -> None:
+        self.messages: dict[str, list[dict]] = defaultdict(list)
+        self.ticks: list[int] = []
+
+
+class LiveView:
+    """Feeds complete ticks of a running co-simulation to Rerun (a spawned viewer, or an .rrd
+    file as it grows), with the entities and layout of ``flowform view``.
+
+    ``target`` is "spawn" or a file path.  Used by the logger (which holds every tick anyway,
+    so watching live costs no extra bus traffic) and by the stand-alone bridge below."""
+
+    def __init__(self, scenario: dict, run_id: str, target: str) -> None:
+        try:
+            import rerun as rr
+
+            from flowform_cli.view import APP_ID, RerunLogger, _rerun_executable, default_blueprint, send_bulk
+        except ImportError:
+            raise ServiceError("viewer: rerun-sdk is not installed: pip install 'flowform[viewer]'") from None
+        self._send_bulk = send_bulk
+        self.rec = rr.RecordingStream(APP_ID, recording_id=f"live-{run_id}", send_properties=False)
+        self.rec.set_log_time_enabled(False)
+        blueprint = default_blueprint(scenario)
+        if target == "spawn":
+            rr.spawn(default_blueprint=blueprint, recording=self.rec, executable_path=_rerun_executable())
+        else:
+            self.rec.save(target, default_blueprint=blueprint)
+        self.rec.send_recording_name(f"{run_id} (live)")
+        self.scenario = scenario
+        self.logger = RerunLogger(self.rec, bulk=True)  # per-tick decorations; the rest as columns
+        self.logger.log_static(scenario)
+        self.window = _Window()
+        self.paths: dict[int, list[tuple[float, float]]] = defaultdict(list)
+
+    def tick(self, tick: int, messages: list[tuple[str, dict]]) -> None:
+        """One tick's decoded messages (any order); the plan is drawn when it comes."""
+        for topic, payload in messages:
+            if topic == topics.PLAN:
+                self.logger.log_static(self.scenario, payload)
+                continue
+            self.window.messages[topic].append(payload)
+            if topics.kind_of(topic) == "pose":
+                self.paths[topics.robot_of(topic)].append((payload["x"], payload["y"]))
+        if self.logger.decorates(tick):
+            self.logger.log_tick(tick, [m for m in messages if topics.kind_of(m[0]) in ("pose", "estimate")])
+        self.window.ticks.append(tick)
+        if len(self.window.ticks) >= WINDOW:
+            self.flush()
+
+    def flush(self) -> None:
+        if self.window.ticks:
+            import numpy as np
+
+            self._send_bulk(self.logger, self.window, self.rec)
+            for i, xy in self.paths.items():
+                self.logger.log_path(i, np.array(xy))
+        self.window = _Window()
+
+    def close(self) -> None:
+        self.flush()
+        self.rec.flush()
+        self.rec.disconnect()
+
+
+def stream(bus: Bus, args: argparse.Namespace) -> int:
+    """The stand-alone bridge: its own subscription to every topic of the run."""
     bus.watch_liveliness()
     scenario = fetch_scenario(bus, args.startup_timeout)
-    rec = rr.RecordingStream(APP_ID, recording_id=f"live-{args.run_id}", send_properties=False)
-    rec.set_log_time_enabled(False)
-    blueprint = default_blueprint(scenario)
-    if args.save:
-        rec.save(args.save, default_blueprint=blueprint)
-    else:
-        rr.spawn(default_blueprint=blueprint, recording=rec, executable_path=_rerun_executable())
-    rec.send_recording_name(f"{args.run_id} (live)")
-    logger = RerunLogger(rec, bulk=False)
-    logger.log_static(scenario)
+    view = LiveView(scenario, args.run_id, str(args.save) if args.save else "spawn")
     pending: dict[int, list[tuple[str, dict]]] = defaultdict(list)
     last_clock = -1
     end_tick: int | None = None
@@ -54,9 +112,6 @@ def stream(bus: Bus, args: argparse.Namespace) -> int:
             if not isinstance(item, Inbound) or item.topic.startswith("/control"):
                 continue
             payload = codec.check(topics.kind_of(item.topic), codec.decode(item.data))
-            if item.topic == topics.PLAN:
-                logger.log_static(scenario, payload)
-                continue
             tick = payload["tick"]
             pending[tick].append((item.topic, payload))
             if item.topic == topics.CLOCK:
@@ -66,15 +121,14 @@ def stream(bus: Bus, args: argparse.Namespace) -> int:
             # a tick is drawn once the world is two ticks further (its late estimates are in)
             # or the run has ended
             for k in sorted(t for t in pending if t <= last_clock - 2 or end_tick is not None):
-                logger.log_tick(k, pending.pop(k))
+                view.tick(k, pending.pop(k))
         return 0
     except Stop:
         for k in sorted(pending):
-            logger.log_tick(k, pending.pop(k))
+            view.tick(k, pending.pop(k))
         return 0
     finally:
-        rec.flush()
-        rec.disconnect()
+        view.close()
 
 
 def main(argv: list[str] | None = None) -> int:
