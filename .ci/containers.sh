@@ -12,8 +12,6 @@ cd "$(dirname "$0")/.."
 BASE_IMAGE=localhost/flowform-base:bookworm
 IMAGE=flowform:latest
 VENV=${FLOWFORM_VENV:-.venv}
-PODMAN_COMPOSE_VERSION=1.6.0
-COMPOSE_GO_VERSION=2.40.3          # ships the real Compose v2 binary (its wrapper always exits 0)
 ULIMITS=(--ulimit nofile=4096:8192 --ulimit nproc=4096:4096)   # podman's default rlimits are refused here
 CA_BUNDLE=/etc/ssl/certs/ca-certificates.crt
 
@@ -52,10 +50,11 @@ runtime = "runc"'
     [[ -f $conf && "$(cat "$conf")" == "$want" ]] || printf '%s\n' "$want" >"$conf"
 }
 
-install_python_tools() {
+install_python_tools() {  # podman-compose and compose-go (the real Compose v2 binary) are
+    # pinned in pyproject's dev extra, the one place for their versions
     [[ -x $VENV/bin/python ]] || python3 -m venv "$VENV"
-    "$VENV/bin/python" -m pip install --quiet "podman-compose==$PODMAN_COMPOSE_VERSION" \
-        "compose-go==$COMPOSE_GO_VERSION"
+    "$VENV/bin/python" -c 'import compose, podman_compose' 2>/dev/null \
+        || "$VENV/bin/python" -m pip install --quiet -e '.[dev]'
 }
 
 apt_mirror() {  # the machine's own Debian mirror (one-line or deb822 sources), else deb.debian.org
