@@ -373,3 +373,27 @@ def test_live_view_streams_a_bus_run_into_an_rrd(need_rerun: None, tmp_path: Pat
         assert _pose_rows(live, f"/map/robots/{i}/pose") == ticks
     paths = {c.entity_path for c in _chunks(live)}
     assert {"/map/plan", "/map/bearing/2", "/series/2/distance_error", "/events"} <= paths
+
+
+@pytest.mark.slow
+def test_stand_alone_viewer_bridge_streams_a_bus_run(need_rerun: None, tmp_path: Path) -> None:
+    """services.viewer as its own process (for watching from another host): the world waits
+    for it before tick 0, and it writes every pose of the run."""
+    from flowform.scenario import load_scenario
+    from flowform_cli.cosim import free_port, run_cosim, service_commands
+
+    scenario_path = tmp_path / "short.json"
+    data = yaml.safe_load((ROOT / "scenarios" / "paper.yaml").read_text())
+    data["duration"] = 1.0
+    scenario_path.write_text(json.dumps(data))
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    out, live = tmp_path / "bridge.mcap", tmp_path / "bridge.rrd"
+    cmds = service_commands(scenario_path, load_scenario(scenario_path), out, "bridge", endpoint, None, None,
+                            False, 20.0)
+    cmds["world"] += ["--wait-for", "viewer"]
+    cmds["viewer"] = [sys.executable, "-m", "services.viewer", "--save", str(live), "--connect", endpoint,
+                      "--run-id", "bridge"]
+    result = run_cosim(cmds)
+    assert result.ok, result.errors
+    assert _rerun("rrd", "verify", str(live)).returncode == 0
+    assert _pose_rows(live, "/map/robots/3/pose") == read_recording(out).ticks == 101
