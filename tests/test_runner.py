@@ -96,3 +96,14 @@ def test_follower_override_adds_robots_with_their_channels(tmp_path):
     rec = read_recording(path)
     assert rec.n_robots == 5
     assert len(rec.messages[topics.estimate(5)]) == rec.ticks
+
+
+def test_adding_followers_leaves_the_first_ones_unchanged(tmp_path):
+    """Each follower's noise has its own stream: R2 and R3 are the same in a 5-robot run."""
+    small, big = tmp_path / "3.mcap", tmp_path / "5.mcap"
+    run_in_process(paper_scenario(duration=3.0), small)
+    run_in_process(paper_scenario(duration=3.0).with_overrides(followers=4), big)
+    a, b = read_recording(small).messages, read_recording(big).messages
+    for i in (1, 2, 3):
+        for topic in (topics.pose(i), topics.cmd(i)) + ((topics.bearing(i), topics.estimate(i)) if i > 1 else ()):
+            assert a[topic] == b[topic], topic
