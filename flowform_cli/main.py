@@ -16,6 +16,7 @@ import textwrap
 from pathlib import Path
 
 from flowform.scenario import ScenarioError, load_scenario
+from flowform_cli.args import OneLineParser
 from protocol.codec import MessageError
 from protocol.recording import RecordingError
 
@@ -27,7 +28,7 @@ class UsageError(Exception):
 
 
 def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = OneLineParser(
         prog="flowform",
         description="Panel-method navigation and bearing-only cascade formation control: "
                     "run, record, replay and inspect.",

@@ -9,12 +9,12 @@ arrive in either order, so both are buffered by tick and the step runs when both
 
 from __future__ import annotations
 
-import argparse
 import os
 import sys
 
 from flowform.nodes import FollowerNode
 from flowform.scenario import scenario_from_dict
+from flowform_cli.args import OneLineParser
 from protocol import codec, topics
 from services.agent_loop import decoded, run_agent
 from services.bus import Bus, Inbound, ServiceError, add_bus_arguments, fetch_scenario, run_client
@@ -48,7 +48,7 @@ class TickJoin:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m services.follower", description=__doc__.splitlines()[0])
+    parser = OneLineParser(prog="python -m services.follower", description=__doc__.splitlines()[0])
     parser.add_argument("--index", type=int, default=int(os.environ["FLOWFORM_INDEX"])
                         if os.environ.get("FLOWFORM_INDEX") else None, help="robot index i >= 2 (env FLOWFORM_INDEX)")
     add_bus_arguments(parser)

@@ -7,11 +7,11 @@ Receives /robot/1/pose of tick k, publishes /robot/1/cmd of tick k (and /leader/
 
 from __future__ import annotations
 
-import argparse
 import sys
 
 from flowform.nodes import LeaderNode
 from flowform.scenario import scenario_from_dict
+from flowform_cli.args import OneLineParser
 from protocol import topics
 from services.agent_loop import decoded, run_agent
 from services.bus import Bus, Inbound, add_bus_arguments, fetch_scenario, run_client
@@ -20,7 +20,7 @@ SERVICE = "leader"
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m services.leader", description=__doc__.splitlines()[0])
+    parser = OneLineParser(prog="python -m services.leader", description=__doc__.splitlines()[0])
     add_bus_arguments(parser)
     args = parser.parse_args(argv)
 

@@ -20,6 +20,7 @@ from collections import defaultdict
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from flowform_cli.args import OneLineParser
 from protocol import codec, topics
 from protocol.codec import MessageError
 from protocol.recording import RecordingWriter
@@ -94,7 +95,7 @@ class TickAssembler:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m services.logger", description=__doc__.splitlines()[0])
+    parser = OneLineParser(prog="python -m services.logger", description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=Path(os.environ.get("FLOWFORM_OUT", "out/run.mcap")),
                         help="recording to write (env FLOWFORM_OUT; a folder means <folder>/<run_id>.mcap)")
     parser.add_argument("--view", metavar="spawn|FILE.rrd",

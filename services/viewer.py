@@ -16,6 +16,7 @@ import sys
 from collections import defaultdict
 from pathlib import Path
 
+from flowform_cli.args import OneLineParser
 from protocol import codec, topics
 from services.agent_loop import Stop, next_message
 from services.bus import Bus, Inbound, ServiceError, add_bus_arguments, fetch_scenario, run_client
@@ -132,7 +133,7 @@ def stream(bus: Bus, args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m services.viewer", description=__doc__.splitlines()[0])
+    parser = OneLineParser(prog="python -m services.viewer", description=__doc__.splitlines()[0])
     parser.add_argument("--save", type=Path, help="stream into this .rrd file instead of a spawned viewer")
     add_bus_arguments(parser)
     args = parser.parse_args(argv)

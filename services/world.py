@@ -21,6 +21,7 @@ import time
 
 from flowform.nodes import WorldNode
 from flowform.scenario import ScenarioError, load_scenario
+from flowform_cli.args import OneLineParser
 from protocol import codec, topics
 from protocol.codec import MessageError
 from protocol.recording import scenario_json
@@ -172,7 +173,7 @@ class WorldService:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m services.world", description=__doc__.splitlines()[0])
+    parser = OneLineParser(prog="python -m services.world", description=__doc__.splitlines()[0])
     parser.add_argument("--scenario", required=True, help="scenario YAML")
     parser.add_argument("--listen", default=os.environ.get("FLOWFORM_LISTEN", "tcp/127.0.0.1:7447"),
                         help="endpoint(s) to listen on (env FLOWFORM_LISTEN)")

@@ -62,5 +62,7 @@ def test_cli_run_reports_and_rejects_bad_flags(tmp_path):
     assert json.loads(ok.stdout)["outcome"] == "timeout"
     bad = flowform("run", str(scenario), "--bus", "none", "--followers", "-1")
     assert bad.returncode == 2 and "--followers" in bad.stderr and bad.stderr.count("\n") == 1
+    unknown = flowform("run", str(scenario), "--bus", "carrier-pigeon")
+    assert unknown.returncode == 2 and unknown.stderr.count("\n") == 1 and "--bus" in unknown.stderr
     missing = flowform("run", str(tmp_path / "nope.yaml"), "--bus", "none")
     assert missing.returncode == 2 and "nope.yaml" in missing.stderr and "Traceback" not in missing.stderr
