@@ -32,10 +32,28 @@ class CosimResult:
     wall_time: float = 0.0
 
 
+#: Listening ports are drawn below the kernel's ephemeral range (32768-60999 on Linux): a port
+#: from bind(0) sits in that range, and until the world listens on it, the clients' own
+#: connection attempts (each from an ephemeral port) could take it first.
+LISTEN_PORTS = range(20000, 32000)
+_next_port = 0
+
+
 def free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
+    """A loopback TCP port that is free now, outside the ephemeral range (scanned from an
+    offset of this process's id, so concurrent launchers start apart)."""
+    global _next_port
+    start = os.getpid() * 7919 + _next_port
+    for k in range(len(LISTEN_PORTS)):
+        port = LISTEN_PORTS[(start + k) % len(LISTEN_PORTS)]
+        _next_port += 1  # a second call picks another port even before the first is bound
+        with socket.socket() as sock:
+            try:
+                sock.bind(("127.0.0.1", port))
+            except OSError:
+                continue
+            return port
+    raise OSError("no free TCP port on 127.0.0.1 in 20000-31999")
 
 
 def service_commands(scenario_path: Path, scenario: Scenario, out: Path, run_id: str, endpoint: str,
