@@ -93,7 +93,7 @@ def bench_panel(repeats: int) -> None:
 def bench_runner(repeats: int, seconds: float = 5.0) -> None:
     """Per-tick cost of the in-process runner, and the share spent in the UKF."""
     from flowform.nodes import FollowerNode, LeaderNode, WorldNode
-    from protocol import topics
+    from flowform_cli.runner import step_tick
 
     ukf_time = [0.0]
     original = (estimator.RelativeStateEstimator.predict, estimator.RelativeStateEstimator.update)
@@ -125,14 +125,7 @@ def bench_runner(repeats: int, seconds: float = 5.0) -> None:
                 ukf_time[0] = 0.0
                 start = time.perf_counter()
                 while not world.done:
-                    sent = world.start_tick()
-                    inbox = dict(sent)
-                    sent += leader.on_tick(inbox[topics.pose(1)])
-                    for node in followers:
-                        sent += node.on_tick(inbox[topics.bearing(node.index)], previous.get(node.index - 1))
-                    commands = {topics.robot_of(t): p for t, p in sent if t.endswith("/cmd")}
-                    world.finish_tick(commands)
-                    previous = commands
+                    _, previous = step_tick(world, leader, followers, previous)
                 elapsed = time.perf_counter() - start
                 ticks = world.tick + 1
                 per_tick.append(elapsed / ticks)

@@ -91,20 +91,17 @@ def _parser() -> argparse.ArgumentParser:
                    help="replay one real service process over Zenoh instead of all nodes in process")
     p.add_argument("--index", type=int, help="follower index for --service follower")
 
-    p = add("report", "print a recording's metrics (computed from the recording alone)",
-            "flowform report out/paper.mcap\nflowform report out/paper.mcap --json")
-    p.add_argument("recording", type=Path)
-    p.add_argument("--json", action="store_true", help="machine-readable output")
+    def add_with_json(name: str, help_: str, examples: str, operand: str) -> None:
+        p = add(name, help_, examples)
+        p.add_argument(operand, type=Path)
+        p.add_argument("--json", action="store_true", help="machine-readable output")
 
-    p = add("info", "summarise a recording: scenario, ticks, topics, message counts, truncation",
-            "flowform info out/paper.mcap")
-    p.add_argument("recording", type=Path)
-    p.add_argument("--json", action="store_true", help="machine-readable output")
-
-    p = add("panels", "fit the obstacles, solve the panel system, print circles and strengths",
-            "flowform panels scenarios/paper.yaml")
-    p.add_argument("scenario", type=Path)
-    p.add_argument("--json", action="store_true", help="machine-readable output")
+    add_with_json("report", "print a recording's metrics (computed from the recording alone)",
+                  "flowform report out/paper.mcap\nflowform report out/paper.mcap --json", "recording")
+    add_with_json("info", "summarise a recording: scenario, ticks, topics, message counts, truncation",
+                  "flowform info out/paper.mcap", "recording")
+    add_with_json("panels", "fit the obstacles, solve the panel system, print circles and strengths",
+                  "flowform panels scenarios/paper.yaml", "scenario")
 
     p = add("plot", "write the paper's figures (PNG) from a recording",
             "flowform plot out/paper.mcap --out out/figures")

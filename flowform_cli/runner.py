@@ -11,7 +11,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from flowform.nodes import FollowerNode, LeaderNode, WorldNode
+from flowform.nodes import FollowerNode, LeaderNode, Message, WorldNode
 from flowform.scenario import Scenario
 from flowform.world import Outcome
 from protocol import topics
@@ -30,6 +30,22 @@ def default_run_id(scenario: Scenario) -> str:
     return f"{scenario.name}-{scenario.seed}"
 
 
+def step_tick(world: WorldNode, leader: LeaderNode, followers: list[FollowerNode],
+              previous: dict[int, dict]) -> tuple[list[Message], dict[int, dict]]:
+    """One tick of the time model (flowform.world) with every node in this process.
+
+    ``previous`` holds each robot's command payload of the last tick (what followers receive
+    from their leader).  Returns every message of the tick and this tick's commands."""
+    sent = world.start_tick()
+    inbox = dict(sent)
+    sent += leader.on_tick(inbox[topics.pose(1)])
+    for node in followers:
+        sent += node.on_tick(inbox[topics.bearing(node.index)], previous.get(node.index - 1))
+    commands = {topics.robot_of(topic): payload for topic, payload in sent if topics.kind_of(topic) == "cmd"}
+    sent += world.finish_tick(commands)
+    return sent, commands
+
+
 def run_in_process(scenario: Scenario, out: str | Path, run_id: str | None = None,
                    progress: Callable[[int, float], None] | None = None) -> RunResult:
     """Run the scenario to its end and record it to ``out``."""
@@ -43,16 +59,8 @@ def run_in_process(scenario: Scenario, out: str | Path, run_id: str | None = Non
     try:
         while not world.done:
             tick = world.tick
-            sent = world.start_tick()
-            inbox = dict(sent)
-            sent += leader.on_tick(inbox[topics.pose(1)])
-            for node in followers:
-                sent += node.on_tick(inbox[topics.bearing(node.index)], previous.get(node.index - 1))
-            commands = {i: payload for topic, payload in sent
-                        if (i := topics.robot_of(topic)) is not None and topics.kind_of(topic) == "cmd"}
-            sent += world.finish_tick(commands)
+            sent, previous = step_tick(world, leader, followers, previous)
             writer.write_tick(tick, sent)
-            previous = commands
             if progress is not None:
                 progress(tick, time.perf_counter() - start)
     finally:

@@ -11,6 +11,7 @@ events), whoever produced them and whenever they arrived.
 
 from __future__ import annotations
 
+import functools
 import re
 
 KINDS = ("clock", "pose", "bearing", "cmd", "estimate", "plan", "event")
@@ -48,6 +49,7 @@ def channel_topics(n_robots: int) -> list[tuple[str, str]]:
     return out
 
 
+@functools.cache  # called for every message on the hot paths; a run has few distinct topics
 def kind_of(topic: str) -> str:
     """Message kind of a topic ('pose', 'cmd', ...); ValueError for an unknown topic."""
     fixed = {CLOCK: "clock", PLAN: "plan", EVENTS: "event"}
@@ -59,15 +61,21 @@ def kind_of(topic: str) -> str:
     return match.group(2)
 
 
+@functools.cache
 def robot_of(topic: str) -> int | None:
     """Robot index of a /robot/<i>/... topic, else None."""
     match = _ROBOT.match(topic)
     return int(match.group(1)) if match else None
 
 
+@functools.cache
+def _rank(n_robots: int) -> dict[str, int]:
+    return {topic: k for k, (topic, _) in enumerate(channel_topics(n_robots))}
+
+
 def topic_rank(n_robots: int) -> dict[str, int]:
     """Topic -> position in the canonical order."""
-    return {topic: k for k, (topic, _) in enumerate(channel_topics(n_robots))}
+    return dict(_rank(n_robots))
 
 
 def key_expr(run_id: str, topic: str) -> str:
