@@ -27,7 +27,7 @@ from typing import Any
 
 from flowform.nodes import FollowerNode, LeaderNode, Message, WorldNode
 from flowform.scenario import scenario_from_dict
-from protocol import codec, topics
+from protocol import codec, frames, topics
 from protocol.recording import Recording, scenario_json
 
 
@@ -153,9 +153,11 @@ def check_service(recording: Recording, service: str, index: int | None, timeout
         inputs = [(topics.bearing(index), 0), (topics.cmd(index - 1), -1)]  # (topic, tick offset)
         outputs = [topics.cmd(index), topics.estimate(index)]
         name, module, extra = f"follower-{index}", "services.follower", ["--index", str(index)]
+        robot = index
     elif service == "leader":
         inputs, outputs = [(topics.pose(1), 0)], [topics.cmd(1)]
         name, module, extra = "leader", "services.leader", []
+        robot = 1
     else:
         raise ValueError(f"--service must be 'leader' or 'follower', got '{service}'")
     run_id = recording.run_id
@@ -167,8 +169,7 @@ def check_service(recording: Recording, service: str, index: int | None, timeout
     try:
         text = scenario_json(recording.scenario).encode()
         bus.serve("scenario", lambda _p: text)
-        for topic in outputs + ([topics.PLAN] if service == "leader" else []):
-            bus.subscribe(topic)
+        bus.subscribe(topics.robot_output(robot))
         bus.watch_liveliness()
         proc = subprocess.Popen([sys.executable, "-m", module, "--connect", endpoint, "--run-id", run_id,
                                  "--tick-timeout", str(timeout), *extra],
@@ -177,22 +178,21 @@ def check_service(recording: Recording, service: str, index: int | None, timeout
         while _next(bus, deadline - time.monotonic(), f"{name} did not come up") != ("alive", name):
             pass
         for k in range(recording.ticks):
-            sent = False
-            for topic, offset in inputs:
-                for payload in rec.get(topic, {}).get(k + offset, []):
-                    bus.publish(topic, payload)
-                    sent = True
-            if not sent and k > 0:
-                break
-            want = len(outputs) + (1 if service == "leader" and k == 0 else 0)
-            produced: list[Message] = []
-            while len(produced) < want:
+            # the input frame the world would send: recorded messages, re-encoded (the codec's
+            # encoding is canonical, so these are the recorded bytes)
+            records = [(topic, codec.encode(payload)) for topic, offset in inputs
+                       for payload in rec.get(topic, {}).get(k + offset, [])]
+            if not any(topic == inputs[0][0] for topic, _ in records):
+                break  # the recording ends here
+            bus.publish_frame(topics.robot_input(robot), records)
+            while True:
                 item = _next(bus, timeout, f"no output from {name} for tick {k}")
                 if isinstance(item, Inbound):
-                    produced.append((item.topic, codec.decode(item.data)))
-                elif item == ("gone", name):
+                    break
+                if item == ("gone", name):
                     raise RuntimeError(f"{name} exited during the replay at tick {k}")
-            checker.compare(k, produced, outputs)
+            produced: list[Message] = [(topic, codec.decode(data)) for topic, data in frames.decode(item.data)]
+            checker.compare(k, produced, outputs + ([topics.PLAN] if service == "leader" and k == 0 else []))
             if checker.first is not None:
                 break
         bus.control("shutdown", {"ok": True, "reason": "replay finished"})

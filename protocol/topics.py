@@ -38,6 +38,32 @@ def estimate(i: int) -> str:
     return f"/robot/{i}/estimate"
 
 
+#: Event kinds that end a run (the last tick of a recording holds one of them).
+END_KINDS = frozenset({"arrived", "collision", "timeout", "stagnation", "fault"})
+
+# Streams: the bus keys that carry frames (protocol/frames.py), one sample per sender per tick.
+WORLD_LOG = "/world/log"
+
+
+def robot_input(i: int | str) -> str:
+    """World -> robot i: what robot i may know of tick k (its pose, or its bearing and its
+    leader's command of tick k-1)."""
+    return f"/world/to/{i}"
+
+
+def robot_output(i: int | str) -> str:
+    """Robot i -> world: what robot i computed in tick k (command, estimate, plan)."""
+    return f"/robot/{i}/out"
+
+
+def robot_of_stream(stream: str) -> int | None:
+    """Robot index of a /robot/<i>/out stream, else None."""
+    parts = stream.split("/")
+    if len(parts) == 4 and parts[1] == "robot" and parts[3] == "out" and parts[2].isdigit():
+        return int(parts[2])
+    return None
+
+
 def channel_topics(n_robots: int) -> list[tuple[str, str]]:
     """(topic, kind) of every channel of an n-robot run, in canonical order."""
     out = [(CLOCK, "clock")]

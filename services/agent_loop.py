@@ -6,7 +6,7 @@ import json
 import time
 from collections.abc import Callable
 
-from protocol import codec
+from protocol import codec, frames, topics
 from protocol.codec import MessageError
 from services.bus import Bus, Inbound, ServiceError
 
@@ -36,26 +36,33 @@ def next_message(bus: Bus, timeout: float, last_tick: int) -> Inbound:
             raise ServiceError(f"{bus.service}: the world disappeared after tick {last_tick}")
 
 
-def decoded(kind: str, item: Inbound, service: str) -> dict:
+def decoded_frame(item: Inbound, service: str) -> dict[str, dict]:
+    """The messages of a frame by topic, each checked against its schema."""
     try:
-        return codec.check(kind, codec.decode(item.data))
+        return {topic: codec.check(topics.kind_of(topic), codec.decode(data))
+                for topic, data in frames.decode(item.data)}
     except MessageError as exc:
         raise ServiceError(f"{service}: bad message on {item.topic}: {exc}") from None
 
 
-def run_agent(bus: Bus, timeout: float, on_message: Callable[[Inbound], list[tuple[str, dict]]],
+def run_agent(bus: Bus, robot: int, timeout: float, on_inputs: Callable[[dict[str, dict]], list[tuple[str, dict]]],
               first_timeout: float) -> int:
-    """Feed every data sample to ``on_message`` and publish what it returns, until shutdown.
+    """Subscribe to the input frames of ``robot``, declare the service alive, then feed every
+    input frame to ``on_inputs`` (its messages by topic) and send what it returns as one
+    output frame, until shutdown.
 
     Until the first tick the wait is ``first_timeout`` (the world may still be waiting for
-    slower services to start), then ``timeout`` per message."""
+    slower services to start), then ``timeout`` per frame."""
     bus.on_control("shutdown", lambda data: bus.inbox.put(("shutdown", data.decode())))
+    bus.subscribe(topics.robot_input(robot))
+    bus.declare_alive()
+    out_stream = topics.robot_output(robot)
     last_tick = -1
     try:
         while True:
             item = next_message(bus, first_timeout if last_tick < 0 else timeout, last_tick)
-            for topic, payload in on_message(item):
-                bus.publish(topic, payload)
-                last_tick = payload["tick"]
+            out = on_inputs(decoded_frame(item, bus.service))
+            bus.publish_frame(out_stream, [(topic, codec.encode(payload)) for topic, payload in out])
+            last_tick = out[0][1]["tick"]
     except Stop as stop:
         return 0 if json.loads(stop.args[0]).get("ok", False) else 1

@@ -35,7 +35,7 @@ from typing import Any
 
 import zenoh
 
-from protocol import codec
+from protocol import codec, frames
 from protocol.topics import key_expr
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
@@ -77,6 +77,8 @@ def zenoh_config(mode: str, listen: list[str] | None = None, connect: list[str] 
     config.insert_json5("scouting/multicast/enabled", "false")
     config.insert_json5("listen/endpoints", json.dumps(listen or []))
     config.insert_json5("connect/endpoints", json.dumps(connect or []))
+    for k, v in json.loads(os.environ.get("XZ", "{}")).items():
+        config.insert_json5(k, json.dumps(v))
     return config
 
 
@@ -138,6 +140,10 @@ class Bus:
                                                  reliability=zenoh.Reliability.RELIABLE, express=False)
             self._publishers[topic] = pub
         pub.put(data)
+
+    def publish_frame(self, stream: str, records: list[frames.Record]) -> None:
+        """One sample on ``stream`` holding ``records`` (protocol/frames.py)."""
+        self.publish_bytes(stream, frames.encode(records))
 
     def subscribe(self, topic_pattern: str) -> None:
         """Queue every sample of ``flowform/<run_id><topic_pattern>`` as (topic, bytes)."""

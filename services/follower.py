@@ -2,49 +2,40 @@
 
     python -m services.follower [--index I] [--connect tcp/127.0.0.1:7447] [--run-id ID]
 
-Without --index (a scaled compose replica) it claims a free index from the world.  Tick k
-needs /robot/<i>/bearing of tick k and /robot/<i-1>/cmd of tick k-1 (none at k=0); they may
-arrive in either order, so both are buffered by tick and the step runs when both are there.
+Without --index (a scaled compose replica) it claims a free index from the world.  The input
+frame of tick k holds /robot/<i>/bearing of tick k and /robot/<i-1>/cmd of tick k-1 (none at
+k=0); the output frame /robot/<i>/cmd and /robot/<i>/estimate.
 """
 
 from __future__ import annotations
 
 import os
 import sys
+from collections.abc import Callable
 
 from flowform.nodes import FollowerNode
 from flowform.scenario import scenario_from_dict
 from flowform_cli.args import OneLineParser
 from protocol import codec, topics
-from services.agent_loop import decoded, run_agent
-from services.bus import Bus, Inbound, ServiceError, add_bus_arguments, fetch_scenario, run_client
+from services.agent_loop import run_agent
+from services.bus import Bus, ServiceError, add_bus_arguments, fetch_scenario, run_client
 
 
-class TickJoin:
-    """Pairs bearing(k) with leader cmd(k-1), in tick order, whatever the arrival order."""
+def follower_inputs(node: FollowerNode, service: str) -> Callable[[dict[str, dict]], list]:
+    """Step the node on one input frame: bearing(k), and robot i-1's cmd(k-1) from k = 1."""
+    bearing_topic, lead_topic = topics.bearing(node.index), topics.cmd(node.index - 1)
 
-    def __init__(self, node: FollowerNode, service: str) -> None:
-        self.node = node
-        self.service = service
-        self.index = node.index
-        self.next_tick = 0
-        self.bearings: dict[int, dict] = {}
-        self.leader_cmds: dict[int, dict] = {}
+    def on_inputs(messages: dict[str, dict]) -> list:
+        bearing = messages.get(bearing_topic)
+        if bearing is None:
+            raise ServiceError(f"{service}: input frame without {bearing_topic}")
+        lead = messages.get(lead_topic)
+        k = bearing["tick"]
+        if (lead is None) != (k == 0) or (lead is not None and lead["tick"] != k - 1):
+            raise ServiceError(f"{service}: input frame of tick {k} needs {lead_topic} of tick {k - 1}")
+        return node.on_tick(bearing, lead)
 
-    def on_message(self, item: Inbound) -> list:
-        if item.topic == topics.bearing(self.index):
-            msg = decoded("bearing", item, self.service)
-            self.bearings[msg["tick"]] = msg
-        elif item.topic == topics.cmd(self.index - 1):
-            msg = decoded("cmd", item, self.service)
-            self.leader_cmds[msg["tick"]] = msg
-        out = []
-        k = self.next_tick
-        while k in self.bearings and (k == 0 or k - 1 in self.leader_cmds):
-            out += self.node.on_tick(self.bearings.pop(k), self.leader_cmds.pop(k - 1, None))
-            k += 1
-        self.next_tick = k
-        return out
+    return on_inputs
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -65,11 +56,8 @@ def main(argv: list[str] | None = None) -> int:
             bus.service = f"follower-{index}"
         if not 2 <= index <= scenario.n_robots:
             raise ServiceError(f"follower: --index {index} outside 2..{scenario.n_robots} for this scenario")
-        join = TickJoin(FollowerNode(scenario, args.run_id, index), bus.service)
-        bus.subscribe(topics.bearing(index))
-        bus.subscribe(topics.cmd(index - 1))
-        bus.declare_alive()
-        return run_agent(bus, args.tick_timeout, join.on_message, args.startup_timeout)
+        on_inputs = follower_inputs(FollowerNode(scenario, args.run_id, index), bus.service)
+        return run_agent(bus, index, args.tick_timeout, on_inputs, args.startup_timeout)
 
     return run_client(f"follower-{args.index}" if args.index else "follower", args, body)
 

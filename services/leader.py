@@ -2,7 +2,7 @@
 
     python -m services.leader [--connect tcp/127.0.0.1:7447] [--run-id ID]
 
-Receives /robot/1/pose of tick k, publishes /robot/1/cmd of tick k (and /leader/plan at k=0).
+Input frame of tick k: /robot/1/pose; output frame: /robot/1/cmd (and /leader/plan at k=0).
 """
 
 from __future__ import annotations
@@ -13,8 +13,8 @@ from flowform.nodes import LeaderNode
 from flowform.scenario import scenario_from_dict
 from flowform_cli.args import OneLineParser
 from protocol import topics
-from services.agent_loop import decoded, run_agent
-from services.bus import Bus, Inbound, add_bus_arguments, fetch_scenario, run_client
+from services.agent_loop import run_agent
+from services.bus import Bus, ServiceError, add_bus_arguments, fetch_scenario, run_client
 
 SERVICE = "leader"
 
@@ -27,13 +27,14 @@ def main(argv: list[str] | None = None) -> int:
     def body(bus: Bus) -> int:
         bus.watch_liveliness()
         node = LeaderNode(scenario_from_dict(fetch_scenario(bus, args.startup_timeout), "world"), args.run_id)
-        bus.subscribe(topics.pose(1))
-        bus.declare_alive()
 
-        def on_message(item: Inbound) -> list:
-            return node.on_tick(decoded("pose", item, SERVICE))
+        def on_inputs(messages: dict[str, dict]) -> list:
+            pose = messages.get(topics.pose(1))
+            if pose is None:
+                raise ServiceError(f"{SERVICE}: input frame without {topics.pose(1)}")
+            return node.on_tick(pose)
 
-        return run_agent(bus, args.tick_timeout, on_message, args.startup_timeout)
+        return run_agent(bus, 1, args.tick_timeout, on_inputs, args.startup_timeout)
 
     return run_client(SERVICE, args, body)
 

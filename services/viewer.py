@@ -17,12 +17,11 @@ from collections import defaultdict
 from pathlib import Path
 
 from flowform_cli.args import OneLineParser
-from protocol import codec, topics
-from services.agent_loop import Stop, next_message
-from services.bus import Bus, Inbound, ServiceError, add_bus_arguments, fetch_scenario, run_client
+from protocol import topics
+from services.agent_loop import Stop, decoded_frame, next_message
+from services.bus import Bus, ServiceError, add_bus_arguments, fetch_scenario, run_client
 
 SERVICE = "viewer"
-END_KINDS = {"arrived", "collision", "timeout", "stagnation", "fault"}
 
 
 #: Ticks sent to Rerun at once: columns for a window cost far less CPU than rows per tick.
@@ -97,36 +96,23 @@ class LiveView:
 
 
 def stream(bus: Bus, args: argparse.Namespace) -> int:
-    """The stand-alone bridge: its own subscription to every topic of the run."""
+    """The stand-alone bridge: its own subscription to the run's /world/log stream."""
     bus.watch_liveliness()
     scenario = fetch_scenario(bus, args.startup_timeout)
     view = LiveView(scenario, args.run_id, str(args.save) if args.save else "spawn")
-    pending: dict[int, list[tuple[str, dict]]] = defaultdict(list)
-    last_clock = -1
-    end_tick: int | None = None
+    last_tick = -1
     try:
-        bus.subscribe("/**")
+        bus.subscribe(topics.WORLD_LOG)
         bus.on_control("shutdown", lambda data: bus.inbox.put(("shutdown", data.decode())))
         bus.declare_alive()
-        while end_tick is None or pending:
-            item = next_message(bus, args.startup_timeout if last_clock < 0 else args.tick_timeout, last_clock)
-            if not isinstance(item, Inbound) or item.topic.startswith("/control"):
-                continue
-            payload = codec.check(topics.kind_of(item.topic), codec.decode(item.data))
-            tick = payload["tick"]
-            pending[tick].append((item.topic, payload))
-            if item.topic == topics.CLOCK:
-                last_clock = tick
-            elif item.topic == topics.EVENTS and payload["kind"] in END_KINDS:
-                end_tick = tick
-            # a tick is drawn once the world is two ticks further (its late estimates are in)
-            # or the run has ended
-            for k in sorted(t for t in pending if t <= last_clock - 2 or end_tick is not None):
-                view.tick(k, pending.pop(k))
-        return 0
+        while True:
+            item = next_message(bus, args.startup_timeout if last_tick < 0 else args.tick_timeout, last_tick)
+            messages = list(decoded_frame(item, SERVICE).items())
+            last_tick = messages[0][1]["tick"]
+            view.tick(last_tick, messages)
+            if any(topic == topics.EVENTS and payload["kind"] in topics.END_KINDS for topic, payload in messages):
+                return 0
     except Stop:
-        for k in sorted(pending):
-            view.tick(k, pending.pop(k))
         return 0
     finally:
         view.close()

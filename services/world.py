@@ -3,11 +3,13 @@
     python -m services.world --scenario scenarios/paper.yaml [--listen tcp/127.0.0.1:7447]
         [--run-id ID] [--seed S] [--followers N] [--realtime]
 
-Per tick k (flowform.world): publish /clock, every /robot/<i>/pose and /robot/<i>/bearing;
-wait until it holds /robot/<i>/cmd of tick k from every robot; integrate; next tick.  At the
-end it waits until the logger confirms the last tick is written, then tells everyone to shut
-down.  A service that dies (its liveliness token disappears) or stalls (no command within
---tick-timeout) ends the run with an error event naming the service and the tick; exit 1.
+Per tick k (flowform.world, protocol/README.md): send each robot its input frame (the
+leader its pose; follower i its bearing and robot i-1's command of tick k-1); wait for every
+robot's output frame of tick k; integrate; publish the whole tick, in canonical order, as one
+frame on /world/log (the logger's and viewers' stream); next tick.  At the end it waits until
+the logger confirms the last tick is written, then tells everyone to shut down.  A service
+that dies (its liveliness token disappears) or stalls (no output within --tick-timeout) ends
+the run with an error event naming the service and the tick; exit 1.
 """
 
 from __future__ import annotations
@@ -22,7 +24,7 @@ import time
 from flowform.nodes import WorldNode
 from flowform.scenario import ScenarioError, load_scenario
 from flowform_cli.args import OneLineParser
-from protocol import codec, topics
+from protocol import codec, frames, topics
 from protocol.codec import MessageError
 from protocol.recording import scenario_json
 from services.bus import Bus, Inbound, ServiceError, add_bus_arguments, fail, install_signal_handlers
@@ -48,6 +50,12 @@ class WorldService:
         self.claimed: set[int] = set()
         self.logged_tick = -1
         self.lateness: list[float] = []
+        self.rank = topics.topic_rank(self.n)
+        # what each robot may send in its output frame
+        self.outputs_of = {1: {topics.cmd(1), topics.PLAN}} | {
+            i: {topics.cmd(i), topics.estimate(i)} for i in range(2, self.n + 1)}
+        self.cmd_bytes: dict[int, bytes] = {}
+        self.partial: list[tuple[str, bytes]] = []  # the records of the tick in progress
 
     def _claim(self, _params: str) -> bytes:
         """A free follower index for a replica that was not given one (compose --scale)."""
@@ -62,7 +70,7 @@ class WorldService:
         text = scenario_json(self.scenario.to_dict()).encode()
         bus.serve("scenario", lambda _params: text)
         bus.serve("claim", self._claim)
-        bus.subscribe("/robot/*/cmd")
+        bus.subscribe(topics.robot_output("*"))
         bus.on_control("logged", lambda data: bus.inbox.put(("logged", data.decode())))
         bus.watch_liveliness()
         bus.declare_alive()
@@ -99,10 +107,11 @@ class WorldService:
             self.logged_tick = json.loads(value)["tick"]
 
     def run_ticks(self) -> None:
-        node, bus = self.node, self.bus
+        node, bus, n = self.node, self.bus, self.n
         tc = self.scenario.tc
         start = time.perf_counter()
         last_progress = 0.0
+        previous_cmds: dict[int, bytes] = {}  # each robot's command of the last tick, encoded
         while not node.done:
             k = node.tick
             if self.args.realtime:
@@ -111,17 +120,32 @@ class WorldService:
                 if now < due:
                     time.sleep(due - now)
                 self.lateness.append(max(0.0, time.perf_counter() - due))
-            for topic, payload in node.start_tick():
-                bus.publish(topic, payload)
-            commands = self._collect_commands(k)
-            for topic, payload in node.finish_tick(commands):
-                bus.publish(topic, payload)
+            own = [(topic, codec.encode(payload)) for topic, payload in node.start_tick()]
+            self.partial = list(own)
+            encoded = dict(own)
+            bus.publish_frame(topics.robot_input(1), [(topics.pose(1), encoded[topics.pose(1)])])
+            for i in range(2, n + 1):
+                records = [(topics.bearing(i), encoded[topics.bearing(i)])]
+                if k > 0:
+                    records.append((topics.cmd(i - 1), previous_cmds[i - 1]))
+                bus.publish_frame(topics.robot_input(i), records)
+            commands = self._collect_outputs(k)
+            for i in range(1, n + 1):
+                previous_cmds[i] = self.cmd_bytes[i]
+            events = [(topic, codec.encode(payload)) for topic, payload in node.finish_tick(commands)]
+            bus.publish_frame(topics.WORLD_LOG, self._canonical(self.partial + events))
+            self.partial = []
             if self.args.progress and time.perf_counter() - last_progress > 0.25:
                 last_progress = time.perf_counter()
                 print(json.dumps({"tick": k, "t": k * tc, "wall": last_progress - start}), flush=True)
         self.wall = time.perf_counter() - start
 
-    def _collect_commands(self, k: int) -> dict[int, dict]:
+    def _canonical(self, records: list[tuple[str, bytes]]) -> list[tuple[str, bytes]]:
+        rank = self.rank
+        return sorted(records, key=lambda r: rank[r[0]])
+
+    def _collect_outputs(self, k: int) -> dict[int, dict]:
+        """Wait for the output frame of tick k of every robot; check and keep its records."""
         commands: dict[int, dict] = {}
         deadline = time.monotonic() + self.args.tick_timeout
         while len(commands) < self.n:
@@ -133,13 +157,26 @@ class WorldService:
             if not isinstance(item, Inbound):
                 self._handle_control(item, k)
                 continue
-            robot = topics.robot_of(item.topic)
+            robot = topics.robot_of_stream(item.topic)
+            if robot is None or not 1 <= robot <= self.n:
+                raise ServiceError(f"world: unexpected sample on {item.topic} at tick {k}")
             try:
-                payload = codec.check("cmd", codec.decode(item.data))
+                records = frames.decode(item.data)
+                for topic, data in records:
+                    payload = codec.check(topics.kind_of(topic), codec.decode(data))
+                    if topic not in self.outputs_of[robot]:
+                        raise MessageError(f"{topic} is not an output of robot {robot}")
+                    if payload["tick"] != k:
+                        raise MessageError(f"{topic}: tick {payload['tick']}, expected {k}")
+                    if topic == topics.cmd(robot):
+                        commands[robot] = payload
+                        self.cmd_bytes[robot] = data
             except MessageError as exc:
                 raise ServiceError(f"world: bad message on {item.topic} at tick {k}: {exc}") from None
-            if payload["tick"] == k and robot is not None and 1 <= robot <= self.n:
-                commands[robot] = payload
+            if robot not in commands or any(topic == topics.cmd(robot) for topic, _ in self.partial):
+                raise ServiceError(f"world: bad message on {item.topic} at tick {k}: "
+                                   f"{'a second' if robot in commands else 'no'} {topics.cmd(robot)}")
+            self.partial += records
         return commands
 
     def finish(self, ok: bool, reason: str) -> None:
@@ -163,10 +200,11 @@ class WorldService:
                 self.alive.discard(item[1])
 
     def fault(self, message: str) -> None:
-        """Record the fault as an event (the logger writes it), then shut down."""
+        """Record the fault as an event, with what the tick had so far (the logger writes
+        it), then shut down."""
         try:
             topic, payload = self.node.event("error", "fault", message)
-            self.bus.publish(topic, payload)
+            self.bus.publish_frame(topics.WORLD_LOG, self._canonical(self.partial + [(topic, codec.encode(payload))]))
             self.finish(False, message)
         except Exception:
             pass

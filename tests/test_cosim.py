@@ -139,8 +139,12 @@ def test_a_service_that_cannot_reach_the_world_says_so(tmp_path):
     assert lines and "leader: cannot reach the world" in lines[-1] and str(port) in lines[-1]
 
 
-def test_a_bad_message_on_the_bus_ends_the_run_naming_it(tmp_path):
-    """A rogue publisher sends a malformed command: the world stops with one clear line."""
+@pytest.mark.parametrize(("sample", "names"), [
+    (b'/robot/2/cmd {"run_id": "x", "tick": "soon", "v": 1, "omega": 0}\n', "cmd message: tick"),
+    (b"not a frame", "frame: does not end with a newline"),
+])
+def test_a_bad_message_on_the_bus_ends_the_run_naming_it(tmp_path, sample, names):
+    """A rogue publisher sends a malformed output frame: the world stops with one clear line."""
     from services.bus import Bus
 
     scenario_path = write_scenario(tmp_path)
@@ -160,14 +164,14 @@ def test_a_bad_message_on_the_bus_ends_the_run_naming_it(tmp_path):
     rogue = Bus.open_client("rogue", run_id, endpoint, 10.0)
     try:
         for _ in range(20):
-            rogue.publish_bytes(topics.cmd(2), b'{"run_id": "x", "tick": "soon", "v": 1}')
+            rogue.publish_bytes(topics.robot_output(2), sample)
             time.sleep(0.05)
     finally:
         rogue.close()
     thread.join(timeout=30)
     result = holder["r"]
     assert not result.ok
-    assert "bad message on /robot/2/cmd" in result.errors[0] and "tick" in result.errors[0]
+    assert "world: bad message on /robot/2/out at tick" in result.errors[0] and names in result.errors[0], result.errors
 
 
 def test_ctrl_c_stops_every_process_and_keeps_the_recording(tmp_path):

@@ -1,0 +1,39 @@
+"""Frames: the messages one participant sends in one tick, as one bus sample.
+
+A frame is a sequence of records, each ``<topic> <message JSON>\\n``: the topic (e.g.
+``/robot/2/cmd``), one space, the compact JSON message (which never holds a raw newline:
+JSON escapes control characters), a newline.  A bus sample costs far more than its bytes
+(see protocol/README.md, "Why frames"), so each participant sends one frame per tick; the
+message bytes inside are untouched, so a recording holds exactly what its publisher encoded.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+
+from protocol.codec import MessageError
+from protocol.topics import kind_of
+
+Record = tuple[str, bytes]
+
+
+def encode(records: Iterable[Record]) -> bytes:
+    return b"".join(b"%s %s\n" % (topic.encode(), data) for topic, data in records)
+
+
+def decode(frame: bytes) -> list[Record]:
+    """The records of a frame; MessageError names what is wrong with the framing."""
+    if not frame.endswith(b"\n"):
+        raise MessageError("frame: does not end with a newline (truncated?)")
+    records = []
+    for number, line in enumerate(frame[:-1].split(b"\n"), start=1):
+        topic, sep, data = line.partition(b" ")
+        if not sep:
+            raise MessageError(f"frame: record {number} has no '<topic> <json>' form")
+        try:
+            name = topic.decode()
+            kind_of(name)
+        except (UnicodeDecodeError, ValueError):
+            raise MessageError(f"frame: record {number}: unknown topic {topic[:60]!r}") from None
+        records.append((name, data))
+    return records
