@@ -136,6 +136,20 @@ def bench_runner(repeats: int, seconds: float = 5.0) -> None:
         estimator.RelativeStateEstimator.predict, estimator.RelativeStateEstimator.update = original
 
 
+def pacing_lateness(tc: float, ticks: int) -> list[float]:
+    """Lateness of the world's --realtime pacing loop with no work and no bus: what the machine
+    itself adds (timer wake-up, vCPU scheduling).  A floor for the co-simulation's figures."""
+    start = time.perf_counter()
+    late = []
+    for k in range(ticks):
+        due = start + k * tc
+        now = time.perf_counter()
+        if now < due:
+            time.sleep(due - now)
+        late.append(max(0.0, time.perf_counter() - due))
+    return late
+
+
 def bench_bus(repeats: int, seconds: float = 20.0, realtime_seconds: float = 10.0) -> None:
     """Co-simulation over Zenoh against the in-process runner, same scenario, side by side."""
     import json
@@ -190,8 +204,12 @@ def bench_bus(repeats: int, seconds: float = 20.0, realtime_seconds: float = 10.
                 print(f"live view (--view-save), 3 robots: tick loop {p:.2f} s without, {v:.2f} s with "
                       f"the viewer bridge ({(v / p - 1) * 100:+.1f} %)")
 
-        print(f"realtime (--realtime, tc = {load_scenario(PAPER).tc * 1e3:g} ms): {realtime_seconds:g} s of sim time")
+        tc = load_scenario(PAPER).tc
+        print(f"realtime (--realtime, tc = {tc * 1e3:g} ms): {realtime_seconds:g} s of sim time")
         print("  robots  ticks  wall s  ticks/s  median lateness ms  worst ms  ticks > 2 ms late")
+        late = sorted(pacing_lateness(tc, round(realtime_seconds / tc) + 1))
+        print(f"  {'none':>6} {len(late):6d} {realtime_seconds:7.2f} {1 / tc:8.1f} {late[len(late) // 2] * 1e3:19.2f} "
+              f"{late[-1] * 1e3:9.1f} {sum(x > 0.002 for x in late):18d}   <- the bare pacing loop: no work, no bus")
         for n in (3, 10):
             scenario = load_scenario(PAPER).with_overrides(followers=n - 1, duration=realtime_seconds)
             path = Path(tmp) / f"rt{n}.json"

@@ -77,8 +77,6 @@ def zenoh_config(mode: str, listen: list[str] | None = None, connect: list[str] 
     config.insert_json5("scouting/multicast/enabled", "false")
     config.insert_json5("listen/endpoints", json.dumps(listen or []))
     config.insert_json5("connect/endpoints", json.dumps(connect or []))
-    for k, v in json.loads(os.environ.get("XZ", "{}")).items():
-        config.insert_json5(k, json.dumps(v))
     return config
 
 

@@ -1,0 +1,66 @@
+"""Frames (protocol/frames.py): the bus samples that carry a tick's messages."""
+
+from __future__ import annotations
+
+import pytest
+from conftest import paper_scenario
+
+from protocol import codec, frames, topics
+from protocol.codec import MessageError
+from protocol.recording import RecordingWriter, read_recording
+from services.bus import ServiceError
+from services.logger import LogStream
+
+
+def test_a_frame_round_trips_the_exact_message_bytes():
+    event = {"run_id": "r", "tick": 3, "t": 0.03, "level": "error", "kind": "fault", "source": "world",
+             "message": "two\nlines and a \\ backslash"}
+    cmd = {"run_id": "r", "tick": 3, "v": 0.1 + 0.2, "omega": -1e-300}
+    records = [(topics.cmd(2), codec.encode(cmd)), (topics.EVENTS, codec.encode(event))]
+    frame = frames.encode(records)
+    assert frame.count(b"\n") == 2  # a newline inside a message is escaped by JSON
+    assert frames.decode(frame) == records
+    assert codec.decode(frames.decode(frame)[0][1])["v"] == 0.1 + 0.2  # bit-exact float
+
+
+@pytest.mark.parametrize(("frame", "names"), [
+    (b'/robot/2/cmd {"tick": 1}', "does not end with a newline"),
+    (b'/robot/2/cmd\n', "record 1 has no '<topic> <json>' form"),
+    (b'/robot/2/cmd {}\n/robot/9/velocity {}\n', "record 2: unknown topic"),
+])
+def test_a_malformed_frame_is_one_line_naming_the_record(frame, names):
+    with pytest.raises(MessageError, match=names):
+        frames.decode(frame)
+
+
+def test_stream_names_and_their_robot():
+    assert topics.robot_of_stream(topics.robot_output(7)) == 7
+    assert topics.robot_of_stream(topics.robot_input(7)) is None
+    assert topics.robot_of_stream("/robot/x/out") is None
+
+
+def _tick_frame(tick: int, n: int) -> bytes:
+    records = [(topics.CLOCK, codec.encode({"run_id": "r", "tick": tick, "t": tick * 0.01}))]
+    records += [(topics.pose(i), codec.encode({"run_id": "r", "tick": tick, "t": tick * 0.01, "x": float(i),
+                                              "y": 0.0, "theta": 0.0})) for i in range(1, n + 1)]
+    return frames.encode(records)
+
+
+def test_the_logger_writes_frames_as_ticks_and_refuses_one_out_of_order(tmp_path):
+    scenario = paper_scenario(duration=1.0).to_dict()
+    writer = RecordingWriter(tmp_path / "log.mcap", scenario, "r")
+    log = LogStream(writer)
+    log.add(_tick_frame(0, writer.n))
+    log.add(_tick_frame(1, writer.n))
+    with pytest.raises(ServiceError, match="/clock of tick 5 in the frame of tick 2 on /world/log"):
+        log.add(_tick_frame(5, writer.n))
+    with pytest.raises(ServiceError, match="logger: bad message on /world/log: frame"):
+        log.add(b"garbage")
+    end = {"run_id": "r", "tick": 2, "t": 0.02, "level": "info", "kind": "arrived", "source": "world",
+           "message": "goal"}
+    log.add(frames.encode([(topics.EVENTS, codec.encode(end))]))
+    assert log.done and not log.faulted
+    writer.close()
+    rec = read_recording(tmp_path / "log.mcap")
+    assert [p["tick"] for p in rec.messages[topics.pose(2)]] == [0, 1]
+    assert [(e["tick"], e["kind"]) for e in rec.messages[topics.EVENTS]] == [(2, "arrived")]
