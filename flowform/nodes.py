@@ -60,8 +60,10 @@ class WorldNode:
     def done(self) -> bool:
         return self.outcome.status != Status.RUNNING
 
-    def event(self, level: str, kind: str, message: str, source: str = "world") -> Message:
-        return (topics.EVENTS, {"run_id": self.run_id, "tick": self.tick, "t": self.tick * self.tc,
+    def event(self, level: str, kind: str, message: str, source: str = "world", tick: int | None = None) -> Message:
+        """An /events message of ``tick`` (default: the current tick)."""
+        k = self.tick if tick is None else tick
+        return (topics.EVENTS, {"run_id": self.run_id, "tick": k, "t": k * self.tc,
                                 "level": level, "kind": kind, "source": source, "message": message})
 
 

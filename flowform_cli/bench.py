@@ -187,7 +187,7 @@ def bench_bus(repeats: int, seconds: float = 20.0, realtime_seconds: float = 10.
             has_rerun = True
         except ImportError:
             has_rerun = False
-        if has_rerun:  # the live viewer bridge must not slow the run down
+        if has_rerun:  # the live view must not slow the run down
             scenario = load_scenario(PAPER).with_overrides(duration=seconds)
             path = Path(tmp) / "view.json"
             path.write_text(json.dumps(scenario.to_dict()))
@@ -202,13 +202,15 @@ def bench_bus(repeats: int, seconds: float = 20.0, realtime_seconds: float = 10.
             if plain and viewed:
                 p, v = statistics.median(plain), statistics.median(viewed)
                 print(f"live view (--view-save), 3 robots: tick loop {p:.2f} s without, {v:.2f} s with "
-                      f"the viewer bridge ({(v / p - 1) * 100:+.1f} %)")
+                      f"the live view in the logger ({(v / p - 1) * 100:+.1f} %)")
 
         tc = load_scenario(PAPER).tc
         print(f"realtime (--realtime, tc = {tc * 1e3:g} ms): {realtime_seconds:g} s of sim time")
         print("  robots  ticks  wall s  ticks/s  median lateness ms  worst ms  ticks > 2 ms late")
+        t0 = time.perf_counter()
         late = sorted(pacing_lateness(tc, round(realtime_seconds / tc) + 1))
-        print(f"  {'none':>6} {len(late):6d} {realtime_seconds:7.2f} {1 / tc:8.1f} {late[len(late) // 2] * 1e3:19.2f} "
+        wall = time.perf_counter() - t0
+        print(f"  {'none':>6} {len(late):6d} {wall:7.2f} {len(late) / wall:8.1f} {late[len(late) // 2] * 1e3:19.2f} "
               f"{late[-1] * 1e3:9.1f} {sum(x > 0.002 for x in late):18d}   <- the bare pacing loop: no work, no bus")
         for n in (3, 10):
             scenario = load_scenario(PAPER).with_overrides(followers=n - 1, duration=realtime_seconds)

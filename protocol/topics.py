@@ -1,8 +1,9 @@
 """Topic names, their message kinds and their canonical order.
 
-A topic is the same string in a recording (MCAP channel topic) and on the bus, where it is
-prefixed by the run: key expression ``flowform/<run_id><topic>``, e.g.
-``flowform/paper-7/robot/2/bearing``.  Two runs with different ids never share a key.
+A topic (``/robot/2/bearing``) names a message: it is the MCAP channel topic in a recording
+and the record name inside a frame on the bus (protocol/frames.py).  The bus keys are the
+*streams* below, prefixed by the run: ``flowform/<run_id><stream>``, e.g.
+``flowform/paper-7/world/to/2``.  Two runs with different ids never share a key.
 
 Canonical order: within a tick every recording lists messages in the order of
 :func:`channel_topics` (clock, poses 1..n, bearings 2..n, commands 1..n, estimates 2..n, plan,

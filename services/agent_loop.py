@@ -36,13 +36,18 @@ def next_message(bus: Bus, timeout: float, last_tick: int) -> Inbound:
             raise ServiceError(f"{bus.service}: the world disappeared after tick {last_tick}")
 
 
-def decoded_frame(item: Inbound, service: str) -> dict[str, dict]:
-    """The messages of a frame by topic, each checked against its schema."""
+def decoded_records(item: Inbound, service: str) -> list[tuple[str, dict]]:
+    """The (topic, message) records of a frame, each checked against its schema."""
     try:
-        return {topic: codec.check(topics.kind_of(topic), codec.decode(data))
-                for topic, data in frames.decode(item.data)}
+        return [(topic, codec.check(topics.kind_of(topic), codec.decode(data)))
+                for topic, data in frames.decode(item.data)]
     except MessageError as exc:
         raise ServiceError(f"{service}: bad message on {item.topic}: {exc}") from None
+
+
+def decoded_frame(item: Inbound, service: str) -> dict[str, dict]:
+    """The messages of a robot's input frame by topic (a topic appears at most once there)."""
+    return dict(decoded_records(item, service))
 
 
 def run_agent(bus: Bus, robot: int, timeout: float, on_inputs: Callable[[dict[str, dict]], list[tuple[str, dict]]],

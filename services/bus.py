@@ -8,8 +8,9 @@ Multicast scouting is off; endpoints are explicit and configurable (``--listen``
 Lockstep traffic is RELIABLE with BLOCK congestion control.  Publishers are not
 ``express``: a put then only queues the message and Zenoh's TX thread sends it, batched with
 the others of the tick; measured here, that made a tick 20-25 % faster than express puts,
-each of which costs a send system call in the publishing thread.  Subscriber callbacks only
-put ``(topic, bytes)`` on a queue: the service's own thread does the work (Zenoh's callback
+each of which costs a send system call in the publishing thread.  Data travels as frames
+(protocol/frames.py), one sample per sender per tick.  Subscriber callbacks only put
+``(stream, frame bytes)`` on a queue: the service's own thread does the work (Zenoh's callback
 thread must stay free).
 
 Control keys (not recorded), under ``flowform/<run_id>/control/``:
@@ -52,11 +53,6 @@ def control_key(run_id: str, name: str) -> str:
 
 def alive_key(run_id: str, service: str) -> str:
     return f"flowform/{run_id}/alive/{service}"
-
-
-def topic_of(run_id: str, key: str) -> str:
-    """The topic ('/robot/2/cmd') of a key expression of this run."""
-    return key[len(f"flowform/{run_id}"):]
 
 
 def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
@@ -125,11 +121,6 @@ class Bus:
             raise ServiceError(f"{service}: cannot listen on {listen}: {str(exc).splitlines()[0][:120]}") from None
 
     # -- data -----------------------------------------------------------------------------
-    def publish(self, topic: str, payload: dict[str, Any]) -> bytes:
-        data = codec.encode(payload)
-        self.publish_bytes(topic, data)
-        return data
-
     def publish_bytes(self, topic: str, data: bytes) -> None:
         pub = self._publishers.get(topic)
         if pub is None:
@@ -144,7 +135,7 @@ class Bus:
         self.publish_bytes(stream, frames.encode(records))
 
     def subscribe(self, topic_pattern: str) -> None:
-        """Queue every sample of ``flowform/<run_id><topic_pattern>`` as (topic, bytes)."""
+        """Queue every sample of ``flowform/<run_id><topic_pattern>`` as (stream, bytes)."""
         prefix = len(f"flowform/{self.run_id}")
         inbox = self.inbox
 

@@ -12,13 +12,14 @@ is a stand-alone bridge with its own subscription, for watching a run from anoth
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from collections import defaultdict
 from pathlib import Path
 
 from flowform_cli.args import OneLineParser
 from protocol import topics
-from services.agent_loop import Stop, decoded_frame, next_message
+from services.agent_loop import Stop, decoded_records, next_message
 from services.bus import Bus, ServiceError, add_bus_arguments, fetch_scenario, run_client
 
 SERVICE = "viewer"
@@ -107,13 +108,15 @@ def stream(bus: Bus, args: argparse.Namespace) -> int:
         bus.declare_alive()
         while True:
             item = next_message(bus, args.startup_timeout if last_tick < 0 else args.tick_timeout, last_tick)
-            messages = list(decoded_frame(item, SERVICE).items())
+            messages = decoded_records(item, SERVICE)
             last_tick = messages[0][1]["tick"]
             view.tick(last_tick, messages)
-            if any(topic == topics.EVENTS and payload["kind"] in topics.END_KINDS for topic, payload in messages):
-                return 0
-    except Stop:
-        return 0
+            ends = [payload["kind"] for topic, payload in messages
+                    if topic == topics.EVENTS and payload["kind"] in topics.END_KINDS]
+            if ends:
+                return 1 if ends[0] == "fault" else 0
+    except Stop as stop:
+        return 0 if json.loads(stop.args[0]).get("ok", False) else 1
     finally:
         view.close()
 

@@ -36,6 +36,30 @@ def expected_services(n_robots: int) -> set[str]:
     return {"leader", "logger"} | {f"follower-{i}" for i in range(2, n_robots + 1)}
 
 
+def check_output_frame(frame: bytes, robot: int, tick: int, allowed: set[str]) -> tuple[list[frames.Record], dict]:
+    """The records of robot ``robot``'s output frame of ``tick`` and its command payload.
+
+    MessageError unless every record matches its schema, is one of ``allowed``, belongs to
+    ``tick`` and appears once, and the frame holds the robot's cmd."""
+    records = frames.decode(frame)
+    seen: set[str] = set()
+    command = None
+    for topic, data in records:
+        payload = codec.check(topics.kind_of(topic), codec.decode(data))
+        if topic not in allowed:
+            raise MessageError(f"{topic} is not an output of robot {robot}")
+        if topic in seen:
+            raise MessageError(f"{topic} twice in one frame")
+        if payload["tick"] != tick:
+            raise MessageError(f"{topic}: tick {payload['tick']}, expected {tick}")
+        seen.add(topic)
+        if topic == topics.cmd(robot):
+            command = payload
+    if command is None:
+        raise MessageError(f"no {topics.cmd(robot)} in the frame")
+    return records, command
+
+
 class WorldService:
     def __init__(self, args: argparse.Namespace) -> None:
         self.args = args
@@ -55,7 +79,9 @@ class WorldService:
         self.outputs_of = {1: {topics.cmd(1), topics.PLAN}} | {
             i: {topics.cmd(i), topics.estimate(i)} for i in range(2, self.n + 1)}
         self.cmd_bytes: dict[int, bytes] = {}
-        self.partial: list[tuple[str, bytes]] = []  # the records of the tick in progress
+        self.partial: list[tuple[str, bytes]] = []  # the records of the tick in progress ...
+        self.partial_tick = -1  # ... which is this tick
+        self.logged_through = -1  # the last tick published on /world/log
 
     def _claim(self, _params: str) -> bytes:
         """A free follower index for a replica that was not given one (compose --scale)."""
@@ -121,7 +147,7 @@ class WorldService:
                     time.sleep(due - now)
                 self.lateness.append(max(0.0, time.perf_counter() - due))
             own = [(topic, codec.encode(payload)) for topic, payload in node.start_tick()]
-            self.partial = list(own)
+            self.partial, self.partial_tick = list(own), k
             encoded = dict(own)
             bus.publish_frame(topics.robot_input(1), [(topics.pose(1), encoded[topics.pose(1)])])
             for i in range(2, n + 1):
@@ -134,7 +160,7 @@ class WorldService:
                 previous_cmds[i] = self.cmd_bytes[i]
             events = [(topic, codec.encode(payload)) for topic, payload in node.finish_tick(commands)]
             bus.publish_frame(topics.WORLD_LOG, self._canonical(self.partial + events))
-            self.partial = []
+            self.logged_through = k
             if self.args.progress and time.perf_counter() - last_progress > 0.25:
                 last_progress = time.perf_counter()
                 print(json.dumps({"tick": k, "t": k * tc, "wall": last_progress - start}), flush=True)
@@ -160,22 +186,14 @@ class WorldService:
             robot = topics.robot_of_stream(item.topic)
             if robot is None or not 1 <= robot <= self.n:
                 raise ServiceError(f"world: unexpected sample on {item.topic} at tick {k}")
+            if robot in commands:
+                raise ServiceError(f"world: bad message on {item.topic} at tick {k}: "
+                                   f"a second output frame from robot {robot}")
             try:
-                records = frames.decode(item.data)
-                for topic, data in records:
-                    payload = codec.check(topics.kind_of(topic), codec.decode(data))
-                    if topic not in self.outputs_of[robot]:
-                        raise MessageError(f"{topic} is not an output of robot {robot}")
-                    if payload["tick"] != k:
-                        raise MessageError(f"{topic}: tick {payload['tick']}, expected {k}")
-                    if topic == topics.cmd(robot):
-                        commands[robot] = payload
-                        self.cmd_bytes[robot] = data
+                records, commands[robot] = check_output_frame(item.data, robot, k, self.outputs_of[robot])
             except MessageError as exc:
                 raise ServiceError(f"world: bad message on {item.topic} at tick {k}: {exc}") from None
-            if robot not in commands or any(topic == topics.cmd(robot) for topic, _ in self.partial):
-                raise ServiceError(f"world: bad message on {item.topic} at tick {k}: "
-                                   f"{'a second' if robot in commands else 'no'} {topics.cmd(robot)}")
+            self.cmd_bytes[robot] = dict(records)[topics.cmd(robot)]
             self.partial += records
         return commands
 
@@ -200,14 +218,17 @@ class WorldService:
                 self.alive.discard(item[1])
 
     def fault(self, message: str) -> None:
-        """Record the fault as an event, with what the tick had so far (the logger writes
-        it), then shut down."""
+        """Publish the fault as the last /world/log frame, then shut down.  The frame is the
+        tick after the last one logged: the records that tick had so far (the world's own,
+        and every robot frame accepted), and the fault event."""
         try:
-            topic, payload = self.node.event("error", "fault", message)
-            self.bus.publish_frame(topics.WORLD_LOG, self._canonical(self.partial + [(topic, codec.encode(payload))]))
+            tick = self.logged_through + 1
+            records = self.partial if self.partial_tick == tick else []
+            topic, payload = self.node.event("error", "fault", message, tick=tick)
+            self.bus.publish_frame(topics.WORLD_LOG, self._canonical(records + [(topic, codec.encode(payload))]))
             self.finish(False, message)
-        except Exception:
-            pass
+        except Exception as exc:  # the run is already failing: say so, do not mask the first error
+            print(f"world: could not record the fault ({type(exc).__name__}: {exc})", file=sys.stderr, flush=True)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -64,3 +64,36 @@ def test_the_logger_writes_frames_as_ticks_and_refuses_one_out_of_order(tmp_path
     rec = read_recording(tmp_path / "log.mcap")
     assert [p["tick"] for p in rec.messages[topics.pose(2)]] == [0, 1]
     assert [(e["tick"], e["kind"]) for e in rec.messages[topics.EVENTS]] == [(2, "arrived")]
+
+
+def _cmd(tick: int, robot: int = 2) -> frames.Record:
+    return (topics.cmd(robot), codec.encode({"run_id": "r", "tick": tick, "v": 0.5, "omega": 0.1}))
+
+
+def _estimate(tick: int, robot: int = 2) -> frames.Record:
+    return (topics.estimate(robot), codec.encode({"run_id": "r", "tick": tick, "rho": 2.0, "phi": -1.5,
+                                                  "alpha": 0.0, "covariance": [0.0] * 9, "observability": 0.1}))
+
+
+ALLOWED = {topics.cmd(2), topics.estimate(2)}
+
+
+def test_the_world_accepts_a_well_formed_output_frame_as_sent():
+    from services.world import check_output_frame
+
+    records = [_cmd(4), _estimate(4)]
+    got, command = check_output_frame(frames.encode(records), 2, 4, ALLOWED)
+    assert got == records and command["v"] == 0.5
+
+
+@pytest.mark.parametrize(("records", "names"), [
+    ([_cmd(4), _cmd(4)], "/robot/2/cmd twice in one frame"),
+    ([_estimate(4)], "no /robot/2/cmd in the frame"),
+    ([_cmd(3), _estimate(3)], "/robot/2/cmd: tick 3, expected 4"),
+    ([_cmd(4, robot=3)], "/robot/3/cmd is not an output of robot 2"),
+])
+def test_the_world_refuses_an_output_frame_that_breaks_the_tick_rules(records, names):
+    from services.world import check_output_frame
+
+    with pytest.raises(MessageError, match=names):
+        check_output_frame(frames.encode(records), 2, 4, ALLOWED)

@@ -358,8 +358,8 @@ def test_view_help_has_examples() -> None:
 
 @pytest.mark.slow
 def test_live_view_streams_a_bus_run_into_an_rrd(need_rerun: None, tmp_path: Path) -> None:
-    """`flowform run --view-save`: the viewer bridge subscribes to the live bus and writes the
-    same entities as `flowform view`, every pose of every robot included."""
+    """`flowform run --view-save`: the logger's live view writes the same entities as
+    `flowform view`, every pose of every robot included."""
     scenario = tmp_path / "short.json"
     data = yaml.safe_load((ROOT / "scenarios" / "paper.yaml").read_text())
     data["duration"] = 2.0
