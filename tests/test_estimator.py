@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from flowform.conventions import wrap
-from flowform.estimator import RelativeStateEstimator, mean_x, residual_x, residual_z
+from flowform.estimator import UT_X, UT_Z, RelativeStateEstimator, mean_x, mean_z, residual_x, residual_z
 from flowform.kinematics import line_of_sight_rate, relative_state, step_pose
 from flowform.randomness import make_rng
 from flowform.scenario import DEFAULTS
@@ -34,6 +34,28 @@ def run_filter(leader_input, follower_input, leader, follower, seconds, guess, t
         leader = step_pose(leader, *leader_input, tc)
         follower = step_pose(follower, *follower_input, tc)
     return np.array(truth), np.array(est), np.array(sig)
+
+
+def test_vectorised_unscented_transform_equals_filterpys():
+    """Against filterpy's own loop, on sigma points whose angles straddle +-pi."""
+    from filterpy.kalman import MerweScaledSigmaPoints, unscented_transform
+
+    rng = np.random.default_rng(3)
+    points = MerweScaledSigmaPoints(3, alpha=0.5, beta=2.0, kappa=0.0, subtract=residual_x)
+    for _ in range(50):
+        x = np.array([rng.uniform(0.5, 5.0), rng.choice([3.1, -3.1, 0.2]), rng.uniform(-np.pi, np.pi)])
+        a = rng.normal(size=(3, 3)) * 0.3
+        sigmas = points.sigma_points(x, a @ a.T + 1e-3 * np.eye(3))
+        sigmas[:, 1:] = (sigmas[:, 1:] + np.pi) % (2 * np.pi) - np.pi  # as the process model may leave them
+        q = np.diag([1e-3, 2e-3, 3e-3])
+        want = unscented_transform(sigmas, points.Wm, points.Wc, q, mean_x, residual_x)
+        got = UT_X(sigmas.copy(), points.Wm, points.Wc, q, mean_x, residual_x)
+        np.testing.assert_allclose(got[0], want[0], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(got[1], want[1], rtol=0, atol=1e-12)
+        z = sigmas[:, 1:].copy()
+        want = unscented_transform(z, points.Wm, points.Wc, None, mean_z, residual_z)
+        got = UT_Z(z.copy(), points.Wm, points.Wc, None, mean_z, residual_z)
+        np.testing.assert_allclose(got[1], want[1], rtol=0, atol=1e-12)
 
 
 def test_residuals_and_means_wrap():
