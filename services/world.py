@@ -186,13 +186,13 @@ class WorldService:
             robot = topics.robot_of_stream(item.topic)
             if robot is None or not 1 <= robot <= self.n:
                 raise ServiceError(f"world: unexpected sample on {item.topic} at tick {k}")
-            if robot in commands:
-                raise ServiceError(f"world: bad message on {item.topic} at tick {k}: "
-                                   f"a second output frame from robot {robot}")
-            try:
-                records, commands[robot] = check_output_frame(item.data, robot, k, self.outputs_of[robot])
+            try:  # the content first: it names the field that is wrong
+                records, command = check_output_frame(item.data, robot, k, self.outputs_of[robot])
+                if robot in commands:
+                    raise MessageError(f"a second output frame from robot {robot}")
             except MessageError as exc:
                 raise ServiceError(f"world: bad message on {item.topic} at tick {k}: {exc}") from None
+            commands[robot] = command
             self.cmd_bytes[robot] = dict(records)[topics.cmd(robot)]
             self.partial += records
         return commands
