@@ -78,7 +78,7 @@ class WorldService:
         # what each robot may send in its output frame
         self.outputs_of = {1: {topics.cmd(1), topics.PLAN}} | {
             i: {topics.cmd(i), topics.estimate(i)} for i in range(2, self.n + 1)}
-        self.cmd_bytes: dict[int, bytes] = {}
+        self.cmd_bytes: dict[int, bytes] = {}  # each robot's last command as it sent it
         self.partial: list[tuple[str, bytes]] = []  # the records of the tick in progress ...
         self.partial_tick = -1  # ... which is this tick
         self.logged_through = -1  # the last tick published on /world/log
@@ -137,7 +137,6 @@ class WorldService:
         tc = self.scenario.tc
         start = time.perf_counter()
         last_progress = 0.0
-        previous_cmds: dict[int, bytes] = {}  # each robot's command of the last tick, encoded
         while not node.done:
             k = node.tick
             if self.args.realtime:
@@ -153,11 +152,9 @@ class WorldService:
             for i in range(2, n + 1):
                 records = [(topics.bearing(i), encoded[topics.bearing(i)])]
                 if k > 0:
-                    records.append((topics.cmd(i - 1), previous_cmds[i - 1]))
+                    records.append((topics.cmd(i - 1), self.cmd_bytes[i - 1]))  # still tick k-1's
                 bus.publish_frame(topics.robot_input(i), records)
             commands = self._collect_outputs(k)
-            for i in range(1, n + 1):
-                previous_cmds[i] = self.cmd_bytes[i]
             events = [(topic, codec.encode(payload)) for topic, payload in node.finish_tick(commands)]
             bus.publish_frame(topics.WORLD_LOG, self._canonical(self.partial + events))
             self.logged_through = k
