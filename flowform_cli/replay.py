@@ -150,16 +150,15 @@ def check_service(recording: Recording, service: str, index: int | None, timeout
     if service == "follower":
         if index is None or not 2 <= index <= n:
             raise ValueError(f"--index must be in 2..{n} for --service follower")
-        inputs = [(topics.bearing(index), 0), (topics.cmd(index - 1), -1)]  # (topic, tick offset)
-        outputs = [topics.cmd(index), topics.estimate(index)]
         name, module, extra = f"follower-{index}", "services.follower", ["--index", str(index)]
         robot = index
     elif service == "leader":
-        inputs, outputs = [(topics.pose(1), 0)], [topics.cmd(1)]
         name, module, extra = "leader", "services.leader", []
         robot = 1
     else:
         raise ValueError(f"--service must be 'leader' or 'follower', got '{service}'")
+    inputs = topics.inputs_of(robot)
+    outputs = [t for t in topics.outputs_of(robot) if t != topics.PLAN]
     run_id = recording.run_id
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     bus = Bus.open_router("replay", run_id, endpoint)

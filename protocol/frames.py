@@ -10,11 +10,14 @@ message bytes inside are untouched, so a recording holds exactly what its publis
 from __future__ import annotations
 
 from collections.abc import Iterable
+from typing import Any
 
+from protocol import codec
 from protocol.codec import MessageError
 from protocol.topics import kind_of
 
 Record = tuple[str, bytes]
+Checked = tuple[str, bytes, dict[str, Any]]
 
 
 def encode(records: Iterable[Record]) -> bytes:
@@ -37,3 +40,9 @@ def decode(frame: bytes) -> list[Record]:
             raise MessageError(f"frame: record {number}: unknown topic {topic[:60]!r}") from None
         records.append((name, data))
     return records
+
+
+def decode_checked(frame: bytes) -> list[Checked]:
+    """(topic, bytes, message) of every record, each message checked against its topic's
+    schema; MessageError names the first problem."""
+    return [(topic, data, codec.check(kind_of(topic), codec.decode(data))) for topic, data in decode(frame)]

@@ -57,6 +57,17 @@ def robot_output(i: int | str) -> str:
     return f"/robot/{i}/out"
 
 
+def inputs_of(i: int) -> list[tuple[str, int]]:
+    """(topic, tick offset) of what robot i receives in the input frame of tick k: the leader
+    its pose of k; follower i its bearing of k and robot i-1's command of k-1 (from k = 1)."""
+    return [(pose(1), 0)] if i == 1 else [(bearing(i), 0), (cmd(i - 1), -1)]
+
+
+def outputs_of(i: int) -> list[str]:
+    """Topics robot i may send in its output frame (cmd first; the plan only at tick 0)."""
+    return [cmd(1), PLAN] if i == 1 else [cmd(i), estimate(i)]
+
+
 def robot_of_stream(stream: str) -> int | None:
     """Robot index of a /robot/<i>/out stream, else None."""
     parts = stream.split("/")

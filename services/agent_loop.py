@@ -39,8 +39,7 @@ def next_message(bus: Bus, timeout: float, last_tick: int) -> Inbound:
 def decoded_records(item: Inbound, service: str) -> list[tuple[str, dict]]:
     """The (topic, message) records of a frame, each checked against its schema."""
     try:
-        return [(topic, codec.check(topics.kind_of(topic), codec.decode(data)))
-                for topic, data in frames.decode(item.data)]
+        return [(topic, message) for topic, _, message in frames.decode_checked(item.data)]
     except MessageError as exc:
         raise ServiceError(f"{service}: bad message on {item.topic}: {exc}") from None
 

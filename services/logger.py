@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from flowform_cli.args import OneLineParser
-from protocol import codec, frames, topics
+from protocol import frames, topics
 from protocol.codec import MessageError
 from protocol.recording import RecordingWriter
 from services.agent_loop import Stop, next_message
@@ -42,21 +42,20 @@ class LogStream:
 
     def add(self, frame: bytes) -> None:
         try:
-            records = frames.decode(frame)
-            payloads = [codec.check(topics.kind_of(topic), codec.decode(data)) for topic, data in records]
+            checked = frames.decode_checked(frame)
         except MessageError as exc:
             raise ServiceError(f"logger: bad message on {topics.WORLD_LOG}: {exc}") from None
         tick = self.next_tick
-        for (topic, _), payload in zip(records, payloads, strict=False):
+        for topic, _, payload in checked:
             if payload["tick"] != tick:
                 raise ServiceError(f"logger: {topic} of tick {payload['tick']} in the frame of tick {tick} "
                                    f"on {topics.WORLD_LOG}")
             if topic == topics.EVENTS and payload["kind"] in topics.END_KINDS:
                 self.end_tick = tick
                 self.faulted = payload["kind"] == "fault"
-        self.writer.write_encoded(tick, records)
+        self.writer.write_encoded(tick, [(topic, data) for topic, data, _ in checked])
         if self.view is not None:
-            self.view.tick(tick, [(topic, payload) for (topic, _), payload in zip(records, payloads, strict=False)])
+            self.view.tick(tick, [(topic, payload) for topic, _, payload in checked])
         self.next_tick = tick + 1
 
     @property

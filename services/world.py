@@ -41,11 +41,10 @@ def check_output_frame(frame: bytes, robot: int, tick: int, allowed: set[str]) -
 
     MessageError unless every record matches its schema, is one of ``allowed``, belongs to
     ``tick`` and appears once, and the frame holds the robot's cmd."""
-    records = frames.decode(frame)
+    checked = frames.decode_checked(frame)
     seen: set[str] = set()
     command = None
-    for topic, data in records:
-        payload = codec.check(topics.kind_of(topic), codec.decode(data))
+    for topic, _, payload in checked:
         if topic not in allowed:
             raise MessageError(f"{topic} is not an output of robot {robot}")
         if topic in seen:
@@ -57,7 +56,7 @@ def check_output_frame(frame: bytes, robot: int, tick: int, allowed: set[str]) -
             command = payload
     if command is None:
         raise MessageError(f"no {topics.cmd(robot)} in the frame")
-    return records, command
+    return [(topic, data) for topic, data, _ in checked], command
 
 
 class WorldService:
@@ -75,10 +74,7 @@ class WorldService:
         self.logged_tick = -1
         self.lateness: list[float] = []
         self.rank = topics.topic_rank(self.n)
-        # what each robot may send in its output frame
-        self.outputs_of = {1: {topics.cmd(1), topics.PLAN}} | {
-            i: {topics.cmd(i), topics.estimate(i)} for i in range(2, self.n + 1)}
-        self.cmd_bytes: dict[int, bytes] = {}  # each robot's last command as it sent it
+        self.outputs_of = {i: set(topics.outputs_of(i)) for i in range(1, self.n + 1)}
         self.partial: list[tuple[str, bytes]] = []  # the records of the tick in progress ...
         self.partial_tick = -1  # ... which is this tick
         self.logged_through = -1  # the last tick published on /world/log
@@ -133,10 +129,12 @@ class WorldService:
             self.logged_tick = json.loads(value)["tick"]
 
     def run_ticks(self) -> None:
-        node, bus, n = self.node, self.bus, self.n
+        node, bus = self.node, self.bus
         tc = self.scenario.tc
+        routes = [(topics.robot_input(i), topics.inputs_of(i)) for i in range(1, self.n + 1)]
         start = time.perf_counter()
         last_progress = 0.0
+        previous: dict[str, bytes] = {}  # every record of the last tick, as sent
         while not node.done:
             k = node.tick
             if self.args.realtime:
@@ -147,14 +145,12 @@ class WorldService:
                 self.lateness.append(max(0.0, time.perf_counter() - due))
             own = [(topic, codec.encode(payload)) for topic, payload in node.start_tick()]
             self.partial, self.partial_tick = list(own), k
-            encoded = dict(own)
-            bus.publish_frame(topics.robot_input(1), [(topics.pose(1), encoded[topics.pose(1)])])
-            for i in range(2, n + 1):
-                records = [(topics.bearing(i), encoded[topics.bearing(i)])]
-                if k > 0:
-                    records.append((topics.cmd(i - 1), self.cmd_bytes[i - 1]))  # still tick k-1's
-                bus.publish_frame(topics.robot_input(i), records)
+            current = dict(own)
+            for stream, inputs in routes:
+                bus.publish_frame(stream, [(topic, (current if offset == 0 else previous)[topic])
+                                           for topic, offset in inputs if offset == 0 or k > 0])
             commands = self._collect_outputs(k)
+            previous = dict(self.partial)
             events = [(topic, codec.encode(payload)) for topic, payload in node.finish_tick(commands)]
             bus.publish_frame(topics.WORLD_LOG, self._canonical(self.partial + events))
             self.logged_through = k
@@ -190,7 +186,6 @@ class WorldService:
             except MessageError as exc:
                 raise ServiceError(f"world: bad message on {item.topic} at tick {k}: {exc}") from None
             commands[robot] = command
-            self.cmd_bytes[robot] = dict(records)[topics.cmd(robot)]
             self.partial += records
         return commands
 
