@@ -34,14 +34,14 @@ services:
     environment:
       <<: *environment
       FLOWFORM_LISTEN: tcp/0.0.0.0:7447
-    command: [python, -m, services.world,
+    command: [python, -m, flowform_services.world,
               --scenario, "${FLOWFORM_SCENARIO:-scenarios/paper.yaml}",
               --followers, "${FLOWFORM_FOLLOWERS:-2}"]
 
   leader:
     <<: *service
     depends_on: [world]
-    command: [python, -m, services.leader]
+    command: [python, -m, flowform_services.leader]
 
   follower:              # scaled; each replica claims a free robot index from the world
     <<: *service
@@ -49,11 +49,11 @@ services:
     deploy:
       mode: replicated   # the default, but podman-compose reads replicas only with it
       replicas: ${FLOWFORM_FOLLOWERS:-2}
-    command: [python, -m, services.follower]
+    command: [python, -m, flowform_services.follower]
 
   logger:                # writes /recordings/<run id>.mcap
     <<: *service
     depends_on: [world]
     volumes:
       - ./out:/recordings
-    command: [python, -m, services.logger, --out, /recordings]
+    command: [python, -m, flowform_services.logger, --out, /recordings]

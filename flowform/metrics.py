@@ -24,7 +24,7 @@ from flowform.conventions import wrap
 from flowform.geometry import signed_distance
 from flowform.kinematics import relative_state
 from flowform.scenario import scenario_from_dict
-from protocol import topics
+from flowform_protocol import topics
 
 ESTIMATION_WARMUP = 10.0  # s
 FORMATION_WARMUP = 20.0  # s

@@ -16,7 +16,7 @@ from flowform.agents import FollowerAgent, LeaderAgent
 from flowform.navigation import Status
 from flowform.scenario import Scenario
 from flowform.world import Outcome, World
-from protocol import topics
+from flowform_protocol import topics
 
 Message = tuple[str, dict[str, Any]]
 

@@ -61,9 +61,11 @@ def service_commands(scenario_path: Path, scenario: Scenario, out: Path, run_id:
                      tick_timeout: float, duration: float | None = None,
                      view: str | None = None) -> dict[str, list[str]]:
     """Command line of every process, world first."""
-    py = [sys.executable, "-m"]
+    def service(name: str) -> list[str]:
+        return [sys.executable, "-m", f"flowform_services.{name}"]
+
     common = ["--run-id", run_id, "--tick-timeout", str(tick_timeout)]
-    world = py + ["services.world", "--scenario", str(scenario_path), "--listen", endpoint, "--progress"] + common
+    world = service("world") + ["--scenario", str(scenario_path), "--listen", endpoint, "--progress"] + common
     if seed is not None:
         world += ["--seed", str(seed)]
     if followers is not None:
@@ -74,10 +76,10 @@ def service_commands(scenario_path: Path, scenario: Scenario, out: Path, run_id:
         world.append("--realtime")
     client = ["--connect", endpoint] + common
     cmds = {"world": world,
-            "logger": py + ["services.logger", "--out", str(out)] + (["--view", view] if view else []) + client,
-            "leader": py + ["services.leader"] + client}
+            "logger": service("logger") + ["--out", str(out)] + (["--view", view] if view else []) + client,
+            "leader": service("leader") + client}
     for i in range(2, scenario.n_robots + 1):
-        cmds[f"follower-{i}"] = py + ["services.follower", "--index", str(i)] + client
+        cmds[f"follower-{i}"] = service("follower") + ["--index", str(i)] + client
     return cmds
 
 

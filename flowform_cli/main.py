@@ -17,8 +17,8 @@ from pathlib import Path
 
 from flowform.scenario import ScenarioError, load_scenario
 from flowform_cli.args import OneLineParser
-from protocol.codec import MessageError
-from protocol.recording import RecordingError
+from flowform_protocol.codec import MessageError
+from flowform_protocol.recording import RecordingError
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
 
@@ -276,7 +276,7 @@ def _view_target(args: argparse.Namespace) -> str | None:
 
 def _cmd_replay(args: argparse.Namespace) -> int:
     from flowform_cli.replay import check_in_process, check_service
-    from protocol.recording import read_recording
+    from flowform_protocol.recording import read_recording
 
     rec = read_recording(args.recording)
     if args.service is None:
@@ -308,7 +308,7 @@ def _cmd_report(args: argparse.Namespace) -> int:
 
 def _print_report(path: Path, as_json: bool) -> int:
     from flowform.metrics import compute_metrics
-    from protocol.recording import read_recording
+    from flowform_protocol.recording import read_recording
 
     rec = read_recording(path)
     metrics = compute_metrics(rec.scenario, rec.messages)
@@ -344,7 +344,7 @@ def format_report(m: dict) -> str:
 
 
 def _cmd_info(args: argparse.Namespace) -> int:
-    from protocol.recording import read_recording
+    from flowform_protocol.recording import read_recording
 
     rec = read_recording(args.recording)
     info = {

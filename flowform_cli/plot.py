@@ -22,8 +22,8 @@ from flowform.geometry import inside_polygon
 from flowform.metrics import pose_array, true_relative_states
 from flowform.navigation import build_field
 from flowform.scenario import Scenario, scenario_from_dict
-from protocol import topics
-from protocol.recording import Recording, read_recording
+from flowform_protocol import topics
+from flowform_protocol.recording import Recording, read_recording
 
 GRID = 150            # streamplot grid points per axis
 SNAPSHOTS = 5         # formation snapshots in fig. 4

@@ -27,8 +27,8 @@ from typing import Any
 
 from flowform.nodes import FollowerNode, LeaderNode, Message, WorldNode
 from flowform.scenario import scenario_from_dict
-from protocol import codec, frames, topics
-from protocol.recording import Recording, scenario_json
+from flowform_protocol import codec, frames, topics
+from flowform_protocol.recording import Recording, scenario_json
 
 
 @dataclass
@@ -144,16 +144,16 @@ def check_service(recording: Recording, service: str, index: int | None, timeout
                   ) -> tuple[Difference | None, int]:
     """Replay one service's recorded inputs to the real process over Zenoh."""
     from flowform_cli.cosim import free_port
-    from services.bus import Bus, Inbound
+    from flowform_services.bus import Bus, Inbound
 
     n = recording.n_robots
     if service == "follower":
         if index is None or not 2 <= index <= n:
             raise ValueError(f"--index must be in 2..{n} for --service follower")
-        name, module, extra = f"follower-{index}", "services.follower", ["--index", str(index)]
+        name, module, extra = f"follower-{index}", "flowform_services.follower", ["--index", str(index)]
         robot = index
     elif service == "leader":
-        name, module, extra = "leader", "services.leader", []
+        name, module, extra = "leader", "flowform_services.leader", []
         robot = 1
     else:
         raise ValueError(f"--service must be 'leader' or 'follower', got '{service}'")

@@ -14,8 +14,8 @@ from pathlib import Path
 from flowform.nodes import FollowerNode, LeaderNode, Message, WorldNode
 from flowform.scenario import Scenario
 from flowform.world import Outcome
-from protocol import topics
-from protocol.recording import RecordingWriter
+from flowform_protocol import topics
+from flowform_protocol.recording import RecordingWriter
 
 
 @dataclass

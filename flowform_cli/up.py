@@ -267,7 +267,7 @@ def translate(doc: dict, project: Path, scale: dict[str, int], volumes_dir: Path
         if not argv:
             raise _usage(f"{where}: no command (a local run needs the service's own command)")
         mounts = _mounts(service, project, volumes_dir, where)
-        if out is not None and "services.logger" in argv:
+        if out is not None and "flowform_services.logger" in argv:
             mounts = _redirect_recordings(argv, service, mounts, out)
         image_dir = _image_workdir(service.get("build", builds.get(service.get("image"))), project)
         path_map = [*mounts, *([image_dir] if image_dir else [])]
@@ -386,11 +386,11 @@ def plan(files: list[Path] | None, scale_items: list[str], out: Path | None = No
         recording = scenario = None
         for svc in services:
             argv = list(svc.argv)
-            if "services.world" in argv:
+            if "flowform_services.world" in argv:
                 scenario = _resolve(_option(argv, "--scenario"), svc.cwd)
                 if progress and "--progress" not in argv:
                     argv.append("--progress")
-            if "services.logger" in argv:
+            if "flowform_services.logger" in argv:
                 recording = _recording_path(svc)
             assignments = [f"{key}={value}" for key, value in svc.env.items()]
             for k in range(1, svc.replicas + 1):
@@ -415,8 +415,8 @@ def _recording_path(svc: LocalService) -> Path:
 
 def _check_followers(services: list[LocalService]) -> None:
     """The world's --followers must match the follower replicas, or it waits for ghosts."""
-    world = next((s for s in services if "services.world" in s.argv), None)
-    followers = [s for s in services if "services.follower" in s.argv and _option(s.argv, "--index") is None
+    world = next((s for s in services if "flowform_services.world" in s.argv), None)
+    followers = [s for s in services if "flowform_services.follower" in s.argv and _option(s.argv, "--index") is None
                  and "FLOWFORM_INDEX" not in s.env]
     wanted = _option(world.argv, "--followers") if world else None
     if wanted is None or not followers or not wanted.isdigit():

@@ -69,8 +69,8 @@ from flowform.conventions import BEARING_REFERENCE, wrap
 from flowform.geometry import inside_polygon
 from flowform.navigation import build_field
 from flowform.scenario import Scenario, scenario_from_dict
-from protocol import topics
-from protocol.recording import Recording, read_recording
+from flowform_protocol import topics
+from flowform_protocol.recording import Recording, read_recording
 
 if TYPE_CHECKING:
     import rerun as rr

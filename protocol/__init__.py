@@ -4,7 +4,7 @@ Language-neutral description: ``protocol/README.md``; one JSON Schema per messag
 ``protocol/schemas/``.  This package is the one place the names live.
 """
 
-from protocol.topics import (
+from flowform_protocol.topics import (
     KINDS,
     channel_topics,
     key_expr,

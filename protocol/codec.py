@@ -39,7 +39,7 @@ def decode(data: bytes) -> dict[str, Any]:
 @functools.cache
 def schema_bytes(kind: str) -> bytes:
     """The JSON Schema of a message kind, as shipped in protocol/schemas/."""
-    return resources.files("protocol").joinpath("schemas", f"{kind}.schema.json").read_bytes()
+    return resources.files("flowform_protocol").joinpath("schemas", f"{kind}.schema.json").read_bytes()
 
 
 @functools.cache

@@ -12,9 +12,9 @@ from __future__ import annotations
 from collections.abc import Iterable
 from typing import Any
 
-from protocol import codec
-from protocol.codec import MessageError
-from protocol.topics import kind_of
+from flowform_protocol import codec
+from flowform_protocol.codec import MessageError
+from flowform_protocol.topics import kind_of
 
 Record = tuple[str, bytes]
 Checked = tuple[str, bytes, dict[str, Any]]

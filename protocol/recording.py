@@ -3,7 +3,7 @@
 Layout (deterministic: the same messages give the same bytes)
     header      profile "", library "flowform"
     schemas     one per message kind, encoding ``jsonschema`` (the files in protocol/schemas)
-    channels    one per topic, registered in canonical order (protocol.topics), encoding ``json``
+    channels    one per topic, registered in canonical order (flowform_protocol.topics), encoding ``json``
     metadata    ``scenario`` {"json": normalised scenario}, ``run`` {"run_id", "n_robots", "tc"}
     attachment  ``scenario.json`` (the same JSON, for tools that read attachments)
     messages    tick by tick in canonical order; log_time = publish_time = sim time in ns
@@ -29,7 +29,7 @@ from mcap.records import Attachment, Channel, DataEnd, Footer, Message, Metadata
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
-from protocol import codec, topics
+from flowform_protocol import codec, topics
 
 LIBRARY = "flowform"
 CHUNK_SIZE = 4 * 1024 * 1024  # bytes; chunks normally close on the sim-time schedule first

@@ -6,9 +6,9 @@ import json
 import time
 from collections.abc import Callable
 
-from protocol import codec, frames, topics
-from protocol.codec import MessageError
-from services.bus import Bus, Inbound, ServiceError
+from flowform_protocol import codec, frames, topics
+from flowform_protocol.codec import MessageError
+from flowform_services.bus import Bus, Inbound, ServiceError
 
 
 class Stop(Exception):  # noqa: N818 - a signal, not an error

@@ -36,8 +36,8 @@ from typing import Any
 
 import zenoh
 
-from protocol import codec, frames
-from protocol.topics import key_expr
+from flowform_protocol import codec, frames
+from flowform_protocol.topics import key_expr
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 DEFAULT_RUN_ID = "default"

@@ -1,6 +1,6 @@
 """Follower service: UKF + feedback-linearising control for robot i >= 2.
 
-    python -m services.follower [--index I] [--connect tcp/127.0.0.1:7447] [--run-id ID]
+    python -m flowform_services.follower [--index I] [--connect tcp/127.0.0.1:7447] [--run-id ID]
 
 Without --index (a scaled compose replica) it claims a free index from the world.  The input
 frame of tick k holds /robot/<i>/bearing of tick k and /robot/<i-1>/cmd of tick k-1 (none at
@@ -16,9 +16,9 @@ from collections.abc import Callable
 from flowform.nodes import FollowerNode
 from flowform.scenario import scenario_from_dict
 from flowform_cli.args import OneLineParser
-from protocol import codec, topics
-from services.agent_loop import run_agent
-from services.bus import Bus, ServiceError, add_bus_arguments, fetch_scenario, run_client
+from flowform_protocol import codec, topics
+from flowform_services.agent_loop import run_agent
+from flowform_services.bus import Bus, ServiceError, add_bus_arguments, fetch_scenario, run_client
 
 
 def follower_inputs(node: FollowerNode, service: str) -> Callable[[dict[str, dict]], list]:
@@ -39,7 +39,7 @@ def follower_inputs(node: FollowerNode, service: str) -> Callable[[dict[str, dic
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = OneLineParser(prog="python -m services.follower", description=__doc__.splitlines()[0])
+    parser = OneLineParser(prog="python -m flowform_services.follower", description=__doc__.splitlines()[0])
     parser.add_argument("--index", type=int, default=int(os.environ["FLOWFORM_INDEX"])
                         if os.environ.get("FLOWFORM_INDEX") else None, help="robot index i >= 2 (env FLOWFORM_INDEX)")
     add_bus_arguments(parser)

@@ -1,6 +1,6 @@
 """Leader service: panel-method planner and streamline tracking for robot 1.
 
-    python -m services.leader [--connect tcp/127.0.0.1:7447] [--run-id ID]
+    python -m flowform_services.leader [--connect tcp/127.0.0.1:7447] [--run-id ID]
 
 Input frame of tick k: /robot/1/pose; output frame: /robot/1/cmd (and /leader/plan at k=0).
 """
@@ -12,15 +12,15 @@ import sys
 from flowform.nodes import LeaderNode
 from flowform.scenario import scenario_from_dict
 from flowform_cli.args import OneLineParser
-from protocol import topics
-from services.agent_loop import run_agent
-from services.bus import Bus, ServiceError, add_bus_arguments, fetch_scenario, run_client
+from flowform_protocol import topics
+from flowform_services.agent_loop import run_agent
+from flowform_services.bus import Bus, ServiceError, add_bus_arguments, fetch_scenario, run_client
 
 SERVICE = "leader"
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = OneLineParser(prog="python -m services.leader", description=__doc__.splitlines()[0])
+    parser = OneLineParser(prog="python -m flowform_services.leader", description=__doc__.splitlines()[0])
     add_bus_arguments(parser)
     args = parser.parse_args(argv)
 

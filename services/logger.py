@@ -1,6 +1,6 @@
 """Logger service: records the run's /world/log stream to an MCAP file.
 
-    python -m services.logger --out FILE.mcap [--connect tcp/127.0.0.1:7447] [--run-id ID]
+    python -m flowform_services.logger --out FILE.mcap [--connect tcp/127.0.0.1:7447] [--run-id ID]
 
 Each /world/log frame is one whole tick: every message of it (clock, poses, bearings, the
 robots' commands and estimates as they sent them, plan, events), in canonical order, written
@@ -18,14 +18,14 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from flowform_cli.args import OneLineParser
-from protocol import frames, topics
-from protocol.codec import MessageError
-from protocol.recording import RecordingWriter
-from services.agent_loop import Stop, next_message
-from services.bus import Bus, ServiceError, add_bus_arguments, fetch_scenario, run_client
+from flowform_protocol import frames, topics
+from flowform_protocol.codec import MessageError
+from flowform_protocol.recording import RecordingWriter
+from flowform_services.agent_loop import Stop, next_message
+from flowform_services.bus import Bus, ServiceError, add_bus_arguments, fetch_scenario, run_client
 
 if TYPE_CHECKING:
-    from services.viewer import LiveView
+    from flowform_services.viewer import LiveView
 
 SERVICE = "logger"
 
@@ -64,7 +64,7 @@ class LogStream:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = OneLineParser(prog="python -m services.logger", description=__doc__.splitlines()[0])
+    parser = OneLineParser(prog="python -m flowform_services.logger", description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=Path(os.environ.get("FLOWFORM_OUT", "out/run.mcap")),
                         help="recording to write (env FLOWFORM_OUT; a folder means <folder>/<run_id>.mcap)")
     parser.add_argument("--view", metavar="spawn|FILE.rrd",
@@ -84,7 +84,7 @@ def record(bus: Bus, args: argparse.Namespace) -> int:
     out.parent.mkdir(parents=True, exist_ok=True)
     view = None
     if args.view:
-        from services.viewer import LiveView
+        from flowform_services.viewer import LiveView
 
         view = LiveView(scenario, args.run_id, args.view)
     writer = RecordingWriter(out, scenario, args.run_id)

@@ -1,6 +1,6 @@
 """Live view of a running co-simulation in Rerun.
 
-    python -m services.viewer [--save FILE.rrd] [--connect ...] [--run-id ID]
+    python -m flowform_services.viewer [--save FILE.rrd] [--connect ...] [--run-id ID]
 
 :class:`LiveView` logs complete ticks with the same entities and layout as ``flowform view``
 (flowform_cli/view.py), to a spawned viewer or into an .rrd file as it goes.  ``flowform run
@@ -18,9 +18,9 @@ from collections import defaultdict
 from pathlib import Path
 
 from flowform_cli.args import OneLineParser
-from protocol import topics
-from services.agent_loop import Stop, decoded_records, next_message
-from services.bus import Bus, ServiceError, add_bus_arguments, fetch_scenario, run_client
+from flowform_protocol import topics
+from flowform_services.agent_loop import Stop, decoded_records, next_message
+from flowform_services.bus import Bus, ServiceError, add_bus_arguments, fetch_scenario, run_client
 
 SERVICE = "viewer"
 
@@ -122,7 +122,7 @@ def stream(bus: Bus, args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = OneLineParser(prog="python -m services.viewer", description=__doc__.splitlines()[0])
+    parser = OneLineParser(prog="python -m flowform_services.viewer", description=__doc__.splitlines()[0])
     parser.add_argument("--save", type=Path, help="stream into this .rrd file instead of a spawned viewer")
     add_bus_arguments(parser)
     args = parser.parse_args(argv)

@@ -1,6 +1,6 @@
 """World service: clock master, owner of the true state and of all randomness.
 
-    python -m services.world --scenario scenarios/paper.yaml [--listen tcp/127.0.0.1:7447]
+    python -m flowform_services.world --scenario scenarios/paper.yaml [--listen tcp/127.0.0.1:7447]
         [--run-id ID] [--seed S] [--followers N] [--realtime]
 
 Per tick k (flowform.world, protocol/README.md): send each robot its input frame (the
@@ -24,10 +24,10 @@ import time
 from flowform.nodes import WorldNode
 from flowform.scenario import ScenarioError, load_scenario
 from flowform_cli.args import OneLineParser
-from protocol import codec, frames, topics
-from protocol.codec import MessageError
-from protocol.recording import scenario_json
-from services.bus import Bus, Inbound, ServiceError, add_bus_arguments, fail, install_signal_handlers
+from flowform_protocol import codec, frames, topics
+from flowform_protocol.codec import MessageError
+from flowform_protocol.recording import scenario_json
+from flowform_services.bus import Bus, Inbound, ServiceError, add_bus_arguments, fail, install_signal_handlers
 
 SERVICE = "world"
 
@@ -224,7 +224,7 @@ class WorldService:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = OneLineParser(prog="python -m services.world", description=__doc__.splitlines()[0])
+    parser = OneLineParser(prog="python -m flowform_services.world", description=__doc__.splitlines()[0])
     parser.add_argument("--scenario", required=True, help="scenario YAML")
     parser.add_argument("--listen", default=os.environ.get("FLOWFORM_LISTEN", "tcp/127.0.0.1:7447"),
                         help="endpoint(s) to listen on (env FLOWFORM_LISTEN)")

@@ -21,7 +21,7 @@ from flowform_cli.cosim import free_port
 from flowform_cli.main import main
 from flowform_cli.runner import run_in_process
 from flowform_cli.up import interpolate
-from protocol.recording import read_recording
+from flowform_protocol.recording import read_recording
 
 ROOT = Path(__file__).resolve().parents[1]
 COMPOSE = ROOT / "compose.yaml"

@@ -18,8 +18,8 @@ from conftest import paper_scenario
 
 from flowform_cli.cosim import free_port, run_cosim, service_commands
 from flowform_cli.runner import run_in_process
-from protocol import topics
-from protocol.recording import read_recording
+from flowform_protocol import topics
+from flowform_protocol.recording import read_recording
 
 pytestmark = pytest.mark.slow
 
@@ -77,7 +77,7 @@ def test_killing_a_follower_ends_the_run_cleanly(tmp_path):
     while time.monotonic() < deadline and victim is None:
         time.sleep(0.2)
         if out.exists() and out.stat().st_size > 20_000:  # the run is under way
-            found = subprocess.run(["pgrep", "-f", f"services.follower --index 3 .*--run-id {run_id}"],
+            found = subprocess.run(["pgrep", "-f", f"flowform_services.follower --index 3 .*--run-id {run_id}"],
                                    capture_output=True, text=True).stdout.split()
             victim = int(found[0]) if found else None
     assert victim is not None, "the run did not start"
@@ -109,7 +109,7 @@ def test_a_stalled_follower_is_reported_by_tick(tmp_path):
     while time.monotonic() < deadline and victim is None:
         time.sleep(0.2)
         if out.exists() and out.stat().st_size > 20_000:
-            found = subprocess.run(["pgrep", "-f", f"services.follower --index 2 .*--run-id {run_id}"],
+            found = subprocess.run(["pgrep", "-f", f"flowform_services.follower --index 2 .*--run-id {run_id}"],
                                    capture_output=True, text=True).stdout.split()
             victim = int(found[0]) if found else None
     assert victim is not None
@@ -131,7 +131,7 @@ def test_a_stalled_follower_is_reported_by_tick(tmp_path):
 def test_a_service_that_cannot_reach_the_world_says_so(tmp_path):
     port = free_port()
     start = time.monotonic()
-    out = subprocess.run([sys.executable, "-m", "services.leader", "--connect", f"tcp/127.0.0.1:{port}",
+    out = subprocess.run([sys.executable, "-m", "flowform_services.leader", "--connect", f"tcp/127.0.0.1:{port}",
                           "--startup-timeout", "1.5"], capture_output=True, text=True, timeout=30)
     assert out.returncode == 1
     assert time.monotonic() - start < 15
@@ -145,7 +145,7 @@ def test_a_service_that_cannot_reach_the_world_says_so(tmp_path):
 ])
 def test_a_bad_message_on_the_bus_ends_the_run_naming_it(tmp_path, sample, names):
     """A rogue publisher sends a malformed output frame: the world stops with one clear line."""
-    from services.bus import Bus
+    from flowform_services.bus import Bus
 
     scenario_path = write_scenario(tmp_path)
     out = tmp_path / "bad.mcap"

@@ -5,11 +5,11 @@ from __future__ import annotations
 import pytest
 from conftest import paper_scenario
 
-from protocol import codec, frames, topics
-from protocol.codec import MessageError
-from protocol.recording import RecordingWriter, read_recording
-from services.bus import ServiceError
-from services.logger import LogStream
+from flowform_protocol import codec, frames, topics
+from flowform_protocol.codec import MessageError
+from flowform_protocol.recording import RecordingWriter, read_recording
+from flowform_services.bus import ServiceError
+from flowform_services.logger import LogStream
 
 
 def test_a_frame_round_trips_the_exact_message_bytes():
@@ -79,7 +79,7 @@ ALLOWED = {topics.cmd(2), topics.estimate(2)}
 
 
 def test_the_world_accepts_a_well_formed_output_frame_as_sent():
-    from services.world import check_output_frame
+    from flowform_services.world import check_output_frame
 
     records = [_cmd(4), _estimate(4)]
     got, command = check_output_frame(frames.encode(records), 2, 4, ALLOWED)
@@ -93,7 +93,7 @@ def test_the_world_accepts_a_well_formed_output_frame_as_sent():
     ([_cmd(4, robot=3)], "/robot/3/cmd is not an output of robot 2"),
 ])
 def test_the_world_refuses_an_output_frame_that_breaks_the_tick_rules(records, names):
-    from services.world import check_output_frame
+    from flowform_services.world import check_output_frame
 
     with pytest.raises(MessageError, match=names):
         check_output_frame(frames.encode(records), 2, 4, ALLOWED)

@@ -8,8 +8,8 @@ import sys
 from conftest import paper_scenario
 
 from flowform_cli.runner import run_in_process
-from protocol import topics
-from protocol.recording import read_recording
+from flowform_protocol import topics
+from flowform_protocol.recording import read_recording
 
 
 def flowform(*args: str) -> subprocess.CompletedProcess:

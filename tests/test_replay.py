@@ -14,8 +14,8 @@ from conftest import ROOT
 from flowform.scenario import scenario_from_dict
 from flowform_cli.replay import check_in_process, check_service
 from flowform_cli.runner import run_in_process
-from protocol import topics
-from protocol.recording import RecordingWriter, read_recording
+from flowform_protocol import topics
+from flowform_protocol.recording import RecordingWriter, read_recording
 
 GOLDEN = sorted((ROOT / "recordings").glob("*.mcap"))
 

@@ -12,8 +12,8 @@ from flowform.metrics import compute_metrics, true_relative_states
 from flowform.navigation import Status
 from flowform.scenario import load_scenario
 from flowform_cli.runner import run_in_process
-from protocol import codec, topics
-from protocol.recording import read_recording
+from flowform_protocol import codec, topics
+from flowform_protocol.recording import read_recording
 
 # Bounds we reach on the paper scenario (README "Results"): formation errors of the true
 # state after the 20 s transient.

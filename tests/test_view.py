@@ -29,8 +29,8 @@ import yaml
 from flowform.conventions import wrap
 from flowform.kinematics import relative_state
 from flowform.metrics import pose_array, true_relative_states
-from protocol import topics
-from protocol.recording import read_recording
+from flowform_protocol import topics
+from flowform_protocol.recording import read_recording
 
 ROOT = Path(__file__).resolve().parents[1]
 GOLDEN = ROOT / "recordings" / "paper-5s.mcap"
@@ -377,7 +377,7 @@ def test_live_view_streams_a_bus_run_into_an_rrd(need_rerun: None, tmp_path: Pat
 
 @pytest.mark.slow
 def test_stand_alone_viewer_bridge_streams_a_bus_run(need_rerun: None, tmp_path: Path) -> None:
-    """services.viewer as its own process (for watching from another host): the world waits
+    """flowform_services.viewer as its own process (for watching from another host): the world waits
     for it before tick 0, and it writes every pose of the run."""
     from flowform.scenario import load_scenario
     from flowform_cli.cosim import free_port, run_cosim, service_commands
@@ -391,7 +391,7 @@ def test_stand_alone_viewer_bridge_streams_a_bus_run(need_rerun: None, tmp_path:
     cmds = service_commands(scenario_path, load_scenario(scenario_path), out, "bridge", endpoint, None, None,
                             False, 20.0)
     cmds["world"] += ["--wait-for", "viewer"]
-    cmds["viewer"] = [sys.executable, "-m", "services.viewer", "--save", str(live), "--connect", endpoint,
+    cmds["viewer"] = [sys.executable, "-m", "flowform_services.viewer", "--save", str(live), "--connect", endpoint,
                       "--run-id", "bridge"]
     result = run_cosim(cmds)
     assert result.ok, result.errors
