@@ -1,6 +1,7 @@
 """Input-output feedback-linearising formation control (paper 2.3.2.2, Eq. 20-23).
 
-Outputs s_r = (rho, phi) obey s_r' = A(s) U_L + B(s) U_F (kinematics.py).  Choosing
+Outputs s_r = (rho, phi) obey s_r' = A(s) U_L + B(s) U_F (kinematics.py, whose
+:func:`~flowform.kinematics.leader_drift` gives A(s) U_L).  Choosing
 
     U_F = B(s)^-1 (C - A(s) U_L),   C = -K (s_r - s_r_d),   K = diag(k1, k2)     (Eq. 21-22)
 
@@ -25,6 +26,7 @@ import math
 
 from flowform.conventions import wrap
 from flowform.estimator import RHO_MIN
+from flowform.kinematics import leader_drift
 
 
 def formation_command(state: tuple[float, float, float], leader_input: tuple[float, float],
@@ -41,13 +43,10 @@ def formation_command(state: tuple[float, float, float], leader_input: tuple[flo
     """
     rho, phi, alpha = state
     rho = max(rho, RHO_MIN)
-    v_l, _ = leader_input
-    delta = phi - alpha
     c1 = -gains[0] * (rho - desired[0])
     c2 = -gains[1] * wrap(phi - desired[1])
-    # rhs = C - A(s) U_L with A = [[-sin d, 0], [-cos d / rho, 0]]
-    r1 = c1 + v_l * math.sin(delta)
-    r2 = c2 + v_l * math.cos(delta) / rho
+    a1, a2 = leader_drift((rho, phi, alpha), leader_input)
+    r1, r2 = c1 - a1, c2 - a2  # C - A(s) U_L
     sin_phi = math.sin(phi)
     if abs(sin_phi) < min_bearing_sine:
         sin_phi = math.copysign(min_bearing_sine, sin_phi)

@@ -2,8 +2,9 @@
 
 State   s = (rho, phi, alpha)        distance, bearing, relative heading (conventions.py)
 Process s_{k+1} = s_k + tc * f(s_k, U_L, U_F) + w_k,   w_k ~ N(0, Q)      (Eq. 17, 19)
-        f is :func:`flowform.kinematics.relative_rates`; U_L and U_F are the inputs applied
-        over the tick (the leader's is communicated, the follower's is its own).
+        f is :func:`flowform.kinematics.relative_rates` (the model the kinematics tests check),
+        applied to all sigma points at once; U_L and U_F are the inputs applied over the tick
+        (the leader's is communicated, the follower's is its own).
 Measure y_k = G s_k + n_k,  G = [[0, 1, 0], [0, 0, 1]],  n_k ~ N(0, R)          (Eq. 18)
         bearing and relative heading only: the distance is never measured.
 
@@ -23,42 +24,31 @@ sigma points (17 % off a follower's step; equal to filterpy's own to rounding).
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
 
 from flowform.conventions import wrap
+from flowform.kinematics import relative_rates
 
 #: Smallest distance (m) the filter's model evaluates; a closer guess is clamped.
 RHO_MIN = 0.05
 
-_ANGLES_X = np.array([False, True, True])
 
-
-_PI = math.pi
-_TWO_PI = 2.0 * math.pi
-
-
-def _wrap_vec(v: np.ndarray) -> np.ndarray:
-    return np.mod(v + np.pi, 2.0 * np.pi) - np.pi
-
-
-# The residuals run once per sigma point inside filterpy; plain float arithmetic on the two
-# angle components is several times faster than numpy on arrays of two.
+# The residuals run once per sigma point inside filterpy; wrapping the two angle components
+# as plain floats is several times faster than numpy on arrays of two.
 def residual_x(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """a - b with the two angle components wrapped."""
     d = a - b
-    d[1] = (float(d[1]) + _PI) % _TWO_PI - _PI
-    d[2] = (float(d[2]) + _PI) % _TWO_PI - _PI
+    d[1] = wrap(float(d[1]))
+    d[2] = wrap(float(d[2]))
     return d
 
 
 def residual_z(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """a - b for measurements (phi, alpha), wrapped."""
     d = a - b
-    d[0] = (float(d[0]) + _PI) % _TWO_PI - _PI
-    d[1] = (float(d[1]) + _PI) % _TWO_PI - _PI
+    d[0] = wrap(float(d[0]))
+    d[1] = wrap(float(d[1]))
     return d
 
 
@@ -70,14 +60,14 @@ def _wrapped_unscented_transform(angles: slice):
     computes the same sums at once:  x = mean_fn(sigmas, Wm),  Y = wrap(sigmas - x) on the
     ``angles`` columns,  P = Y^T diag(Wc) Y + noise_cov.  It is passed to filterpy through its
     documented ``UT=`` argument of ``predict`` / ``update``; filterpy's ``residual_fn`` is
-    then unused, the columns to wrap being fixed here (the residuals below wrap the same)."""
+    then unused, the columns to wrap being fixed here (the residuals above wrap the same)."""
 
     def unscented_transform(sigmas: np.ndarray, Wm: np.ndarray, Wc: np.ndarray,
                             noise_cov: np.ndarray | None = None, mean_fn=None, residual_fn=None
                             ) -> tuple[np.ndarray, np.ndarray]:
         x = mean_fn(sigmas, Wm)
         y = sigmas - x
-        y[:, angles] = np.mod(y[:, angles] + _PI, _TWO_PI) - _PI
+        y[:, angles] = wrap(y[:, angles])
         cov = (y.T * Wc) @ y
         cov = 0.5 * (cov + cov.T)  # a matrix product is symmetric only to rounding; keep it exact
         return x, cov if noise_cov is None else cov + noise_cov
@@ -108,24 +98,29 @@ def mean_z(sigmas: np.ndarray, weights: np.ndarray) -> np.ndarray:
     return np.arctan2(weights @ np.sin(sigmas), weights @ np.cos(sigmas))
 
 
-def process_model(s: np.ndarray, dt: float, leader_input: tuple[float, float],
+def process_model(sigmas: np.ndarray, dt: float, leader_input: tuple[float, float],
                   follower_input: tuple[float, float]) -> np.ndarray:
-    """One Euler step of the relative kinematics (Eq. 19) for one sigma point."""
-    rho, phi, alpha = float(s[0]), float(s[1]), float(s[2])
-    v_l, w_l = leader_input
-    v_f, w_f = follower_input
-    delta = phi - alpha
-    r = rho if rho > RHO_MIN else RHO_MIN
-    return np.array([
-        rho + dt * (v_f * math.sin(phi) - v_l * math.sin(delta)),
-        phi + dt * ((v_f * math.cos(phi) - v_l * math.cos(delta)) / r - w_f),
-        alpha + dt * (w_l - w_f),
-    ])
+    """One Euler step s + dt f(s) of the relative kinematics (Eq. 17, 19) for (3,) or (K, 3)
+    states, f = :func:`flowform.kinematics.relative_rates` evaluated with rho >= ``RHO_MIN``
+    (only phi' divides by rho)."""
+    s = np.asarray(sigmas, dtype=float)
+    floored = s.copy()
+    floored[..., 0] = np.maximum(s[..., 0], RHO_MIN)
+    return s + dt * relative_rates(floored, leader_input, follower_input)
 
 
 def measurement_model(s: np.ndarray) -> np.ndarray:
     """y = G s: the bearing and the relative heading (Eq. 18)."""
     return s[1:].copy()
+
+
+class _VectorisedUKF(UnscentedKalmanFilter):
+    """filterpy's UKF with the process model applied to all sigma points in one call (the
+    model is vectorised; filterpy calls ``fx`` once per point)."""
+
+    def compute_process_sigmas(self, dt, fx=None, **fx_args):
+        sigmas = self.points_fn.sigma_points(self.x, self.P)
+        self.sigmas_f[:] = (fx or self.fx)(sigmas, dt, **fx_args)
 
 
 class RelativeStateEstimator:
@@ -143,7 +138,7 @@ class RelativeStateEstimator:
         points = MerweScaledSigmaPoints(3, alpha=params["sigma_alpha"], beta=params["sigma_beta"],
                                         kappa=params["sigma_kappa"], subtract=residual_x,
                                         sqrt_method=_cholesky_upper)
-        ukf = UnscentedKalmanFilter(dim_x=3, dim_z=2, dt=tc, hx=measurement_model, fx=process_model,
+        ukf = _VectorisedUKF(dim_x=3, dim_z=2, dt=tc, hx=measurement_model, fx=process_model,
                                     points=points, x_mean_fn=mean_x, z_mean_fn=mean_z,
                                     residual_x=residual_x, residual_z=residual_z)
         ukf.x = np.array([initial_distance, wrap(first_measurement[0]), wrap(first_measurement[1])])
@@ -170,6 +165,6 @@ class RelativeStateEstimator:
         """Correct with a measured (phi, alpha)."""
         self.ukf.update(np.asarray(measurement, dtype=float), UT=UT_Z)
         x = self.ukf.x
-        x[1:] = _wrap_vec(x[1:])
+        x[1:] = wrap(x[1:])
         if x[0] < RHO_MIN:
             x[0] = RHO_MIN

@@ -18,6 +18,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from flowform.conventions import wrap
+
 #: A fitted radius larger than this many times the points' extent counts as "no circle".
 MAX_RADIUS_OVER_EXTENT = 1.0e3
 
@@ -118,6 +120,6 @@ def fit_arc(points: np.ndarray) -> tuple[np.ndarray, float, float, float]:
     pts = _as_points(points)
     center, radius = _geometric_fit(pts)
     polar = np.arctan2(pts[:, 1] - center[1], pts[:, 0] - center[0])
-    steps = np.mod(np.diff(polar) + np.pi, 2.0 * np.pi) - np.pi
+    steps = wrap(np.diff(polar))
     start = float(polar[0])
     return center, radius, start, start + float(np.sum(steps))

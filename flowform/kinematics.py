@@ -35,6 +35,8 @@ and det B = -sin(phi): B is singular when the leader is abeam (phi = 0 or pi).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from flowform.conventions import BEARING_REFERENCE, wrap
@@ -46,45 +48,38 @@ def step_pose(pose: np.ndarray, v: float, omega: float, tc: float) -> np.ndarray
     return np.array([x + tc * v * np.cos(theta), y + tc * v * np.sin(theta), wrap(theta + tc * omega)])
 
 
-def relative_state(leader_pose: np.ndarray, follower_pose: np.ndarray) -> tuple[float, float, float]:
-    """(rho, phi, alpha) of the leader as seen from the follower (conventions.py)."""
-    xl, yl, thl = leader_pose
-    xf, yf, thf = follower_pose
-    dx, dy = xl - xf, yl - yf
-    rho = float(np.hypot(dx, dy))
-    phi = wrap(np.arctan2(dy, dx) - thf - BEARING_REFERENCE)
-    return rho, float(phi), float(wrap(thl - thf))
+def relative_state(leader_pose: np.ndarray, follower_pose: np.ndarray) -> tuple:
+    """(rho, phi, alpha) of the leader as seen from the follower (conventions.py).
+
+    Poses are (3,) arrays, giving three floats, or (..., 3) arrays, giving three arrays."""
+    lead, foll = np.asarray(leader_pose, dtype=float), np.asarray(follower_pose, dtype=float)
+    dx, dy = lead[..., 0] - foll[..., 0], lead[..., 1] - foll[..., 1]
+    rho = np.hypot(dx, dy)
+    phi = wrap(np.arctan2(dy, dx) - foll[..., 2] - BEARING_REFERENCE)
+    alpha = wrap(lead[..., 2] - foll[..., 2])
+    if lead.ndim == 1 and foll.ndim == 1:
+        return float(rho), float(phi), float(alpha)
+    return rho, np.asarray(phi, dtype=float), np.asarray(alpha, dtype=float)
 
 
-def relative_rates(state: np.ndarray, leader_input: np.ndarray,
-                   follower_input: np.ndarray) -> tuple[float, float, float]:
-    """(rho', phi', alpha') of the relative state under the two robots' (v, omega)."""
-    rho, phi, alpha = state
+def relative_rates(states: np.ndarray, leader_input: tuple[float, float],
+                   follower_input: tuple[float, float]) -> np.ndarray:
+    """(rho', phi', alpha') of (3,) or (K, 3) relative states under the two robots' (v, omega),
+    with the same shape as ``states`` (K sigma points at once in the filter)."""
+    s = np.asarray(states, dtype=float)
+    rho, phi, alpha = s[..., 0], s[..., 1], s[..., 2]
     v_l, w_l = leader_input
     v_f, w_f = follower_input
     delta = phi - alpha
-    return (
-        float(v_f * np.sin(phi) - v_l * np.sin(delta)),
-        float((v_f * np.cos(phi) - v_l * np.cos(delta)) / rho - w_f),
-        float(w_l - w_f),
-    )
-
-
-def relative_rates_batch(states: np.ndarray, leader_input: np.ndarray,
-                         follower_input: np.ndarray) -> np.ndarray:
-    """:func:`relative_rates` for (K, 3) states at once (the UKF's sigma points)."""
-    rho, phi, alpha = states[:, 0], states[:, 1], states[:, 2]
-    v_l, w_l = leader_input
-    v_f, w_f = follower_input
-    delta = phi - alpha
-    out = np.empty_like(states)
-    out[:, 0] = v_f * np.sin(phi) - v_l * np.sin(delta)
-    out[:, 1] = (v_f * np.cos(phi) - v_l * np.cos(delta)) / rho - w_f
-    out[:, 2] = w_l - w_f
+    out = np.empty_like(s)
+    out[..., 0] = v_f * np.sin(phi) - v_l * np.sin(delta)
+    out[..., 1] = (v_f * np.cos(phi) - v_l * np.cos(delta)) / rho - w_f
+    out[..., 2] = w_l - w_f
     return out
 
 
-def line_of_sight_rate(state: np.ndarray, leader_input: np.ndarray, follower_input: np.ndarray) -> float:
+def line_of_sight_rate(state: np.ndarray, leader_input: tuple[float, float],
+                       follower_input: tuple[float, float]) -> float:
     """|lam'| = |v_F cos(phi) - v_L cos(delta)| / rho, rad/s: how fast the line of sight turns
     in the world frame.  Bearings carry information about rho only through this term (rho
     enters phi' only in it), so where it is ~0 the distance is unobservable.
@@ -95,10 +90,19 @@ def line_of_sight_rate(state: np.ndarray, leader_input: np.ndarray, follower_inp
     return float(abs(v_f * np.cos(phi) - v_l * np.cos(phi - alpha)) / rho)
 
 
-def control_matrices(state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """A(s), B(s) of Eq. 20 for s_r = (rho, phi) (see the module docstring)."""
+def leader_drift(state: tuple[float, float, float], leader_input: tuple[float, float]) -> tuple[float, float]:
+    """A(s) U_L: what the leader's motion does to (rho', phi') (Eq. 20), i.e.
+    (-v_L sin(delta), -v_L cos(delta) / rho); the leader's omega does not enter."""
     rho, phi, alpha = state
+    v_l = leader_input[0]
     delta = phi - alpha
-    a = np.array([[-np.sin(delta), 0.0], [-np.cos(delta) / rho, 0.0]])
+    return -v_l * math.sin(delta), -(v_l * math.cos(delta)) / rho
+
+
+def control_matrices(state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A(s), B(s) of Eq. 20 for s_r = (rho, phi) (see the module docstring); A's first column
+    is :func:`leader_drift` of a unit leader speed."""
+    rho, phi, _ = state
+    a = np.array([[*leader_drift(state, (1.0, 0.0))], [0.0, 0.0]]).T
     b = np.array([[np.sin(phi), 0.0], [np.cos(phi) / rho, -1.0]])
     return a, b

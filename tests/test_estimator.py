@@ -104,3 +104,21 @@ def test_distance_is_unobservable_in_parallel_straight_motion():
     assert line_of_sight_rate(truth[-1], u, u) < 1e-9
     # while a turning leader gives a clearly non-zero indicator
     assert line_of_sight_rate(np.array([1.0, -np.pi / 4, 0.5]), (0.8, 0.5), (0.8, 0.0)) > 0.1
+
+
+def test_process_model_is_an_euler_step_of_the_kinematics_rates_with_a_distance_floor():
+    """The filter propagates with kinematics.relative_rates itself: s + dt f(s), rho >= RHO_MIN
+    inside f, for all sigma points at once and for one state alike."""
+    from flowform.estimator import RHO_MIN, process_model
+    from flowform.kinematics import relative_rates
+
+    rng = make_rng(3, "test-estimator")
+    sigmas = np.column_stack([rng.uniform(0.0, 3.0, 40), rng.uniform(-np.pi, np.pi, (40, 2))])
+    sigmas[:5, 0] = [0.0, 0.01, RHO_MIN, 0.049, -0.2]  # below the floor, and a negative guess
+    u_l, u_f, dt = (0.8, 0.2), (1.1, -0.5), 0.01
+    got = process_model(sigmas, dt, u_l, u_f)
+    for s, g in zip(sigmas, got, strict=True):
+        at = np.array([max(s[0], RHO_MIN), s[1], s[2]])
+        np.testing.assert_array_equal(g, s + dt * relative_rates(at, u_l, u_f))
+        np.testing.assert_array_equal(process_model(s, dt, u_l, u_f), g)
+    assert np.all(np.isfinite(got))

@@ -8,8 +8,8 @@ import pytest
 from flowform.conventions import wrap
 from flowform.kinematics import (
     control_matrices,
+    leader_drift,
     relative_rates,
-    relative_rates_batch,
     relative_state,
     step_pose,
 )
@@ -59,8 +59,20 @@ def test_rates_match_finite_differences_of_integrated_world_poses():
         fd = np.array([plus[0] - minus[0], wrap(plus[1] - minus[1]), wrap(plus[2] - minus[2])]) / (2 * h)
         model = np.array(relative_rates(s0, u_l, u_f))
         np.testing.assert_allclose(fd, model, rtol=1e-5, atol=1e-6)
-        np.testing.assert_allclose(relative_rates_batch(s0[None, :], u_l, u_f)[0], model, rtol=1e-12)
         checked += 1
+
+
+def test_rates_and_relative_state_of_a_batch_equal_those_of_each_row():
+    """The (K, 3) forms the filter and the views use are the one-state functions, row by row."""
+    rng = make_rng(2, "test-kinematics")
+    leaders = np.column_stack([rng.uniform(-5, 5, (50, 2)), rng.uniform(-np.pi, np.pi, 50)])
+    followers = np.column_stack([rng.uniform(-5, 5, (50, 2)), rng.uniform(-np.pi, np.pi, 50)])
+    rho, phi, alpha = relative_state(leaders, followers)
+    rows = np.array([relative_state(a, b) for a, b in zip(leaders, followers, strict=True)])
+    assert np.array_equal(np.column_stack([rho, phi, alpha]), rows)
+    u_l, u_f = (0.7, -0.3), (1.1, 0.4)
+    batch = relative_rates(rows, u_l, u_f)
+    assert np.array_equal(batch, np.array([relative_rates(s, u_l, u_f) for s in rows]))
 
 
 def test_control_matrices_reproduce_rates():
@@ -71,6 +83,7 @@ def test_control_matrices_reproduce_rates():
         a, b = control_matrices(s)
         np.testing.assert_allclose(a @ u_l + b @ u_f, relative_rates(s, u_l, u_f)[:2], rtol=1e-12, atol=1e-12)
         assert np.linalg.det(b) == pytest.approx(-np.sin(s[1]))
+        np.testing.assert_allclose(leader_drift(s, u_l), a @ u_l, rtol=1e-12, atol=1e-15)
 
 
 def test_euler_step_is_first_order():
