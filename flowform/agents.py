@@ -20,7 +20,7 @@ from flowform.scenario import Scenario
 
 
 @dataclass(frozen=True)
-class Plan:
+class NavigationPlan:
     """What the leader plans at start-up: the field and the streamline through its start."""
 
     field: PanelField
@@ -35,7 +35,7 @@ class LeaderAgent:
         lead = scenario.leader
         streamline = trace_streamline(field, np.array(lead["start"][:2]), np.array(lead["goal"]),
                                       lead["capture_radius"])
-        self.plan = Plan(field, streamline)
+        self.plan = NavigationPlan(field, streamline)
         self.controller = LeaderController(scenario, field)
 
     def step(self, pose: np.ndarray) -> LeaderCommand:

@@ -92,8 +92,8 @@ def bench_panel(repeats: int) -> None:
 
 def bench_runner(repeats: int, seconds: float = 5.0) -> None:
     """Per-tick cost of the in-process runner, and the share spent in the UKF."""
-    from flowform.nodes import FollowerNode, LeaderNode, WorldNode
-    from flowform_cli.runner import step_tick
+    from flowform_cli.runner import robot_nodes, step_tick
+    from flowform_protocol.nodes import WorldNode
 
     ukf_time = [0.0]
     original = (estimator.RelativeStateEstimator.predict, estimator.RelativeStateEstimator.update)
@@ -119,13 +119,12 @@ def bench_runner(repeats: int, seconds: float = 5.0) -> None:
             scenario = scenario_from_dict(data, "bench")
             per_tick, shares = [], []
             for _ in range(repeats):
-                world, leader = WorldNode(scenario, "bench"), LeaderNode(scenario, "bench")
-                followers = [FollowerNode(scenario, "bench", i) for i in range(2, n + 1)]
-                previous: dict[int, dict] = {}
+                world, robots = WorldNode(scenario, "bench"), robot_nodes(scenario, "bench")
+                previous: dict[str, dict] = {}
                 ukf_time[0] = 0.0
                 start = time.perf_counter()
                 while not world.done:
-                    _, previous = step_tick(world, leader, followers, previous)
+                    _, previous = step_tick(world, robots, previous)
                 elapsed = time.perf_counter() - start
                 ticks = world.tick + 1
                 per_tick.append(elapsed / ticks)

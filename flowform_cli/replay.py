@@ -25,9 +25,11 @@ from collections import defaultdict
 from dataclasses import dataclass
 from typing import Any
 
-from flowform.nodes import FollowerNode, LeaderNode, Message, WorldNode
 from flowform.scenario import scenario_from_dict
+from flowform_cli.runner import robot_nodes
 from flowform_protocol import codec, frames, topics
+from flowform_protocol.messages import Message
+from flowform_protocol.nodes import WorldNode
 from flowform_protocol.recording import Recording, scenario_json
 
 
@@ -83,6 +85,22 @@ class Checker:
                     self._found(Difference(tick, topic, _describe(a, b)))
                     return
 
+    def recorded_one(self, topic: str, tick: int) -> dict | None:
+        items = self.recorded.get(topic, {}).get(tick, [])
+        return items[0] if items else None
+
+    def input_frame(self, robot: int, tick: int) -> dict[str, dict] | None:
+        """The input frame ``robot`` got at ``tick`` (topics.inputs_of), from the recording;
+        None where the recording ends before it (an input of tick k is missing)."""
+        frame = {}
+        for topic, offset in topics.inputs_of(robot):
+            message = self.recorded_one(topic, tick + offset)
+            if message is not None:
+                frame[topic] = message
+            elif offset == 0:
+                return None
+        return frame
+
     def _found(self, diff: Difference) -> None:
         if self.first is None or (diff.tick, self.rank.get(diff.topic, 0)) < (
                 self.first.tick, self.rank.get(self.first.topic, 0)):
@@ -94,42 +112,27 @@ def check_in_process(recording: Recording) -> tuple[Difference | None, int]:
     scenario = scenario_from_dict(recording.scenario, f"{recording.path} (embedded scenario)")
     run_id, n, ticks = recording.run_id, recording.n_robots, recording.ticks
     checker = Checker(recording)
-    rec = checker.recorded
-
-    def recorded_one(topic: str, tick: int) -> dict | None:
-        items = rec.get(topic, {}).get(tick, [])
-        return items[0] if items else None
 
     # world: commands in, observations and events out
     world = WorldNode(scenario, run_id)
     for k in range(ticks):
         produced = world.start_tick()
-        commands = {i: recorded_one(topics.cmd(i), k) for i in range(1, n + 1)}
+        commands = {i: checker.recorded_one(topics.cmd(i), k) for i in range(1, n + 1)}
         if any(c is None for c in commands.values()):
             checker.compare(k, produced, [t for t, _ in produced])
             break  # a truncated last tick: nothing to integrate
         produced += world.finish_tick(commands)  # type: ignore[arg-type]
-        expected = [topics.CLOCK] + [topics.pose(i) for i in range(1, n + 1)] + \
-                   [topics.bearing(i) for i in range(2, n + 1)] + [topics.EVENTS]
-        checker.compare(k, produced, expected)
+        checker.compare(k, produced, topics.world_outputs(n))
         if world.done:
             break
 
-    leader = LeaderNode(scenario, run_id)
-    for k in range(ticks):
-        pose = recorded_one(topics.pose(1), k)
-        if pose is None:
-            break
-        checker.compare(k, leader.on_tick(pose), [topics.cmd(1)] + ([topics.PLAN] if k == 0 else []))
-
-    for i in range(2, n + 1):
-        node = FollowerNode(scenario, run_id, i)
+    # robots: each fed the input frames the world sent it, as recorded
+    for node in robot_nodes(scenario, run_id):
         for k in range(ticks):
-            bearing = recorded_one(topics.bearing(i), k)
-            if bearing is None:
+            inputs = checker.input_frame(node.robot, k)
+            if inputs is None:
                 break
-            lead = recorded_one(topics.cmd(i - 1), k - 1) if k > 0 else None
-            checker.compare(k, node.on_tick(bearing, lead), [topics.cmd(i), topics.estimate(i)])
+            checker.compare(k, node.on_inputs(inputs), topics.expected_outputs(node.robot, k))
     return checker.first, checker.compared
 
 
@@ -157,13 +160,10 @@ def check_service(recording: Recording, service: str, index: int | None, timeout
         robot = 1
     else:
         raise ValueError(f"--service must be 'leader' or 'follower', got '{service}'")
-    inputs = topics.inputs_of(robot)
-    outputs = [t for t in topics.outputs_of(robot) if t != topics.PLAN]
     run_id = recording.run_id
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     bus = Bus.open_router("replay", run_id, endpoint)
     checker = Checker(recording)
-    rec = checker.recorded
     proc = None
     try:
         text = scenario_json(recording.scenario).encode()
@@ -177,13 +177,12 @@ def check_service(recording: Recording, service: str, index: int | None, timeout
         while _next(bus, deadline - time.monotonic(), f"{name} did not come up") != ("alive", name):
             pass
         for k in range(recording.ticks):
-            # the input frame the world would send: recorded messages, re-encoded (the codec's
+            # the input frame the world sent: recorded messages, re-encoded (the codec's
             # encoding is canonical, so these are the recorded bytes)
-            records = [(topic, codec.encode(payload)) for topic, offset in inputs
-                       for payload in rec.get(topic, {}).get(k + offset, [])]
-            if not any(topic == inputs[0][0] for topic, _ in records):
+            inputs = checker.input_frame(robot, k)
+            if inputs is None:
                 break  # the recording ends here
-            bus.publish_frame(topics.robot_input(robot), records)
+            bus.publish_frame(topics.robot_input(robot), [(t, codec.encode(m)) for t, m in inputs.items()])
             while True:
                 item = _next(bus, timeout, f"no output from {name} for tick {k}")
                 if isinstance(item, Inbound):
@@ -191,7 +190,7 @@ def check_service(recording: Recording, service: str, index: int | None, timeout
                 if item == ("gone", name):
                     raise RuntimeError(f"{name} exited during the replay at tick {k}")
             produced: list[Message] = [(topic, codec.decode(data)) for topic, data in frames.decode(item.data)]
-            checker.compare(k, produced, outputs + ([topics.PLAN] if service == "leader" and k == 0 else []))
+            checker.compare(k, produced, topics.expected_outputs(robot, k))
             if checker.first is not None:
                 break
         bus.control("shutdown", {"ok": True, "reason": "replay finished"})

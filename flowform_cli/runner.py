@@ -1,7 +1,7 @@
 """The in-process runner: every node of the co-simulation stepped in one process.
 
 Same nodes, same time model and same canonical message order as the services over the bus
-(flowform.nodes), so both write the same recording.
+(flowform_protocol.nodes), so both write the same recording.
 """
 
 from __future__ import annotations
@@ -11,10 +11,11 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from flowform.nodes import FollowerNode, LeaderNode, Message, WorldNode
 from flowform.scenario import Scenario
 from flowform.world import Outcome
 from flowform_protocol import topics
+from flowform_protocol.messages import Message
+from flowform_protocol.nodes import FollowerNode, LeaderNode, WorldNode, input_frame
 from flowform_protocol.recording import RecordingWriter
 
 
@@ -30,20 +31,26 @@ def default_run_id(scenario: Scenario) -> str:
     return f"{scenario.name}-{scenario.seed}"
 
 
-def step_tick(world: WorldNode, leader: LeaderNode, followers: list[FollowerNode],
-              previous: dict[int, dict]) -> tuple[list[Message], dict[int, dict]]:
+def robot_nodes(scenario: Scenario, run_id: str) -> list[LeaderNode | FollowerNode]:
+    """The leader's and every follower's node, in robot order."""
+    return [LeaderNode(scenario, run_id)] + [FollowerNode(scenario, run_id, i) for i in range(2, scenario.n_robots + 1)]
+
+
+def step_tick(world: WorldNode, robots: list[LeaderNode | FollowerNode],
+              previous: dict[str, dict]) -> tuple[list[Message], dict[str, dict]]:
     """One tick of the time model (flowform.world) with every node in this process.
 
-    ``previous`` holds each robot's command payload of the last tick (what followers receive
-    from their leader).  Returns every message of the tick and this tick's commands."""
+    Each robot gets the input frame the world would send it over the bus
+    (nodes.input_frame); ``previous`` holds every message of the last tick by topic.
+    Returns the messages of this tick, and the same by topic (the next tick's ``previous``)."""
     sent = world.start_tick()
-    inbox = dict(sent)
-    sent += leader.on_tick(inbox[topics.pose(1)])
-    for node in followers:
-        sent += node.on_tick(inbox[topics.bearing(node.index)], previous.get(node.index - 1))
-    commands = {topics.robot_of(topic): payload for topic, payload in sent if topics.kind_of(topic) == "cmd"}
-    sent += world.finish_tick(commands)
-    return sent, commands
+    current = dict(sent)
+    for node in robots:
+        out = node.on_inputs(input_frame(node.robot, current, previous))
+        sent += out
+        current.update(out)
+    sent += world.finish_tick({node.robot: current[topics.cmd(node.robot)] for node in robots})
+    return sent, current
 
 
 def run_in_process(scenario: Scenario, out: str | Path, run_id: str | None = None,
@@ -52,14 +59,13 @@ def run_in_process(scenario: Scenario, out: str | Path, run_id: str | None = Non
     run_id = run_id or default_run_id(scenario)
     start = time.perf_counter()
     world = WorldNode(scenario, run_id)
-    leader = LeaderNode(scenario, run_id)
-    followers = [FollowerNode(scenario, run_id, i) for i in range(2, scenario.n_robots + 1)]
+    robots = robot_nodes(scenario, run_id)
     writer = RecordingWriter(out, scenario.to_dict(), run_id)
-    previous: dict[int, dict] = {}
+    previous: dict[str, dict] = {}
     try:
         while not world.done:
             tick = world.tick
-            sent, previous = step_tick(world, leader, followers, previous)
+            sent, previous = step_tick(world, robots, previous)
             writer.write_tick(tick, sent)
             if progress is not None:
                 progress(tick, time.perf_counter() - start)

@@ -1,15 +1,8 @@
-"""The wire contract of flowform: topics, key expressions, schemas and encoding.
+"""The wire contract of flowform: one table of message types (spec.py) and what derives
+from it: topics and keys (topics.py), typed messages (messages.py), frames (frames.py),
+encoding and schemas (codec.py, schemas/), the recording format (recording.py); and the
+participants as pure message-in / message-out steps (nodes.py) and the tables a recording's
+messages give (tables.py).
 
-Language-neutral description: ``protocol/README.md``; one JSON Schema per message kind in
-``protocol/schemas/``.  This package is the one place the names live.
+Language-neutral description: ``protocol/README.md``.
 """
-
-from flowform_protocol.topics import (
-    KINDS,
-    channel_topics,
-    key_expr,
-    kind_of,
-    topic_rank,
-)
-
-__all__ = ["KINDS", "channel_topics", "key_expr", "kind_of", "topic_rank"]

@@ -1,4 +1,4 @@
-"""Topic names, their message kinds and their canonical order.
+"""Topic names, their message kinds and their canonical order, derived from spec.TABLE.
 
 A topic (``/robot/2/bearing``) names a message: it is the MCAP channel topic in a recording
 and the record name inside a frame on the bus (protocol/frames.py).  The bus keys are the
@@ -6,8 +6,9 @@ and the record name inside a frame on the bus (protocol/frames.py).  The bus key
 ``flowform/paper-7/world/to/2``.  Two runs with different ids never share a key.
 
 Canonical order: within a tick every recording lists messages in the order of
-:func:`channel_topics` (clock, poses 1..n, bearings 2..n, commands 1..n, estimates 2..n, plan,
-events), whoever produced them and whenever they arrived.
+:func:`channel_topics`: the rows of spec.TABLE (clock, poses, bearings, commands, estimates,
+plan, events), robots in index order within a row, whoever produced them and whenever they
+arrived.
 """
 
 from __future__ import annotations
@@ -15,57 +16,55 @@ from __future__ import annotations
 import functools
 import re
 
-KINDS = ("clock", "pose", "bearing", "cmd", "estimate", "plan", "event")
+from flowform.navigation import Status
+from flowform_protocol.spec import KINDS, TABLE, MessageSpec, has_robot, robots_of, role
 
-CLOCK = "/clock"
-PLAN = "/leader/plan"
-EVENTS = "/events"
-_ROBOT = re.compile(r"^/robot/(\d+)/(pose|bearing|cmd|estimate)$")
+__all__ = ["KINDS"]
+
+_SPEC = {spec.kind: spec for spec in TABLE}
+
+
+def topic(kind: str, robot: int | None = None) -> str:
+    """The topic of a message kind (of robot ``robot`` for per-robot kinds)."""
+    return _SPEC[kind].topic.format(i=robot)
 
 
 def pose(i: int) -> str:
-    return f"/robot/{i}/pose"
+    return topic("pose", i)
 
 
 def bearing(i: int) -> str:
-    return f"/robot/{i}/bearing"
+    return topic("bearing", i)
 
 
 def cmd(i: int) -> str:
-    return f"/robot/{i}/cmd"
+    return topic("cmd", i)
 
 
 def estimate(i: int) -> str:
-    return f"/robot/{i}/estimate"
+    return topic("estimate", i)
 
 
-#: Event kinds that end a run (the last tick of a recording holds one of them).
-END_KINDS = frozenset({"arrived", "collision", "timeout", "stagnation", "fault"})
+CLOCK = topic("clock")
+PLAN = topic("plan")
+EVENTS = topic("event")
+
+#: Event kinds that end a run (the last tick of a recording holds one of them): every way
+#: the world ends a run (flowform.navigation.Status), and a fault.
+END_KINDS = frozenset({s.value for s in Status if s != Status.RUNNING} | {"fault"})
 
 # Streams: the bus keys that carry frames (protocol/frames.py), one sample per sender per tick.
 WORLD_LOG = "/world/log"
 
 
 def robot_input(i: int | str) -> str:
-    """World -> robot i: what robot i may know of tick k (its pose, or its bearing and its
-    leader's command of tick k-1)."""
+    """World -> robot i: what robot i may know of tick k (:func:`inputs_of`)."""
     return f"/world/to/{i}"
 
 
 def robot_output(i: int | str) -> str:
-    """Robot i -> world: what robot i computed in tick k (command, estimate, plan)."""
+    """Robot i -> world: what robot i computed in tick k (:func:`outputs_of`)."""
     return f"/robot/{i}/out"
-
-
-def inputs_of(i: int) -> list[tuple[str, int]]:
-    """(topic, tick offset) of what robot i receives in the input frame of tick k: the leader
-    its pose of k; follower i its bearing of k and robot i-1's command of k-1 (from k = 1)."""
-    return [(pose(1), 0)] if i == 1 else [(bearing(i), 0), (cmd(i - 1), -1)]
-
-
-def outputs_of(i: int) -> list[str]:
-    """Topics robot i may send in its output frame (cmd first; the plan only at tick 0)."""
-    return [cmd(1), PLAN] if i == 1 else [cmd(i), estimate(i)]
 
 
 def robot_of_stream(stream: str) -> int | None:
@@ -76,39 +75,74 @@ def robot_of_stream(stream: str) -> int | None:
     return None
 
 
-def channel_topics(n_robots: int) -> list[tuple[str, str]]:
-    """(topic, kind) of every channel of an n-robot run, in canonical order."""
-    out = [(CLOCK, "clock")]
-    out += [(pose(i), "pose") for i in range(1, n_robots + 1)]
-    out += [(bearing(i), "bearing") for i in range(2, n_robots + 1)]
-    out += [(cmd(i), "cmd") for i in range(1, n_robots + 1)]
-    out += [(estimate(i), "estimate") for i in range(2, n_robots + 1)]
-    out += [(PLAN, "plan"), (EVENTS, "event")]
-    return out
+@functools.cache
+def inputs_of(robot: int) -> tuple[tuple[str, int], ...]:
+    """(topic, tick offset) of what ``robot`` receives in its input frame of tick k (the
+    leader its pose of k; follower i its bearing of k and robot i-1's command of k-1)."""
+    out = []
+    for spec in TABLE:
+        for route in spec.receivers:
+            source = robot - route.robot_offset
+            if route.to == role(robot) and source >= 1 and has_robot(spec, source):
+                out.append((topic(spec.kind, source), route.tick_offset))
+    return tuple(out)
 
 
-@functools.cache  # called for every message on the hot paths; a run has few distinct topics
-def kind_of(topic: str) -> str:
-    """Message kind of a topic ('pose', 'cmd', ...); ValueError for an unknown topic."""
-    fixed = {CLOCK: "clock", PLAN: "plan", EVENTS: "event"}
-    if topic in fixed:
-        return fixed[topic]
-    match = _ROBOT.match(topic)
-    if not match:
-        raise ValueError(f"unknown topic '{topic}'")
-    return match.group(2)
+def _sent_by(robot: int) -> list[MessageSpec]:
+    return [spec for spec in TABLE if spec.sender == "robot" and has_robot(spec, robot)]
 
 
 @functools.cache
-def robot_of(topic: str) -> int | None:
-    """Robot index of a /robot/<i>/... topic, else None."""
-    match = _ROBOT.match(topic)
-    return int(match.group(1)) if match else None
+def outputs_of(robot: int) -> tuple[str, ...]:
+    """Topics ``robot`` may send in its output frame, in canonical order (cmd first)."""
+    return tuple(topic(spec.kind, robot) for spec in _sent_by(robot))
+
+
+def expected_outputs(robot: int, tick: int) -> list[str]:
+    """Topics ``robot`` sends in its output frame of ``tick`` (the plan only at tick 0)."""
+    return [topic(spec.kind, robot) for spec in _sent_by(robot) if spec.ticks != "first" or tick == 0]
+
+
+def world_outputs(n_robots: int) -> list[str]:
+    """Topics the world itself publishes in a tick of an n-robot run (events only on some)."""
+    return [topic(spec.kind, i) for spec in TABLE if spec.sender == "world" for i in robots_of(spec, n_robots)]
+
+
+def channel_topics(n_robots: int) -> list[tuple[str, str]]:
+    """(topic, kind) of every channel of an n-robot run, in canonical order."""
+    return [(topic(spec.kind, i), spec.kind) for spec in TABLE for i in robots_of(spec, n_robots)]
+
+
+def _pattern(spec: MessageSpec) -> str:
+    return "^" + re.escape(spec.topic).replace(re.escape("{i}"), r"(?P<i>\d+)") + "$"
+
+
+_MATCHERS = [(re.compile(_pattern(spec)), spec) for spec in TABLE]
+
+
+@functools.cache  # called for every message on the hot paths; a run has few distinct topics
+def _parse(name: str) -> tuple[str, int | None]:
+    for matcher, spec in _MATCHERS:
+        match = matcher.match(name)
+        if match:
+            index = int(match.group("i")) if "i" in matcher.groupindex else (1 if spec.robots == "leader" else None)
+            return spec.kind, index
+    raise ValueError(f"unknown topic '{name}'")
+
+
+def kind_of(name: str) -> str:
+    """Message kind of a topic ('pose', 'cmd', ...); ValueError for an unknown topic."""
+    return _parse(name)[0]
+
+
+def robot_of(name: str) -> int | None:
+    """Robot index of a per-robot topic, else None; ValueError for an unknown topic."""
+    return _parse(name)[1]
 
 
 @functools.cache
 def _rank(n_robots: int) -> dict[str, int]:
-    return {topic: k for k, (topic, _) in enumerate(channel_topics(n_robots))}
+    return {name: k for k, (name, _) in enumerate(channel_topics(n_robots))}
 
 
 def topic_rank(n_robots: int) -> dict[str, int]:
@@ -116,6 +150,6 @@ def topic_rank(n_robots: int) -> dict[str, int]:
     return dict(_rank(n_robots))
 
 
-def key_expr(run_id: str, topic: str) -> str:
-    """Zenoh key expression of a topic in a run."""
-    return f"flowform/{run_id}{topic}"
+def key_expr(run_id: str, stream: str) -> str:
+    """Zenoh key expression of a stream (or stream pattern) in a run."""
+    return f"flowform/{run_id}{stream}"

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import json
 import time
-from collections.abc import Callable
 
 from flowform_protocol import codec, frames, topics
 from flowform_protocol.codec import MessageError
+from flowform_protocol.nodes import FollowerNode, LeaderNode
 from flowform_services.bus import Bus, Inbound, ServiceError
 
 
@@ -49,23 +49,24 @@ def decoded_frame(item: Inbound, service: str) -> dict[str, dict]:
     return dict(decoded_records(item, service))
 
 
-def run_agent(bus: Bus, robot: int, timeout: float, on_inputs: Callable[[dict[str, dict]], list[tuple[str, dict]]],
-              first_timeout: float) -> int:
-    """Subscribe to the input frames of ``robot``, declare the service alive, then feed every
-    input frame to ``on_inputs`` (its messages by topic) and send what it returns as one
-    output frame, until shutdown.
+def run_agent(bus: Bus, node: LeaderNode | FollowerNode, timeout: float, first_timeout: float) -> int:
+    """Subscribe to the input frames of the node's robot, declare the service alive, then
+    answer every input frame with the node's output frame, until shutdown.
 
     Until the first tick the wait is ``first_timeout`` (the world may still be waiting for
     slower services to start), then ``timeout`` per frame."""
     bus.on_control("shutdown", lambda data: bus.inbox.put(("shutdown", data.decode())))
-    bus.subscribe(topics.robot_input(robot))
+    bus.subscribe(topics.robot_input(node.robot))
     bus.declare_alive()
-    out_stream = topics.robot_output(robot)
+    out_stream = topics.robot_output(node.robot)
     last_tick = -1
     try:
         while True:
             item = next_message(bus, first_timeout if last_tick < 0 else timeout, last_tick)
-            out = on_inputs(decoded_frame(item, bus.service))
+            try:
+                out = node.on_inputs(decoded_frame(item, bus.service))
+            except MessageError as exc:
+                raise ServiceError(f"{bus.service}: bad input frame on {item.topic}: {exc}") from None
             bus.publish_frame(out_stream, [(topic, codec.encode(payload)) for topic, payload in out])
             last_tick = out[0][1]["tick"]
     except Stop as stop:

@@ -9,12 +9,11 @@ from __future__ import annotations
 
 import sys
 
-from flowform.nodes import LeaderNode
 from flowform.scenario import scenario_from_dict
 from flowform_cli.args import OneLineParser
-from flowform_protocol import topics
+from flowform_protocol.nodes import LeaderNode
 from flowform_services.agent_loop import run_agent
-from flowform_services.bus import Bus, ServiceError, add_bus_arguments, fetch_scenario, run_client
+from flowform_services.bus import Bus, add_bus_arguments, fetch_scenario, run_client
 
 SERVICE = "leader"
 
@@ -27,14 +26,7 @@ def main(argv: list[str] | None = None) -> int:
     def body(bus: Bus) -> int:
         bus.watch_liveliness()
         node = LeaderNode(scenario_from_dict(fetch_scenario(bus, args.startup_timeout), "world"), args.run_id)
-
-        def on_inputs(messages: dict[str, dict]) -> list:
-            pose = messages.get(topics.pose(1))
-            if pose is None:
-                raise ServiceError(f"{SERVICE}: input frame without {topics.pose(1)}")
-            return node.on_tick(pose)
-
-        return run_agent(bus, 1, args.tick_timeout, on_inputs, args.startup_timeout)
+        return run_agent(bus, node, args.tick_timeout, args.startup_timeout)
 
     return run_client(SERVICE, args, body)
 

@@ -21,11 +21,11 @@ import queue
 import sys
 import time
 
-from flowform.nodes import WorldNode
 from flowform.scenario import ScenarioError, load_scenario
 from flowform_cli.args import OneLineParser
 from flowform_protocol import codec, frames, topics
 from flowform_protocol.codec import MessageError
+from flowform_protocol.nodes import WorldNode, input_frame
 from flowform_protocol.recording import scenario_json
 from flowform_services.bus import Bus, Inbound, ServiceError, add_bus_arguments, fail, install_signal_handlers
 
@@ -131,7 +131,7 @@ class WorldService:
     def run_ticks(self) -> None:
         node, bus = self.node, self.bus
         tc = self.scenario.tc
-        routes = [(topics.robot_input(i), topics.inputs_of(i)) for i in range(1, self.n + 1)]
+        streams = [(i, topics.robot_input(i)) for i in range(1, self.n + 1)]
         start = time.perf_counter()
         last_progress = 0.0
         previous: dict[str, bytes] = {}  # every record of the last tick, as sent
@@ -146,9 +146,8 @@ class WorldService:
             own = [(topic, codec.encode(payload)) for topic, payload in node.start_tick()]
             self.partial, self.partial_tick = list(own), k
             current = dict(own)
-            for stream, inputs in routes:
-                bus.publish_frame(stream, [(topic, (current if offset == 0 else previous)[topic])
-                                           for topic, offset in inputs if offset == 0 or k > 0])
+            for robot, stream in streams:
+                bus.publish_frame(stream, list(input_frame(robot, current, previous).items()))
             commands = self._collect_outputs(k)
             previous = dict(self.partial)
             events = [(topic, codec.encode(payload)) for topic, payload in node.finish_tick(commands)]

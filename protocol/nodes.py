@@ -1,24 +1,27 @@
 """The co-simulation's participants as pure message-in / message-out steps.
 
-Each node turns the messages it receives in a tick into the messages it sends, as
-``(topic, payload)`` pairs with the payloads of ``protocol/schemas``.  The in-process runner
-calls them directly; each service wraps exactly one of them around a bus session.  Because the
-nodes hold all the algorithmic state and nothing else, both produce the same messages.
+Each node wraps one participant of the pure core (flowform.world, flowform.agents) and turns
+the messages it receives in a tick into the messages it sends, as ``(topic, payload)`` pairs
+built with the typed messages of messages.py.  The in-process runner calls them directly;
+each service wraps exactly one of them around a bus session.  Because the nodes hold all the
+algorithmic state and nothing else, both produce the same messages.
 
 Time model: see :mod:`flowform.world`.
 """
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, TypeVar
 
 from flowform.agents import FollowerAgent, LeaderAgent
 from flowform.navigation import Status
 from flowform.scenario import Scenario
 from flowform.world import Outcome, World
 from flowform_protocol import topics
+from flowform_protocol.codec import MessageError
+from flowform_protocol.messages import Bearing, Clock, Command, Estimate, Event, Message, Plan, Pose
 
-Message = tuple[str, dict[str, Any]]
+T = TypeVar("T")
 
 
 class WorldNode:
@@ -35,12 +38,11 @@ class WorldNode:
     def start_tick(self) -> list[Message]:
         """Step 1 of tick k: clock, true poses, noisy bearings (plus a start event at k=0)."""
         k, t, rid = self.tick, self.tick * self.tc, self.run_id
-        out: list[Message] = [(topics.CLOCK, {"run_id": rid, "tick": k, "t": t})]
+        out: list[Message] = [Clock(rid, k, t).record()]
         for i, (x, y, th) in enumerate(self.world.poses, start=1):
-            out.append((topics.pose(i), {"run_id": rid, "tick": k, "t": t, "x": float(x), "y": float(y),
-                                         "theta": float(th)}))
+            out.append(Pose(i, rid, k, t, float(x), float(y), float(th)).record())
         for i, (phi, alpha) in enumerate(self.world.measure(), start=2):
-            out.append((topics.bearing(i), {"run_id": rid, "tick": k, "phi": float(phi), "alpha": float(alpha)}))
+            out.append(Bearing(i, rid, k, float(phi), float(alpha)).record())
         if k == 0:
             out.append(self.event("info", "start", f"{self.n} robots, tc={self.tc:g} s"))
         return out
@@ -63,30 +65,39 @@ class WorldNode:
     def event(self, level: str, kind: str, message: str, source: str = "world", tick: int | None = None) -> Message:
         """An /events message of ``tick`` (default: the current tick)."""
         k = self.tick if tick is None else tick
-        return (topics.EVENTS, {"run_id": self.run_id, "tick": k, "t": k * self.tc,
-                                "level": level, "kind": kind, "source": source, "message": message})
+        return Event(self.run_id, k, k * self.tc, level, kind, source, message).record()
+
+
+def input_frame(robot: int, current: dict[str, T], previous: dict[str, T]) -> dict[str, T]:
+    """What ``robot`` receives in its input frame of tick k (topics.inputs_of): records of
+    ``current`` (tick k) and of ``previous`` (tick k-1; empty at k = 0), by topic; a record
+    the tick does not have is left out."""
+    return {topic: (current if offset == 0 else previous)[topic]
+            for topic, offset in topics.inputs_of(robot) if topic in (current if offset == 0 else previous)}
 
 
 class LeaderNode:
     """Robot 1: receives its true pose, sends its command (and its plan at tick 0)."""
 
+    robot = 1
+
     def __init__(self, scenario: Scenario, run_id: str) -> None:
         self.agent = LeaderAgent(scenario)
         self.run_id = run_id
+        self._pose = topics.pose(1)
 
-    def on_tick(self, pose: dict[str, Any]) -> list[Message]:
+    def on_inputs(self, messages: dict[str, dict[str, Any]]) -> list[Message]:
+        """The output frame for one input frame (its messages by topic)."""
+        pose = messages.get(self._pose)
+        if pose is None:
+            raise MessageError(f"no {self._pose}")
         k = pose["tick"]
         cmd = self.agent.step((pose["x"], pose["y"], pose["theta"]))
-        out: list[Message] = [(topics.cmd(1), {"run_id": self.run_id, "tick": k, "v": cmd.v, "omega": cmd.omega,
-                                               "status": cmd.status.value, "flow_speed": cmd.flow_speed})]
+        out = [Command(1, self.run_id, k, cmd.v, cmd.omega, cmd.status.value, cmd.flow_speed).record()]
         if k == 0:
             plan = self.agent.plan
-            out.append((topics.PLAN, {
-                "run_id": self.run_id, "tick": 0,
-                "condition_number": plan.field.condition_number,
-                "strengths": [float(g) for g in plan.field.strengths],
-                "streamline": [[float(x), float(y)] for x, y in plan.streamline],
-            }))
+            out.append(Plan(self.run_id, 0, plan.field.condition_number, [float(g) for g in plan.field.strengths],
+                            [[float(x), float(y)] for x, y in plan.streamline]).record())
         return out
 
 
@@ -97,18 +108,24 @@ class FollowerNode:
         if not 2 <= index <= scenario.n_robots:
             raise ValueError(f"follower index {index} outside 2..{scenario.n_robots}")
         self.agent = FollowerAgent(scenario, index)
-        self.index = index
+        self.robot = index
         self.run_id = run_id
+        self._bearing, self._lead = topics.bearing(index), topics.cmd(index - 1)
 
-    def on_tick(self, bearing: dict[str, Any], leader_cmd: dict[str, Any] | None) -> list[Message]:
-        """``leader_cmd`` is robot i-1's command payload of tick k-1 (None at tick 0)."""
+    def on_inputs(self, messages: dict[str, dict[str, Any]]) -> list[Message]:
+        """The output frame for one input frame: bearing(k) and robot i-1's cmd(k-1), none at
+        k = 0 (the robots were at rest before it)."""
+        bearing = messages.get(self._bearing)
+        if bearing is None:
+            raise MessageError(f"no {self._bearing}")
         k = bearing["tick"]
-        u_lead = (0.0, 0.0) if leader_cmd is None else (leader_cmd["v"], leader_cmd["omega"])
+        lead = messages.get(self._lead)
+        if (lead is None) != (k == 0) or (lead is not None and lead["tick"] != k - 1):
+            raise MessageError(f"tick {k} needs {self._lead} of tick {k - 1}")
+        u_lead = (0.0, 0.0) if lead is None else (lead["v"], lead["omega"])
         out = self.agent.step((bearing["phi"], bearing["alpha"]), u_lead)
         rho, phi, alpha = (float(c) for c in out.estimate)
-        return [
-            (topics.cmd(self.index), {"run_id": self.run_id, "tick": k, "v": out.v, "omega": out.omega}),
-            (topics.estimate(self.index), {"run_id": self.run_id, "tick": k, "rho": rho, "phi": phi, "alpha": alpha,
-                                           "covariance": [float(c) for c in out.covariance.ravel()],
-                                           "observability": out.observability}),
-        ]
+        i, rid = self.robot, self.run_id
+        return [Command(i, rid, k, out.v, out.omega).record(),
+                Estimate(i, rid, k, rho, phi, alpha, [float(c) for c in out.covariance.ravel()],
+                         out.observability).record()]

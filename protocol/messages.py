@@ -1,0 +1,120 @@
+"""Typed messages: one class per row of spec.TABLE, with the fields of its schema.
+
+``Pose(robot=2, run_id="paper-7", tick=0, t=0.0, x=1.0, y=2.0, theta=0.5).record()`` gives the
+``(topic, payload)`` pair that frames and recordings carry.  The payload holds the fields in
+declaration order (the encoded bytes depend on it) without ``robot``, which is in the topic,
+and without optional fields left at None.  Give plain ``float`` / ``int`` / ``list`` values
+(the encoder refuses numpy arrays).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+from flowform_protocol.topics import topic
+
+Message = tuple[str, dict[str, Any]]
+
+
+class _Message:
+    KIND: ClassVar[str]
+    _FIELDS: ClassVar[tuple[str, ...]]
+
+    def payload(self) -> dict[str, Any]:
+        """The message as its schema's JSON object."""
+        out = {}
+        for name in self._FIELDS:
+            value = getattr(self, name)
+            if value is not None:
+                out[name] = value
+        return out
+
+    def record(self) -> Message:
+        """(topic, payload) of this message."""
+        return topic(self.KIND, getattr(self, "robot", None)), self.payload()
+
+
+def _typed(kind: str):
+    """Class decorator: a frozen dataclass of ``kind`` whose payload fields are all but ``robot``."""
+
+    def wrap(cls: type) -> type:
+        cls = dataclass(frozen=True, slots=True)(cls)
+        cls.KIND = kind
+        cls._FIELDS = tuple(f.name for f in dataclasses.fields(cls) if f.name != "robot")
+        return cls
+
+    return wrap
+
+
+@_typed("clock")
+class Clock(_Message):
+    run_id: str
+    tick: int
+    t: float
+
+
+@_typed("pose")
+class Pose(_Message):
+    robot: int
+    run_id: str
+    tick: int
+    t: float
+    x: float
+    y: float
+    theta: float
+
+
+@_typed("bearing")
+class Bearing(_Message):
+    robot: int
+    run_id: str
+    tick: int
+    phi: float
+    alpha: float
+
+
+@_typed("cmd")
+class Command(_Message):
+    """A robot's command; ``status`` and ``flow_speed`` only from the leader."""
+
+    robot: int
+    run_id: str
+    tick: int
+    v: float
+    omega: float
+    status: str | None = None
+    flow_speed: float | None = None
+
+
+@_typed("estimate")
+class Estimate(_Message):
+    robot: int
+    run_id: str
+    tick: int
+    rho: float
+    phi: float
+    alpha: float
+    covariance: list[float]
+    observability: float
+
+
+@_typed("plan")
+class Plan(_Message):
+    run_id: str
+    tick: int
+    condition_number: float
+    strengths: list[float]
+    streamline: list[list[float]]
+
+
+@_typed("event")
+class Event(_Message):
+    run_id: str
+    tick: int
+    t: float
+    level: str
+    kind: str
+    source: str
+    message: str
