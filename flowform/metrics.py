@@ -1,4 +1,4 @@
-"""Run metrics computed from a recording's messages alone (``flowform report``).
+"""Run metrics of a recorded run (``flowform report``), from its messages as arrays.
 
 Definitions (robots i = 1..n, followers i >= 2, truth from the recorded true poses):
 
@@ -16,6 +16,7 @@ Definitions (robots i = 1..n, followers i >= 2, truth from the recorded true pos
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -23,37 +24,46 @@ import numpy as np
 from flowform.conventions import wrap
 from flowform.geometry import signed_distance
 from flowform.kinematics import relative_state
-from flowform.scenario import scenario_from_dict
-from flowform_protocol import topics
+from flowform.scenario import Scenario
 
 ESTIMATION_WARMUP = 10.0  # s
 FORMATION_WARMUP = 20.0  # s
 
 
-def pose_array(messages: dict[str, list[dict[str, Any]]], i: int) -> np.ndarray:
-    """(T, 3) true poses of robot i, tick by tick."""
-    return np.array([[m["x"], m["y"], m["theta"]] for m in messages.get(topics.pose(i), [])]).reshape(-1, 3)
+@dataclass(frozen=True)
+class RunRecord:
+    """What a run's messages say, as arrays (built from a recording by the protocol layer).
+
+    Attributes:
+        run_id: the run's id (None when nothing was recorded).
+        ticks: ticks recorded.
+        poses: per robot 1..n, the (T, 3) true poses tick by tick.
+        estimates: per follower i, the (K, 3) estimates (rho, phi, alpha) tick by tick.
+        observability: per follower i, the (K,) observability indicator.
+        end: (kind, message, t) of the event that ended the run, None if none did.
+    """
+
+    run_id: str | None
+    ticks: int
+    poses: list[np.ndarray]
+    estimates: dict[int, np.ndarray]
+    observability: dict[int, np.ndarray]
+    end: tuple[str, str, float] | None
 
 
-def true_relative_states(messages: dict[str, list[dict[str, Any]]], i: int) -> np.ndarray:
-    """(T, 3) true (rho, phi, alpha) of follower i to robot i-1."""
-    lead, foll = pose_array(messages, i - 1), pose_array(messages, i)
-    count = min(len(lead), len(foll))
-    return np.array([relative_state(lead[k], foll[k]) for k in range(count)]).reshape(-1, 3)
+def relative_states(leader_poses: np.ndarray, follower_poses: np.ndarray) -> np.ndarray:
+    """(T, 3) true (rho, phi, alpha) of a follower to its leader, over the ticks both have."""
+    count = min(len(leader_poses), len(follower_poses))
+    return np.column_stack(relative_state(leader_poses[:count], follower_poses[:count])).reshape(-1, 3)
 
 
-def compute_metrics(scenario_dict: dict[str, Any], messages: dict[str, list[dict[str, Any]]]) -> dict[str, Any]:
+def compute_metrics(scenario: Scenario, run: RunRecord) -> dict[str, Any]:
     """The metrics above as a JSON-ready dict."""
-    scenario = scenario_from_dict(scenario_dict, "<recording>")
     tc = scenario.tc
-    n = scenario.n_robots
-    events = messages.get(topics.EVENTS, [])
-    end = next((e for e in reversed(events) if e["kind"] in ("arrived", "collision", "timeout", "stagnation",
-                                                             "fault")), None)
     clearance = np.inf
     collided = 0
-    for i in range(1, n + 1):
-        xy = pose_array(messages, i)[:, :2]
+    for poses in run.poses:
+        xy = poses[:, :2]
         if len(xy) == 0:
             continue
         robot_clear = np.min([np.min(signed_distance(xy, np.array(o["points"]), o["closed"]))
@@ -65,10 +75,8 @@ def compute_metrics(scenario_dict: dict[str, Any], messages: dict[str, list[dict
     threshold = scenario.estimator["observability_threshold"]
     for spec in scenario.followers:
         i = spec.index
-        truth = true_relative_states(messages, i)
-        est_msgs = messages.get(topics.estimate(i), [])
-        est = np.array([[m["rho"], m["phi"], m["alpha"]] for m in est_msgs]).reshape(-1, 3)
-        obs = np.array([m["observability"] for m in est_msgs])
+        truth = relative_states(run.poses[i - 2], run.poses[i - 1])
+        est, obs = run.estimates.get(i, np.zeros((0, 3))), run.observability.get(i, np.zeros(0))
         count = min(len(truth), len(est))
         truth, est, obs = truth[:count], est[:count], obs[:count]
         t = np.arange(count) * tc
@@ -83,16 +91,17 @@ def compute_metrics(scenario_dict: dict[str, Any], messages: dict[str, list[dict
             "final_bearing_error": float(wrap(truth[-1, 1] - spec.bearing)) if count else None,
             "unobservable_fraction": float(np.mean(obs < threshold)) if count else None,
         }
+    end = run.end
     return {
         "scenario": scenario.name,
-        "run_id": (messages.get(topics.CLOCK) or [{"run_id": None}])[0]["run_id"],
-        "n_robots": n,
-        "ticks": len(messages.get(topics.CLOCK, [])),
-        "sim_time": len(messages.get(topics.CLOCK, [])) * tc,
-        "outcome": end["kind"] if end else "incomplete",
-        "outcome_message": end["message"] if end else "recording ends before the run did",
-        "goal_reached": bool(end and end["kind"] == "arrived"),
-        "time_to_goal": float(end["t"]) if end and end["kind"] == "arrived" else None,
+        "run_id": run.run_id,
+        "n_robots": scenario.n_robots,
+        "ticks": run.ticks,
+        "sim_time": run.ticks * tc,
+        "outcome": end[0] if end else "incomplete",
+        "outcome_message": end[1] if end else "recording ends before the run did",
+        "goal_reached": bool(end and end[0] == "arrived"),
+        "time_to_goal": float(end[2]) if end and end[0] == "arrived" else None,
         "min_clearance": float(clearance) if np.isfinite(clearance) else None,
         "collisions": collided,
         "followers": followers,

@@ -307,11 +307,11 @@ def _cmd_report(args: argparse.Namespace) -> int:
 
 
 def _print_report(path: Path, as_json: bool) -> int:
-    from flowform.metrics import compute_metrics
     from flowform_protocol.recording import read_recording
+    from flowform_protocol.tables import recording_metrics
 
     rec = read_recording(path)
-    metrics = compute_metrics(rec.scenario, rec.messages)
+    metrics = recording_metrics(rec.scenario, rec.messages)
     metrics["truncated"] = rec.truncated
     if as_json:
         print(json.dumps(metrics, indent=2))

@@ -19,11 +19,11 @@ import numpy as np
 
 from flowform.conventions import wrap
 from flowform.geometry import inside_polygon
-from flowform.metrics import pose_array, true_relative_states
 from flowform.navigation import build_field
 from flowform.scenario import Scenario, scenario_from_dict
 from flowform_protocol import topics
 from flowform_protocol.recording import Recording, read_recording
+from flowform_protocol.tables import pose_array, true_relative_states
 
 GRID = 150            # streamplot grid points per axis
 SNAPSHOTS = 5         # formation snapshots in fig. 4

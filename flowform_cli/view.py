@@ -593,12 +593,12 @@ def _messages_by_tick(recording: Recording, wanted: set[str] | None = None) -> d
 
 def _convert(recording: Recording, rec: rr.RecordingStream, *, bulk: bool = True,
              decorate_every: int = DECORATE_EVERY) -> dict[str, Any]:
-    from flowform.metrics import compute_metrics
     from flowform_cli.main import format_report
+    from flowform_protocol.tables import recording_metrics
 
     logger = RerunLogger(rec, decorate_every=decorate_every, bulk=bulk)
     plans = recording.messages.get(topics.PLAN, [])
-    metrics = compute_metrics(recording.scenario, recording.messages)
+    metrics = recording_metrics(recording.scenario, recording.messages)
     metrics["truncated"] = recording.truncated
     logger.log_static(recording.scenario, plans[0] if plans else None, report=format_report(metrics))
     rows: dict[str, int] = {}

@@ -8,12 +8,12 @@ import numpy as np
 import pytest
 from conftest import PAPER, paper_scenario
 
-from flowform.metrics import compute_metrics, true_relative_states
 from flowform.navigation import Status
 from flowform.scenario import load_scenario
 from flowform_cli.runner import run_in_process
 from flowform_protocol import codec, topics
 from flowform_protocol.recording import read_recording
+from flowform_protocol.tables import recording_metrics, true_relative_states
 
 # Bounds we reach on the paper scenario (README "Results"): formation errors of the true
 # state after the 20 s transient.
@@ -27,7 +27,7 @@ def test_paper_scenario_reaches_the_goal_in_formation(paper_run):
     assert result.outcome.status == Status.ARRIVED
     rec = read_recording(path)
     assert not rec.truncated
-    m = compute_metrics(rec.scenario, rec.messages)
+    m = recording_metrics(rec.scenario, rec.messages)
     assert m["goal_reached"] and m["time_to_goal"] == pytest.approx(result.outcome.tick * 0.01)
     assert m["collisions"] == 0 and m["min_clearance"] > 0.0
     assert set(m["followers"]) == {"2", "3"}
@@ -65,7 +65,7 @@ def test_ten_robot_cascade_completes_without_collisions(tmp_path):
     result = run_in_process(scenario, tmp_path / "ten.mcap")
     assert result.outcome.status == Status.ARRIVED
     rec = read_recording(tmp_path / "ten.mcap")
-    m = compute_metrics(rec.scenario, rec.messages)
+    m = recording_metrics(rec.scenario, rec.messages)
     assert m["collisions"] == 0 and m["min_clearance"] > 0.0
     assert len(m["followers"]) == 9
     for fm in m["followers"].values():

@@ -28,9 +28,9 @@ import yaml
 
 from flowform.conventions import wrap
 from flowform.kinematics import relative_state
-from flowform.metrics import pose_array, true_relative_states
 from flowform_protocol import topics
 from flowform_protocol.recording import read_recording
+from flowform_protocol.tables import pose_array, true_relative_states
 
 ROOT = Path(__file__).resolve().parents[1]
 GOLDEN = ROOT / "recordings" / "paper-5s.mcap"

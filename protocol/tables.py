@@ -1,0 +1,48 @@
+"""A recording's messages, by topic, as the arrays the metrics, figures and views use.
+
+``messages`` is what :func:`flowform_protocol.recording.read_recording` gives: every
+decoded message, by topic, in tick order.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from flowform.metrics import RunRecord, compute_metrics, relative_states
+from flowform.scenario import scenario_from_dict
+from flowform_protocol import topics
+
+Messages = dict[str, list[dict[str, Any]]]
+
+
+def pose_array(messages: Messages, i: int) -> np.ndarray:
+    """(T, 3) true poses of robot i, tick by tick."""
+    return np.array([[m["x"], m["y"], m["theta"]] for m in messages.get(topics.pose(i), [])]).reshape(-1, 3)
+
+
+def true_relative_states(messages: Messages, i: int) -> np.ndarray:
+    """(T, 3) true (rho, phi, alpha) of follower i to robot i-1."""
+    return relative_states(pose_array(messages, i - 1), pose_array(messages, i))
+
+
+def run_record(messages: Messages, n_robots: int) -> RunRecord:
+    """The arrays of :class:`flowform.metrics.RunRecord` from a recording's messages."""
+    estimates, observability = {}, {}
+    for i in range(2, n_robots + 1):
+        est = messages.get(topics.estimate(i), [])
+        estimates[i] = np.array([[m["rho"], m["phi"], m["alpha"]] for m in est]).reshape(-1, 3)
+        observability[i] = np.array([m["observability"] for m in est])
+    clock = messages.get(topics.CLOCK, [])
+    end = next((e for e in reversed(messages.get(topics.EVENTS, [])) if e["kind"] in topics.END_KINDS), None)
+    return RunRecord(run_id=clock[0]["run_id"] if clock else None, ticks=len(clock),
+                     poses=[pose_array(messages, i) for i in range(1, n_robots + 1)],
+                     estimates=estimates, observability=observability,
+                     end=(end["kind"], end["message"], end["t"]) if end else None)
+
+
+def recording_metrics(scenario_dict: dict[str, Any], messages: Messages) -> dict[str, Any]:
+    """:func:`flowform.metrics.compute_metrics` of a recording's embedded scenario and messages."""
+    scenario = scenario_from_dict(scenario_dict, "<recording>")
+    return compute_metrics(scenario, run_record(messages, scenario.n_robots))
