@@ -118,3 +118,7 @@ class Event(_Message):
     kind: str
     source: str
     message: str
+
+
+#: The typed class of every message kind (spec.KINDS).
+BY_KIND: dict[str, type[_Message]] = {cls.KIND: cls for cls in (Clock, Pose, Bearing, Command, Estimate, Plan, Event)}
