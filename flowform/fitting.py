@@ -11,7 +11,7 @@ invariant to where the obstacle sits and how large it is.
 
 Nearly collinear points have no finite best circle: the fitted radius grows without bound.
 Both fits raise :class:`FitError` for them (and for too few or coincident points) instead of
-dividing by zero; callers that model straight walls catch it (see ``obstacles.py``).
+dividing by zero; callers that model straight walls catch it (see ``obstacles/circle_fit.py``).
 """
 
 from __future__ import annotations

@@ -172,7 +172,7 @@ class Scenario:
         return np.array(poses)
 
     def obstacles(self) -> list[Obstacle]:
-        """Fitted and inflated obstacles (see obstacles.py for the safety rule)."""
+        """Fitted and inflated obstacles (see flowform.obstacles for the models and the safety rule)."""
         return [
             build_obstacle(np.array(o["points"]), o["closed"],
                            o["panels"] or self.data["panels_per_obstacle"], self.clearance)

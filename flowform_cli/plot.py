@@ -140,19 +140,7 @@ def _navigation_figure(rec: Recording, scenario: Scenario) -> Any:
         else:
             ax.plot(*ob.outline.T, color="#555555", lw=4, solid_capstyle="round", zorder=3,
                     label="obstacle outline (open)" if first else None)
-        fit_label = "least-squares fit" if first else None
-        if ob.kind == "circle":
-            ax.add_patch(Circle(ob.center, ob.radius, fill=False, ls="--", ec="black", lw=1.0, zorder=4,
-                                label=fit_label))
-        elif ob.kind == "arc":
-            angles = np.linspace(ob.start_angle, ob.end_angle, 200)
-            ax.plot(ob.center[0] + ob.radius * np.cos(angles), ob.center[1] + ob.radius * np.sin(angles),
-                    "k--", lw=1.0, zorder=4, label=fit_label)
-        else:  # segment: the fitted line across the outline's extent
-            axis = np.array([np.cos(ob.start_angle), np.sin(ob.start_angle)])
-            t = (ob.outline - ob.center) @ axis
-            ends = ob.center + np.outer([t.min(), t.max()], axis)
-            ax.plot(*ends.T, "k--", lw=1.0, zorder=4, label=fit_label)
+        ax.plot(*ob.fit_polyline().T, "k--", lw=1.0, zorder=4, label="least-squares fit" if first else None)
         ax.plot(*ob.boundary.T, color="#c0392b", lw=1.0, zorder=4,
                 label="panel boundary (inflated)" if first else None)
         s = field.panel_slices[k]

@@ -277,17 +277,8 @@ class RerunLogger:
             outline = np.vstack([ob.outline, ob.outline[:1]]) if ob.closed else ob.outline
             self._log(f"{base}/outline", rr.LineStrips2D([outline], colors=[OUTLINE], radii=[-2.0],
                                                          labels=[raw["name"]], show_labels=True), static=True)
-            if ob.kind == "circle":
-                fit = _circle(ob.center, ob.radius)
-            elif ob.kind == "arc":
-                fit = _circle(ob.center, ob.radius, ob.start_angle, ob.end_angle)
-            else:
-                axis = np.array([np.cos(ob.start_angle), np.sin(ob.start_angle)])
-                t = (ob.outline - ob.center) @ axis
-                fit = ob.center + np.outer([t.min(), t.max()], axis)
-            label = f"fit: {ob.kind}" + (f" r={ob.radius:.2f} m" if np.isfinite(ob.radius) else "")
-            self._log(f"{base}/fit", rr.LineStrips2D([fit], colors=[FIT], radii=[-1.0], labels=[label]),
-                      static=True)
+            self._log(f"{base}/fit", rr.LineStrips2D([ob.fit_polyline(CIRCLE_SEGMENTS)], colors=[FIT], radii=[-1.0],
+                                                     labels=[f"fit: {ob.label}"]), static=True)
             nodes = ob.boundary
             panels = [nodes[j:j + 2] for j in range(len(nodes) - 1)]
             self._log(f"{base}/panels", rr.LineStrips2D(

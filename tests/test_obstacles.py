@@ -1,5 +1,6 @@
-"""The safety rule of flowform.obstacles: every outline point lies inside the panel polygon
-with room for the robot (robot radius + safety margin) to each of its edges."""
+"""The safety rule of the obstacle models (flowform.obstacles): every outline point lies
+inside the panel polygon with room for the robot (robot radius + safety margin) to each of its
+edges."""
 
 from __future__ import annotations
 
@@ -9,6 +10,7 @@ import pytest
 from flowform.fitting import fit_circle
 from flowform.geometry import distance_to_edges, inside_polygon, outline_edges, polygons_overlap, signed_area
 from flowform.obstacles import build_obstacle
+from flowform.obstacles.shapes import Arc, Circle, Segment
 from flowform.randomness import make_rng
 
 
@@ -39,7 +41,7 @@ def test_closed_outline_inside_boundary_with_clearance(seed):
     n_panels = int(rng.choice([6, 10, 17, 40]))
     clearance = float(rng.uniform(0.2, 3.0))
     ob = build_obstacle(pts, closed=True, n_panels=n_panels, clearance=clearance)
-    assert ob.kind == "circle"
+    assert isinstance(ob.fit, Circle)
     check_closed_ring(ob.boundary, n_panels)
 
     # The boundary nodes lie on one circle about the fitted centre ...
@@ -56,7 +58,7 @@ def test_closed_outline_boundary_radius_is_enclosing_plus_clearance():
     # A square: the least-squares circle is its circumcircle, so R = half-diagonal + clearance.
     pts = np.array([[1.0, 1.0], [-1.0, 1.0], [-1.0, -1.0], [1.0, -1.0]]) * 3.0 + [10.0, -4.0]
     ob = build_obstacle(pts, closed=True, n_panels=12, clearance=1.5)
-    np.testing.assert_allclose(ob.center, [10.0, -4.0], atol=1e-12)
+    np.testing.assert_allclose(ob.fit.center, [10.0, -4.0], atol=1e-12)
     # the 12-gon's edges (not only its vertices) are half-diagonal + clearance from the centre
     np.testing.assert_allclose(np.linalg.norm(ob.boundary - [10.0, -4.0], axis=1) * np.cos(np.pi / 12),
                                3.0 * np.sqrt(2) + 1.5)
@@ -89,24 +91,27 @@ def _straight_wall(reverse):
 
 
 @pytest.mark.parametrize("reverse", [False, True])
-@pytest.mark.parametrize(("make", "kind"), [(_arc_wall, "arc"), (_noisy_arc_wall, "arc"),
-                                            (_straight_wall, "segment")])
+@pytest.mark.parametrize(("make", "shape"), [(_arc_wall, Arc), (_noisy_arc_wall, Arc),
+                                             (_straight_wall, Segment)])
 @pytest.mark.parametrize("n_panels", [10, 96, 200])
-def test_open_outline_inside_band_with_clearance(make, kind, reverse, n_panels):
+def test_open_outline_inside_band_with_clearance(make, shape, reverse, n_panels):
     pts = make(reverse)
     clearance = 1.2
     ob = build_obstacle(pts, closed=False, n_panels=n_panels, clearance=clearance)
-    assert ob.kind == kind
+    assert isinstance(ob.fit, shape)
     assert not ob.closed
     check_closed_ring(ob.boundary, n_panels)
     assert np.all(inside_polygon(pts, ob.boundary[:-1]))
 
     # Half-width of the band: the largest distance of a point from the fitted spine + clearance.
-    if kind == "segment":
-        spine = outline_edges(pts[[0, -1]], closed=False)  # collinear: the spine is the wall
+    fit = ob.fit
+    if isinstance(fit, Segment):
+        # collinear: the fit is the wall itself, from its first to its last point
+        np.testing.assert_allclose([fit.start, fit.end], pts[[0, -1]], atol=1e-9)
+        spine = outline_edges(pts[[0, -1]], closed=False)
     else:
-        angles = ob.start_angle + (ob.end_angle - ob.start_angle) * np.linspace(0.0, 1.0, 2000)
-        arc = ob.center + ob.radius * np.column_stack([np.cos(angles), np.sin(angles)])
+        angles = fit.start_angle + (fit.end_angle - fit.start_angle) * np.linspace(0.0, 1.0, 2000)
+        arc = fit.center + fit.radius * np.column_stack([np.cos(angles), np.sin(angles)])
         spine = outline_edges(arc, closed=False)
     half_width = float(np.max(distance_to_edges(pts, *spine))) + clearance
     # Every outline point keeps the clearance to the polygon's edges, whatever N ...
@@ -123,8 +128,9 @@ def test_arc_wall_that_would_fold_falls_back_to_enclosing_circle():
     t = np.linspace(0.0, 4.5, 10)
     pts = 3.0 * np.column_stack([np.cos(t), np.sin(t)])  # small radius, large clearance
     ob = build_obstacle(pts, closed=False, n_panels=32, clearance=2.5)
+    assert isinstance(ob.fit, Arc)  # still reported as the arc it is
     check_closed_ring(ob.boundary, 32)
-    np.testing.assert_allclose(np.linalg.norm(ob.boundary - ob.center, axis=1) * np.cos(np.pi / 32), 3.0 + 2.5,
+    np.testing.assert_allclose(np.linalg.norm(ob.boundary - ob.fit.center, axis=1) * np.cos(np.pi / 32), 3.0 + 2.5,
                                rtol=1e-9)
     assert np.all(clearance_to_boundary(pts, ob.boundary) >= 2.5 - 1e-9)
 

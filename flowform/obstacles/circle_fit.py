@@ -1,4 +1,4 @@
-"""From an obstacle outline to the panel boundary the flow goes around.
+"""The paper's obstacle model (registry name ``circle``): a least-squares circle or arc, inflated.
 
 Safety rule (the paper fits circles but does not say how far the robot must stay away):
 a least-squares circle cuts through its outline, so points stick out.  The panel boundary is
@@ -19,39 +19,24 @@ Every boundary is a closed, counter-clockwise polygon cut into N panels of equal
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Callable
 
 import numpy as np
 
 from flowform.fitting import FitError, fit_arc, fit_circle
 from flowform.geometry import distance_to_edges, outline_edges, signed_area, signed_distance
+from flowform.obstacles.base import Obstacle, Shape
+from flowform.obstacles.shapes import Arc, Circle, Segment
 from flowform.panel import circle_nodes
+
+#: This model's name in :data:`flowform.obstacles.MODELS`.
+MODEL = "circle"
 
 #: Samples per curved piece when building a band boundary before resampling into panels.
 _DENSE = 256
 
 
-@dataclass(frozen=True)
-class Obstacle:
-    """One obstacle: its true outline, the fitted shape, and the inflated panel boundary.
-
-    ``kind`` is ``"circle"``, ``"arc"`` or ``"segment"``.  ``center``/``radius`` describe the
-    least-squares circle (``radius`` is ``inf`` for a segment); ``start_angle``/``end_angle``
-    the arc; ``boundary`` is the (N+1, 2) closed node array handed to the panel method.
-    """
-
-    outline: np.ndarray
-    closed: bool
-    kind: str
-    center: np.ndarray
-    radius: float
-    start_angle: float
-    end_angle: float
-    clearance: float
-    boundary: np.ndarray
-
-
-def build_obstacle(points: np.ndarray, closed: bool, n_panels: int, clearance: float) -> Obstacle:
+def build(points: np.ndarray, closed: bool, n_panels: int, clearance: float) -> Obstacle:
     """Fit an outline and inflate it by ``clearance`` (robot radius + safety margin).
 
     Raises:
@@ -60,7 +45,8 @@ def build_obstacle(points: np.ndarray, closed: bool, n_panels: int, clearance: f
     pts = np.asarray(points, dtype=float)
     if closed:
         center, radius = fit_circle(pts)
-        return _circle_obstacle(pts, center, radius, n_panels, clearance, kind="circle")
+        return _obstacle(pts, True, clearance, _enclosing_ngon(pts, center, n_panels, clearance),
+                         Circle(center, radius))
     try:
         center, radius, start, end = fit_arc(pts)
     except FitError:
@@ -85,12 +71,16 @@ def build_obstacle(points: np.ndarray, closed: bool, n_panels: int, clearance: f
         boundary = _widen_until_clear(pts, ring, half_width, clearance, n_panels,
                                       max_half_width=radius / 1.25)
     if boundary is None:  # the band would fold over the arc's centre: enclose it in a circle
-        return _circle_obstacle(pts, center, radius, n_panels, clearance, kind="arc", start=start, end=end)
-    return Obstacle(pts, False, "arc", center, radius, start, end, clearance, boundary)
+        boundary = _enclosing_ngon(pts, center, n_panels, clearance)
+    return _obstacle(pts, False, clearance, boundary, Arc(center, radius, start, end))
 
 
-def _widen_until_clear(pts: np.ndarray, ring, half_width: float, clearance: float,
-                       n_panels: int, max_half_width: float = np.inf) -> np.ndarray | None:
+def _obstacle(pts: np.ndarray, closed: bool, clearance: float, boundary: np.ndarray, fit: Shape) -> Obstacle:
+    return Obstacle(outline=pts, closed=closed, clearance=clearance, boundary=boundary, fit=fit, model=MODEL)
+
+
+def _widen_until_clear(pts: np.ndarray, ring: Callable[[float], np.ndarray], half_width: float,
+                       clearance: float, n_panels: int, max_half_width: float = np.inf) -> np.ndarray | None:
     """Panel nodes of ``ring(h)``, with h grown until every outline point lies ``clearance``
     inside the panel polygon (its chords cut the curved band); None past ``max_half_width``."""
     for _ in range(50):
@@ -104,14 +94,12 @@ def _widen_until_clear(pts: np.ndarray, ring, half_width: float, clearance: floa
         half_width += deficit + 1e-6 * half_width
     return None
 
-def _circle_obstacle(pts: np.ndarray, center: np.ndarray, radius: float, n_panels: int,
-                     clearance: float, kind: str, start: float = 0.0,
-                     end: float = 2.0 * np.pi) -> Obstacle:
+
+def _enclosing_ngon(pts: np.ndarray, center: np.ndarray, n_panels: int, clearance: float) -> np.ndarray:
     enclosing = float(np.max(np.linalg.norm(pts - center, axis=1)))
     # The N-gon's edges are cos(pi/N) times its vertex radius from the centre: size the
     # vertices so the edges, not only the corners, keep the clearance.
-    boundary = circle_nodes(center, (enclosing + clearance) / np.cos(np.pi / n_panels), n_panels)
-    return Obstacle(pts, kind == "circle", kind, center, radius, start, end, clearance, boundary)
+    return circle_nodes(center, (enclosing + clearance) / np.cos(np.pi / n_panels), n_panels)
 
 
 def _cap(point: np.ndarray, radial_angle: float, direction: float, half_width: float) -> np.ndarray:
@@ -140,7 +128,9 @@ def _segment_obstacle(pts: np.ndarray, n_panels: int, clearance: float) -> Obsta
         ])
 
     boundary = _widen_until_clear(pts, ring, half_width, clearance, n_panels)
-    return Obstacle(pts, False, "segment", 0.5 * (a + b), float("inf"), heading, heading, clearance, boundary)
+    # the band is built from a to b (SVD's sign of the axis); the fit runs in outline order
+    fit = Segment(a, b) if t[0] <= t[-1] else Segment(b, a)
+    return _obstacle(pts, False, clearance, boundary, fit)
 
 
 def _resample_closed(ring: np.ndarray, n_panels: int) -> np.ndarray:

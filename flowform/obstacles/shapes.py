@@ -1,0 +1,99 @@
+"""Fitted shapes: small typed records that draw, label and summarise themselves.
+
+* :class:`Circle` ``(x - c)^2 = r^2``, the fit of a closed outline;
+* :class:`Arc` the points ``c + r (cos a, sin a)`` for a from ``start_angle`` to ``end_angle``
+  (radians; ``end < start`` for a clockwise arc, ``|end - start|`` may exceed pi);
+* :class:`Segment` the straight piece from ``start`` to ``end``, the fit of collinear points.
+
+Each satisfies :class:`flowform.obstacles.base.Shape`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+import numpy as np
+
+from flowform.obstacles.base import FIT_SEGMENTS
+
+
+def _xy(p: np.ndarray) -> str:
+    return f"({p[0]:.3f}, {p[1]:.3f})"
+
+
+def _ring(center: np.ndarray, radius: float, start: float, end: float, segments: int) -> np.ndarray:
+    # pieces in proportion to the sweep (a short arc needs fewer), enough to look smooth
+    pieces = max(16, math.ceil(segments * abs(end - start) / (2.0 * np.pi)))
+    angles = np.linspace(start, end, pieces + 1)
+    return center + radius * np.column_stack([np.cos(angles), np.sin(angles)])
+
+
+@dataclass(frozen=True)
+class Circle:
+    center: np.ndarray
+    radius: float
+    kind: ClassVar[str] = "circle"
+
+    def polyline(self, segments: int = FIT_SEGMENTS) -> np.ndarray:
+        return _ring(self.center, self.radius, 0.0, 2.0 * np.pi, segments)
+
+    @property
+    def label(self) -> str:
+        return f"circle r={self.radius:.2f} m"
+
+    def describe(self) -> str:
+        return f"least-squares circle: centre {_xy(self.center)}, radius {self.radius:.3f} m"
+
+    def summary(self) -> dict[str, Any]:
+        return {"kind": self.kind, "center": [float(c) for c in self.center], "fitted_radius": float(self.radius)}
+
+
+@dataclass(frozen=True)
+class Arc:
+    center: np.ndarray
+    radius: float
+    start_angle: float
+    end_angle: float
+    kind: ClassVar[str] = "arc"
+
+    def polyline(self, segments: int = FIT_SEGMENTS) -> np.ndarray:
+        return _ring(self.center, self.radius, self.start_angle, self.end_angle, segments)
+
+    @property
+    def label(self) -> str:
+        return f"arc r={self.radius:.2f} m"
+
+    def describe(self) -> str:
+        return (f"least-squares arc: centre {_xy(self.center)}, radius {self.radius:.3f} m, "
+                f"from {np.degrees(self.start_angle):.1f} to {np.degrees(self.end_angle):.1f} deg")
+
+    def summary(self) -> dict[str, Any]:
+        return {"kind": self.kind, "center": [float(c) for c in self.center], "fitted_radius": float(self.radius),
+                "start_angle": float(self.start_angle), "end_angle": float(self.end_angle)}
+
+
+@dataclass(frozen=True)
+class Segment:
+    start: np.ndarray
+    end: np.ndarray
+    kind: ClassVar[str] = "segment"
+
+    @property
+    def length(self) -> float:
+        return float(np.hypot(*(self.end - self.start)))
+
+    def polyline(self, segments: int = FIT_SEGMENTS) -> np.ndarray:
+        return np.array([self.start, self.end], dtype=float)
+
+    @property
+    def label(self) -> str:
+        return f"segment {self.length:.2f} m"
+
+    def describe(self) -> str:
+        return (f"least-squares segment (collinear points): from {_xy(self.start)} to {_xy(self.end)}, "
+                f"length {self.length:.3f} m")
+
+    def summary(self) -> dict[str, Any]:
+        return {"kind": self.kind, "start": [float(c) for c in self.start], "end": [float(c) for c in self.end]}
