@@ -1,15 +1,18 @@
-"""The safety rule of the obstacle models (flowform.obstacles): every outline point lies
+"""The obstacle models (flowform.obstacles) and their safety rule: every outline point lies
 inside the panel polygon with room for the robot (robot radius + safety margin) to each of its
-edges."""
+edges; and what every model gives the renderers."""
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
+from conftest import strict_json
 
 from flowform.fitting import fit_circle
 from flowform.geometry import distance_to_edges, inside_polygon, outline_edges, polygons_overlap, signed_area
-from flowform.obstacles import build_obstacle
+from flowform.obstacles import MODELS, build_obstacle
 from flowform.obstacles.shapes import Arc, Circle, Segment
 from flowform.randomness import make_rng
 
@@ -133,6 +136,62 @@ def test_arc_wall_that_would_fold_falls_back_to_enclosing_circle():
     np.testing.assert_allclose(np.linalg.norm(ob.boundary - ob.fit.center, axis=1) * np.cos(np.pi / 32), 3.0 + 2.5,
                                rtol=1e-9)
     assert np.all(clearance_to_boundary(pts, ob.boundary) >= 2.5 - 1e-9)
+
+
+def _strict_json(value):
+    """``value`` through strict JSON: NaN and Infinity are refused both ways."""
+    return strict_json(json.dumps(value, allow_nan=False))
+
+
+_ROCK = random_outline(make_rng(3, "test-obstacles"), 9)
+
+
+@pytest.mark.parametrize("model", sorted(MODELS))
+@pytest.mark.parametrize(("pts", "closed"), [(_ROCK, True), (_arc_wall(False), False),
+                                             (_straight_wall(True), False)], ids=["rock", "arc", "straight"])
+def test_every_model_gives_a_ccw_boundary_with_clearance_and_a_drawable_fit(model, pts, closed):
+    ob = build_obstacle(pts, closed=closed, n_panels=24, clearance=1.2, model=model)
+    assert (ob.model, ob.closed, ob.clearance) == (model, closed, 1.2)
+    np.testing.assert_array_equal(ob.outline, pts)
+    check_closed_ring(ob.boundary, 24)
+    assert np.all(inside_polygon(pts, ob.boundary[:-1]))
+    assert np.all(clearance_to_boundary(pts, ob.boundary) >= 1.2 - 1e-9)
+    # what renderers use: a polyline near the outline, a label, a report line, a JSON summary
+    line = ob.fit_polyline()
+    assert line.ndim == 2 and line.shape[0] >= 2 and line.shape[1] == 2
+    assert np.all(np.isfinite(line))
+    assert np.all(inside_polygon(line, ob.boundary[:-1]))
+    assert ob.label.startswith(ob.fit.kind)
+    assert ob.describe()
+    summary = _strict_json(ob.summary())
+    assert summary["model"] == model
+    assert summary["kind"] == ob.fit.kind
+
+
+def test_unknown_model_is_named():
+    with pytest.raises(ValueError, match="unknown obstacle model 'blob'; known: circle"):
+        build_obstacle(_ROCK, closed=True, n_panels=8, clearance=1.0, model="blob")
+
+
+def test_shapes_draw_from_their_numbers():
+    center = np.array([1.0, -2.0])
+    circle = Circle(center, 3.0)
+    ring = circle.polyline(64)
+    assert ring.shape == (65, 2)
+    np.testing.assert_allclose(np.linalg.norm(ring - center, axis=1), 3.0)
+    np.testing.assert_allclose(ring[0], ring[-1], atol=1e-12)
+
+    arc = Arc(center, 3.0, 0.5, -1.0)  # clockwise
+    line = arc.polyline()
+    np.testing.assert_allclose(line[[0, -1]], center + 3.0 * np.array([[np.cos(0.5), np.sin(0.5)],
+                                                                        [np.cos(-1.0), np.sin(-1.0)]]))
+    np.testing.assert_allclose(np.linalg.norm(line - center, axis=1), 3.0)
+    assert _strict_json(arc.summary())["start_angle"] == 0.5
+
+    segment = Segment(np.array([0.0, 0.0]), np.array([3.0, 4.0]))
+    np.testing.assert_array_equal(segment.polyline(), [[0.0, 0.0], [3.0, 4.0]])
+    assert segment.label == "segment 5.00 m"
+    assert _strict_json(segment.summary()) == {"kind": "segment", "start": [0.0, 0.0], "end": [3.0, 4.0]}
 
 
 def test_polygons_overlap():

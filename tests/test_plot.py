@@ -39,6 +39,14 @@ def test_write_figures_writes_four_pngs(short_recording: Path, tmp_path: Path) -
         assert len(data) > 10_000, f"{name}: only {len(data)} bytes"
 
 
+def test_navigation_figure_draws_every_fitted_shape(three_shapes_recording: Path, tmp_path: Path) -> None:
+    # a circle, an arc and a segment, drawn through the obstacles' common interface
+    pytest.importorskip("matplotlib")
+    written = write_figures(three_shapes_recording, tmp_path)
+    assert (tmp_path / "fig3_navigation.png") in written
+    assert (tmp_path / "fig3_navigation.png").read_bytes()[:8] == PNG_SIGNATURE
+
+
 def test_missing_matplotlib_is_a_usage_error(short_recording: Path, tmp_path: Path,
                                              monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setitem(sys.modules, "matplotlib", None)  # makes `import matplotlib` fail

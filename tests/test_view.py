@@ -160,6 +160,21 @@ def test_rrd_holds_the_entities_and_every_pose(converted: Path) -> None:
     assert events[0] == ["start (world): 3 robots, tc=0.01 s"]
 
 
+def test_map_draws_and_labels_every_fitted_shape(need_rerun: None, three_shapes_recording: Path,
+                                                tmp_path: Path) -> None:
+    from flowform_cli.view import save_rrd
+
+    out = tmp_path / "three-shapes.rrd"
+    save_rrd(three_shapes_recording, out)
+    contents = _contents(out)
+    labels = {name: contents[(f"/map/obstacles/{name}/fit", "LineStrips2D:labels", None)][0]
+              for name in ("straight-wall", "curved-wall", "rock")}
+    assert labels == {"straight-wall": "fit: segment 12.00 m", "curved-wall": "fit: arc r=12.91 m",
+                      "rock": "fit: circle r=2.13 m"}
+    wall = contents[("/map/obstacles/straight-wall/fit", "LineStrips2D:strips", None)][0]
+    assert np.allclose(wall, [[20.0, -9.0], [20.0, 3.0]])  # the segment's two endpoints
+
+
 def test_sim_time_is_tick_times_tc(converted: Path) -> None:
     for chunk in _chunks(converted):
         if chunk.entity_path == "/map/robots/1/pose" and not chunk.is_static:
