@@ -1,14 +1,19 @@
-"""The safety rule of flowform.obstacles: every outline point lies inside the panel polygon
-with room for the robot (robot radius + safety margin) to each of its edges."""
+"""The obstacle models (flowform.obstacles) and their safety rule: every outline point lies
+inside the panel polygon with room for the robot (robot radius + safety margin) to each of its
+edges; and what every model gives the renderers."""
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
+from conftest import strict_json
 
 from flowform.fitting import fit_circle
 from flowform.geometry import distance_to_edges, inside_polygon, outline_edges, polygons_overlap, signed_area
-from flowform.obstacles import build_obstacle
+from flowform.obstacles import MODELS, build_obstacle
+from flowform.obstacles.shapes import Arc, Circle, Segment
 from flowform.randomness import make_rng
 
 
@@ -39,7 +44,7 @@ def test_closed_outline_inside_boundary_with_clearance(seed):
     n_panels = int(rng.choice([6, 10, 17, 40]))
     clearance = float(rng.uniform(0.2, 3.0))
     ob = build_obstacle(pts, closed=True, n_panels=n_panels, clearance=clearance)
-    assert ob.kind == "circle"
+    assert isinstance(ob.fit, Circle)
     check_closed_ring(ob.boundary, n_panels)
 
     # The boundary nodes lie on one circle about the fitted centre ...
@@ -56,7 +61,7 @@ def test_closed_outline_boundary_radius_is_enclosing_plus_clearance():
     # A square: the least-squares circle is its circumcircle, so R = half-diagonal + clearance.
     pts = np.array([[1.0, 1.0], [-1.0, 1.0], [-1.0, -1.0], [1.0, -1.0]]) * 3.0 + [10.0, -4.0]
     ob = build_obstacle(pts, closed=True, n_panels=12, clearance=1.5)
-    np.testing.assert_allclose(ob.center, [10.0, -4.0], atol=1e-12)
+    np.testing.assert_allclose(ob.fit.center, [10.0, -4.0], atol=1e-12)
     # the 12-gon's edges (not only its vertices) are half-diagonal + clearance from the centre
     np.testing.assert_allclose(np.linalg.norm(ob.boundary - [10.0, -4.0], axis=1) * np.cos(np.pi / 12),
                                3.0 * np.sqrt(2) + 1.5)
@@ -89,24 +94,27 @@ def _straight_wall(reverse):
 
 
 @pytest.mark.parametrize("reverse", [False, True])
-@pytest.mark.parametrize(("make", "kind"), [(_arc_wall, "arc"), (_noisy_arc_wall, "arc"),
-                                            (_straight_wall, "segment")])
+@pytest.mark.parametrize(("make", "shape"), [(_arc_wall, Arc), (_noisy_arc_wall, Arc),
+                                             (_straight_wall, Segment)])
 @pytest.mark.parametrize("n_panels", [10, 96, 200])
-def test_open_outline_inside_band_with_clearance(make, kind, reverse, n_panels):
+def test_open_outline_inside_band_with_clearance(make, shape, reverse, n_panels):
     pts = make(reverse)
     clearance = 1.2
     ob = build_obstacle(pts, closed=False, n_panels=n_panels, clearance=clearance)
-    assert ob.kind == kind
+    assert isinstance(ob.fit, shape)
     assert not ob.closed
     check_closed_ring(ob.boundary, n_panels)
     assert np.all(inside_polygon(pts, ob.boundary[:-1]))
 
     # Half-width of the band: the largest distance of a point from the fitted spine + clearance.
-    if kind == "segment":
-        spine = outline_edges(pts[[0, -1]], closed=False)  # collinear: the spine is the wall
+    fit = ob.fit
+    if isinstance(fit, Segment):
+        # collinear: the fit is the wall itself, from its first to its last point
+        np.testing.assert_allclose([fit.start, fit.end], pts[[0, -1]], atol=1e-9)
+        spine = outline_edges(pts[[0, -1]], closed=False)
     else:
-        angles = ob.start_angle + (ob.end_angle - ob.start_angle) * np.linspace(0.0, 1.0, 2000)
-        arc = ob.center + ob.radius * np.column_stack([np.cos(angles), np.sin(angles)])
+        angles = fit.start_angle + (fit.end_angle - fit.start_angle) * np.linspace(0.0, 1.0, 2000)
+        arc = fit.center + fit.radius * np.column_stack([np.cos(angles), np.sin(angles)])
         spine = outline_edges(arc, closed=False)
     half_width = float(np.max(distance_to_edges(pts, *spine))) + clearance
     # Every outline point keeps the clearance to the polygon's edges, whatever N ...
@@ -123,10 +131,67 @@ def test_arc_wall_that_would_fold_falls_back_to_enclosing_circle():
     t = np.linspace(0.0, 4.5, 10)
     pts = 3.0 * np.column_stack([np.cos(t), np.sin(t)])  # small radius, large clearance
     ob = build_obstacle(pts, closed=False, n_panels=32, clearance=2.5)
+    assert isinstance(ob.fit, Arc)  # still reported as the arc it is
     check_closed_ring(ob.boundary, 32)
-    np.testing.assert_allclose(np.linalg.norm(ob.boundary - ob.center, axis=1) * np.cos(np.pi / 32), 3.0 + 2.5,
+    np.testing.assert_allclose(np.linalg.norm(ob.boundary - ob.fit.center, axis=1) * np.cos(np.pi / 32), 3.0 + 2.5,
                                rtol=1e-9)
     assert np.all(clearance_to_boundary(pts, ob.boundary) >= 2.5 - 1e-9)
+
+
+def _strict_json(value):
+    """``value`` through strict JSON: NaN and Infinity are refused both ways."""
+    return strict_json(json.dumps(value, allow_nan=False))
+
+
+_ROCK = random_outline(make_rng(3, "test-obstacles"), 9)
+
+
+@pytest.mark.parametrize("model", sorted(MODELS))
+@pytest.mark.parametrize(("pts", "closed"), [(_ROCK, True), (_arc_wall(False), False),
+                                             (_straight_wall(True), False)], ids=["rock", "arc", "straight"])
+def test_every_model_gives_a_ccw_boundary_with_clearance_and_a_drawable_fit(model, pts, closed):
+    ob = build_obstacle(pts, closed=closed, n_panels=24, clearance=1.2, model=model)
+    assert (ob.model, ob.closed, ob.clearance) == (model, closed, 1.2)
+    np.testing.assert_array_equal(ob.outline, pts)
+    check_closed_ring(ob.boundary, 24)
+    assert np.all(inside_polygon(pts, ob.boundary[:-1]))
+    assert np.all(clearance_to_boundary(pts, ob.boundary) >= 1.2 - 1e-9)
+    # what renderers use: a polyline near the outline, a label, a report line, a JSON summary
+    line = ob.fit_polyline()
+    assert line.ndim == 2 and line.shape[0] >= 2 and line.shape[1] == 2
+    assert np.all(np.isfinite(line))
+    assert np.all(inside_polygon(line, ob.boundary[:-1]))
+    assert ob.label.startswith(ob.fit.kind)
+    assert ob.describe()
+    summary = _strict_json(ob.summary())
+    assert summary["model"] == model
+    assert summary["kind"] == ob.fit.kind
+
+
+def test_unknown_model_is_named():
+    with pytest.raises(ValueError, match="unknown obstacle model 'blob'; known: circle"):
+        build_obstacle(_ROCK, closed=True, n_panels=8, clearance=1.0, model="blob")
+
+
+def test_shapes_draw_from_their_numbers():
+    center = np.array([1.0, -2.0])
+    circle = Circle(center, 3.0)
+    ring = circle.polyline(64)
+    assert ring.shape == (65, 2)
+    np.testing.assert_allclose(np.linalg.norm(ring - center, axis=1), 3.0)
+    np.testing.assert_allclose(ring[0], ring[-1], atol=1e-12)
+
+    arc = Arc(center, 3.0, 0.5, -1.0)  # clockwise
+    line = arc.polyline()
+    np.testing.assert_allclose(line[[0, -1]], center + 3.0 * np.array([[np.cos(0.5), np.sin(0.5)],
+                                                                        [np.cos(-1.0), np.sin(-1.0)]]))
+    np.testing.assert_allclose(np.linalg.norm(line - center, axis=1), 3.0)
+    assert _strict_json(arc.summary())["start_angle"] == 0.5
+
+    segment = Segment(np.array([0.0, 0.0]), np.array([3.0, 4.0]))
+    np.testing.assert_array_equal(segment.polyline(), [[0.0, 0.0], [3.0, 4.0]])
+    assert segment.label == "segment 5.00 m"
+    assert _strict_json(segment.summary()) == {"kind": "segment", "start": [0.0, 0.0], "end": [3.0, 4.0]}
 
 
 def test_polygons_overlap():
