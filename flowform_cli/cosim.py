@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from flowform.scenario import Scenario
+from flowform_protocol import topics
 
 
 @dataclass
@@ -79,7 +80,7 @@ def service_commands(scenario_path: Path, scenario: Scenario, out: Path, run_id:
             "logger": service("logger") + ["--out", str(out)] + (["--view", view] if view else []) + client,
             "leader": service("leader") + client}
     for i in range(2, scenario.n_robots + 1):
-        cmds[f"follower-{i}"] = service("follower") + ["--index", str(i)] + client
+        cmds[topics.service_name(i)] = service("follower") + ["--index", str(i)] + client
     return cmds
 
 

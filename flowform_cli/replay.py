@@ -153,13 +153,12 @@ def check_service(recording: Recording, service: str, index: int | None, timeout
     if service == "follower":
         if index is None or not 2 <= index <= n:
             raise ValueError(f"--index must be in 2..{n} for --service follower")
-        name, module, extra = f"follower-{index}", "flowform_services.follower", ["--index", str(index)]
-        robot = index
+        robot, extra = index, ["--index", str(index)]
     elif service == "leader":
-        name, module, extra = "leader", "flowform_services.leader", []
-        robot = 1
+        robot, extra = 1, []
     else:
         raise ValueError(f"--service must be 'leader' or 'follower', got '{service}'")
+    name, module = topics.service_name(robot), f"flowform_services.{service}"
     run_id = recording.run_id
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     bus = Bus.open_router("replay", run_id, endpoint)

@@ -150,6 +150,12 @@ def topic_rank(n_robots: int) -> dict[str, int]:
     return dict(_rank(n_robots))
 
 
-def key_expr(run_id: str, stream: str) -> str:
-    """Zenoh key expression of a stream (or stream pattern) in a run."""
+def key_expr(run_id: str, stream: str = "") -> str:
+    """Zenoh key expression of a stream (or stream pattern, or control or liveliness key such
+    as ``/control/claim``) in a run; with no stream, the run's prefix ``flowform/<run_id>``."""
     return f"flowform/{run_id}{stream}"
+
+
+def service_name(robot: int) -> str:
+    """The service (process and liveliness token) name of robot i: ``leader`` or ``follower-<i>``."""
+    return "leader" if robot == 1 else f"follower-{robot}"

@@ -48,11 +48,11 @@ class ServiceError(Exception):
 
 
 def control_key(run_id: str, name: str) -> str:
-    return f"flowform/{run_id}/control/{name}"
+    return key_expr(run_id, f"/control/{name}")
 
 
 def alive_key(run_id: str, service: str) -> str:
-    return f"flowform/{run_id}/alive/{service}"
+    return key_expr(run_id, f"/alive/{service}")
 
 
 def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
@@ -121,22 +121,23 @@ class Bus:
             raise ServiceError(f"{service}: cannot listen on {listen}: {str(exc).splitlines()[0][:120]}") from None
 
     # -- data -----------------------------------------------------------------------------
-    def publish_bytes(self, topic: str, data: bytes) -> None:
-        pub = self._publishers.get(topic)
+    def publish(self, stream: str, data: bytes) -> None:
+        """One sample on ``stream`` (topics.py: a bus key of the run)."""
+        pub = self._publishers.get(stream)
         if pub is None:
-            pub = self.session.declare_publisher(key_expr(self.run_id, topic),
+            pub = self.session.declare_publisher(key_expr(self.run_id, stream),
                                                  congestion_control=zenoh.CongestionControl.BLOCK,
                                                  reliability=zenoh.Reliability.RELIABLE, express=False)
-            self._publishers[topic] = pub
+            self._publishers[stream] = pub
         pub.put(data)
 
     def publish_frame(self, stream: str, records: list[frames.Record]) -> None:
         """One sample on ``stream`` holding ``records`` (protocol/frames.py)."""
-        self.publish_bytes(stream, frames.encode(records))
+        self.publish(stream, frames.encode(records))
 
     def subscribe(self, topic_pattern: str) -> None:
         """Queue every sample of ``flowform/<run_id><topic_pattern>`` as (stream, bytes)."""
-        prefix = len(f"flowform/{self.run_id}")
+        prefix = len(key_expr(self.run_id))
         inbox = self.inbox
 
         def on_sample(sample: zenoh.Sample) -> None:

@@ -14,7 +14,7 @@ import sys
 
 from flowform.scenario import scenario_from_dict
 from flowform_cli.args import OneLineParser
-from flowform_protocol import codec
+from flowform_protocol import codec, topics
 from flowform_protocol.nodes import FollowerNode
 from flowform_services.agent_loop import run_agent
 from flowform_services.bus import Bus, ServiceError, add_bus_arguments, fetch_scenario, run_client
@@ -35,12 +35,12 @@ def main(argv: list[str] | None = None) -> int:
             index = codec.decode(bus.query("claim", args.startup_timeout))["index"]
             if index is None:
                 raise ServiceError(f"follower: the world has no free follower index (all 2..{scenario.n_robots} taken)")
-            bus.service = f"follower-{index}"
+            bus.service = topics.service_name(index)
         if not 2 <= index <= scenario.n_robots:
             raise ServiceError(f"follower: --index {index} outside 2..{scenario.n_robots} for this scenario")
         return run_agent(bus, FollowerNode(scenario, args.run_id, index), args.tick_timeout, args.startup_timeout)
 
-    return run_client(f"follower-{args.index}" if args.index else "follower", args, body)
+    return run_client(topics.service_name(args.index) if args.index else "follower", args, body)
 
 
 if __name__ == "__main__":

@@ -33,7 +33,7 @@ SERVICE = "world"
 
 
 def expected_services(n_robots: int) -> set[str]:
-    return {"leader", "logger"} | {f"follower-{i}" for i in range(2, n_robots + 1)}
+    return {"logger"} | {topics.service_name(i) for i in range(1, n_robots + 1)}
 
 
 def check_output_frame(frame: bytes, robot: int, tick: int, allowed: set[str]) -> tuple[list[frames.Record], dict]:
@@ -81,7 +81,7 @@ class WorldService:
 
     def _claim(self, _params: str) -> bytes:
         """A free follower index for a replica that was not given one (compose --scale)."""
-        free = [i for i in range(2, self.n + 1) if i not in self.claimed and f"follower-{i}" not in self.alive]
+        free = [i for i in range(2, self.n + 1) if i not in self.claimed and topics.service_name(i) not in self.alive]
         if not free:
             return codec.encode({"index": None})
         self.claimed.add(free[0])
@@ -169,7 +169,7 @@ class WorldService:
         while len(commands) < self.n:
             item = self._next(deadline - time.monotonic())
             if item is None:
-                missing = [("leader" if i == 1 else f"follower-{i}") for i in range(1, self.n + 1) if i not in commands]
+                missing = [topics.service_name(i) for i in range(1, self.n + 1) if i not in commands]
                 raise ServiceError(f"world: no command from {', '.join(missing)} for tick {k} within "
                                    f"{self.args.tick_timeout:g} s (stalled)")
             if not isinstance(item, Inbound):

@@ -164,7 +164,7 @@ def test_a_bad_message_on_the_bus_ends_the_run_naming_it(tmp_path, sample, names
     rogue = Bus.open_client("rogue", run_id, endpoint, 10.0)
     try:
         for _ in range(20):
-            rogue.publish_bytes(topics.robot_output(2), sample)
+            rogue.publish(topics.robot_output(2), sample)
             time.sleep(0.05)
     finally:
         rogue.close()
