@@ -16,9 +16,9 @@ import textwrap
 from pathlib import Path
 
 from flowform.scenario import ScenarioError, load_scenario
-from flowform_cli.args import OneLineParser
 from flowform_protocol.codec import MessageError
 from flowform_protocol.recording import RecordingError
+from flowform_services.args import OneLineParser
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
 

@@ -28,7 +28,6 @@ import json
 import os
 import queue
 import signal
-import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -38,6 +37,7 @@ import zenoh
 
 from flowform_protocol import codec, frames
 from flowform_protocol.topics import key_expr
+from flowform_services.args import fail
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 DEFAULT_RUN_ID = "default"
@@ -233,8 +233,3 @@ def run_client(service: str, args: argparse.Namespace, body: Callable[[Bus], int
         return fail(f"{bus.service}: interrupted")
     finally:
         bus.close()
-
-
-def fail(message: str) -> int:
-    print(message, file=sys.stderr, flush=True)
-    return 1

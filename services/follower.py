@@ -15,9 +15,9 @@ from collections.abc import Callable
 
 from flowform.nodes import FollowerNode
 from flowform.scenario import scenario_from_dict
-from flowform_cli.args import OneLineParser
 from flowform_protocol import codec, topics
 from flowform_services.agent_loop import run_agent
+from flowform_services.args import OneLineParser
 from flowform_services.bus import Bus, ServiceError, add_bus_arguments, fetch_scenario, run_client
 
 

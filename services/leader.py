@@ -11,9 +11,9 @@ import sys
 
 from flowform.nodes import LeaderNode
 from flowform.scenario import scenario_from_dict
-from flowform_cli.args import OneLineParser
 from flowform_protocol import topics
 from flowform_services.agent_loop import run_agent
+from flowform_services.args import OneLineParser
 from flowform_services.bus import Bus, ServiceError, add_bus_arguments, fetch_scenario, run_client
 
 SERVICE = "leader"

@@ -17,11 +17,11 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from flowform_cli.args import OneLineParser
 from flowform_protocol import frames, topics
 from flowform_protocol.codec import MessageError
 from flowform_protocol.recording import RecordingWriter
 from flowform_services.agent_loop import Stop, next_message
+from flowform_services.args import OneLineParser
 from flowform_services.bus import Bus, ServiceError, add_bus_arguments, fetch_scenario, run_client
 
 if TYPE_CHECKING:

@@ -17,9 +17,9 @@ import sys
 from collections import defaultdict
 from pathlib import Path
 
-from flowform_cli.args import OneLineParser
 from flowform_protocol import topics
 from flowform_services.agent_loop import Stop, decoded_records, next_message
+from flowform_services.args import OneLineParser
 from flowform_services.bus import Bus, ServiceError, add_bus_arguments, fetch_scenario, run_client
 
 SERVICE = "viewer"

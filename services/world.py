@@ -23,11 +23,11 @@ import time
 
 from flowform.nodes import WorldNode
 from flowform.scenario import ScenarioError, load_scenario
-from flowform_cli.args import OneLineParser
 from flowform_protocol import codec, frames, topics
 from flowform_protocol.codec import MessageError
 from flowform_protocol.recording import scenario_json
-from flowform_services.bus import Bus, Inbound, ServiceError, add_bus_arguments, fail, install_signal_handlers
+from flowform_services.args import OneLineParser, fail
+from flowform_services.bus import Bus, Inbound, ServiceError, add_bus_arguments, install_signal_handlers
 
 SERVICE = "world"
 
