@@ -1,8 +1,7 @@
 """``flowform``: one entry point, one subcommand per job.
 
-Exit codes: 0 ok, 1 the run failed (collision, stagnation, time-out, a service fault) or a
-check found a difference, 2 bad input (scenario, flag, recording).  Errors are one line on
-stderr.
+Exit codes (flowform_cli/errors.py): 0 ok, 1 the run failed or a check found a difference,
+2 bad input.  Errors are one line on stderr.
 """
 
 from __future__ import annotations
@@ -16,15 +15,10 @@ import textwrap
 from pathlib import Path
 
 from flowform.scenario import ScenarioError, load_scenario
+from flowform_cli.errors import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_OK, UsageError
 from flowform_protocol.codec import MessageError
 from flowform_protocol.recording import RecordingError
 from flowform_services.args import OneLineParser
-
-EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
-
-
-class UsageError(Exception):
-    """Bad command-line input (exit 2)."""
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -253,7 +247,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
             print(f"realtime: {s['ticks']} ticks, worst lateness {s['max_lateness'] * 1e3:.2f} ms, "
                   f"{s['late_ticks']} ticks later than 2 ms", file=sys.stderr)
     if not args.quiet:
-        _print_report(out, as_json=args.json)
+        from flowform_cli.report import print_report
+
+        print_report(out, as_json=args.json)
     return EXIT_OK if arrived else EXIT_FAILED
 
 
@@ -303,44 +299,9 @@ def _cmd_replay(args: argparse.Namespace) -> int:
 
 
 def _cmd_report(args: argparse.Namespace) -> int:
-    return _print_report(args.recording, as_json=args.json)
+    from flowform_cli.report import print_report
 
-
-def _print_report(path: Path, as_json: bool) -> int:
-    from flowform.metrics import compute_metrics
-    from flowform_protocol.recording import read_recording
-
-    rec = read_recording(path)
-    metrics = compute_metrics(rec.scenario, rec.messages)
-    metrics["truncated"] = rec.truncated
-    if as_json:
-        print(json.dumps(metrics, indent=2))
-    else:
-        print(format_report(metrics))
-    return EXIT_OK if metrics["goal_reached"] else EXIT_FAILED
-
-
-def format_report(m: dict) -> str:
-    def f(value: float | None, unit: str = "", digits: int = 3) -> str:
-        return "n/a" if value is None else f"{value:.{digits}f}{unit}"
-
-    lines = [
-        f"run {m['run_id']} ({m['scenario']}, {m['n_robots']} robots): {m['outcome']} - {m['outcome_message']}",
-        f"  ticks {m['ticks']}, sim time {m['sim_time']:.2f} s, time to goal {f(m['time_to_goal'], ' s', 2)}",
-        f"  min clearance {f(m['min_clearance'], ' m')}, robots that collided: {m['collisions']}",
-    ]
-    if m.get("truncated"):
-        lines.append("  recording is TRUNCATED: metrics cover the ticks it holds")
-    if m["followers"]:
-        lines.append("  follower  max|e_phi| rad  max|e_rho| m  rms(rho-rho_d) m  rms(phi-phi_d) rad  unobservable")
-        for i, fm in m["followers"].items():
-            unobservable = fm["unobservable_fraction"]
-            lines.append(f"  R{i:<8} {f(fm['max_bearing_estimation_error']):>13}"
-                         f" {f(fm['max_distance_estimation_error']):>13}"
-                         f" {f(fm['rms_distance_error']):>16} {f(fm['rms_bearing_error']):>18}"
-                         f" {f(None if unobservable is None else unobservable * 100, '%', 1):>12}")
-        lines.append("  (estimation errors after 10 s, formation errors after 20 s)")
-    return "\n".join(lines)
+    return EXIT_OK if print_report(args.recording, as_json=args.json) else EXIT_FAILED
 
 
 def _cmd_info(args: argparse.Namespace) -> int:

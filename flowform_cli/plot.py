@@ -37,7 +37,7 @@ def write_figures(recording_path: Path, out_dir: Path) -> list[Path]:
     try:
         import matplotlib
     except ImportError:
-        from flowform_cli.main import UsageError
+        from flowform_cli.errors import UsageError
 
         raise UsageError("matplotlib is not installed: pip install 'flowform[plot]'") from None
     matplotlib.use("Agg")

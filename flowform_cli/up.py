@@ -34,6 +34,8 @@ from typing import Any
 
 import yaml
 
+from flowform_cli.errors import EXIT_FAILED, EXIT_OK, UsageError
+
 DEFAULT_FILES = ("compose.yaml", "compose.yml", "docker-compose.yaml", "docker-compose.yml")
 WORLD = "world"
 LOCAL_HOSTS = {"0.0.0.0", "localhost", "127.0.0.1", "[::]", "[::1]"}
@@ -42,12 +44,6 @@ _VAR = re.compile(r"\$(?:(?P<escaped>\$)|\{(?P<braced>[A-Za-z_][A-Za-z0-9_]*)"
                   r"(?:(?P<op>:?[-?+])(?P<arg>(?:[^{}]|\{[^{}]*\})*))?\}|(?P<named>[A-Za-z_][A-Za-z0-9_]*))")
 _ENDPOINT = re.compile(r"\b(?P<proto>tcp|udp|tls|quic|ws)/(?P<host>\[[^\]]*\]|[^,:/\s\[\]]+):(?P<port>\d+)")
 _PYTHON = re.compile(r"python(\d+(\.\d+)?)?")
-
-
-def _usage(message: str) -> Exception:
-    from flowform_cli.main import UsageError
-
-    return UsageError(message)
 
 
 # -- reading the compose files -------------------------------------------------------------
@@ -71,7 +67,7 @@ def interpolate(value: Any, env: dict[str, str], where: str = "") -> Any:
             return env[name] if (nonempty if op == ":-" else present) else interpolate(arg, env, where)
         if op in (":?", "?"):
             if not (nonempty if op == ":?" else present):
-                raise _usage(f"{where}: variable {name} is required: {arg or 'not set'}")
+                raise UsageError(f"{where}: variable {name} is required: {arg or 'not set'}")
             return env[name]
         if op in (":+", "+"):
             return interpolate(arg, env, where) if (nonempty if op == ":+" else present) else ""
@@ -114,14 +110,14 @@ def load_compose(files: list[Path]) -> dict:
         try:
             doc = yaml.safe_load(path.read_text())
         except FileNotFoundError:
-            raise _usage(f"{path}: no such compose file") from None
+            raise UsageError(f"{path}: no such compose file") from None
         except yaml.YAMLError as exc:
-            raise _usage(f"{path}: not valid YAML: {str(exc).splitlines()[0]}") from None
+            raise UsageError(f"{path}: not valid YAML: {str(exc).splitlines()[0]}") from None
         if not isinstance(doc, dict) or not isinstance(doc.get("services"), dict):
-            raise _usage(f"{path}: not a compose file (no 'services' mapping)")
+            raise UsageError(f"{path}: not a compose file (no 'services' mapping)")
         for name, service in doc["services"].items():
             if not isinstance(service, dict):
-                raise _usage(f"{path}: services.{name}: must be a mapping")
+                raise UsageError(f"{path}: services.{name}: must be a mapping")
             doc["services"][name] = _normalise_service(service)
         merged = _merge(merged, doc)
     return merged
@@ -143,11 +139,11 @@ def parse_scale(items: list[str], services: dict) -> dict[str, int]:
     for item in items:
         name, sep, count = item.partition("=")
         if not sep or not name or not count.isdigit():
-            raise _usage(f"--scale: expected SERVICE=N (N >= 0), got '{item}'")
+            raise UsageError(f"--scale: expected SERVICE=N (N >= 0), got '{item}'")
         if name not in services:
-            raise _usage(f"--scale: no such service '{name}' (services: {', '.join(services)})")
+            raise UsageError(f"--scale: no such service '{name}' (services: {', '.join(services)})")
         if name == WORLD and int(count) != 1:
-            raise _usage("--scale: the world (router and clock) runs exactly once")
+            raise UsageError("--scale: the world (router and clock) runs exactly once")
         scale[name] = int(count)
     return scale
 
@@ -172,7 +168,7 @@ def _as_argv(value: Any, where: str) -> list[str]:
         return shlex.split(value)
     if isinstance(value, list):
         return [str(v) for v in value]
-    raise _usage(f"{where}: must be a list or a string")
+    raise UsageError(f"{where}: must be a list or a string")
 
 
 def _image_workdir(build: Any, project: Path) -> tuple[str, Path] | None:
@@ -237,7 +233,7 @@ def _mounts(service: dict, project: Path, volumes_dir: Path, where: str) -> list
             source, target = (parts[0], parts[1]) if len(parts) > 1 else ("", parts[0])
             kind = "bind" if source.startswith((".", "/", "~")) else "volume"
         if not target:
-            raise _usage(f"{where}.volumes: a mount without a target: {volume}")
+            raise UsageError(f"{where}.volumes: a mount without a target: {volume}")
         if kind == "bind":
             host = (project / Path(source).expanduser()).resolve()
             if not host.exists():  # as Compose does: a missing bind source becomes a folder
@@ -261,11 +257,11 @@ def translate(doc: dict, project: Path, scale: dict[str, int], volumes_dir: Path
         try:
             replicas = int(replicas)
         except (TypeError, ValueError):
-            raise _usage(f"{where}: replicas must be a whole number, got '{replicas}'") from None
+            raise UsageError(f"{where}: replicas must be a whole number, got '{replicas}'") from None
         argv = _as_argv(service.get("entrypoint"), f"{where}.entrypoint") + _as_argv(
             service.get("command"), f"{where}.command")
         if not argv:
-            raise _usage(f"{where}: no command (a local run needs the service's own command)")
+            raise UsageError(f"{where}: no command (a local run needs the service's own command)")
         mounts = _mounts(service, project, volumes_dir, where)
         if out is not None and "flowform_services.logger" in argv:
             mounts = _redirect_recordings(argv, service, mounts, out)
@@ -291,11 +287,11 @@ def _start_order(services: dict[str, dict]) -> list[str]:
         if name in order:
             return
         if name in path:
-            raise _usage(f"services.{name}.depends_on: a cycle: {' -> '.join((*path, name))}")
+            raise UsageError(f"services.{name}.depends_on: a cycle: {' -> '.join((*path, name))}")
         deps = services[name].get("depends_on") or []
         for dep in deps:
             if dep not in services:
-                raise _usage(f"services.{name}.depends_on: no such service '{dep}'")
+                raise UsageError(f"services.{name}.depends_on: no such service '{dep}'")
             visit(dep, (*path, name))
         order.append(name)
 
@@ -351,12 +347,12 @@ def find_compose_files(files: list[Path] | None) -> list[Path]:
     if files:
         for path in files:
             if not path.is_file():
-                raise _usage(f"{path}: no such compose file")
+                raise UsageError(f"{path}: no such compose file")
         return files
     for name in DEFAULT_FILES:
         if Path(name).is_file():
             return [Path(name)]
-    raise _usage(f"no compose file here (looked for {', '.join(DEFAULT_FILES)}); name one with -f")
+    raise UsageError(f"no compose file here (looked for {', '.join(DEFAULT_FILES)}); name one with -f")
 
 
 @contextmanager
@@ -375,10 +371,10 @@ def plan(files: list[Path] | None, scale_items: list[str], out: Path | None = No
             env[m["braced"] or m["named"]] = str(count)
     doc = interpolate(raw, env)
     if WORLD not in doc["services"]:
-        raise _usage(f"{files[0]}: no service '{WORLD}' (the router and clock of the run)")
+        raise UsageError(f"{files[0]}: no service '{WORLD}' (the router and clock of the run)")
     shell_env = shutil.which("env")
     if shell_env is None:
-        raise _usage("the 'env' program is not on PATH (needed to give each process its environment)")
+        raise UsageError("the 'env' program is not on PATH (needed to give each process its environment)")
     with tempfile.TemporaryDirectory(prefix="flowform-up-") as volumes:
         services = translate(doc, project, scale, Path(volumes), out)
         _check_followers(services)
@@ -423,7 +419,7 @@ def _check_followers(services: list[LocalService]) -> None:
         return
     replicas = sum(s.replicas for s in followers)
     if int(wanted) != replicas:
-        raise _usage(f"the world runs with --followers {wanted} but {replicas} follower replica(s) would "
+        raise UsageError(f"the world runs with --followers {wanted} but {replicas} follower replica(s) would "
                      f"run (use --scale {followers[0].name}={wanted})")
 
 
@@ -432,8 +428,8 @@ def run_up(files: list[Path] | None, scale_items: list[str], out: Path | None = 
     """``flowform up``: exit 0 when the leader arrived, 1 when the run failed, 2 on bad input."""
     from flowform.scenario import load_scenario
     from flowform_cli.cosim import run_cosim
-    from flowform_cli.main import EXIT_FAILED, EXIT_OK, _print_report
     from flowform_cli.progress import Progress
+    from flowform_cli.report import print_report
 
     with plan(files, scale_items, out, progress=not quiet) as p:
         if dry_run:
@@ -455,5 +451,5 @@ def run_up(files: list[Path] | None, scale_items: list[str], out: Path | None = 
                 print(f"flowform up: the recording so far is in {p.recording}", file=sys.stderr)
             return EXIT_FAILED
         if not quiet and p.recording is not None:
-            _print_report(p.recording, as_json=as_json)
+            print_report(p.recording, as_json=as_json)
         return EXIT_OK if cosim.summary.get("done") == "arrived" else EXIT_FAILED

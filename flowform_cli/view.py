@@ -102,7 +102,7 @@ def _import_rerun() -> Any:
         import rerun
         import rerun.blueprint
     except ImportError:
-        from flowform_cli.main import UsageError
+        from flowform_cli.errors import UsageError
 
         raise UsageError(NOT_INSTALLED) from None
     return rerun
@@ -594,7 +594,7 @@ def _messages_by_tick(recording: Recording, wanted: set[str] | None = None) -> d
 def _convert(recording: Recording, rec: rr.RecordingStream, *, bulk: bool = True,
              decorate_every: int = DECORATE_EVERY) -> dict[str, Any]:
     from flowform.metrics import compute_metrics
-    from flowform_cli.main import format_report
+    from flowform_cli.report import format_report
 
     logger = RerunLogger(rec, decorate_every=decorate_every, bulk=bulk)
     plans = recording.messages.get(topics.PLAN, [])
@@ -665,7 +665,7 @@ def save_rrd(recording_path: Path, rrd_path: Path) -> dict[str, Any]:
         try:
             rec.save(rrd_path, default_blueprint=default_blueprint(recording.scenario))
         except RuntimeError as exc:   # the SDK's error for a file it cannot create
-            from flowform_cli.main import UsageError
+            from flowform_cli.errors import UsageError
 
             raise UsageError(f"{rrd_path}: cannot write: {exc}") from None
         _name_recording(rec, recording)
@@ -687,7 +687,7 @@ def _check_display() -> None:
     import os
 
     if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
-        from flowform_cli.main import UsageError
+        from flowform_cli.errors import UsageError
 
         raise UsageError("no display to open a viewer on (DISPLAY and WAYLAND_DISPLAY are unset): "
                          "use --save FILE.rrd, or --serve and a viewer elsewhere")
@@ -701,7 +701,7 @@ def _check_port_free(port: int) -> None:
         try:
             sock.bind(("0.0.0.0", port))
         except OSError as exc:
-            from flowform_cli.main import UsageError
+            from flowform_cli.errors import UsageError
 
             raise UsageError(f"port {port} is not free ({exc.strerror or exc}): choose another with --port") from None
 
@@ -728,7 +728,7 @@ def open_viewer(recording_path: Path, serve: bool = False, port: int | None = No
         try:
             rec.flush(timeout_sec=math.inf if serve else SPAWN_FLUSH_TIMEOUT)
         except Exception:  # the SDK raises a plain error when the data could not be sent
-            from flowform_cli.main import UsageError
+            from flowform_cli.errors import UsageError
 
             if serve:
                 raise UsageError("the gRPC server failed (see its messages above)") from None

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from flowform.scenario import load_scenario, scenario_from_dict
-from flowform_cli.main import UsageError
+from flowform_cli.errors import UsageError
 from flowform_cli.plot import write_figures
 from flowform_cli.runner import run_in_process
 

@@ -1,0 +1,56 @@
+"""A recording's report: its metrics, computed from the recording alone, as text or JSON."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+from flowform.metrics import compute_metrics
+from flowform_protocol.recording import Recording, read_recording
+
+
+def report_metrics(rec: Recording) -> dict[str, Any]:
+    """The metrics of ``flowform report``; ``truncated`` says whether they cover a cut run."""
+    metrics = compute_metrics(rec.scenario, rec.messages)
+    metrics["truncated"] = rec.truncated
+    return metrics
+
+
+def report_text(rec: Recording) -> str:
+    """The report as ``flowform report`` prints it (also the viewer's ``info`` document)."""
+    return format_report(report_metrics(rec))
+
+
+def print_report(path: Path, as_json: bool) -> bool:
+    """Print the report of the recording at ``path``; whether the leader reached the goal."""
+    metrics = report_metrics(read_recording(path))
+    if as_json:
+        print(json.dumps(metrics, indent=2))
+    else:
+        print(format_report(metrics))
+    return bool(metrics["goal_reached"])
+
+
+def format_report(m: dict) -> str:
+    """The metrics of :func:`report_metrics` as the lines ``flowform report`` prints."""
+    def f(value: float | None, unit: str = "", digits: int = 3) -> str:
+        return "n/a" if value is None else f"{value:.{digits}f}{unit}"
+
+    lines = [
+        f"run {m['run_id']} ({m['scenario']}, {m['n_robots']} robots): {m['outcome']} - {m['outcome_message']}",
+        f"  ticks {m['ticks']}, sim time {m['sim_time']:.2f} s, time to goal {f(m['time_to_goal'], ' s', 2)}",
+        f"  min clearance {f(m['min_clearance'], ' m')}, robots that collided: {m['collisions']}",
+    ]
+    if m.get("truncated"):
+        lines.append("  recording is TRUNCATED: metrics cover the ticks it holds")
+    if m["followers"]:
+        lines.append("  follower  max|e_phi| rad  max|e_rho| m  rms(rho-rho_d) m  rms(phi-phi_d) rad  unobservable")
+        for i, fm in m["followers"].items():
+            unobservable = fm["unobservable_fraction"]
+            lines.append(f"  R{i:<8} {f(fm['max_bearing_estimation_error']):>13}"
+                         f" {f(fm['max_distance_estimation_error']):>13}"
+                         f" {f(fm['rms_distance_error']):>16} {f(fm['rms_bearing_error']):>18}"
+                         f" {f(None if unobservable is None else unobservable * 100, '%', 1):>12}")
+        lines.append("  (estimation errors after 10 s, formation errors after 20 s)")
+    return "\n".join(lines)
