@@ -26,6 +26,7 @@ RUN python -c "import tomllib; print('\n'.join(tomllib.load(open('pyproject.toml
 COPY flowform ./flowform
 COPY protocol ./protocol
 COPY services ./services
+COPY flowform_rerun ./flowform_rerun
 COPY flowform_cli ./flowform_cli
 COPY scenarios ./scenarios
 COPY README.md ./

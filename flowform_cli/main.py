@@ -18,6 +18,7 @@ from flowform.scenario import ScenarioError, load_scenario
 from flowform_cli.errors import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_OK, UsageError
 from flowform_protocol.codec import MessageError
 from flowform_protocol.recording import RecordingError
+from flowform_rerun import ViewerError
 from flowform_services.args import OneLineParser
 
 
@@ -139,7 +140,7 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_BAD_INPUT
     try:
         return _dispatch(args)
-    except (ScenarioError, RecordingError, MessageError, UsageError) as exc:
+    except (ScenarioError, RecordingError, MessageError, UsageError, ViewerError) as exc:
         print(f"flowform {args.command}: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except KeyboardInterrupt:
@@ -257,14 +258,13 @@ def _view_target(args: argparse.Namespace) -> str | None:
     """None, "spawn" or the .rrd path of the live view; checked before any process starts."""
     if not (args.view or args.view_save):
         return None
-    try:
-        import rerun  # noqa: F401
-    except ImportError:
-        raise UsageError("rerun-sdk is not installed: pip install 'flowform[viewer]'") from None
-    if args.view:
-        from flowform_cli.view import _check_display
+    from flowform_rerun import import_rerun
 
-        _check_display()
+    import_rerun()  # the install hint before any process starts
+    if args.view:
+        from flowform_rerun.session import check_display
+
+        check_display()
         return "spawn"
     args.view_save.parent.mkdir(parents=True, exist_ok=True)
     return str(args.view_save)

@@ -3,7 +3,7 @@
     python -m flowform_services.viewer [--save FILE.rrd] [--connect ...] [--run-id ID]
 
 :class:`LiveView` logs complete ticks with the same entities and layout as ``flowform view``
-(flowform_cli/view.py), to a spawned viewer or into an .rrd file as it goes.  ``flowform run
+(flowform_rerun), to a spawned viewer or into an .rrd file as it goes.  ``flowform run
 --view`` hands it to the logger, which receives every message anyway; this module's ``main``
 is a stand-alone bridge with its own subscription, for watching a run from another machine
 (start it before the world's tick 0 and pass the world ``--wait-for viewer``).
@@ -18,6 +18,10 @@ from collections import defaultdict
 from pathlib import Path
 
 from flowform_protocol import topics
+from flowform_rerun import ViewerError
+from flowform_rerun.bulk import send_bulk
+from flowform_rerun.session import open_live
+from flowform_rerun.ticks import RerunLogger
 from flowform_services.agent_loop import Stop, decoded_records, next_message
 from flowform_services.args import OneLineParser
 from flowform_services.bus import Bus, ServiceError, add_bus_arguments, fetch_scenario, run_client
@@ -46,20 +50,9 @@ class LiveView:
 
     def __init__(self, scenario: dict, run_id: str, target: str) -> None:
         try:
-            import rerun as rr
-
-            from flowform_cli.view import APP_ID, RerunLogger, _rerun_executable, default_blueprint, send_bulk
-        except ImportError:
-            raise ServiceError("viewer: rerun-sdk is not installed: pip install 'flowform[viewer]'") from None
-        self._send_bulk = send_bulk
-        self.rec = rr.RecordingStream(APP_ID, recording_id=f"live-{run_id}", send_properties=False)
-        self.rec.set_log_time_enabled(False)
-        blueprint = default_blueprint(scenario)
-        if target == "spawn":
-            rr.spawn(default_blueprint=blueprint, recording=self.rec, executable_path=_rerun_executable())
-        else:
-            self.rec.save(target, default_blueprint=blueprint)
-        self.rec.send_recording_name(f"{run_id} (live)")
+            self.rec = open_live(scenario, run_id, target)
+        except ViewerError as exc:
+            raise ServiceError(f"viewer: {exc}") from None
         self.scenario = scenario
         self.logger = RerunLogger(self.rec, bulk=True)  # per-tick decorations; the rest as columns
         self.logger.log_static(scenario)
@@ -85,7 +78,7 @@ class LiveView:
         if self.window.ticks:
             import numpy as np
 
-            self._send_bulk(self.logger, self.window, self.rec)
+            send_bulk(self.logger, self.window, self.rec)
             for i, xy in self.paths.items():
                 self.logger.log_path(i, np.array(xy))
         self.window = _Window()

@@ -239,7 +239,7 @@ def test_two_conversions_compare_equal(converted: Path, tmp_path: Path) -> None:
 
 def test_live_logging_gives_the_same_data_as_bulk(need_rerun: None, tmp_path: Path) -> None:
     """RerunLogger in live mode (row by row, as a bus bridge would) == convert's columns."""
-    from flowform_cli.view import convert
+    from flowform_rerun.bulk import convert
 
     out = {}
     for bulk in (True, False):
@@ -247,7 +247,7 @@ def test_live_logging_gives_the_same_data_as_bulk(need_rerun: None, tmp_path: Pa
         stream = rr.RecordingStream("flowform", recording_id="test-view", send_properties=False)
         stream.set_log_time_enabled(False)
         stream.save(path)
-        counts = convert(GOLDEN, stream, bulk=bulk)
+        counts = convert(read_recording(GOLDEN), stream, bulk=bulk)
         stream.flush()
         stream.disconnect()
         assert counts["pose_samples"] == {1: 501, 2: 501, 3: 501}

@@ -1,0 +1,231 @@
+"""The static scene of a run: obstacles (outline, fit, panels, vortices, collocation points),
+the flow field, the plan, flow elements, goal, start, the series' styles and the ``info``
+document.  :class:`~flowform_rerun.ticks.RerunLogger` adds the per-tick logging on top."""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from flowform.geometry import inside_polygon
+from flowform.navigation import build_field
+from flowform.scenario import Scenario, scenario_from_dict
+from flowform_rerun import import_rerun
+from flowform_rerun.layout import (
+    COLLOCATION,
+    DECORATE_EVERY,
+    FIT,
+    OUTLINE,
+    PALETTE,
+    PANEL_A,
+    PANEL_B,
+    PLAN,
+    TRAIL_POINTS,
+    VORTEX,
+    robot_color,
+)
+
+if TYPE_CHECKING:
+    import rerun as rr
+
+FIELD_GRID = 40       # flow arrows along the longer side of the map
+CIRCLE_SEGMENTS = 96
+
+
+def _faded(color: tuple[int, int, int], alpha: int) -> tuple[int, int, int, int]:
+    return (*color, alpha)
+
+
+def _circle(center: np.ndarray, radius: float, start: float = 0.0, end: float = 2 * np.pi,
+            segments: int = CIRCLE_SEGMENTS) -> np.ndarray:
+    angles = np.linspace(start, end, segments + 1)
+    return np.column_stack([center[0] + radius * np.cos(angles), center[1] + radius * np.sin(angles)])
+
+
+def _map_extent(scenario: Scenario, obstacles: list, plan: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(lo, hi) corners of the map: start, goal, flow elements, boundaries, plan, padded."""
+    pts = [scenario.start_poses()[:, :2], np.array([scenario.leader["goal"]]),
+           np.array([scenario.flow["source"]["position"], scenario.flow["sink"]["position"]]), plan]
+    pts += [ob.boundary for ob in obstacles]
+    allp = np.vstack([p for p in pts if len(p)])
+    lo, hi = allp.min(axis=0), allp.max(axis=0)
+    pad = 0.08 * np.maximum(hi - lo, 1.0)
+    return lo - pad, hi + pad
+
+
+class SceneLogger:
+    """Logs the static part of a run into a :class:`rerun.RecordingStream`, and counts what
+    it logs: ``entities`` (every path) and ``rows`` (temporal rows per path)."""
+
+    def __init__(self, rec: rr.RecordingStream, *, decorate_every: int = DECORATE_EVERY) -> None:
+        self.rr = import_rerun()
+        self.rec = rec
+        self.decorate_every = max(1, int(decorate_every))
+        self.scenario: Scenario | None = None
+        self.entities: set[str] = set()
+        self.rows: dict[str, int] = defaultdict(int)   # temporal rows logged through this object
+        self._plan_key: Any = None
+
+    # -- helpers ---------------------------------------------------------------------------
+    def _log(self, path: str, *archetypes: Any, static: bool = False) -> None:
+        self.rec.log(path, *archetypes, static=static)
+        self.entities.add(path)
+        if not static:
+            self.rows[path] += 1
+
+    # -- static ----------------------------------------------------------------------------
+    def log_static(self, scenario_dict: dict[str, Any], plan_payload: dict[str, Any] | None = None,
+                   report: str | None = None) -> None:
+        """The scene: obstacles, fits, panels, field, flow elements, goal, styles, and the
+        ``info`` document (run parameters, and ``report`` if given)."""
+        rr = self.rr
+        scenario = scenario_from_dict(scenario_dict, "<recording>")
+        self.scenario = scenario
+        self.n = scenario.n_robots
+        self.tc = scenario.tc
+        self.tick_ns = round(scenario.tc * 1e9)
+        self.specs = {spec.index: spec for spec in scenario.followers}
+        self.radius = scenario.robot_radius
+        obstacles = scenario.obstacles()
+        field = build_field(scenario, obstacles)
+        plan = np.array(plan_payload["streamline"], dtype=float).reshape(-1, 2) if plan_payload else np.zeros((0, 2))
+
+        self._log("map", rr.Transform3D(scale=[1.0, -1.0, 1.0]), static=True)
+        strengths = field.strengths
+        for k, (ob, raw) in enumerate(zip(obstacles, scenario.data["obstacles"], strict=True)):
+            base = f"map/obstacles/{rr.escape_entity_path_part(raw['name'])}"
+            outline = np.vstack([ob.outline, ob.outline[:1]]) if ob.closed else ob.outline
+            self._log(f"{base}/outline", rr.LineStrips2D([outline], colors=[OUTLINE], radii=[-2.0],
+                                                         labels=[raw["name"]], show_labels=True), static=True)
+            if ob.kind == "circle":
+                fit = _circle(ob.center, ob.radius)
+            elif ob.kind == "arc":
+                fit = _circle(ob.center, ob.radius, ob.start_angle, ob.end_angle)
+            else:
+                axis = np.array([np.cos(ob.start_angle), np.sin(ob.start_angle)])
+                t = (ob.outline - ob.center) @ axis
+                fit = ob.center + np.outer([t.min(), t.max()], axis)
+            label = f"fit: {ob.kind}" + (f" r={ob.radius:.2f} m" if np.isfinite(ob.radius) else "")
+            self._log(f"{base}/fit", rr.LineStrips2D([fit], colors=[FIT], radii=[-1.0], labels=[label]),
+                      static=True)
+            nodes = ob.boundary
+            panels = [nodes[j:j + 2] for j in range(len(nodes) - 1)]
+            self._log(f"{base}/panels", rr.LineStrips2D(
+                panels, colors=[PANEL_A if j % 2 == 0 else PANEL_B for j in range(len(panels))], radii=[-1.5],
+                labels=[f"panel {j}" for j in range(len(panels))]), static=True)
+            s = field.panel_slices[k]
+            self._log(f"{base}/vortices", rr.Points2D(
+                field.vortex_points[s], colors=[VORTEX], radii=[-3.0],
+                labels=[f"Γ{j} = {g:+.4f}" for j, g in enumerate(strengths[s])], show_labels=False), static=True)
+            self._log(f"{base}/collocation", rr.Points2D(
+                field.collocation_points[s], colors=[COLLOCATION], radii=[-2.0],
+                labels=[f"collocation {j}" for j in range(s.stop - s.start)], show_labels=False), static=True)
+
+        self._log_field(field, obstacles, plan)
+        self._log_plan(plan)
+        lead = scenario.leader
+        goal = np.array(lead["goal"], dtype=float)
+        self._log("map/goal", rr.Points2D([goal], colors=[(241, 196, 15)], radii=[-7.0], labels=["goal"],
+                                          show_labels=True), static=True)
+        self._log("map/goal/capture", rr.LineStrips2D([_circle(goal, lead["capture_radius"])], colors=[FIT],
+                                                      radii=[-1.0],
+                                                      labels=[f"capture radius {lead['capture_radius']:g} m"]),
+                  static=True)
+        self._log("map/start", rr.Points2D([lead["start"][:2]], colors=[PALETTE[1]], radii=[-5.0],
+                                           labels=["leader start"], show_labels=False), static=True)
+        src, snk = scenario.flow["source"], scenario.flow["sink"]
+        self._log("map/source", rr.Points2D([src["position"]], colors=[(39, 174, 96)], radii=[-7.0],
+                                            labels=[f"source σ={src['strength']:g}"], show_labels=True), static=True)
+        self._log("map/sink", rr.Points2D([snk["position"]], colors=[(142, 68, 173)], radii=[-9.0],
+                                          labels=[f"sink μ={snk['strength']:g}"], show_labels=True), static=True)
+
+        for i in range(1, self.n + 1):
+            color = robot_color(i, self.n)
+            self._log(f"map/robots/{i}/pose", rr.Points2D.from_fields(
+                colors=[_faded(color, 110)], radii=[self.radius], labels=[f"R{i}"], show_labels=[True]), static=True)
+            self._log(f"map/robots/{i}/body", rr.LineStrips2D.from_fields(colors=[color], radii=[-1.5]),
+                      static=True)
+            self._log(f"map/robots/{i}/trail", rr.LineStrips2D.from_fields(colors=[color], radii=[-1.5]),
+                      static=True)
+            self._log(f"series/{i}/cmd/v", rr.SeriesLines(colors=[color], names=[f"R{i}"]), static=True)
+            self._log(f"series/{i}/cmd/omega", rr.SeriesLines(colors=[color], names=[f"R{i}"]), static=True)
+        self._log("series/1/flow_speed", rr.SeriesLines(colors=[robot_color(1, self.n)], names=["|V| at R1"]),
+                  static=True)
+        for i, spec in self.specs.items():
+            color = robot_color(i, self.n)
+            self._log(f"map/bearing/{i}", rr.LineStrips2D.from_fields(colors=[_faded(color, 160)], radii=[-1.0]),
+                      static=True)
+            self._log(f"map/slot/{i}", rr.Points2D.from_fields(
+                colors=[_faded(color, 200)], radii=[-4.0], labels=[f"slot of R{i}"], show_labels=[False]),
+                static=True)
+            self._log(f"map/estimate/{i}", rr.Points2D.from_fields(
+                colors=[_faded(color, 200)], radii=[-3.0], labels=[f"R{i - 1} as estimated by R{i}"],
+                show_labels=[False]), static=True)
+            band = _faded(color, 90)
+            for leaf, name in (("bearing_error", f"R{i}"), ("distance_error", f"R{i}"),
+                               ("formation/rho", f"R{i} (ρ_d = {spec.distance:g} m)"),
+                               ("formation/phi", f"R{i} (φ_d = {spec.bearing:.4f} rad)"),
+                               ("observability", f"R{i}")):
+                self._log(f"series/{i}/{leaf}", rr.SeriesLines(colors=[color], names=[name], widths=[1.2]),
+                          static=True)
+            for leaf in ("bearing_2sigma", "distance_2sigma"):
+                self._log(f"series/{i}/{leaf}", rr.SeriesLines(colors=[band, band], names=[f"R{i} +2σ", f"R{i} -2σ"],
+                                                               widths=[0.8, 0.8]), static=True)
+        self.log_info(report)
+
+    def _log_field(self, field: Any, obstacles: list, plan: np.ndarray) -> None:
+        lo, hi = _map_extent(self.scenario, obstacles, plan)
+        span = hi - lo
+        step = float(max(span)) / FIELD_GRID
+        xs = np.arange(lo[0] + 0.5 * step, hi[0], step)
+        ys = np.arange(lo[1] + 0.5 * step, hi[1], step)
+        gx, gy = np.meshgrid(xs, ys)
+        grid = np.column_stack([gx.ravel(), gy.ravel()])
+        keep = np.ones(len(grid), dtype=bool)
+        for ob in obstacles:
+            keep &= ~inside_polygon(grid, ob.boundary[:-1])
+        grid = grid[keep]
+        vel = field.velocity(grid)
+        speed = np.hypot(vel[:, 0], vel[:, 1])
+        unit = vel / np.maximum(speed, 1e-12)[:, None]
+        vectors = 0.7 * step * unit
+        ref = 2.0 * float(self.scenario.leader["max_speed"])
+        t = np.clip(speed / ref, 0.0, 1.0)[:, None]
+        light, dark = np.array([190.0, 210.0, 230.0]), np.array([30.0, 70.0, 140.0])
+        colors = np.round(light + t * (dark - light)).astype(np.uint8)
+        self._log("map/field", self.rr.Arrows2D(origins=grid - 0.5 * vectors, vectors=vectors, colors=colors,
+                                                radii=[-0.8], labels=[f"|V| = {v:.3f} m/s" for v in speed],
+                                                show_labels=False), static=True)
+
+    def _log_plan(self, plan: np.ndarray) -> None:
+        if len(plan) == 0:
+            return
+        key = plan.tobytes()
+        if key == self._plan_key:
+            return
+        self._plan_key = key
+        self._log("map/plan", self.rr.LineStrips2D([plan], colors=[PLAN], radii=[-1.5],
+                                                   labels=["planned streamline (/leader/plan)"]), static=True)
+
+    def log_info(self, report: str | None = None) -> None:
+        """The ``info`` document: run parameters, and the report if given."""
+        s = self.scenario
+        lines = [f"# {s.name} (seed {s.seed})", "",
+                 f"{self.n} robots, tc = {s.tc:g} s; panels per obstacle {s.data['panels_per_obstacle']}; "
+                 f"robot radius {s.robot_radius:g} m, clearance {s.clearance:g} m.", "",
+                 "| follower | follows | ρ_d [m] | φ_d [rad] |", "| --- | --- | --- | --- |"]
+        lines += [f"| R{i} | R{i - 1} | {sp.distance:g} | {sp.bearing:.4f} |" for i, sp in self.specs.items()]
+        lines += ["", f"Map decorations every {self.decorate_every} ticks; trails of the last "
+                  f"{TRAIL_POINTS} decorated positions. The map is flipped to y up."]
+        if report:
+            lines += ["", "## Report", "", "```", report, "```"]
+        self._log("info", self.rr.TextDocument("\n".join(lines), media_type="text/markdown"), static=True)
+
+    def log_path(self, i: int, xy: np.ndarray) -> None:
+        """Robot i's whole path as one faint static strip (when the whole run is known)."""
+        if len(xy):
+            self._log(f"map/robots/{i}/path", self.rr.LineStrips2D(
+                [xy], colors=[_faded(robot_color(i, self.n), 70)], radii=[-1.0], labels=[f"R{i} path"]),
+                static=True)

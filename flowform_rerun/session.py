@@ -1,0 +1,147 @@
+"""Streams and their sinks: an .rrd file, a spawned viewer, a gRPC server for a viewer
+elsewhere, and the live stream of a running co-simulation; the checks made before a viewer
+starts (the SDK itself only logs such failures, or waits)."""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import sys
+import time
+import uuid
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from flowform_protocol.recording import Recording
+from flowform_rerun import ViewerError, import_rerun
+from flowform_rerun.bulk import convert
+from flowform_rerun.layout import default_blueprint
+
+if TYPE_CHECKING:
+    import rerun as rr
+
+APP_ID = "flowform"
+SPAWN_FLUSH_TIMEOUT = 60.0  # s for a spawned viewer to take the data
+DEFAULT_PORT = 9876         # the SDK's default viewer / gRPC port
+
+
+def _recording_id(recording: Recording) -> str:
+    """Deterministic per file content: the same recording converts to the same id, two
+    different recordings of one run id (e.g. a 5 s and a full run) do not collide."""
+    digest = hashlib.sha256(Path(recording.path).read_bytes()).hexdigest()
+    return str(uuid.uuid5(uuid.NAMESPACE_URL, f"flowform:{recording.run_id}:{digest}"))
+
+
+def _stream(rr: Any, recording_id: str) -> rr.RecordingStream:
+    rec = rr.RecordingStream(APP_ID, recording_id=recording_id, send_properties=False)
+    rec.set_log_time_enabled(False)
+    return rec
+
+
+def _name_recording(rec: rr.RecordingStream, recording: Recording) -> None:
+    rec.send_recording_name(f"{recording.run_id} ({Path(recording.path).name})")
+
+
+def save_rrd(recording: Recording, rrd_path: Path, report: str | None = None) -> dict[str, Any]:
+    """Convert a recording into an .rrd file (data + default blueprint); return the counts
+    of :func:`~flowform_rerun.bulk.convert` plus ``rrd`` and ``bytes``."""
+    rr = import_rerun()
+    rrd_path = Path(rrd_path)
+    rrd_path.parent.mkdir(parents=True, exist_ok=True)
+    rrd_path.open("wb").close()   # an unwritable path fails here, before the SDK has data
+    rec = _stream(rr, _recording_id(recording))
+    try:
+        try:
+            rec.save(rrd_path, default_blueprint=default_blueprint(recording.scenario))
+        except RuntimeError as exc:   # the SDK's error for a file it cannot create
+            raise ViewerError(f"{rrd_path}: cannot write: {exc}") from None
+        _name_recording(rec, recording)
+        counts = convert(recording, rec, report=report)
+        rec.flush()
+    finally:
+        rec.disconnect()   # closes the file sink: the footer is written
+    counts.update(rrd=str(rrd_path), bytes=rrd_path.stat().st_size)
+    return counts
+
+
+def rerun_executable() -> str | None:
+    """The ``rerun`` next to this interpreter (the SDK's own viewer), else the SDK's choice."""
+    candidate = Path(sys.executable).parent / "rerun"
+    return str(candidate) if candidate.exists() else None
+
+
+def check_display() -> None:
+    """A spawned viewer without a display dies and the SDK waits for it: refuse up front."""
+    import os
+
+    if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        raise ViewerError("no display to open a viewer on (DISPLAY and WAYLAND_DISPLAY are unset): "
+                         "use --save FILE.rrd, or --serve and a viewer elsewhere")
+
+
+def check_port_free(port: int) -> None:
+    """The SDK only logs a failed listen and then fails the flush: check the port first."""
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        try:
+            sock.bind(("0.0.0.0", port))
+        except OSError as exc:
+            raise ViewerError(f"port {port} is not free ({exc.strerror or exc}): choose another with --port") from None
+
+
+def open_viewer(recording: Recording, serve: bool = False, port: int | None = None,
+                report: str | None = None) -> None:
+    """Show a recording: spawn a local viewer (returns once the viewer has the data), or,
+    with ``serve``, host a gRPC server for a viewer elsewhere and stay until Ctrl-C."""
+    rr = import_rerun()
+    if serve:
+        check_port_free(port or DEFAULT_PORT)
+    else:
+        check_display()
+    rec = _stream(rr, _recording_id(recording))
+    blueprint = default_blueprint(recording.scenario)
+    try:
+        if serve:
+            url = rec.serve_grpc(grpc_port=port or DEFAULT_PORT, default_blueprint=blueprint)
+        else:
+            rr.spawn(port=port or DEFAULT_PORT, default_blueprint=blueprint, recording=rec,
+                     executable_path=rerun_executable())
+        _name_recording(rec, recording)
+        counts = convert(recording, rec, report=report)
+        try:
+            rec.flush(timeout_sec=math.inf if serve else SPAWN_FLUSH_TIMEOUT)
+        except Exception:  # the SDK raises a plain error when the data could not be sent
+            if serve:
+                raise ViewerError("the gRPC server failed (see its messages above)") from None
+            raise ViewerError(f"the Rerun viewer did not take the data within {SPAWN_FLUSH_TIMEOUT:g} s "
+                             "(did it start? see its messages above): use --save FILE.rrd or --serve") from None
+        samples = sum(counts["pose_samples"].values())
+        if not serve:
+            print(f"{recording.path}: sent to the Rerun viewer ({counts['ticks']} ticks, {samples} pose samples)")
+            return
+        print(f"{recording.path}: serving {counts['ticks']} ticks at {url}", flush=True)
+        print(f"  connect a viewer:  rerun --connect {url}", flush=True)
+        print("  from another machine: replace 127.0.0.1 by this machine's address (the server listens "
+              "on every interface); Ctrl-C to stop", flush=True)
+        try:
+            while True:
+                time.sleep(3600)
+        except KeyboardInterrupt:
+            print("stopped", file=sys.stderr)
+    finally:
+        rec.disconnect()
+
+
+def open_live(scenario: dict[str, Any], run_id: str, target: str) -> rr.RecordingStream:
+    """The stream of a running co-simulation: ``target`` "spawn" (a local viewer) or an .rrd
+    path that grows as the run goes; the layout is that of :func:`open_viewer`."""
+    rr = import_rerun()
+    rec = _stream(rr, f"live-{run_id}")
+    blueprint = default_blueprint(scenario)
+    if target == "spawn":
+        rr.spawn(default_blueprint=blueprint, recording=rec, executable_path=rerun_executable())
+    else:
+        rec.save(target, default_blueprint=blueprint)
+    rec.send_recording_name(f"{run_id} (live)")
+    return rec

@@ -1,0 +1,156 @@
+"""Per-tick logging: robot poses and bodies, the map's decorations (trail, bearing, slot,
+estimate) and, in live mode, the series and events of each tick."""
+
+from __future__ import annotations
+
+import math
+from collections import defaultdict
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from flowform.conventions import BEARING_REFERENCE, wrap
+from flowform_protocol import topics
+from flowform_rerun.layout import DECORATE_EVERY, LEVELS, TRAIL_POINTS
+from flowform_rerun.scene import SceneLogger
+
+if TYPE_CHECKING:
+    import rerun as rr
+
+
+def body_outline(x: np.ndarray, y: np.ndarray, theta: np.ndarray, radius: float) -> np.ndarray:
+    """(K, 4, 2) closed triangles pointing along theta, sized by the robot radius."""
+    local = radius * np.array([[1.8, 0.0], [-1.0, 0.9], [-1.0, -0.9], [1.8, 0.0]])
+    c, s = np.cos(theta)[:, None], np.sin(theta)[:, None]
+    px = x[:, None] + c * local[:, 0] - s * local[:, 1]
+    py = y[:, None] + s * local[:, 0] + c * local[:, 1]
+    return np.stack([px, py], axis=-1)
+
+
+def _line_of_sight(theta: np.ndarray | float, phi: np.ndarray | float) -> np.ndarray | float:
+    """World angle of a bearing phi seen from heading theta (conventions.py)."""
+    return theta + BEARING_REFERENCE + phi
+
+
+def _slot(leader_xy: np.ndarray, follower_theta: np.ndarray | float, rho_d: float,
+          phi_d: float) -> np.ndarray:
+    lam = _line_of_sight(follower_theta, phi_d)
+    return np.column_stack([leader_xy[..., 0] - rho_d * np.cos(lam), leader_xy[..., 1] - rho_d * np.sin(lam)])
+
+
+def rho_phi(lead: np.ndarray, foll: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """True (rho, phi) of (K, 3) leader poses seen from (K, 3) follower poses."""
+    dx, dy = lead[:, 0] - foll[:, 0], lead[:, 1] - foll[:, 1]
+    return np.hypot(dx, dy), np.asarray(wrap(np.arctan2(dy, dx) - foll[:, 2] - BEARING_REFERENCE), dtype=float)
+
+
+def event_text(ev: dict[str, Any]) -> str:
+    """An /events message as one line of the ``events`` log."""
+    return f"{ev['kind']} ({ev.get('source', '?')}): {ev['message']}"
+
+
+class RerunLogger(SceneLogger):
+    """Logs a run into a :class:`rerun.RecordingStream`, message by message.
+
+    Call :meth:`log_static` once (scenario, and the plan if known), then :meth:`log_tick`
+    for every tick with that tick's ``(topic, payload)`` messages in any order.
+
+    ``bulk=False`` (live mode): :meth:`log_tick` logs everything: poses, bodies, series,
+    events and the decorations.  ``bulk=True``: it logs the decorations only, and the caller
+    sends poses, series and events as columns (:func:`~flowform_rerun.bulk.convert`); both give the same data.
+    Decorations are logged on ticks that are multiples of ``decorate_every``.
+    """
+
+    def __init__(self, rec: rr.RecordingStream, *, decorate_every: int = DECORATE_EVERY,
+                 bulk: bool = False) -> None:
+        super().__init__(rec, decorate_every=decorate_every)
+        self.bulk = bulk
+        self._trail: dict[int, list[tuple[float, float]]] = defaultdict(list)
+
+    def _set_time(self, tick: int) -> None:
+        self.rec.set_time("tick", sequence=tick)
+        self.rec.set_time("sim_time", duration=np.timedelta64(tick * self.tick_ns, "ns"))
+
+    def decorates(self, tick: int) -> bool:
+        """Whether :meth:`log_tick` draws the map decorations at this tick."""
+        return tick % self.decorate_every == 0
+
+    # -- per tick --------------------------------------------------------------------------
+    def log_tick(self, tick: int, messages: list[tuple[str, dict[str, Any]]]) -> None:
+        """One tick's messages: decorations (every ``decorate_every`` ticks) and, in live
+        mode, poses, bodies, series and events."""
+        if self.scenario is None:
+            raise RuntimeError("RerunLogger.log_static must be called before log_tick")
+        rr = self.rr
+        poses: dict[int, np.ndarray] = {}
+        estimates: dict[int, dict[str, Any]] = {}
+        cmds: dict[int, dict[str, Any]] = {}
+        events: list[dict[str, Any]] = []
+        for topic, payload in messages:
+            kind = topics.kind_of(topic)
+            if kind == "pose":
+                poses[topics.robot_of(topic)] = np.array([payload["x"], payload["y"], payload["theta"]])
+            elif kind == "estimate":
+                estimates[topics.robot_of(topic)] = payload
+            elif kind == "cmd":
+                cmds[topics.robot_of(topic)] = payload
+            elif kind == "event":
+                events.append(payload)
+            elif kind == "plan":
+                self._log_plan(np.array(payload["streamline"], dtype=float).reshape(-1, 2))
+        decorate = self.decorates(tick)
+        if not (decorate or not self.bulk):
+            return
+        self._set_time(tick)
+        if not self.bulk:
+            self._log_series_tick(poses, estimates, cmds, events)
+        if not decorate:
+            return
+        for i in sorted(poses):
+            trail = self._trail[i]
+            trail.append((float(poses[i][0]), float(poses[i][1])))
+            del trail[:-TRAIL_POINTS]
+            self._log(f"map/robots/{i}/trail", rr.LineStrips2D.from_fields(strips=[np.array(trail)]))
+        for i, spec in self.specs.items():
+            if i in poses and i - 1 in poses:
+                foll, lead = poses[i], poses[i - 1]
+                self._log(f"map/bearing/{i}", rr.LineStrips2D.from_fields(strips=[np.array([foll[:2], lead[:2]])]))
+                slot = _slot(lead[None, :2], foll[2], spec.distance, spec.bearing)
+                self._log(f"map/slot/{i}", rr.Points2D.from_fields(positions=slot))
+            if i in poses and i in estimates:
+                est, foll = estimates[i], poses[i]
+                lam = _line_of_sight(foll[2], est["phi"])
+                seen = [[foll[0] + est["rho"] * math.cos(lam), foll[1] + est["rho"] * math.sin(lam)]]
+                self._log(f"map/estimate/{i}", rr.Points2D.from_fields(positions=seen))
+
+    def _log_series_tick(self, poses: dict[int, np.ndarray], estimates: dict[int, dict[str, Any]],
+                         cmds: dict[int, dict[str, Any]], events: list[dict[str, Any]]) -> None:
+        """Live mode: the rows :func:`send_bulk` sends as columns, for one tick."""
+        rr = self.rr
+        for i in sorted(poses):
+            p = poses[i]
+            self._log(f"map/robots/{i}/pose", rr.Points2D.from_fields(positions=[p[:2]]))
+            body = body_outline(p[0:1], p[1:2], p[2:3], self.radius)[0]
+            self._log(f"map/robots/{i}/body", rr.LineStrips2D.from_fields(strips=[body]))
+        for i in sorted(cmds):
+            self._log(f"series/{i}/cmd/v", rr.Scalars(cmds[i]["v"]))
+            self._log(f"series/{i}/cmd/omega", rr.Scalars(cmds[i]["omega"]))
+            if "flow_speed" in cmds[i]:
+                self._log(f"series/{i}/flow_speed", rr.Scalars(cmds[i]["flow_speed"]))
+        for i, spec in self.specs.items():
+            if i in poses and i - 1 in poses:
+                rho, phi = rho_phi(poses[i - 1][None, :], poses[i][None, :])
+                self._log(f"series/{i}/formation/rho", rr.Scalars(float(rho[0] - spec.distance)))
+                self._log(f"series/{i}/formation/phi", rr.Scalars(float(wrap(phi[0] - spec.bearing))))
+                if i in estimates:
+                    est = estimates[i]
+                    self._log(f"series/{i}/bearing_error", rr.Scalars(float(wrap(est["phi"] - phi[0]))))
+                    self._log(f"series/{i}/distance_error", rr.Scalars(float(est["rho"] - rho[0])))
+            if i in estimates:
+                est = estimates[i]
+                sp, sr = 2.0 * math.sqrt(est["covariance"][4]), 2.0 * math.sqrt(est["covariance"][0])
+                self._log(f"series/{i}/bearing_2sigma", rr.Scalars([sp, -sp]))
+                self._log(f"series/{i}/distance_2sigma", rr.Scalars([sr, -sr]))
+                self._log(f"series/{i}/observability", rr.Scalars(est["observability"]))
+        for ev in events:
+            self._log("events", rr.TextLog(event_text(ev), level=LEVELS.get(ev["level"], "INFO")))
