@@ -10,9 +10,9 @@ from __future__ import annotations
 import sys
 
 from flowform.scenario import scenario_from_dict
-from flowform_cli.args import OneLineParser
 from flowform_protocol.nodes import LeaderNode
 from flowform_services.agent_loop import run_agent
+from flowform_services.args import OneLineParser
 from flowform_services.bus import Bus, add_bus_arguments, fetch_scenario, run_client
 
 SERVICE = "leader"
