@@ -336,7 +336,7 @@ def _without_option(argv: list[str], flag: str) -> Iterator[str]:
 
 # -- running -------------------------------------------------------------------------------
 @dataclass
-class Plan:
+class LaunchPlan:
     services: list[LocalService]
     commands: dict[str, list[str]]
     recording: Path | None
@@ -356,8 +356,8 @@ def find_compose_files(files: list[Path] | None) -> list[Path]:
 
 
 @contextmanager
-def plan(files: list[Path] | None, scale_items: list[str], out: Path | None = None,
-         progress: bool = True) -> Iterator[Plan]:
+def launch_plan(files: list[Path] | None, scale_items: list[str], out: Path | None = None,
+                progress: bool = True) -> Iterator[LaunchPlan]:
     """Read, interpolate and translate; yields the commands (named volumes live meanwhile)."""
     files = find_compose_files(files)
     project = files[0].resolve().parent
@@ -392,7 +392,7 @@ def plan(files: list[Path] | None, scale_items: list[str], out: Path | None = No
             for k in range(1, svc.replicas + 1):
                 name = svc.name if svc.replicas == 1 else f"{svc.name}_{k}"
                 commands[name] = [shell_env, "-C", str(svc.cwd), *assignments, *argv]
-        yield Plan(services, commands, recording, scenario)
+        yield LaunchPlan(services, commands, recording, scenario)
 
 
 def _resolve(path: str | None, cwd: Path) -> Path | None:
@@ -431,7 +431,7 @@ def run_up(files: list[Path] | None, scale_items: list[str], out: Path | None = 
     from flowform_cli.progress import Progress
     from flowform_cli.report import print_report
 
-    with plan(files, scale_items, out, progress=not quiet) as p:
+    with launch_plan(files, scale_items, out, progress=not quiet) as p:
         if dry_run:
             for name, cmd in p.commands.items():
                 print(f"{name}: {shlex.join(cmd)}")

@@ -9,10 +9,11 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from flowform.conventions import wrap
+from flowform.kinematics import relative_state
 from flowform_protocol import topics
 from flowform_protocol.recording import Recording
 from flowform_rerun.layout import DECORATE_EVERY, LEVELS
-from flowform_rerun.ticks import RerunLogger, body_outline, event_text, rho_phi
+from flowform_rerun.ticks import RerunLogger, body_outline, event_text
 
 if TYPE_CHECKING:
     import rerun as rr
@@ -73,7 +74,7 @@ def send_bulk(logger: RerunLogger, recording: Recording, rec: rr.RecordingStream
         valid = np.flatnonzero(~np.isnan(lead[:, 0]) & ~np.isnan(foll[:, 0]))
         rho = np.full(len(lead), np.nan)
         phi = np.full(len(lead), np.nan)
-        rho[valid], phi[valid] = rho_phi(lead[valid], foll[valid])
+        rho[valid], phi[valid], _ = relative_state(lead[valid], foll[valid])
         cols.send(f"series/{i}/formation/rho", valid, rr.Scalars.columns(scalars=rho[valid] - spec.distance))
         cols.send(f"series/{i}/formation/phi", valid,
                   rr.Scalars.columns(scalars=np.asarray(wrap(phi[valid] - spec.bearing), dtype=float)))

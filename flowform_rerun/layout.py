@@ -18,7 +18,7 @@ FIT = (20, 20, 20)
 PANEL_A, PANEL_B = (192, 57, 43), (241, 148, 138)
 VORTEX = (192, 57, 43)
 COLLOCATION = (44, 62, 80)
-PLAN = (0, 0, 0)
+PLAN_COLOR = (0, 0, 0)
 LEVELS = {"info": "INFO", "warning": "WARN", "error": "ERROR"}
 
 

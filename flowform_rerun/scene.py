@@ -21,7 +21,7 @@ from flowform_rerun.layout import (
     PALETTE,
     PANEL_A,
     PANEL_B,
-    PLAN,
+    PLAN_COLOR,
     TRAIL_POINTS,
     VORTEX,
     robot_color,
@@ -197,7 +197,7 @@ class SceneLogger:
         if key == self._plan_key:
             return
         self._plan_key = key
-        self._log("map/plan", self.rr.LineStrips2D([plan], colors=[PLAN], radii=[-1.5],
+        self._log("map/plan", self.rr.LineStrips2D([plan], colors=[PLAN_COLOR], radii=[-1.5],
                                                    labels=["planned streamline (/leader/plan)"]), static=True)
 
     def log_info(self, report: str | None = None) -> None:

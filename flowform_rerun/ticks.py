@@ -10,6 +10,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from flowform.conventions import BEARING_REFERENCE, wrap
+from flowform.kinematics import relative_state
 from flowform_protocol import topics
 from flowform_rerun.layout import DECORATE_EVERY, LEVELS, TRAIL_POINTS
 from flowform_rerun.scene import SceneLogger
@@ -36,12 +37,6 @@ def _slot(leader_xy: np.ndarray, follower_theta: np.ndarray | float, rho_d: floa
           phi_d: float) -> np.ndarray:
     lam = _line_of_sight(follower_theta, phi_d)
     return np.column_stack([leader_xy[..., 0] - rho_d * np.cos(lam), leader_xy[..., 1] - rho_d * np.sin(lam)])
-
-
-def rho_phi(lead: np.ndarray, foll: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """True (rho, phi) of (K, 3) leader poses seen from (K, 3) follower poses."""
-    dx, dy = lead[:, 0] - foll[:, 0], lead[:, 1] - foll[:, 1]
-    return np.hypot(dx, dy), np.asarray(wrap(np.arctan2(dy, dx) - foll[:, 2] - BEARING_REFERENCE), dtype=float)
 
 
 def event_text(ev: dict[str, Any]) -> str:
@@ -139,7 +134,7 @@ class RerunLogger(SceneLogger):
                 self._log(f"series/{i}/flow_speed", rr.Scalars(cmds[i]["flow_speed"]))
         for i, spec in self.specs.items():
             if i in poses and i - 1 in poses:
-                rho, phi = rho_phi(poses[i - 1][None, :], poses[i][None, :])
+                rho, phi, _ = relative_state(poses[i - 1][None, :], poses[i][None, :])
                 self._log(f"series/{i}/formation/rho", rr.Scalars(float(rho[0] - spec.distance)))
                 self._log(f"series/{i}/formation/phi", rr.Scalars(float(wrap(phi[0] - spec.bearing))))
                 if i in estimates:

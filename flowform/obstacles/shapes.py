@@ -10,7 +10,6 @@ Each satisfies :class:`flowform.obstacles.base.Shape`.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
@@ -24,9 +23,7 @@ def _xy(p: np.ndarray) -> str:
 
 
 def _ring(center: np.ndarray, radius: float, start: float, end: float, segments: int) -> np.ndarray:
-    # pieces in proportion to the sweep (a short arc needs fewer), enough to look smooth
-    pieces = max(16, math.ceil(segments * abs(end - start) / (2.0 * np.pi)))
-    angles = np.linspace(start, end, pieces + 1)
+    angles = np.linspace(start, end, segments + 1)
     return center + radius * np.column_stack([np.cos(angles), np.sin(angles)])
 
 
