@@ -12,6 +12,7 @@ from flowform.conventions import wrap
 from flowform.kinematics import relative_state
 from flowform_protocol import topics
 from flowform_protocol.recording import Recording
+from flowform_protocol.tables import pose_table
 from flowform_rerun.layout import DECORATE_EVERY, LEVELS
 from flowform_rerun.ticks import RerunLogger, body_outline, event_text
 
@@ -36,14 +37,6 @@ class _Columns:
         self.rows[path] = self.rows.get(path, 0) + len(ticks)
 
 
-def _pose_table(recording: Recording, i: int) -> tuple[np.ndarray, np.ndarray]:
-    """(ticks, (K, 3) poses) of robot i as recorded."""
-    msgs = recording.messages.get(topics.pose(i), [])
-    ticks = np.array([m["tick"] for m in msgs], dtype=np.int64)
-    poses = np.array([[m["x"], m["y"], m["theta"]] for m in msgs], dtype=float).reshape(-1, 3)
-    return ticks, poses
-
-
 def send_bulk(logger: RerunLogger, recording: Recording, rec: rr.RecordingStream) -> dict[str, int]:
     """Poses, bodies, series and events of a recording (or of a window of a live run: any
     object with ``messages``) as columns."""
@@ -53,7 +46,7 @@ def send_bulk(logger: RerunLogger, recording: Recording, rec: rr.RecordingStream
     horizon = 1 + max((m["tick"] for msgs in recording.messages.values() for m in msgs), default=-1)
     by_tick = np.full((n + 1, max(horizon, 0), 3), np.nan)
     for i in range(1, n + 1):
-        ticks, poses = _pose_table(recording, i)
+        ticks, poses = pose_table(recording.messages, i)
         by_tick[i, ticks] = poses
         cols.send(f"map/robots/{i}/pose", ticks, rr.Points2D.columns(positions=poses[:, :2]))
         bodies = body_outline(poses[:, 0], poses[:, 1], poses[:, 2], logger.radius)
@@ -135,7 +128,7 @@ def convert(recording: Recording, rec: rr.RecordingStream, *, bulk: bool = True,
         for tick in sorted(ticks):
             logger.log_tick(tick, ticks[tick])
         for i in range(1, logger.n + 1):
-            logger.log_path(i, _pose_table(recording, i)[1][:, :2])
+            logger.log_path(i, pose_table(recording.messages, i)[1][:, :2])
     for path, count in logger.rows.items():
         rows[path] = rows.get(path, 0) + count
     return {

@@ -17,9 +17,16 @@ from flowform_protocol import topics
 Messages = dict[str, list[dict[str, Any]]]
 
 
+def pose_table(messages: Messages, i: int) -> tuple[np.ndarray, np.ndarray]:
+    """(ticks, (T, 3) true poses) of robot i, as recorded."""
+    msgs = messages.get(topics.pose(i), [])
+    ticks = np.array([m["tick"] for m in msgs], dtype=np.int64)
+    return ticks, np.array([[m["x"], m["y"], m["theta"]] for m in msgs], dtype=float).reshape(-1, 3)
+
+
 def pose_array(messages: Messages, i: int) -> np.ndarray:
     """(T, 3) true poses of robot i, tick by tick."""
-    return np.array([[m["x"], m["y"], m["theta"]] for m in messages.get(topics.pose(i), [])]).reshape(-1, 3)
+    return pose_table(messages, i)[1]
 
 
 def true_relative_states(messages: Messages, i: int) -> np.ndarray:
