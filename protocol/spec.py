@@ -21,8 +21,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-ROLES = ("leader", "follower")
-
 
 def role(robot: int) -> str:
     """'leader' for robot 1, else 'follower'."""

@@ -83,7 +83,7 @@ def inputs_of(robot: int) -> tuple[tuple[str, int], ...]:
     for spec in TABLE:
         for route in spec.receivers:
             source = robot - route.robot_offset
-            if route.to == role(robot) and source >= 1 and has_robot(spec, source):
+            if route.to == role(robot) and has_robot(spec, source):
                 out.append((topic(spec.kind, source), route.tick_offset))
     return tuple(out)
 
