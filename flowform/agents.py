@@ -37,10 +37,22 @@ class LeaderAgent:
                                       lead["capture_radius"])
         self.plan = NavigationPlan(field, streamline)
         self.controller = LeaderController(scenario, field)
+        # moving obstacle k -> the point whose pose the world reports (motion.reference_point)
+        self.references = {k: m.origin for k, m in scenario.motions().items()}
+        self.n_bodies = len(field.panel_slices)
 
-    def step(self, pose: np.ndarray) -> LeaderCommand:
-        """Command for the true pose of this tick."""
-        return self.controller.command(pose)
+    def step(self, pose: np.ndarray, obstacles: dict[int, tuple[float, float, float, float]] | None = None
+             ) -> LeaderCommand:
+        """Command for the true pose of this tick; ``obstacles`` gives each moving obstacle's
+        reported (x, y, u, v) of this tick, and the field is re-solved around them
+        (PanelField.moved: the moving-body boundary condition)."""
+        if not obstacles:
+            return self.controller.command(pose)
+        offsets, velocities = [(0.0, 0.0)] * self.n_bodies, [(0.0, 0.0)] * self.n_bodies
+        for k, (x, y, u, v) in obstacles.items():
+            ref = self.references[k]
+            offsets[k], velocities[k] = (x - ref[0], y - ref[1]), (u, v)
+        return self.controller.command(pose, self.plan.field.moved(offsets, velocities))
 
 
 @dataclass(frozen=True)

@@ -16,7 +16,7 @@ Definitions (robots i = 1..n, followers i >= 2, truth from the recorded true pos
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -41,6 +41,7 @@ class RunRecord:
         estimates: per follower i, the (K, 3) estimates (rho, phi, alpha) tick by tick.
         observability: per follower i, the (K,) observability indicator.
         end: (kind, message, t) of the event that ended the run, None if none did.
+        obstacle_offsets: per moving obstacle k, its (T, 2) displacement d(t) tick by tick.
     """
 
     run_id: str | None
@@ -49,6 +50,7 @@ class RunRecord:
     estimates: dict[int, np.ndarray]
     observability: dict[int, np.ndarray]
     end: tuple[str, str, float] | None
+    obstacle_offsets: dict[int, np.ndarray] = field(default_factory=dict)
 
 
 def relative_states(leader_poses: np.ndarray, follower_poses: np.ndarray) -> np.ndarray:
@@ -66,8 +68,14 @@ def compute_metrics(scenario: Scenario, run: RunRecord) -> dict[str, Any]:
         xy = poses[:, :2]
         if len(xy) == 0:
             continue
-        robot_clear = np.min([np.min(signed_distance(xy, np.array(o["points"]), o["closed"]))
-                              for o in scenario.data["obstacles"]] or [np.inf]) - scenario.robot_radius
+        distances = []
+        for k, o in enumerate(scenario.data["obstacles"]):
+            at = xy
+            if k in run.obstacle_offsets:  # a moving outline: compare where both were at each tick
+                count = min(len(xy), len(run.obstacle_offsets[k]))
+                at = xy[:count] - run.obstacle_offsets[k][:count]
+            distances.append(np.min(signed_distance(at, np.array(o["points"]), o["closed"])) if len(at) else np.inf)
+        robot_clear = np.min(distances or [np.inf]) - scenario.robot_radius
         clearance = min(clearance, float(robot_clear))
         collided += int(robot_clear < 0.0)
 

@@ -74,12 +74,13 @@ class LeaderController:
         self.capture_radius = lead["capture_radius"]
         self.stagnation_speed = lead["stagnation_speed"]
 
-    def command(self, pose: np.ndarray) -> LeaderCommand:
-        """(v, omega) for the pose (x, y, theta), and whether the run goes on."""
+    def command(self, pose: np.ndarray, field: PanelField | None = None) -> LeaderCommand:
+        """(v, omega) for the pose (x, y, theta), and whether the run goes on; ``field``
+        replaces the planned field for this tick (moving obstacles)."""
         x, y, theta = pose
         if np.hypot(x - self.goal[0], y - self.goal[1]) <= self.capture_radius:
             return LeaderCommand(0.0, 0.0, Status.ARRIVED, 0.0)
-        u, w = self.field.velocity(np.array([x, y]))
+        u, w = (field or self.field).velocity(np.array([x, y]))
         speed = float(np.hypot(u, w))
         if speed < self.stagnation_speed:
             return LeaderCommand(0.0, 0.0, Status.STAGNATION, speed)

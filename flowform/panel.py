@@ -94,6 +94,9 @@ class PanelField:
         free_stream: uniform velocity (u, v), m/s.
         sources: ``[((x, y), sigma), ...]`` with ``sigma >= 0`` (volume flux, m^2/s).
         sinks: ``[((x, y), mu), ...]`` with ``mu >= 0``.
+        body_velocities: per boundary, the velocity (u, v) of a rigidly translating body
+            (default: all at rest); see :meth:`moved`.
+        influence: the influence matrix of these boundaries, if already known (:meth:`moved`).
 
     Attributes:
         strengths: (N,) vortex strengths gamma_j, clockwise positive, in panel order
@@ -118,6 +121,8 @@ class PanelField:
         free_stream: Point = (0.0, 0.0),
         sources: Sequence[tuple[Point, float]] = (),
         sinks: Sequence[tuple[Point, float]] = (),
+        body_velocities: Sequence[Point] | None = None,
+        influence: np.ndarray | None = None,
     ) -> None:
         starts, ends, slices = [], [], []
         count = 0
@@ -154,27 +159,49 @@ class PanelField:
         )
         self._z_vortex = _to_complex(self.vortex_points)
 
-        # Influence matrix (Eq. 7-10): normal velocity at c_i of a unit clockwise vortex j,
-        # Re(w n) with w = i / (2 pi (c_i - z_j)) and n = n_x + i n_y.
-        # Expanded in reals: (n_x dy - n_y dx) / (2 pi r^2), with (dx, dy) = c_i - z_j.
-        dx = self.collocation_points[:, :1] - self.vortex_points[:, 0]
-        dy = self.collocation_points[:, 1:] - self.vortex_points[:, 1]
-        r2 = dx * dx
-        r2 += dy * dy
-        r2 *= 2.0 * np.pi
-        dy *= self.normals[:, :1]
-        dx *= self.normals[:, 1:]
-        dy -= dx
-        dy /= r2
-        self.influence_matrix = dy
+        self.influence_matrix = _normal_influence(self.collocation_points, self.normals, self.vortex_points) \
+            if influence is None else influence
         rhs = -np.einsum("ik,ik->i", self.background_velocity(self.collocation_points), self.normals)
+        if body_velocities is not None:  # moving bodies: (V - V_b) . n = 0
+            for s, (u, v) in zip(slices, body_velocities, strict=True):
+                rhs[s] += u * self.normals[s, 0] + v * self.normals[s, 1]
         self.strengths = np.linalg.solve(self.influence_matrix, rhs) if count else np.zeros(0)
 
         self._c_vortex = self.strengths * (0.5j / np.pi)
         self._z_all = np.concatenate([self._z_bg, self._z_vortex])
         self._c_all = np.concatenate([self._c_bg, self._c_vortex])
-        self._far = [_FarField(self._z_vortex[s], self._c_vortex[s]) for s in slices]
+        self._far_fields: list[_FarField] | None = None
         self._condition_number: float | None = None
+        self._nodes = [np.asarray(nodes, dtype=float) for nodes in boundaries]
+
+    def moved(self, offsets: Sequence[Point], body_velocities: Sequence[Point]) -> PanelField:
+        """This field with boundary b shifted rigidly by ``offsets[b]`` and moving with
+        ``body_velocities[b]``: the boundary condition becomes (V - V_b) . n = 0 at every
+        collocation point of body b.
+
+        A translation changes neither a body's panel geometry relative to itself nor its
+        normals, so the diagonal blocks of the influence matrix (a body's vortices at its own
+        collocation points) are reused, and so is every block between two bodies shifted by
+        the same offset; only the blocks between bodies that moved relative to each other are
+        recomputed, then the N x N system is solved again."""
+        shifts = [np.asarray(o, dtype=float) for o in offsets]
+        influence = self.influence_matrix.copy()
+        for a, sa in enumerate(self.panel_slices):
+            for b, sb in enumerate(self.panel_slices):
+                if a != b and not np.array_equal(shifts[a], shifts[b]):
+                    influence[sa, sb] = _normal_influence(self.collocation_points[sa] + shifts[a], self.normals[sa],
+                                                          self.vortex_points[sb] + shifts[b])
+        return PanelField([nodes + shift for nodes, shift in zip(self._nodes, shifts, strict=True)],
+                          free_stream=tuple(self.free_stream), sources=[(tuple(p), s) for p, s in self.sources],
+                          sinks=[(tuple(p), s) for p, s in self.sinks], body_velocities=body_velocities,
+                          influence=influence)
+
+    @property
+    def _far(self) -> list[_FarField]:
+        """Each boundary's far-field expansion, built on the first evaluation at many points."""
+        if self._far_fields is None:
+            self._far_fields = [_FarField(self._z_vortex[s], self._c_vortex[s]) for s in self.panel_slices]
+        return self._far_fields
 
     @property
     def n_panels(self) -> int:
@@ -210,6 +237,22 @@ class PanelField:
                 w[near] += _direct_sum(z[near], self._z_vortex[s], self._c_vortex[s])
         vel = _from_w(w)
         return vel[0] if pts.ndim == 1 else vel
+
+
+def _normal_influence(collocation: np.ndarray, normals: np.ndarray, vortices: np.ndarray) -> np.ndarray:
+    """Influence matrix block (Eq. 7-10): normal velocity at collocation point i of a unit
+    clockwise vortex j, Re(w n) with w = i / (2 pi (c_i - z_j)) and n = n_x + i n_y.
+    Expanded in reals: (n_x dy - n_y dx) / (2 pi r^2), with (dx, dy) = c_i - z_j."""
+    dx = collocation[:, :1] - vortices[:, 0]
+    dy = collocation[:, 1:] - vortices[:, 1]
+    r2 = dx * dx
+    r2 += dy * dy
+    r2 *= 2.0 * np.pi
+    dy *= normals[:, :1]
+    dx *= normals[:, 1:]
+    dy -= dx
+    dy /= r2
+    return dy
 
 
 def _from_w(w: np.ndarray) -> np.ndarray:

@@ -25,6 +25,7 @@ import yaml
 from flowform.conventions import BEARING_REFERENCE, wrap
 from flowform.fitting import FitError
 from flowform.geometry import inside_polygon, polygons_overlap
+from flowform.motion import Motion, build_motion
 from flowform.obstacles import Obstacle, build_obstacle
 
 
@@ -68,7 +69,12 @@ DEFAULTS: dict[str, Any] = {
     },
 }
 FOLLOWER_DEFAULTS: dict[str, Any] = {"heading": None, "initial_distance": None}
-OBSTACLE_DEFAULTS: dict[str, Any] = {"name": None, "closed": True, "panels": None}
+OBSTACLE_DEFAULTS: dict[str, Any] = {"name": None, "closed": True, "panels": None, "motion": None}
+#: obstacles[].motion by type: (defaults, required keys).
+MOTION_KEYS: dict[str, tuple[dict[str, Any], set[str]]] = {
+    "velocity": ({}, {"velocity"}),
+    "waypoints": ({"loop": False}, {"points", "speed"}),
+}
 ALLOWED_TOP = {"name", "seed", "tc", "duration", "panels_per_obstacle", "robot", "flow",
                "obstacles", "leader", "formation", "estimator", "description"}
 
@@ -178,6 +184,11 @@ class Scenario:
                            o["panels"] or self.data["panels_per_obstacle"], self.clearance)
             for o in self.data["obstacles"]
         ]
+
+    def motions(self) -> dict[int, Motion]:
+        """The motion of every moving obstacle, by its index in ``obstacles``."""
+        return {k: build_motion(o["motion"], np.array(o["points"]))
+                for k, o in enumerate(self.data["obstacles"]) if o.get("motion")}
 
     def to_dict(self) -> dict[str, Any]:
         """The normalised scenario (all defaults filled in), safe to serialise as JSON."""
@@ -357,12 +368,39 @@ class _Validator:
                 ob["panels"] = self.number(f"{path}.panels", ob["panels"], positive=True, integer=True)
                 if ob["panels"] < 3:
                     self.fail(f"{path}.panels", f"need at least 3 panels, got {ob['panels']}")
+            if ob.get("motion") is not None:
+                ob["motion"] = self.motion(f"{path}.motion", ob["motion"])
+            else:
+                ob.pop("motion", None)  # static: no key, so static scenarios normalise as before
             if ob["name"] is None:
                 ob["name"] = f"obstacle{k + 1}"
             elif not isinstance(ob["name"], str):
                 self.fail(f"{path}.name", f"expected a string, got {_kind(ob['name'])}")
             out.append(ob)
         return out
+
+    def motion(self, path: str, raw: Any) -> dict[str, Any]:
+        """``obstacles[].motion`` (flowform/motion.py): constant velocity, or waypoints."""
+        if not isinstance(raw, dict) or raw.get("type") not in MOTION_KEYS:
+            self.fail(f"{path}.type", f"expected one of {', '.join(MOTION_KEYS)}, got "
+                      f"{_kind(raw.get('type') if isinstance(raw, dict) else raw)}")
+        kind = raw["type"]
+        defaults, required = MOTION_KEYS[kind]
+        motion = self.mapping(path, raw, {"type": kind, **defaults}, required)
+        if kind == "velocity":
+            motion["velocity"] = self.vector(f"{path}.velocity", motion["velocity"], 2)
+            return motion
+        points = motion["points"]
+        if not isinstance(points, list) or not points:
+            self.fail(f"{path}.points", f"expected a non-empty list of [x, y] waypoints, got {_kind(points)}")
+        motion["points"] = [self.vector(f"{path}.points[{j}]", p, 2) for j, p in enumerate(points)]
+        for j in range(1, len(points)):
+            if motion["points"][j] == motion["points"][j - 1]:
+                self.fail(f"{path}.points[{j}]", "repeats the waypoint before it")
+        motion["speed"] = self.number(f"{path}.speed", motion["speed"], positive=True)
+        if not isinstance(motion["loop"], bool):
+            self.fail(f"{path}.loop", f"expected true or false, got {_kind(motion['loop'])}")
+        return motion
 
     def leader(self, raw: Any) -> dict[str, Any]:
         lead = self.mapping("leader", raw, DEFAULTS["leader"], {"start", "goal"})

@@ -55,6 +55,8 @@ class World:
         est = scenario.estimator
         self._noise_std = np.sqrt([est["bearing_noise_var"], est["heading_noise_var"]])
         self._outlines = [(np.array(o["points"]), o["closed"], o["name"]) for o in scenario.data["obstacles"]]
+        self.motions = scenario.motions()
+        self.tick = 0
         # Bounding circle of each outline: robots far outside it skip the exact distance.
         self._bounds = [(pts.mean(axis=0), float(np.max(np.linalg.norm(pts - pts.mean(axis=0), axis=1))))
                         for pts, _, _ in self._outlines]
@@ -72,16 +74,34 @@ class World:
             out.append((wrap(phi + float(noise[0])), wrap(alpha + float(noise[1]))))
         return out
 
+    def obstacle_states(self) -> dict[int, tuple[float, float, float, float]]:
+        """Moving obstacle k -> (x, y, u, v) of its reference point at this tick (motion.py)."""
+        t = self.tick * self.tc
+        out = {}
+        for k, motion in self.motions.items():
+            dx, dy = motion.displacement(t)
+            u, v = motion.velocity_at(t)
+            out[k] = (float(motion.origin[0] + dx), float(motion.origin[1] + dy), u, v)
+        return out
+
+    def _offsets(self) -> list[np.ndarray]:
+        """Each obstacle's displacement d(t) at this tick (zero for a static one)."""
+        t = self.tick * self.tc
+        return [np.array(self.motions[k].displacement(t)) if k in self.motions else np.zeros(2)
+                for k in range(len(self._outlines))]
+
     def clearances(self) -> np.ndarray:
-        """(n,) distance from each robot's disc to the nearest true obstacle outline; exact
-        below ``BROAD_PHASE`` metres, a lower bound (from bounding circles) above it."""
+        """(n,) distance from each robot's disc to the nearest true obstacle outline (where
+        it is at this tick); exact below ``BROAD_PHASE`` metres, a lower bound (from bounding
+        circles) above it."""
         xy = self.poses[:, :2]
         out = np.full(self.n, np.inf)
-        for (outline, closed, _), (center, reach) in zip(self._outlines, self._bounds, strict=True):
-            bound = np.hypot(xy[:, 0] - center[0], xy[:, 1] - center[1]) - reach - self.radius
+        for (outline, closed, _), (center, reach), shift in zip(self._outlines, self._bounds, self._offsets(),
+                                                                 strict=True):
+            bound = np.hypot(xy[:, 0] - center[0] - shift[0], xy[:, 1] - center[1] - shift[1]) - reach - self.radius
             near = bound < BROAD_PHASE
             if np.any(near):
-                bound[near] = signed_distance(xy[near], outline, closed) - self.radius
+                bound[near] = signed_distance(xy[near] - shift, outline, closed) - self.radius
             out = np.minimum(out, bound)
         return out
 
@@ -107,7 +127,9 @@ class World:
     def advance(self, commands: list[tuple[float, float]]) -> None:
         """Step 3b: integrate every robot over one tick with its command."""
         self.poses = np.array([step_pose(p, v, w, self.tc) for p, (v, w) in zip(self.poses, commands, strict=True)])
+        self.tick += 1
 
     def _nearest_obstacle(self, robot: int) -> str:
-        dists = [signed_distance(self.poses[robot : robot + 1, :2], o, c)[0] for o, c, _ in self._outlines]
+        dists = [signed_distance(self.poses[robot : robot + 1, :2] - shift, o, c)[0]
+                 for (o, c, _), shift in zip(self._outlines, self._offsets(), strict=True)]
         return self._outlines[int(np.argmin(dists))][2]

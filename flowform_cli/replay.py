@@ -66,7 +66,8 @@ class Checker:
 
     def __init__(self, recording: Recording) -> None:
         self.recorded = {t: _by_tick(m) for t, m in recording.messages.items()}
-        self.rank = topics.topic_rank(recording.n_robots)
+        self.moving = topics.moving_obstacles(recording.scenario)
+        self.rank = topics.topic_rank(recording.n_robots, self.moving)
         self.first: Difference | None = None
         self.compared = 0
 
@@ -93,7 +94,7 @@ class Checker:
         """The input frame ``robot`` got at ``tick`` (topics.inputs_of), from the recording;
         None where the recording ends before it (an input of tick k is missing)."""
         frame = {}
-        for topic, offset in topics.inputs_of(robot):
+        for topic, offset in topics.inputs_of(robot, self.moving):
             message = self.recorded_one(topic, tick + offset)
             if message is not None:
                 frame[topic] = message
@@ -122,7 +123,7 @@ def check_in_process(recording: Recording) -> tuple[Difference | None, int]:
             checker.compare(k, produced, [t for t, _ in produced])
             break  # a truncated last tick: nothing to integrate
         produced += world.finish_tick(commands)  # type: ignore[arg-type]
-        checker.compare(k, produced, topics.world_outputs(n))
+        checker.compare(k, produced, topics.world_outputs(n, checker.moving))
         if world.done:
             break
 

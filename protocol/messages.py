@@ -18,9 +18,14 @@ from flowform_protocol.topics import topic
 Message = tuple[str, dict[str, Any]]
 
 
+#: Fields that name the topic's index (``{i}`` in spec.TABLE) and are not in the payload.
+INDEX_FIELDS = ("robot", "obstacle")
+
+
 class _Message:
     KIND: ClassVar[str]
     _FIELDS: ClassVar[tuple[str, ...]]
+    _INDEX: ClassVar[str | None]
 
     def payload(self) -> dict[str, Any]:
         """The message as its schema's JSON object."""
@@ -33,16 +38,18 @@ class _Message:
 
     def record(self) -> Message:
         """(topic, payload) of this message."""
-        return topic(self.KIND, getattr(self, "robot", None)), self.payload()
+        return topic(self.KIND, None if self._INDEX is None else getattr(self, self._INDEX)), self.payload()
 
 
 def _typed(kind: str):
-    """Class decorator: a frozen dataclass of ``kind`` whose payload fields are all but ``robot``."""
+    """Class decorator: a frozen dataclass of ``kind`` whose payload fields are all but its index."""
 
     def wrap(cls: type) -> type:
         cls = dataclass(frozen=True, slots=True)(cls)
         cls.KIND = kind
-        cls._FIELDS = tuple(f.name for f in dataclasses.fields(cls) if f.name != "robot")
+        names = [f.name for f in dataclasses.fields(cls)]
+        cls._FIELDS = tuple(name for name in names if name not in INDEX_FIELDS)
+        cls._INDEX = next((name for name in names if name in INDEX_FIELDS), None)
         return cls
 
     return wrap
@@ -64,6 +71,19 @@ class Pose(_Message):
     x: float
     y: float
     theta: float
+
+
+@_typed("obstacle_pose")
+class ObstaclePose(_Message):
+    obstacle: int
+    run_id: str
+    tick: int
+    t: float
+    x: float
+    y: float
+    theta: float
+    u: float
+    v: float
 
 
 @_typed("bearing")
@@ -121,4 +141,5 @@ class Event(_Message):
 
 
 #: The typed class of every message kind (spec.KINDS).
-BY_KIND: dict[str, type[_Message]] = {cls.KIND: cls for cls in (Clock, Pose, Bearing, Command, Estimate, Plan, Event)}
+BY_KIND: dict[str, type[_Message]] = {cls.KIND: cls for cls in (Clock, Pose, ObstaclePose, Bearing, Command, Estimate,
+                                                         Plan, Event)}

@@ -19,7 +19,7 @@ from flowform.scenario import Scenario
 from flowform.world import Outcome, World
 from flowform_protocol import topics
 from flowform_protocol.codec import MessageError
-from flowform_protocol.messages import Bearing, Clock, Command, Estimate, Event, Message, Plan, Pose
+from flowform_protocol.messages import Bearing, Clock, Command, Estimate, Event, Message, ObstaclePose, Plan, Pose
 
 T = TypeVar("T")
 
@@ -34,6 +34,7 @@ class WorldNode:
         self.n = scenario.n_robots
         self.tick = 0
         self.outcome = Outcome(Status.RUNNING, 0, "")
+        self.moving = tuple(sorted(self.world.motions))  # obstacles whose poses it publishes
 
     def start_tick(self) -> list[Message]:
         """Step 1 of tick k: clock, true poses, noisy bearings (plus a start event at k=0)."""
@@ -41,6 +42,8 @@ class WorldNode:
         out: list[Message] = [Clock(rid, k, t).record()]
         for i, (x, y, th) in enumerate(self.world.poses, start=1):
             out.append(Pose(i, rid, k, t, float(x), float(y), float(th)).record())
+        for j, (x, y, u, v) in self.world.obstacle_states().items():
+            out.append(ObstaclePose(j, rid, k, t, x, y, 0.0, u, v).record())
         for i, (phi, alpha) in enumerate(self.world.measure(), start=2):
             out.append(Bearing(i, rid, k, float(phi), float(alpha)).record())
         if k == 0:
@@ -68,12 +71,13 @@ class WorldNode:
         return Event(self.run_id, k, k * self.tc, level, kind, source, message).record()
 
 
-def input_frame(robot: int, current: dict[str, T], previous: dict[str, T]) -> dict[str, T]:
-    """What ``robot`` receives in its input frame of tick k (topics.inputs_of): records of
-    ``current`` (tick k) and of ``previous`` (tick k-1; empty at k = 0), by topic; a record
-    the tick does not have is left out."""
+def input_frame(robot: int, current: dict[str, T], previous: dict[str, T], moving: tuple[int, ...] = ()
+                ) -> dict[str, T]:
+    """What ``robot`` receives in its input frame of tick k (topics.inputs_of; ``moving``: the
+    indices of the moving obstacles): records of ``current`` (tick k) and of ``previous``
+    (tick k-1; empty at k = 0), by topic; a record the tick does not have is left out."""
     return {topic: (current if offset == 0 else previous)[topic]
-            for topic, offset in topics.inputs_of(robot) if topic in (current if offset == 0 else previous)}
+            for topic, offset in topics.inputs_of(robot, moving) if topic in (current if offset == 0 else previous)}
 
 
 class LeaderNode:
@@ -85,6 +89,7 @@ class LeaderNode:
         self.agent = LeaderAgent(scenario)
         self.run_id = run_id
         self._pose = topics.pose(1)
+        self._obstacles = [(k, topics.topic("obstacle_pose", k)) for k in topics.moving_obstacles(scenario.data)]
 
     def on_inputs(self, messages: dict[str, dict[str, Any]]) -> list[Message]:
         """The output frame for one input frame (its messages by topic)."""
@@ -92,7 +97,13 @@ class LeaderNode:
         if pose is None:
             raise MessageError(f"no {self._pose}")
         k = pose["tick"]
-        cmd = self.agent.step((pose["x"], pose["y"], pose["theta"]))
+        obstacles = {}
+        for j, name in self._obstacles:
+            ob = messages.get(name)
+            if ob is None:
+                raise MessageError(f"no {name}")
+            obstacles[j] = (ob["x"], ob["y"], ob["u"], ob["v"])
+        cmd = self.agent.step((pose["x"], pose["y"], pose["theta"]), obstacles)
         out = [Command(1, self.run_id, k, cmd.v, cmd.omega, cmd.status.value, cmd.flow_speed).record()]
         if k == 0:
             plan = self.agent.plan

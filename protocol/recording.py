@@ -2,7 +2,7 @@
 
 Layout (deterministic: the same messages give the same bytes)
     header      profile "", library "flowform"
-    schemas     one per message kind, encoding ``jsonschema`` (the files in protocol/schemas)
+    schemas     one per message kind the run has channels of, encoding ``jsonschema`` (the files in protocol/schemas)
     channels    one per topic, registered in canonical order (flowform_protocol.topics), encoding ``json``
     metadata    ``scenario`` {"json": normalised scenario}, ``run`` {"run_id", "n_robots", "tc"}
     attachment  ``scenario.json`` (the same JSON, for tools that read attachments)
@@ -49,15 +49,18 @@ class RecordingWriter:
         tc = scenario_dict["tc"]
         self.tick_ns = round(tc * 1e9)
         self.flush_every = max(1, round(1.0 / tc))
-        self.rank = topics.topic_rank(self.n)
+        moving = topics.moving_obstacles(scenario_dict)
+        self.rank = topics.topic_rank(self.n, moving)
         self._file: BinaryIO = open(self.path, "wb")  # noqa: SIM115 - closed in close()
         self._writer = Writer(self._file, chunk_size=CHUNK_SIZE, compression=CompressionType.ZSTD)
         self._writer.start(profile="", library=LIBRARY)
+        channels = topics.channel_topics(self.n, moving)
+        used = {kind for _, kind in channels}  # a schema per kind this run has channels of
         schema_ids = {kind: self._writer.register_schema(f"flowform.{kind}", codec.SCHEMA_ENCODING,
                                                          codec.schema_bytes(kind))
-                      for kind in topics.KINDS}
+                      for kind in topics.KINDS if kind in used}
         self.channels = {topic: self._writer.register_channel(topic, codec.MESSAGE_ENCODING, schema_ids[kind])
-                         for topic, kind in topics.channel_topics(self.n)}
+                         for topic, kind in channels}
         text = scenario_json(scenario_dict)
         self._writer.add_metadata("scenario", {"json": text})
         self._writer.add_metadata("run", {"run_id": run_id, "n_robots": str(self.n), "tc": repr(tc)})

@@ -14,7 +14,8 @@ A new message type is a schema file in ``schemas/``, one row here, one typed cla
 
 Robots are numbered 1..n; robot 1 is the leader, robots 2..n followers; follower i follows
 robot i-1.  A row's ``robots`` says which robots the topic exists for: ``None`` (one topic for
-the run), ``"leader"`` (robot 1), ``"followers"`` (2..n) or ``"all"`` (1..n).
+the run), ``"leader"`` (robot 1), ``"followers"`` (2..n) or ``"all"`` (1..n), or ``"moving"``:
+the moving obstacles, by their index in the scenario's ``obstacles`` (from 0).
 """
 
 from __future__ import annotations
@@ -29,13 +30,15 @@ def role(robot: int) -> str:
 
 @dataclass(frozen=True)
 class Delivery:
-    """An input-frame route: the robot ``robot_offset`` places after the message's own robot,
-    when it has role ``to``, receives in its input frame of tick k the message of tick
-    ``k + tick_offset`` (none while that is negative)."""
+    """An input-frame route: the robot ``robot_offset`` places after the message's own robot
+    (or, with ``every``, the robot whatever the message's index), when it has role ``to``,
+    receives in its input frame of tick k the message of tick ``k + tick_offset`` (none while
+    that is negative)."""
 
     to: str
     robot_offset: int = 0
     tick_offset: int = 0
+    every: bool = False  # the receiver gets the message of every index (e.g. all obstacles)
 
 
 @dataclass(frozen=True)
@@ -67,6 +70,8 @@ TABLE: tuple[MessageSpec, ...] = (
     MessageSpec("clock", "/clock", None, "world", (), "every", "tick k and its sim time"),
     MessageSpec("pose", "/robot/{i}/pose", "all", "world", (Delivery("leader"),), "every",
                 "true pose of robot i"),
+    MessageSpec("obstacle_pose", "/obstacle/{i}/pose", "moving", "world", (Delivery("leader", every=True),), "every",
+                "pose and velocity of moving obstacle i (its index in the scenario's obstacles)"),
     MessageSpec("bearing", "/robot/{i}/bearing", "followers", "world", (Delivery("follower"),), "every",
                 "noisy bearing and relative heading measured by follower i"),
     MessageSpec("cmd", "/robot/{i}/cmd", "all", "robot", (Delivery("follower", robot_offset=1, tick_offset=-1),),
@@ -82,13 +87,16 @@ TABLE: tuple[MessageSpec, ...] = (
 KINDS: tuple[str, ...] = tuple(spec.kind for spec in TABLE)
 
 _TICKS_TEXT = {"every": "every tick", "first": "tick 0", "some": "some ticks"}
-_ROBOTS_TEXT = {None: "-", "leader": "i = 1", "followers": "i = 2..n", "all": "i = 1..n"}
+_ROBOTS_TEXT = {None: "-", "moving": "moving obstacles", "leader": "i = 1", "followers": "i = 2..n", "all": "i = 1..n"}
 
 
-def robots_of(spec: MessageSpec, n_robots: int) -> list[int | None]:
-    """The robot indices a row's topic exists for in an n-robot run (``[None]``: run-wide)."""
+def robots_of(spec: MessageSpec, n_robots: int, moving: tuple[int, ...] = ()) -> list[int | None]:
+    """The indices a row's topic exists for in an n-robot run whose obstacles ``moving`` move
+    (``[None]``: run-wide)."""
     if spec.robots is None:
         return [None]
+    if spec.robots == "moving":
+        return list(moving)
     first = {"leader": 1, "all": 1, "followers": 2}[spec.robots]
     last = 1 if spec.robots == "leader" else n_robots
     return list(range(first, last + 1))
@@ -110,7 +118,7 @@ def markdown_table() -> str:
         for d in spec.receivers:
             who = "robot i" if d.robot_offset == 0 else f"robot i+{d.robot_offset}"
             tick = "tick k" if d.tick_offset == 0 else f"tick k{d.tick_offset:+d}"
-            routes.append(f"{who} if a {d.to} ({tick})")
+            routes.append(f"the {d.to} ({tick})" if d.every else f"{who} if a {d.to} ({tick})")
         lines.append(f"| `{topic}` | `{spec.kind}` | {_ROBOTS_TEXT[spec.robots]} | {sender} | "
                      f"{', '.join(routes) or '-'} | {_TICKS_TEXT[spec.ticks]} | {spec.what} |")
     return "\n".join(lines)

@@ -11,6 +11,7 @@ from typing import Any
 import numpy as np
 
 from flowform.metrics import RunRecord, compute_metrics, relative_states
+from flowform.motion import reference_point
 from flowform.scenario import scenario_from_dict
 from flowform_protocol import topics
 
@@ -34,8 +35,9 @@ def true_relative_states(messages: Messages, i: int) -> np.ndarray:
     return relative_states(pose_array(messages, i - 1), pose_array(messages, i))
 
 
-def run_record(messages: Messages, n_robots: int) -> RunRecord:
+def run_record(messages: Messages, scenario_dict: dict[str, Any]) -> RunRecord:
     """The arrays of :class:`flowform.metrics.RunRecord` from a recording's messages."""
+    n_robots = 1 + len(scenario_dict["formation"]["followers"])
     estimates, observability = {}, {}
     for i in range(2, n_robots + 1):
         est = messages.get(topics.estimate(i), [])
@@ -46,10 +48,22 @@ def run_record(messages: Messages, n_robots: int) -> RunRecord:
     return RunRecord(run_id=clock[0]["run_id"] if clock else None, ticks=len(clock),
                      poses=[pose_array(messages, i) for i in range(1, n_robots + 1)],
                      estimates=estimates, observability=observability,
-                     end=(end["kind"], end["message"], end["t"]) if end else None)
+                     end=(end["kind"], end["message"], end["t"]) if end else None,
+                     obstacle_offsets=obstacle_offsets(messages, scenario_dict))
+
+
+def obstacle_offsets(messages: Messages, scenario_dict: dict[str, Any]) -> dict[int, np.ndarray]:
+    """Per moving obstacle k, its recorded (T, 2) displacement d(t): the reported pose minus
+    its reference point (flowform.motion.reference_point)."""
+    out = {}
+    for k in topics.moving_obstacles(scenario_dict):
+        ref = reference_point(np.array(scenario_dict["obstacles"][k]["points"]))
+        xy = np.array([[m["x"], m["y"]] for m in messages.get(topics.topic("obstacle_pose", k), [])]).reshape(-1, 2)
+        out[k] = xy - ref
+    return out
 
 
 def recording_metrics(scenario_dict: dict[str, Any], messages: Messages) -> dict[str, Any]:
     """:func:`flowform.metrics.compute_metrics` of a recording's embedded scenario and messages."""
     scenario = scenario_from_dict(scenario_dict, "<recording>")
-    return compute_metrics(scenario, run_record(messages, scenario.n_robots))
+    return compute_metrics(scenario, run_record(messages, scenario.data))

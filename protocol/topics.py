@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import functools
 import re
+from typing import Any
 
 from flowform.navigation import Status
 from flowform_protocol.spec import KINDS, TABLE, MessageSpec, has_robot, robots_of, role
@@ -75,16 +76,25 @@ def robot_of_stream(stream: str) -> int | None:
     return None
 
 
+def moving_obstacles(scenario_dict: dict[str, Any]) -> tuple[int, ...]:
+    """Indices of the obstacles of a (normalised) scenario that move (flowform/motion.py)."""
+    return tuple(k for k, o in enumerate(scenario_dict["obstacles"]) if o.get("motion"))
+
+
 @functools.cache
-def inputs_of(robot: int) -> tuple[tuple[str, int], ...]:
-    """(topic, tick offset) of what ``robot`` receives in its input frame of tick k (the
-    leader its pose of k; follower i its bearing of k and robot i-1's command of k-1)."""
+def inputs_of(robot: int, moving: tuple[int, ...] = ()) -> tuple[tuple[str, int], ...]:
+    """(topic, tick offset) of what ``robot`` receives in its input frame of tick k, in a run
+    whose obstacles ``moving`` move (the leader its pose of k and the moving obstacles' poses;
+    follower i its bearing of k and robot i-1's command of k-1)."""
     out = []
     for spec in TABLE:
         for route in spec.receivers:
-            source = robot - route.robot_offset
-            if route.to == role(robot) and has_robot(spec, source):
-                out.append((topic(spec.kind, source), route.tick_offset))
+            if route.to != role(robot):
+                continue
+            if route.every:
+                out += [(topic(spec.kind, k), route.tick_offset) for k in robots_of(spec, 0, moving)]
+            elif has_robot(spec, robot - route.robot_offset):
+                out.append((topic(spec.kind, robot - route.robot_offset), route.tick_offset))
     return tuple(out)
 
 
@@ -103,14 +113,15 @@ def expected_outputs(robot: int, tick: int) -> list[str]:
     return [topic(spec.kind, robot) for spec in _sent_by(robot) if spec.ticks != "first" or tick == 0]
 
 
-def world_outputs(n_robots: int) -> list[str]:
+def world_outputs(n_robots: int, moving: tuple[int, ...] = ()) -> list[str]:
     """Topics the world itself publishes in a tick of an n-robot run (events only on some)."""
-    return [topic(spec.kind, i) for spec in TABLE if spec.sender == "world" for i in robots_of(spec, n_robots)]
+    return [topic(spec.kind, i) for spec in TABLE if spec.sender == "world" for i in robots_of(spec, n_robots, moving)]
 
 
-def channel_topics(n_robots: int) -> list[tuple[str, str]]:
-    """(topic, kind) of every channel of an n-robot run, in canonical order."""
-    return [(topic(spec.kind, i), spec.kind) for spec in TABLE for i in robots_of(spec, n_robots)]
+def channel_topics(n_robots: int, moving: tuple[int, ...] = ()) -> list[tuple[str, str]]:
+    """(topic, kind) of every channel of an n-robot run whose obstacles ``moving`` move, in
+    canonical order."""
+    return [(topic(spec.kind, i), spec.kind) for spec in TABLE for i in robots_of(spec, n_robots, moving)]
 
 
 def _pattern(spec: MessageSpec) -> str:
@@ -141,13 +152,13 @@ def robot_of(name: str) -> int | None:
 
 
 @functools.cache
-def _rank(n_robots: int) -> dict[str, int]:
-    return {name: k for k, (name, _) in enumerate(channel_topics(n_robots))}
+def _rank(n_robots: int, moving: tuple[int, ...]) -> dict[str, int]:
+    return {name: k for k, (name, _) in enumerate(channel_topics(n_robots, moving))}
 
 
-def topic_rank(n_robots: int) -> dict[str, int]:
+def topic_rank(n_robots: int, moving: tuple[int, ...] = ()) -> dict[str, int]:
     """Topic -> position in the canonical order."""
-    return dict(_rank(n_robots))
+    return dict(_rank(n_robots, moving))
 
 
 def key_expr(run_id: str, stream: str = "") -> str:

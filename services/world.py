@@ -73,7 +73,8 @@ class WorldService:
         self.claimed: set[int] = set()
         self.logged_tick = -1
         self.lateness: list[float] = []
-        self.rank = topics.topic_rank(self.n)
+        self.moving = topics.moving_obstacles(scenario.data)
+        self.rank = topics.topic_rank(self.n, self.moving)
         self.outputs_of = {i: set(topics.outputs_of(i)) for i in range(1, self.n + 1)}
         self.partial: list[tuple[str, bytes]] = []  # the records of the tick in progress ...
         self.partial_tick = -1  # ... which is this tick
@@ -147,7 +148,7 @@ class WorldService:
             self.partial, self.partial_tick = list(own), k
             current = dict(own)
             for robot, stream in streams:
-                bus.publish_frame(stream, list(input_frame(robot, current, previous).items()))
+                bus.publish_frame(stream, list(input_frame(robot, current, previous, self.moving).items()))
             commands = self._collect_outputs(k)
             previous = dict(self.partial)
             events = [(topic, codec.encode(payload)) for topic, payload in node.finish_tick(commands)]

@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from flowform_protocol import codec, spec, topics
-from flowform_protocol.messages import BY_KIND, Command, Pose
+from flowform_protocol.messages import BY_KIND, INDEX_FIELDS, Command, Pose
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -51,7 +51,7 @@ def test_every_kind_has_a_schema_and_a_typed_class_with_its_fields_in_order():
     assert set(BY_KIND) == set(spec.KINDS)
     for kind, cls in BY_KIND.items():
         schema = json.loads(codec.schema_bytes(kind))
-        fields = [f for f in dataclasses.fields(cls) if f.name != "robot"]
+        fields = [f for f in dataclasses.fields(cls) if f.name not in INDEX_FIELDS]
         assert [f.name for f in fields] == list(schema["properties"]), kind
         assert [f.name for f in fields if f.default is dataclasses.MISSING] == schema["required"], kind
 

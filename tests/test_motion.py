@@ -1,0 +1,91 @@
+"""Moving obstacles: prescribed motion, the moving-body boundary condition, the world's state."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from flowform.motion import build_motion
+from flowform.panel import PanelField, circle_nodes
+
+SQUARE = np.array([[0.0, 0.0], [2.0, 0.0], [2.0, 2.0], [0.0, 2.0]])  # reference point (1, 1)
+
+
+def test_constant_velocity_and_waypoint_motions():
+    m = build_motion({"type": "velocity", "velocity": [0.5, -0.25]}, SQUARE)
+    assert m.displacement(4.0) == (2.0, -1.0)
+    assert m.velocity_at(4.0) == (0.5, -0.25)
+    # waypoints at 1 m/s: (1, 1) -> (4, 1) -> (4, 5), 3 m then 4 m; it stops at the last one
+    w = build_motion({"type": "waypoints", "points": [[4.0, 1.0], [4.0, 5.0]], "speed": 1.0, "loop": False}, SQUARE)
+    assert w.displacement(1.5) == pytest.approx((1.5, 0.0))
+    assert w.displacement(5.0) == pytest.approx((3.0, 2.0))
+    assert w.velocity_at(5.0) == pytest.approx((0.0, 1.0))
+    assert w.displacement(100.0) == pytest.approx((3.0, 4.0)) and w.velocity_at(100.0) == (0.0, 0.0)
+    # a closed loop back to the start repeats every 3 + 4 + 5 = 12 s
+    loop = build_motion({"type": "waypoints", "points": [[4.0, 1.0], [4.0, 5.0]], "speed": 1.0, "loop": True},
+                        SQUARE)
+    for t in (0.7, 3.3, 9.1):
+        assert loop.displacement(t + 12.0) == pytest.approx(loop.displacement(t))
+    assert loop.displacement(12.0) == pytest.approx((0.0, 0.0), abs=1e-12)
+    assert np.hypot(*loop.velocity_at(9.0)) == pytest.approx(1.0)
+
+
+def test_moving_cylinder_has_no_relative_normal_flow_and_is_galilean():
+    """A cylinder translating at U_b through still fluid: (V - U_b) . n = 0 at every collocation
+    point, and the field equals that of a stream -U_b past the cylinder at rest, plus U_b."""
+    nodes = circle_nodes((0.0, 0.0), 2.0, 40)
+    u_b = (0.6, -0.3)
+    rest = PanelField([nodes])
+    moving = rest.moved([(0.0, 0.0)], [u_b])
+    rel = moving.velocity(moving.collocation_points) - np.array(u_b)
+    normal = np.einsum("ik,ik->i", rel, moving.normals)
+    assert np.max(np.abs(normal)) < 1e-12
+    stream = PanelField([nodes], free_stream=(-u_b[0], -u_b[1]))
+    pts = np.array([[3.0, 0.5], [-2.5, 2.5], [0.0, -6.0], [10.0, 4.0]])
+    np.testing.assert_allclose(moving.velocity(pts), stream.velocity(pts) + np.array(u_b), atol=1e-12)
+    # the far field of a translating cylinder is a doublet: it decays as 1/r^2
+    far = np.array([[40.0, 0.0], [80.0, 0.0]])
+    speed = np.hypot(*moving.velocity(far).T)
+    assert speed[0] / speed[1] == pytest.approx(4.0, rel=0.05)
+
+
+def test_moved_field_reuses_blocks_and_equals_a_fresh_solve():
+    """Shifting one of two bodies gives the same strengths as assembling the whole system anew."""
+    a, b = circle_nodes((0.0, 0.0), 2.0, 40), circle_nodes((10.0, 3.0), 1.5, 40)
+    base = PanelField([a, b], free_stream=(1.0, 0.2), sources=[((-20.0, 0.0), 5.0)], sinks=[((30.0, 5.0), 8.0)])
+    shift, vel = np.array([1.5, -2.0]), (0.3, 0.1)
+    moved = base.moved([(0.0, 0.0), tuple(shift)], [(0.0, 0.0), vel])
+    fresh = PanelField([a, b + shift], free_stream=(1.0, 0.2), sources=[((-20.0, 0.0), 5.0)],
+                       sinks=[((30.0, 5.0), 8.0)], body_velocities=[(0.0, 0.0), vel])
+    np.testing.assert_allclose(moved.influence_matrix, fresh.influence_matrix, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(moved.strengths, fresh.strengths, rtol=1e-12, atol=1e-12)
+    assert np.array_equal(moved.influence_matrix[:40, :40], base.influence_matrix[:40, :40])
+
+
+def test_world_moves_obstacles_and_detects_a_moving_collision():
+    from conftest import paper_scenario
+
+    from flowform.navigation import Status
+    from flowform.scenario import scenario_from_dict
+    from flowform.world import World
+
+    data = paper_scenario().to_dict()
+    data["formation"]["followers"] = []
+    start = np.array(data["leader"]["start"][:2])
+    # a box 8 m ahead of the leader drives at it at 2 m/s; the leader stands still
+    box = start + np.array([8.0, 0.0]) + np.array([[0.0, -1.0], [2.0, -1.0], [2.0, 1.0], [0.0, 1.0]])
+    data["obstacles"].append({"name": "box", "points": box.tolist(), "motion": {"type": "velocity",
+                                                                                 "velocity": [-2.0, 0.0]}})
+    data["robot"]["safety_margin"] = 0.5
+    world = World(scenario_from_dict(data, "test"))
+    k = len(data["obstacles"]) - 1
+    x0 = world.obstacle_states()[k][0]
+    for tick in range(400):
+        outcome = world.check(tick, Status.RUNNING)
+        if outcome.status != Status.RUNNING:
+            break
+        world.advance([(0.0, 0.0)])
+    assert outcome.status == Status.COLLISION and "'box'" in outcome.message
+    # the box's front (x = start + 8) meets the robot's disc (r = 0.2) after (8 - 0.2) / 2 = 3.9 s
+    assert tick * world.tc == pytest.approx(3.9, abs=0.02)
+    assert world.obstacle_states()[k][0] == pytest.approx(x0 - 2.0 * tick * world.tc)
