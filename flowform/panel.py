@@ -103,6 +103,7 @@ class PanelField:
             (boundary by boundary).
         vortex_points, collocation_points, normals: (N, 2) arrays in the same order.
         panel_slices: one slice per boundary into the (N,) arrays.
+        boundaries: the node arrays as given.
         condition_number: 2-norm condition number of the influence matrix (computed on
             first use: it costs an SVD).
 
@@ -172,7 +173,7 @@ class PanelField:
         self._c_all = np.concatenate([self._c_bg, self._c_vortex])
         self._far_fields: list[_FarField] | None = None
         self._condition_number: float | None = None
-        self._nodes = [np.asarray(nodes, dtype=float) for nodes in boundaries]
+        self.boundaries = [np.asarray(nodes, dtype=float) for nodes in boundaries]
 
     def moved(self, offsets: Sequence[Point], body_velocities: Sequence[Point]) -> PanelField:
         """This field with boundary b shifted rigidly by ``offsets[b]`` and moving with
@@ -191,7 +192,7 @@ class PanelField:
                 if a != b and not np.array_equal(shifts[a], shifts[b]):
                     influence[sa, sb] = _normal_influence(self.collocation_points[sa] + shifts[a], self.normals[sa],
                                                           self.vortex_points[sb] + shifts[b])
-        return PanelField([nodes + shift for nodes, shift in zip(self._nodes, shifts, strict=True)],
+        return PanelField([nodes + shift for nodes, shift in zip(self.boundaries, shifts, strict=True)],
                           free_stream=tuple(self.free_stream), sources=[(tuple(p), s) for p, s in self.sources],
                           sinks=[(tuple(p), s) for p, s in self.sinks], body_velocities=body_velocities,
                           influence=influence)

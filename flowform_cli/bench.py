@@ -89,6 +89,21 @@ def bench_panel(repeats: int) -> None:
     print(f"  leader field evaluation + tracking law, paper scenario "
           f"({controller.field.n_panels} panels): {per_tick * 1e6:6.1f} us per tick")
 
+    # Moving obstacles: every tick the leader re-solves the field around the bodies where they
+    # are (PanelField.moved) and evaluates it at its position.
+    base = _obstacle_field(160)
+    point = np.array([40.0, 30.0])
+    print("  moving field update (re-solve + evaluation at the leader), 4 obstacles x 40 panels "
+          "(target <= 1 ms per tick):")
+    for label, moving in (("4 moving", 4), ("1 moving, 3 at rest", 1)):
+        shifts = np.zeros((50, 4, 2))
+        shifts[:, :moving] = rng.uniform(-1.0, 1.0, (50, moving, 2))
+        moved = _median_time(lambda s=shifts: [base.moved(o, o).velocity(point) for o in s], repeats) / 50
+        fresh = _median_time(lambda s=shifts: [PanelField(
+            [b + d for b, d in zip(base.boundaries, o, strict=True)], (0.75, 0.66), [((-40.0, -10.0), 20.0)],
+            [((60.0, 60.0), 40.0)], body_velocities=o).velocity(point) for o in s], repeats) / 50
+        print(f"    {label}: {moved * 1e3:6.3f} ms per tick (assembled anew: {fresh * 1e3:6.3f} ms)")
+
 
 def bench_runner(repeats: int, seconds: float = 5.0) -> None:
     """Per-tick cost of the in-process runner, and the share spent in the UKF."""
