@@ -23,7 +23,7 @@ from flowform.navigation import build_field
 from flowform.scenario import Scenario, scenario_from_dict
 from flowform_protocol import topics
 from flowform_protocol.recording import Recording, read_recording
-from flowform_protocol.tables import pose_array, true_relative_states
+from flowform_protocol.tables import obstacle_offsets, pose_array, true_relative_states
 
 GRID = 150            # streamplot grid points per axis
 SNAPSHOTS = 5         # formation snapshots in fig. 4
@@ -100,6 +100,31 @@ def _padded_limits(points: np.ndarray, margin: float, min_span: float = 0.0,
     return (mid[0] - half[0], mid[0] + half[0]), (mid[1] - half[1], mid[1] + half[1])
 
 
+def _draw_outline(ax: Any, outline: np.ndarray, closed: bool, **style: Any) -> None:
+    from matplotlib.patches import Polygon
+
+    if closed:
+        ax.add_patch(Polygon(outline, closed=True, **style))
+    else:
+        ax.plot(*outline.T, color=style.get("ec", "0.4"), lw=4, alpha=style.get("alpha", 1.0),
+                zorder=style.get("zorder", 1))
+
+
+def _draw_moving(ax: Any, rec: Recording, scenario: Scenario, ticks: np.ndarray, label: bool = False) -> None:
+    """Each moving obstacle's outline at ``ticks`` (fading with time) and its reference track."""
+    for k, offsets in obstacle_offsets(rec.messages, rec.scenario).items():
+        o = scenario.data["obstacles"][k]
+        outline = np.array(o["points"])
+        ref = outline.mean(axis=0)
+        ax.plot(*(ref + offsets).T, ":", color="#7f3c8d", lw=1.2, zorder=3,
+                label="moving obstacle: track, and where it was" if label else None)
+        shown = [j for j in ticks if j < len(offsets)]
+        for n, j in enumerate(shown):
+            alpha = 0.25 + 0.6 * n / max(len(shown) - 1, 1)
+            _draw_outline(ax, outline + offsets[j], o["closed"], fc="#b996c9", ec="#7f3c8d", lw=0.8,
+                          alpha=alpha, zorder=3)
+
+
 # -- figure 3 --------------------------------------------------------------------------------
 
 def _navigation_figure(rec: Recording, scenario: Scenario) -> Any:
@@ -157,6 +182,9 @@ def _navigation_figure(rec: Recording, scenario: Scenario) -> Any:
     ax.plot(*sink, "o", ms=14, mfc="none", mec="#8e44ad", mew=2.0, zorder=7, label="sink")
     ax.plot(*start, "s", ms=8, mfc="#e67e22", mec="black", zorder=7, label="leader start")
     ax.plot(*goal, "*", ms=14, mfc="gold", mec="black", zorder=8, label="goal")
+    ticks = len(rec.messages.get(topics.CLOCK, []))
+    if ticks:
+        _draw_moving(ax, rec, scenario, np.unique(np.linspace(0, ticks - 1, 6).round().astype(int)), label=True)
     ax.add_patch(Circle(goal, lead["capture_radius"], fill=False, ec="black", lw=1.0, ls=":", zorder=8,
                         label=f"capture radius ({lead['capture_radius']:g} m)"))
 
@@ -184,7 +212,6 @@ def _draw_formation(ax: Any, poses: list[np.ndarray], k: int, colors: list[Any],
 
 def _formation_figure(rec: Recording, scenario: Scenario) -> Any:
     import matplotlib.pyplot as plt
-    from matplotlib.patches import Polygon
 
     n = scenario.n_robots
     poses = _poses(rec, n)
@@ -198,12 +225,15 @@ def _formation_figure(rec: Recording, scenario: Scenario) -> Any:
     top = grid[0, :].subgridspec(1, 2, width_ratios=[1.7, 1.0], wspace=0.2)
     ax, zoom = fig.add_subplot(top[0]), fig.add_subplot(top[1])
 
-    for ob in scenario.obstacles():
+    moving = set(topics.moving_obstacles(rec.scenario))
+    for k, ob in enumerate(scenario.obstacles()):
+        if k in moving:
+            continue
         for a in (ax, zoom):
-            if ob.closed:
-                a.add_patch(Polygon(ob.outline, closed=True, fc="#bbbbbb", ec="0.3", zorder=1))
-            else:
-                a.plot(*ob.outline.T, color="0.4", lw=4, zorder=1)
+            _draw_outline(a, ob.outline, ob.closed, fc="#bbbbbb", ec="0.3", zorder=1)
+    _draw_moving(ax, rec, scenario, snaps)
+    if count:
+        _draw_moving(zoom, rec, scenario, np.array([count - 1]))
     line_width = 1.4 if n <= 5 else 0.9
     for i, p in enumerate(poses):
         ax.plot(p[:, 0], p[:, 1], color=colors[i], lw=line_width, zorder=2, label=f"R{i + 1}")

@@ -12,7 +12,7 @@ from flowform.conventions import wrap
 from flowform.kinematics import relative_state
 from flowform_protocol import topics
 from flowform_protocol.recording import Recording
-from flowform_protocol.tables import pose_table
+from flowform_protocol.tables import obstacle_offsets, pose_table
 from flowform_rerun.layout import DECORATE_EVERY, LEVELS
 from flowform_rerun.ticks import RerunLogger, body_outline, event_text
 
@@ -89,6 +89,12 @@ def send_bulk(logger: RerunLogger, recording: Recording, rec: rr.RecordingStream
                   rr.Scalars.columns(scalars=np.column_stack([sr, -sr]).ravel()).partition([2] * len(et)))
         cols.send(f"series/{i}/observability", et,
                   rr.Scalars.columns(scalars=[m["observability"] for m in est]))
+
+    for k, offsets in obstacle_offsets(recording.messages, logger.scenario.data).items():
+        ticks = np.array([m["tick"] for m in recording.messages.get(topics.topic("obstacle_pose", k), [])],
+                         dtype=np.int64)
+        cols.send(logger.obstacle_paths[k], ticks,
+                  rr.Transform3D.columns(translation=np.column_stack([offsets, np.zeros(len(offsets))])))
 
     events = recording.messages.get(topics.EVENTS, [])
     cols.send("events", np.array([e["tick"] for e in events], dtype=np.int64),

@@ -94,8 +94,12 @@ class SceneLogger:
 
         self._log("map", rr.Transform3D(scale=[1.0, -1.0, 1.0]), static=True)
         strengths = field.strengths
+        # a moving obstacle's whole subtree follows one translation per tick (ticks.py, bulk.py)
+        self.obstacle_references = {k: m.origin for k, m in scenario.motions().items()}
+        self.obstacle_paths = {k: f"map/obstacles/{rr.escape_entity_path_part(raw['name'])}"
+                               for k, raw in enumerate(scenario.data["obstacles"])}
         for k, (ob, raw) in enumerate(zip(obstacles, scenario.data["obstacles"], strict=True)):
-            base = f"map/obstacles/{rr.escape_entity_path_part(raw['name'])}"
+            base = self.obstacle_paths[k]
             outline = np.vstack([ob.outline, ob.outline[:1]]) if ob.closed else ob.outline
             self._log(f"{base}/outline", rr.LineStrips2D([outline], colors=[OUTLINE], radii=[-2.0],
                                                          labels=[raw["name"]], show_labels=True), static=True)

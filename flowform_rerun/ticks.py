@@ -81,9 +81,12 @@ class RerunLogger(SceneLogger):
         estimates: dict[int, dict[str, Any]] = {}
         cmds: dict[int, dict[str, Any]] = {}
         events: list[dict[str, Any]] = []
+        obstacles: dict[int, dict[str, Any]] = {}
         for topic, payload in messages:
             kind = topics.kind_of(topic)
-            if kind == "pose":
+            if kind == "obstacle_pose":
+                obstacles[topics.robot_of(topic)] = payload
+            elif kind == "pose":
                 poses[topics.robot_of(topic)] = np.array([payload["x"], payload["y"], payload["theta"]])
             elif kind == "estimate":
                 estimates[topics.robot_of(topic)] = payload
@@ -99,6 +102,10 @@ class RerunLogger(SceneLogger):
         self._set_time(tick)
         if not self.bulk:
             self._log_series_tick(poses, estimates, cmds, events)
+            for k, payload in obstacles.items():
+                ref = self.obstacle_references[k]
+                self._log(self.obstacle_paths[k], rr.Transform3D(
+                    translation=[payload["x"] - ref[0], payload["y"] - ref[1], 0.0]))
         if not decorate:
             return
         for i in sorted(poses):

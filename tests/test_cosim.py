@@ -22,6 +22,7 @@ from flowform_protocol import topics
 from flowform_protocol.recording import read_recording
 
 pytestmark = pytest.mark.slow
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def write_scenario(tmp_path: Path, **changes: object) -> Path:
@@ -190,3 +191,24 @@ def test_ctrl_c_stops_every_process_and_keeps_the_recording(tmp_path):
     rec = read_recording(out)
     assert not rec.truncated and rec.ticks > 100
     assert any(e["kind"] == "fault" and "interrupted" in e["message"] for e in rec.messages[topics.EVENTS])
+
+
+def test_a_crossing_obstacle_run_over_the_bus_equals_in_process_and_replays(tmp_path):
+    """Moving obstacles: the world publishes their poses, the leader re-solves its field
+    around them each tick; both ways give the same bytes, and replay re-derives every output."""
+    from flowform.scenario import load_scenario
+    from flowform_cli.replay import check_in_process
+
+    data = load_scenario(ROOT / "scenarios" / "crossing.yaml").to_dict()
+    data["duration"] = 3.0
+    scenario_path = tmp_path / "crossing.json"
+    scenario_path.write_text(json.dumps(data))
+    bus, local = tmp_path / "bus.mcap", tmp_path / "local.mcap"
+    result = cosim(tmp_path, scenario_path, bus, "cross-test")
+    assert result.ok, result.errors
+    run_in_process(load_scenario(scenario_path), local, "cross-test")
+    assert filecmp.cmp(bus, local, shallow=False)
+    rec = read_recording(bus)
+    poses = rec.messages["/obstacle/1/pose"]
+    assert len(poses) == rec.ticks == 301 and poses[-1]["x"] != poses[0]["x"]
+    assert check_in_process(rec)[0] is None
