@@ -277,7 +277,7 @@ def solve_qp(v0: float, w0: float, a: np.ndarray, b: np.ndarray, v_max: float, w
     ok = np.abs(det) > 1e-12 * np.sqrt(gg[i] * gg[j])
     i, j, det = i[ok], j[ok], det[ok]
     verts = np.stack([(c[i] * g[j, 1] - g[i, 1] * c[j]) / det, (g[i, 0] * c[j] - c[i] * g[j, 0]) / det], axis=1)
-    cand = np.concatenate([proj, verts])
+    cand = np.concatenate([y0[None], proj, verts])
     feasible = np.all(cand @ g.T >= c - _FEASIBILITY_TOL, axis=1)
     if not np.any(feasible):
         return None
