@@ -16,6 +16,7 @@ from flowform.estimator import RelativeStateEstimator
 from flowform.kinematics import line_of_sight_rate
 from flowform.navigation import LeaderCommand, LeaderController, build_field, trace_streamline
 from flowform.panel import PanelField
+from flowform.safety import SafetyParams, safe_command
 from flowform.scenario import Scenario
 
 
@@ -40,19 +41,37 @@ class LeaderAgent:
         # moving obstacle k -> the point whose pose the world reports (motion.reference_point)
         self.references = {k: m.origin for k, m in scenario.motions().items()}
         self.n_bodies = len(field.panel_slices)
+        self.safety = scenario.safety("leader")
 
-    def step(self, pose: np.ndarray, obstacles: dict[int, tuple[float, float, float, float]] | None = None
-             ) -> LeaderCommand:
+    def step(self, pose: np.ndarray, obstacles: dict[int, tuple[float, float, float, float]] | None = None,
+             proximity: Proximity | None = None) -> LeaderCommand:
         """Command for the true pose of this tick; ``obstacles`` gives each moving obstacle's
         reported (x, y, u, v) of this tick, and the field is re-solved around them
-        (PanelField.moved: the moving-body boundary condition)."""
+        (PanelField.moved: the moving-body boundary condition); ``proximity`` is what the range
+        sensor sees, for the safety layer."""
         if not obstacles:
-            return self.controller.command(pose)
-        offsets, velocities = [(0.0, 0.0)] * self.n_bodies, [(0.0, 0.0)] * self.n_bodies
-        for k, (x, y, u, v) in obstacles.items():
-            ref = self.references[k]
-            offsets[k], velocities[k] = (x - ref[0], y - ref[1]), (u, v)
-        return self.controller.command(pose, self.plan.field.moved(offsets, velocities))
+            cmd = self.controller.command(pose)
+        else:
+            offsets, velocities = [(0.0, 0.0)] * self.n_bodies, [(0.0, 0.0)] * self.n_bodies
+            for k, (x, y, u, v) in obstacles.items():
+                ref = self.references[k]
+                offsets[k], velocities[k] = (x - ref[0], y - ref[1]), (u, v)
+            cmd = self.controller.command(pose, self.plan.field.moved(offsets, velocities))
+        v, omega, overridden = _filtered(self.safety, cmd.v, cmd.omega, proximity)
+        return LeaderCommand(v, omega, cmd.status, cmd.flow_speed, overridden) if overridden else cmd
+
+
+#: A range-sensor reading: (K, 2) body-frame points and their (K, 2) body-frame velocities.
+Proximity = tuple[np.ndarray, np.ndarray]
+
+
+def _filtered(params: SafetyParams | None, v: float, omega: float, proximity: Proximity | None
+              ) -> tuple[float, float, bool]:
+    """(v, omega, overridden) after the safety layer; untouched when nothing is in range."""
+    if params is None or proximity is None or len(proximity[0]) == 0:
+        return v, omega, False
+    result = safe_command(v, omega, proximity[0], proximity[1], params)
+    return (result.v, result.omega, True) if result.active else (v, omega, False)
 
 
 @dataclass(frozen=True)
@@ -62,6 +81,7 @@ class FollowerOutput:
     estimate: np.ndarray     # (rho, phi, alpha) after the update
     covariance: np.ndarray   # 3x3
     observability: float     # line-of-sight rate on the estimate, rad/s
+    safety: bool = False     # the safety layer overrode the formation command
 
 
 class FollowerAgent:
@@ -84,8 +104,10 @@ class FollowerAgent:
         self.params = scenario.estimator
         self.filter: RelativeStateEstimator | None = None
         self.last_command = (0.0, 0.0)
+        self.safety = scenario.safety("follower")
 
-    def step(self, measurement: tuple[float, float], leader_previous: tuple[float, float]) -> FollowerOutput:
+    def step(self, measurement: tuple[float, float], leader_previous: tuple[float, float],
+             proximity: Proximity | None = None) -> FollowerOutput:
         if self.filter is None:
             self.filter = RelativeStateEstimator(self.tc, measurement, self.initial_distance, self.params)
         else:
@@ -94,6 +116,7 @@ class FollowerAgent:
         x = self.filter.x
         state = (float(x[0]), float(x[1]), float(x[2]))
         v, omega = formation_command(state, leader_previous, self.desired, self.gains, *self.limits)
+        v, omega, overridden = _filtered(self.safety, v, omega, proximity)
         observability = line_of_sight_rate(x, leader_previous, self.last_command)
-        self.last_command = (v, omega)
-        return FollowerOutput(v, omega, x.copy(), self.filter.P.copy(), observability)
+        self.last_command = (v, omega)  # what was applied: the filter predicts with it
+        return FollowerOutput(v, omega, x.copy(), self.filter.P.copy(), observability, overridden)

@@ -59,6 +59,7 @@ class LeaderCommand:
     omega: float
     status: Status
     flow_speed: float
+    safety: bool = False  # the safety layer overrode the tracking law's command
 
 
 class LeaderController:

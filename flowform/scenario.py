@@ -27,6 +27,7 @@ from flowform.fitting import FitError
 from flowform.geometry import inside_polygon, polygons_overlap
 from flowform.motion import Motion, build_motion
 from flowform.obstacles import Obstacle, build_obstacle
+from flowform.safety import SafetyParams
 
 
 class ScenarioError(ValueError):
@@ -67,6 +68,16 @@ DEFAULTS: dict[str, Any] = {
         "sigma_beta": 2.0,
         "sigma_kappa": 0.0,
     },
+    # Every robot's safety layer (flowform/safety.py): a barrier-function filter on (v, omega)
+    # that acts only near an obstacle (within sensing_range of the robot).
+    "safety": {
+        "enabled": True,
+        "margin": 0.1,          # d, m kept beyond the robot's disc
+        "lookahead": 0.1,       # l, m
+        "lateral": 0.02,        # l_y, m
+        "gamma": 5.0,           # 1/s
+        "sensing_range": 3.0,   # m
+    },
 }
 FOLLOWER_DEFAULTS: dict[str, Any] = {"heading": None, "initial_distance": None}
 OBSTACLE_DEFAULTS: dict[str, Any] = {"name": None, "closed": True, "panels": None, "motion": None}
@@ -76,7 +87,7 @@ MOTION_KEYS: dict[str, tuple[dict[str, Any], set[str]]] = {
     "waypoints": ({"loop": False}, {"points", "speed"}),
 }
 ALLOWED_TOP = {"name", "seed", "tc", "duration", "panels_per_obstacle", "robot", "flow",
-               "obstacles", "leader", "formation", "estimator", "description"}
+               "obstacles", "leader", "formation", "estimator", "safety", "description"}
 
 _PI_RE = re.compile(r"^\s*([+-]?\d*\.?\d*)\s*\*?\s*pi\s*(?:/\s*(\d+\.?\d*))?\s*$")
 
@@ -185,6 +196,10 @@ class Scenario:
             for o in self.data["obstacles"]
         ]
 
+    def safety(self, role: str) -> SafetyParams | None:
+        """The safety layer's parameters for the leader or a follower (None when disabled)."""
+        return safety_params(self.data["safety"], self.data, role) if self.data["safety"]["enabled"] else None
+
     def motions(self) -> dict[int, Motion]:
         """The motion of every moving obstacle, by its index in ``obstacles``."""
         return {k: build_motion(o["motion"], np.array(o["points"]))
@@ -230,6 +245,15 @@ class Scenario:
                 starts.append(start)
             del specs[followers:]
         return scenario_from_dict(data, self.origin)
+
+
+def safety_params(safe: dict[str, Any], data: dict[str, Any], role: str) -> SafetyParams:
+    """SafetyParams of one role, with that role's command limits (ValueError if inconsistent)."""
+    limits = data["leader"] if role == "leader" else data["formation"]
+    return SafetyParams(radius=data["robot"]["radius"], margin=safe["margin"], lookahead=safe["lookahead"],
+                        lateral=safe["lateral"], gamma=safe["gamma"], tc=data["tc"],
+                        sensing_range=safe["sensing_range"], max_speed=limits["max_speed"],
+                        max_turn_rate=limits["max_turn_rate"])
 
 
 def load_scenario(path: str | Path) -> Scenario:
@@ -337,6 +361,7 @@ class _Validator:
             if f["heading"] is None:  # default: the leader's start heading
                 f["heading"] = top["leader"]["start"][2]
         top["estimator"] = self.estimator(top["estimator"])
+        top["safety"] = self.safety(top["safety"], top)
         return top
 
     def flow(self, raw: Any) -> dict[str, Any]:
@@ -443,6 +468,21 @@ class _Validator:
             followers.append(f)
         form["followers"] = followers
         return form
+
+    def safety(self, raw: Any, top: dict[str, Any]) -> dict[str, Any]:
+        safe = self.mapping("safety", raw, DEFAULTS["safety"], set())
+        if not isinstance(safe["enabled"], bool):
+            self.fail("safety.enabled", f"expected true or false, got {_kind(safe['enabled'])}")
+        for key in ("margin", "lateral"):
+            safe[key] = self.number(f"safety.{key}", safe[key], nonneg=key == "margin")
+        for key in ("lookahead", "gamma", "sensing_range"):
+            safe[key] = self.number(f"safety.{key}", safe[key], positive=True)
+        for who in ("leader", "follower"):
+            try:
+                safety_params(safe, top, who)
+            except ValueError as exc:
+                self.fail("safety", str(exc).replace("SafetyParams.", "safety."))
+        return safe
 
     def estimator(self, raw: Any) -> dict[str, Any]:
         est = self.mapping("estimator", raw, DEFAULTS["estimator"], set())

@@ -26,6 +26,7 @@ from flowform.geometry import signed_distance
 from flowform.kinematics import relative_state, step_pose
 from flowform.navigation import Status
 from flowform.randomness import MEASUREMENT_NOISE, make_rng
+from flowform.safety import measure_obstacles
 from flowform.scenario import Scenario
 
 #: Clearance (m) below which the world computes exact distances to an outline.
@@ -57,6 +58,7 @@ class World:
         self._outlines = [(np.array(o["points"]), o["closed"], o["name"]) for o in scenario.data["obstacles"]]
         self.motions = scenario.motions()
         self.tick = 0
+        self.safety = scenario.safety("leader")  # the sensor's range and reference point are shared
         # Bounding circle of each outline: robots far outside it skip the exact distance.
         self._bounds = [(pts.mean(axis=0), float(np.max(np.linalg.norm(pts - pts.mean(axis=0), axis=1))))
                         for pts, _, _ in self._outlines]
@@ -89,6 +91,31 @@ class World:
         t = self.tick * self.tc
         return [np.array(self.motions[k].displacement(t)) if k in self.motions else np.zeros(2)
                 for k in range(len(self._outlines))]
+
+    def proximity(self) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+        """Robot i -> its range sensor's reading (body-frame points and velocities, one point
+        per outline edge within the sensing range of its look-ahead point; safety.py), for the
+        robots that see something."""
+        if self.safety is None:
+            return {}
+        reach = self.safety.sensing_range + self.safety.offset
+        t = self.tick * self.tc
+        out = {}
+        for i, pose in enumerate(self.poses, start=1):
+            near, closed, velocities = [], [], []
+            for k, ((outline, is_closed, _), (center, radius), shift) in enumerate(
+                    zip(self._outlines, self._bounds, self._offsets(), strict=True)):
+                if np.hypot(pose[0] - center[0] - shift[0], pose[1] - center[1] - shift[1]) - radius <= reach:
+                    near.append(outline + shift)
+                    closed.append(is_closed)
+                    velocities.append(self.motions[k].velocity_at(t) if k in self.motions else (0.0, 0.0))
+            if near:
+                points, vel = measure_obstacles(pose, near, self.safety.sensing_range, closed=closed,
+                                                velocities=np.array(velocities), per_edge=True,
+                                                lookahead=self.safety.lookahead_point)
+                if len(points):
+                    out[i] = (points, vel)
+        return out
 
     def clearances(self) -> np.ndarray:
         """(n,) distance from each robot's disc to the nearest true obstacle outline (where

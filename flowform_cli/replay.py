@@ -92,13 +92,13 @@ class Checker:
 
     def input_frame(self, robot: int, tick: int) -> dict[str, dict] | None:
         """The input frame ``robot`` got at ``tick`` (topics.inputs_of), from the recording;
-        None where the recording ends before it (an input of tick k is missing)."""
+        None where the recording ends before it (an every-tick input of tick k is missing)."""
         frame = {}
         for topic, offset in topics.inputs_of(robot, self.moving):
             message = self.recorded_one(topic, tick + offset)
             if message is not None:
                 frame[topic] = message
-            elif offset == 0:
+            elif offset == 0 and topics.every_tick(topic):
                 return None
         return frame
 

@@ -86,6 +86,15 @@ class ObstaclePose(_Message):
     v: float
 
 
+@_typed("proximity")
+class Proximity(_Message):
+    robot: int
+    run_id: str
+    tick: int
+    points: list[list[float]]
+    velocities: list[list[float]]
+
+
 @_typed("bearing")
 class Bearing(_Message):
     robot: int
@@ -97,7 +106,8 @@ class Bearing(_Message):
 
 @_typed("cmd")
 class Command(_Message):
-    """A robot's command; ``status`` and ``flow_speed`` only from the leader."""
+    """A robot's command; ``status`` and ``flow_speed`` only from the leader; ``safety`` only
+    (true) on ticks where the safety layer overrode the nominal command."""
 
     robot: int
     run_id: str
@@ -106,6 +116,7 @@ class Command(_Message):
     omega: float
     status: str | None = None
     flow_speed: float | None = None
+    safety: bool | None = None
 
 
 @_typed("estimate")
@@ -141,5 +152,5 @@ class Event(_Message):
 
 
 #: The typed class of every message kind (spec.KINDS).
-BY_KIND: dict[str, type[_Message]] = {cls.KIND: cls for cls in (Clock, Pose, ObstaclePose, Bearing, Command, Estimate,
-                                                         Plan, Event)}
+BY_KIND: dict[str, type[_Message]] = {cls.KIND: cls for cls in (Clock, Pose, ObstaclePose, Proximity, Bearing, Command,
+                                                         Estimate, Plan, Event)}

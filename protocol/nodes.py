@@ -13,13 +13,26 @@ from __future__ import annotations
 
 from typing import Any, TypeVar
 
+import numpy as np
+
 from flowform.agents import FollowerAgent, LeaderAgent
 from flowform.navigation import Status
 from flowform.scenario import Scenario
 from flowform.world import Outcome, World
 from flowform_protocol import topics
 from flowform_protocol.codec import MessageError
-from flowform_protocol.messages import Bearing, Clock, Command, Estimate, Event, Message, ObstaclePose, Plan, Pose
+from flowform_protocol.messages import (
+    Bearing,
+    Clock,
+    Command,
+    Estimate,
+    Event,
+    Message,
+    ObstaclePose,
+    Plan,
+    Pose,
+    Proximity,
+)
 
 T = TypeVar("T")
 
@@ -35,6 +48,7 @@ class WorldNode:
         self.tick = 0
         self.outcome = Outcome(Status.RUNNING, 0, "")
         self.moving = tuple(sorted(self.world.motions))  # obstacles whose poses it publishes
+        self.overridden: set[int] = set()  # robots whose safety layer acted in the last tick
 
     def start_tick(self) -> list[Message]:
         """Step 1 of tick k: clock, true poses, noisy bearings (plus a start event at k=0)."""
@@ -44,6 +58,8 @@ class WorldNode:
             out.append(Pose(i, rid, k, t, float(x), float(y), float(th)).record())
         for j, (x, y, u, v) in self.world.obstacle_states().items():
             out.append(ObstaclePose(j, rid, k, t, x, y, 0.0, u, v).record())
+        for i, (points, velocities) in self.world.proximity().items():
+            out.append(Proximity(i, rid, k, points.tolist(), velocities.tolist()).record())
         for i, (phi, alpha) in enumerate(self.world.measure(), start=2):
             out.append(Bearing(i, rid, k, float(phi), float(alpha)).record())
         if k == 0:
@@ -51,15 +67,23 @@ class WorldNode:
         return out
 
     def finish_tick(self, commands: dict[int, dict[str, Any]]) -> list[Message]:
-        """Step 3 of tick k, given every robot's command payload: end or integrate."""
+        """Step 3 of tick k, given every robot's command payload: end or integrate (with an
+        event when a robot's safety layer starts to override its command)."""
+        out = []
+        for i in range(1, self.n + 1):
+            if commands[i].get("safety") and i not in self.overridden:
+                clear = float(self.world.clearances()[i - 1])
+                out.append(self.event("warning", "safety", f"robot {i}: the safety layer overrides its command "
+                                      f"({clear:.2f} m from the nearest obstacle)"))
+        self.overridden = {i for i in range(1, self.n + 1) if commands[i].get("safety")}
         lead = commands[1]
         self.outcome = self.world.check(self.tick, Status(lead.get("status", "running")))
         if self.outcome.status != Status.RUNNING:
             level = "info" if self.outcome.status == Status.ARRIVED else "error"
-            return [self.event(level, self.outcome.status.value, self.outcome.message)]
+            return out + [self.event(level, self.outcome.status.value, self.outcome.message)]
         self.world.advance([(commands[i]["v"], commands[i]["omega"]) for i in range(1, self.n + 1)])
         self.tick += 1
-        return []
+        return out
 
     @property
     def done(self) -> bool:
@@ -80,6 +104,14 @@ def input_frame(robot: int, current: dict[str, T], previous: dict[str, T], movin
             for topic, offset in topics.inputs_of(robot, moving) if topic in (current if offset == 0 else previous)}
 
 
+def _proximity(message: dict[str, Any] | None) -> tuple[np.ndarray, np.ndarray] | None:
+    """A /robot/<i>/proximity message as (K, 2) points and velocities (agents.Proximity)."""
+    if message is None:
+        return None
+    return (np.array(message["points"], dtype=float).reshape(-1, 2),
+            np.array(message["velocities"], dtype=float).reshape(-1, 2))
+
+
 class LeaderNode:
     """Robot 1: receives its true pose, sends its command (and its plan at tick 0)."""
 
@@ -89,6 +121,7 @@ class LeaderNode:
         self.agent = LeaderAgent(scenario)
         self.run_id = run_id
         self._pose = topics.pose(1)
+        self._near = topics.topic("proximity", 1)
         self._obstacles = [(k, topics.topic("obstacle_pose", k)) for k in topics.moving_obstacles(scenario.data)]
 
     def on_inputs(self, messages: dict[str, dict[str, Any]]) -> list[Message]:
@@ -103,8 +136,9 @@ class LeaderNode:
             if ob is None:
                 raise MessageError(f"no {name}")
             obstacles[j] = (ob["x"], ob["y"], ob["u"], ob["v"])
-        cmd = self.agent.step((pose["x"], pose["y"], pose["theta"]), obstacles)
-        out = [Command(1, self.run_id, k, cmd.v, cmd.omega, cmd.status.value, cmd.flow_speed).record()]
+        cmd = self.agent.step((pose["x"], pose["y"], pose["theta"]), obstacles, _proximity(messages.get(self._near)))
+        out = [Command(1, self.run_id, k, cmd.v, cmd.omega, cmd.status.value, cmd.flow_speed,
+                       True if cmd.safety else None).record()]
         if k == 0:
             plan = self.agent.plan
             out.append(Plan(self.run_id, 0, plan.field.condition_number, [float(g) for g in plan.field.strengths],
@@ -122,6 +156,7 @@ class FollowerNode:
         self.robot = index
         self.run_id = run_id
         self._bearing, self._lead = topics.bearing(index), topics.cmd(index - 1)
+        self._near = topics.topic("proximity", index)
 
     def on_inputs(self, messages: dict[str, dict[str, Any]]) -> list[Message]:
         """The output frame for one input frame: bearing(k) and robot i-1's cmd(k-1), none at
@@ -134,9 +169,9 @@ class FollowerNode:
         if (lead is None) != (k == 0) or (lead is not None and lead["tick"] != k - 1):
             raise MessageError(f"tick {k} needs {self._lead} of tick {k - 1}")
         u_lead = (0.0, 0.0) if lead is None else (lead["v"], lead["omega"])
-        out = self.agent.step((bearing["phi"], bearing["alpha"]), u_lead)
+        out = self.agent.step((bearing["phi"], bearing["alpha"]), u_lead, _proximity(messages.get(self._near)))
         rho, phi, alpha = (float(c) for c in out.estimate)
         i, rid = self.robot, self.run_id
-        return [Command(i, rid, k, out.v, out.omega).record(),
+        return [Command(i, rid, k, out.v, out.omega, safety=True if out.safety else None).record(),
                 Estimate(i, rid, k, rho, phi, alpha, [float(c) for c in out.covariance.ravel()],
                          out.observability).record()]

@@ -141,6 +141,11 @@ def _parse(name: str) -> tuple[str, int | None]:
     raise ValueError(f"unknown topic '{name}'")
 
 
+def every_tick(name: str) -> bool:
+    """Whether a topic has a message in every tick (rather than at tick 0 or on some ticks)."""
+    return _SPEC[kind_of(name)].ticks == "every"
+
+
 def kind_of(name: str) -> str:
     """Message kind of a topic ('pose', 'cmd', ...); ValueError for an unknown topic."""
     return _parse(name)[0]

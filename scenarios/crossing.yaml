@@ -2,7 +2,7 @@
 # The leader's field is re-solved every tick with the moving-body boundary condition
 # (V - V_b) . n = 0, so its streamline bends around the cart where the cart is now.
 name: crossing
-description: A cart crossing the formation's path at 0.4 m/s, beside a static rock.
+description: A cart crossing the formation's path at 0.8 m/s as it passes, beside a static rock.
 seed: 7
 tc: 0.01
 duration: 200.0
@@ -18,8 +18,8 @@ obstacles:
   - name: rock
     points: [[-2.0, 12.0], [1.0, 10.5], [2.5, 13.0], [0.5, 15.5], [-2.5, 14.5]]
   - name: cart
-    points: [[16.8, -4.0], [19.8, -4.0], [19.8, -1.0], [16.8, -1.0]]
-    motion: {type: velocity, velocity: [-0.222, 0.333]}   # 0.4 m/s across the path
+    points: [[24.57, -15.65], [27.57, -15.65], [27.57, -12.65], [24.57, -12.65]]
+    motion: {type: velocity, velocity: [-0.444, 0.666]}   # 0.8 m/s, across the path as the formation passes
 leader:
   start: [-20.0, -10.0, 0.588]
   goal: [40.0, 30.0]
