@@ -7,6 +7,11 @@ recording alone is enough to rebuild the run.  Every problem is reported as one
 
 Angles may be written as numbers (radians) or as multiples of pi: ``7pi/4``, ``-pi/4``,
 ``3*pi/2``.
+
+The free stream may be aimed instead of given as ``[u, v]``: ``{speed: S, toward: goal}``,
+``{speed: S, toward: [x, y]}`` or ``{speed: S, heading: ANGLE}``.  Loading turns it into the
+vector of length S from the leader's start towards the target (or along the heading), so the
+normalised scenario (and every recording) holds ``[u, v]`` as before.
 """
 
 from __future__ import annotations
@@ -326,17 +331,54 @@ class _Validator:
             if f["heading"] is None:  # default: the leader's start heading
                 f["heading"] = top["leader"]["start"][2]
         top["estimator"] = self.estimator(top["estimator"])
+        top["flow"]["free_stream"] = self.aim(top["flow"]["free_stream"], top["leader"])
         return top
 
     def flow(self, raw: Any) -> dict[str, Any]:
         flow = self.mapping("flow", raw, DEFAULTS["flow"], {"source", "sink"})
-        flow["free_stream"] = self.vector("flow.free_stream", flow["free_stream"], 2)
+        flow["free_stream"] = self.free_stream(flow["free_stream"])
         for key in ("source", "sink"):
             item = self.mapping(f"flow.{key}", flow[key], {}, {"position", "strength"})
             item["position"] = self.vector(f"flow.{key}.position", item["position"], 2)
             item["strength"] = self.number(f"flow.{key}.strength", item["strength"], nonneg=True)
             flow[key] = item
         return flow
+
+    def free_stream(self, raw: Any) -> list[float] | dict[str, Any]:
+        """``[u, v]``, or a checked aimed spec that :meth:`aim` resolves once the leader is read."""
+        path = "flow.free_stream"
+        if not isinstance(raw, dict):
+            if not isinstance(raw, (list, tuple)):
+                self.fail(path, f"expected [u, v] or {{speed: S, toward: goal}}, got {_kind(raw)}")
+            return self.vector(path, raw, 2)
+        spec = self.mapping(path, raw, {}, {"speed"}, {"speed", "toward", "heading"})
+        spec["speed"] = self.number(f"{path}.speed", spec["speed"], positive=True)
+        if "toward" in spec and "heading" in spec:
+            self.fail(path, "give toward or heading, not both")
+        if "toward" not in spec and "heading" not in spec:
+            self.fail(path, "needs toward (goal or [x, y]) or heading")
+        if "heading" in spec:
+            spec["heading"] = self.number(f"{path}.heading", spec["heading"], angle=True)
+        elif spec["toward"] != "goal":
+            if not isinstance(spec["toward"], (list, tuple)):
+                self.fail(f"{path}.toward", f"expected goal or an [x, y] point, got {_kind(spec['toward'])}")
+            spec["toward"] = self.vector(f"{path}.toward", spec["toward"], 2)
+        return spec
+
+    def aim(self, spec: list[float] | dict[str, Any], leader: dict[str, Any]) -> list[float]:
+        """The aimed free stream as ``[u, v]``: speed S along the unit vector from the
+        leader's start to the target, (t - s) / |t - s|, or along (cos h, sin h)."""
+        if isinstance(spec, list):
+            return spec
+        speed = spec["speed"]
+        if "heading" in spec:
+            return [speed * math.cos(spec["heading"]), speed * math.sin(spec["heading"])]
+        target = leader["goal"] if spec["toward"] == "goal" else spec["toward"]
+        dx, dy = target[0] - leader["start"][0], target[1] - leader["start"][1]
+        gap = math.hypot(dx, dy)
+        if gap == 0.0:
+            self.fail("flow.free_stream.toward", "the target is the leader's start: no direction to aim at")
+        return [speed * dx / gap, speed * dy / gap]
 
     def obstacles(self, raw: Any) -> list[dict[str, Any]]:
         if not isinstance(raw, list):
