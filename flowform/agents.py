@@ -30,13 +30,17 @@ class NavigationPlan:
 class LeaderAgent:
     """Robot 1: panel-method field + streamline tracking (navigation.py)."""
 
-    def __init__(self, scenario: Scenario) -> None:
-        field = build_field(scenario)
-        lead = scenario.leader
-        streamline = trace_streamline(field, np.array(lead["start"][:2]), np.array(lead["goal"]),
-                                      lead["capture_radius"])
-        self.plan = NavigationPlan(field, streamline)
-        self.controller = LeaderController(scenario, field)
+    def __init__(self, scenario: Scenario, plan: NavigationPlan | None = None) -> None:
+        """``plan``: the plan already made for this scenario (flowform.preflight makes the same
+        one), so that a run traces the streamline once."""
+        if plan is None:
+            field = build_field(scenario)
+            lead = scenario.leader
+            streamline = trace_streamline(field, np.array(lead["start"][:2]), np.array(lead["goal"]),
+                                          lead["capture_radius"])
+            plan = NavigationPlan(field, streamline.points)
+        self.plan = plan
+        self.controller = LeaderController(scenario, plan.field)
 
     def step(self, pose: np.ndarray) -> LeaderCommand:
         """Command for the true pose of this tick."""

@@ -89,13 +89,44 @@ class LeaderController:
         return LeaderCommand(float(v), omega, Status.RUNNING, speed)
 
 
-def trace_streamline(field: PanelField, start: np.ndarray, goal: np.ndarray, capture_radius: float,
-                     step: float = 0.25, max_length: float = 1.0e4,
-                     stagnation_speed: float = 1e-3) -> np.ndarray:
-    """The streamline through ``start``, traced by arc length with RK4, until it enters the
-    goal's capture radius, reaches a stagnation point or exceeds ``max_length``.
+class StreamlineEnd(enum.StrEnum):
+    """Why :func:`trace_streamline` stopped."""
 
-    Returns the (K, 2) polyline (the leader's planned path, for plots and the viewer).
+    GOAL = "goal"              # entered the goal's capture radius
+    STAGNATION = "stagnation"  # |V| fell below stagnation_speed, or the path turned back on itself
+    LEFT_MAP = "left_map"      # left ``bounds``
+    LENGTH = "length"          # traced ``max_length`` without any of the above
+
+
+@dataclass(frozen=True)
+class Streamline:
+    """A traced streamline: the (K, 2) polyline and why it ends."""
+
+    points: np.ndarray
+    end: StreamlineEnd
+
+    @property
+    def length(self) -> float:
+        """Arc length, m (the sum of the polyline's segments)."""
+        return float(np.sum(np.linalg.norm(np.diff(self.points, axis=0), axis=1)))
+
+
+def trace_streamline(field: PanelField, start: np.ndarray, goal: np.ndarray, capture_radius: float,
+                     step: float = 0.25, max_length: float = 1.0e4, stagnation_speed: float = 1e-3,
+                     bounds: tuple[np.ndarray, np.ndarray] | None = None,
+                     stop_on_reversal: bool = False) -> Streamline:
+    """The streamline through ``start``, traced by arc length with RK4, until it enters the
+    goal's capture radius, reaches a stagnation point, leaves ``bounds`` (lower, upper
+    corner) or exceeds ``max_length``.
+
+    With unit directions d = V / |V| the trace steps over a stagnation point of a saddle
+    instead of stopping in it (|V| vanishes only at the point itself), and then swings back and
+    forth around it.  ``stop_on_reversal`` stops where a step points against the previous one
+    (their dot product < 0).  Steps of length h along an arc of radius R turn by h / R each, so
+    a smooth streamline would need R < 2 h / pi for that: away from a vortex it means a
+    stagnation point was crossed.
+    The leader's plan uses neither ``bounds`` nor ``stop_on_reversal``; either one only cuts a
+    trace short, so a trace that reaches the goal is the same, bit for bit, with or without them.
     """
 
     def direction(p: np.ndarray) -> np.ndarray | None:
@@ -104,17 +135,31 @@ def trace_streamline(field: PanelField, start: np.ndarray, goal: np.ndarray, cap
         return None if speed < stagnation_speed else vel / speed
 
     points = [np.asarray(start, dtype=float)[:2]]
+    end = StreamlineEnd.LENGTH
     for _ in range(int(max_length / step)):
         p = points[-1]
         if np.hypot(*(p - goal)) <= capture_radius:
+            end = StreamlineEnd.GOAL
+            break
+        if bounds is not None and (np.any(p < bounds[0]) or np.any(p > bounds[1])):
+            end = StreamlineEnd.LEFT_MAP
             break
         k1 = direction(p)
         if k1 is None:
+            end = StreamlineEnd.STAGNATION
             break
         k2 = direction(p + 0.5 * step * k1)
         k3 = direction(p + 0.5 * step * k2) if k2 is not None else None
         k4 = direction(p + step * k3) if k3 is not None else None
         if k4 is None:
+            end = StreamlineEnd.STAGNATION
             break
-        points.append(p + step / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4))
-    return np.array(points)
+        nxt = p + step / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+        if stop_on_reversal and len(points) > 1 and np.dot(nxt - p, p - points[-2]) < 0.0:
+            end = StreamlineEnd.STAGNATION
+            break
+        points.append(nxt)
+    else:  # the last step may have entered the capture radius
+        if np.hypot(*(points[-1] - goal)) <= capture_radius:
+            end = StreamlineEnd.GOAL
+    return Streamline(np.array(points), end)

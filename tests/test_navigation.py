@@ -12,7 +12,7 @@ import pytest
 
 from flowform.geometry import signed_distance
 from flowform.kinematics import step_pose
-from flowform.navigation import LeaderController, Status, build_field, trace_streamline
+from flowform.navigation import LeaderController, Status, StreamlineEnd, build_field, trace_streamline
 from flowform.randomness import make_rng
 from flowform.scenario import ScenarioError, load_scenario, scenario_from_dict
 
@@ -66,7 +66,9 @@ def test_paper_streamline_reaches_goal():
     field = build_field(scenario)
     goal = np.array(scenario.leader["goal"])
     start = np.array(scenario.leader["start"])
-    path = trace_streamline(field, start, goal, scenario.leader["capture_radius"])
+    streamline = trace_streamline(field, start, goal, scenario.leader["capture_radius"])
+    assert streamline.end == StreamlineEnd.GOAL
+    path = streamline.points
     assert np.hypot(*(path[-1] - goal)) <= scenario.leader["capture_radius"]
     assert np.all(disc_clearance(scenario, path) > 0.0)
     # the path is traced with a fixed step of 0.25 m by arc length
