@@ -17,8 +17,9 @@ import numpy as np
 from flowform import estimator, panel
 from flowform.navigation import LeaderController, build_field
 from flowform.panel import PanelField, circle_nodes
+from flowform.preflight import preflight
 from flowform.randomness import make_rng
-from flowform.scenario import load_scenario
+from flowform.scenario import Scenario, load_scenario, scenario_from_dict
 
 PAPER = Path(__file__).resolve().parent.parent / "scenarios" / "paper.yaml"
 
@@ -90,6 +91,27 @@ def bench_panel(repeats: int) -> None:
           f"({controller.field.n_panels} panels): {per_tick * 1e6:6.1f} us per tick")
 
 
+def goal_due_east(scenario: Scenario) -> Scenario:
+    """The scenario with its goal (and the sink on it) due east of the leader's start, 80 m
+    away, the free stream unchanged: with the paper's stream (0.75, 0.66) the streamline
+    misses the goal, and the pre-flight check refuses it."""
+    data = scenario.to_dict()
+    start = data["leader"]["start"]
+    data["leader"]["goal"] = data["flow"]["sink"]["position"] = [start[0] + 80.0, start[1]]
+    return scenario_from_dict(data, f"{scenario.origin} (goal due east)")
+
+
+def bench_preflight(repeats: int) -> None:
+    """The pre-flight check (field, streamline trace, diagnosis) as ``flowform run`` makes it."""
+    paper = load_scenario(PAPER)
+    print(f"pre-flight check: build the field, trace the leader's streamline, diagnose (median of {repeats})")
+    for label, scenario in (("paper scenario", paper), ("goal due east, refused", goal_due_east(paper))):
+        check = preflight(scenario)
+        t = _median_time(lambda s=scenario: preflight(s), repeats)
+        print(f"  {label:<24} {t:7.3f} s   {check.cause}, streamline {check.streamline.length:.0f} m   "
+              "(target <= 2 s)")
+
+
 def bench_runner(repeats: int, seconds: float = 5.0) -> None:
     """Per-tick cost of the in-process runner, and the share spent in the UKF."""
     from flowform_cli.runner import robot_nodes, step_tick
@@ -114,8 +136,6 @@ def bench_runner(repeats: int, seconds: float = 5.0) -> None:
             scenario = load_scenario(PAPER).with_overrides(followers=n - 1)
             data = scenario.to_dict()
             data["duration"] = seconds
-            from flowform.scenario import scenario_from_dict
-
             scenario = scenario_from_dict(data, "bench")
             per_tick, shares = [], []
             for _ in range(repeats):
@@ -233,4 +253,6 @@ def run(what: str, repeats: int) -> int:
         bench_runner(repeats)
     elif what == "bus":
         bench_bus(repeats)
+    elif what == "preflight":
+        bench_preflight(repeats)
     return 0

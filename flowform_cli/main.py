@@ -119,8 +119,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--port", type=int, help="viewer (spawn) or gRPC server (--serve) port (default 9876)")
 
     p = add("bench", "benchmarks; print medians and ratios",
-            "flowform bench panel\nflowform bench runner\nflowform bench bus --repeats 3")
-    p.add_argument("what", choices=["panel", "runner", "bus"])
+            "flowform bench panel\nflowform bench runner\nflowform bench bus --repeats 3\n"
+            "flowform bench preflight")
+    p.add_argument("what", choices=["panel", "runner", "bus", "preflight"])
     p.add_argument("--repeats", type=int, default=5)
     return parser
 
@@ -205,6 +206,7 @@ def _cmd_view(args: argparse.Namespace) -> int:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
+    from flowform.preflight import require_reachable
     from flowform_cli.progress import Progress
     from flowform_cli.runner import default_run_id, run_in_process
 
@@ -216,6 +218,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
         raise UsageError(f"--duration must be > 0, got {args.duration}")
     scenario = load_scenario(args.scenario).with_overrides(seed=args.seed, followers=args.followers,
                                                            duration=args.duration)
+    # Refused before any process starts (PreflightError is a ScenarioError: one line, exit 2).
+    check = require_reachable(scenario)
+    if not check.ok and not args.quiet:  # too slow for `duration`: it will end by time-out
+        print(f"flowform run: warning: {check.message}", file=sys.stderr)
     run_id = args.run_id or default_run_id(scenario)
     if not all(c.isalnum() or c in "_.-" for c in run_id):
         raise UsageError(f"--run-id may hold letters, digits, '_', '.', '-' only, got '{run_id}'")
@@ -225,7 +231,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     if args.bus == "none":
         if args.realtime or args.view or args.view_save:
             raise UsageError("--realtime, --view and --view-save need --bus zenoh")
-        result = run_in_process(scenario, out, run_id, progress=progress.update)
+        result = run_in_process(scenario, out, run_id, progress=progress.update, plan=check.plan)
         progress.close()
         arrived = result.outcome.status.value == "arrived"
     else:

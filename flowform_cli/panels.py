@@ -2,8 +2,9 @@
 
 Per obstacle the report holds its name, the obstacle model's ``summary()`` of the fit
 (``model``, ``kind`` and the shape's numbers), the boundary's perimeter, how deep the outline
-lies inside it, and every panel's vortex and collocation points and strength.  The JSON is
-strict (no NaN or Infinity).
+lies inside it, and every panel's vortex and collocation points and strength.  After them
+comes the pre-flight diagnosis of the leader's streamline (flowform.preflight; ``preflight``
+in the JSON).  The JSON is strict (no NaN or Infinity).
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ from flowform.geometry import distance_to_edges, outline_edges
 from flowform.navigation import build_field
 from flowform.obstacles import Obstacle
 from flowform.panel import PanelField
+from flowform.preflight import preflight
 from flowform.scenario import Scenario
 
 
@@ -25,13 +27,16 @@ def print_panels(scenario: Scenario, as_json: bool = False) -> int:
     field = build_field(scenario, obstacles)
     records = [_record(spec["name"], ob, field, sl) for spec, ob, sl
                in zip(scenario.data["obstacles"], obstacles, field.panel_slices, strict=True)]
+    check = preflight(scenario, field)
     if as_json:
-        result = {"scenario": scenario.name, "condition_number": field.condition_number, "obstacles": records}
+        result = {"scenario": scenario.name, "condition_number": field.condition_number, "obstacles": records,
+                  "preflight": check.to_dict()}
         print(json.dumps(result, indent=2, allow_nan=False))
         return 0
     print(f"scenario {scenario.name}: {field.n_panels} panels, "
           f"condition number of the panel system {field.condition_number:.4g}")
     print(f"clearance added to each boundary: robot radius + safety margin = {scenario.clearance:g} m")
+    print(f"pre-flight: {check.cause}: {check.message}")
     for ob, rec in zip(obstacles, records, strict=True):
         print(f"\n{rec['name']}: {ob.describe()}")
         print(f"  panel boundary: {len(rec['panels'])} panels, perimeter {rec['boundary_perimeter']:.2f} m; "

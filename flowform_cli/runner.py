@@ -11,6 +11,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+from flowform.agents import NavigationPlan
 from flowform.scenario import Scenario
 from flowform.world import Outcome
 from flowform_protocol import topics
@@ -31,9 +32,10 @@ def default_run_id(scenario: Scenario) -> str:
     return f"{scenario.name}-{scenario.seed}"
 
 
-def robot_nodes(scenario: Scenario, run_id: str) -> list[LeaderNode | FollowerNode]:
-    """The leader's and every follower's node, in robot order."""
-    return [LeaderNode(scenario, run_id)] + [FollowerNode(scenario, run_id, i) for i in range(2, scenario.n_robots + 1)]
+def robot_nodes(scenario: Scenario, run_id: str, plan: NavigationPlan | None = None) -> list[LeaderNode | FollowerNode]:
+    """The leader's and every follower's node, in robot order; ``plan``: the leader's, if made."""
+    return [LeaderNode(scenario, run_id, plan)] + [FollowerNode(scenario, run_id, i)
+                                                   for i in range(2, scenario.n_robots + 1)]
 
 
 def step_tick(world: WorldNode, robots: list[LeaderNode | FollowerNode],
@@ -54,12 +56,14 @@ def step_tick(world: WorldNode, robots: list[LeaderNode | FollowerNode],
 
 
 def run_in_process(scenario: Scenario, out: str | Path, run_id: str | None = None,
-                   progress: Callable[[int, float], None] | None = None) -> RunResult:
-    """Run the scenario to its end and record it to ``out``."""
+                   progress: Callable[[int, float], None] | None = None,
+                   plan: NavigationPlan | None = None) -> RunResult:
+    """Run the scenario to its end and record it to ``out``.  ``plan``: the leader's plan if
+    already made (the pre-flight check's), so the streamline is traced once."""
     run_id = run_id or default_run_id(scenario)
     start = time.perf_counter()
     world = WorldNode(scenario, run_id)
-    robots = robot_nodes(scenario, run_id)
+    robots = robot_nodes(scenario, run_id, plan)
     writer = RecordingWriter(out, scenario.to_dict(), run_id)
     previous: dict[str, dict] = {}
     try:

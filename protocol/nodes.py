@@ -13,7 +13,7 @@ from __future__ import annotations
 
 from typing import Any, TypeVar
 
-from flowform.agents import FollowerAgent, LeaderAgent
+from flowform.agents import FollowerAgent, LeaderAgent, NavigationPlan
 from flowform.navigation import Status
 from flowform.scenario import Scenario
 from flowform.world import Outcome, World
@@ -81,8 +81,8 @@ class LeaderNode:
 
     robot = 1
 
-    def __init__(self, scenario: Scenario, run_id: str) -> None:
-        self.agent = LeaderAgent(scenario)
+    def __init__(self, scenario: Scenario, run_id: str, plan: NavigationPlan | None = None) -> None:
+        self.agent = LeaderAgent(scenario, plan)
         self.run_id = run_id
         self._pose = topics.pose(1)
 

@@ -15,7 +15,7 @@ class OneLineParser(argparse.ArgumentParser):
         sys.exit(2)
 
 
-def fail(message: str) -> int:
-    """Print a service's one-line error; the exit code of a failed service."""
+def fail(message: str, code: int = 1) -> int:
+    """Print a service's one-line error; return ``code``, its exit code (1 failed, 2 bad input)."""
     print(message, file=sys.stderr, flush=True)
-    return 1
+    return code

@@ -9,7 +9,9 @@ robot's output frame of tick k; integrate; publish the whole tick, in canonical 
 frame on /world/log (the logger's and viewers' stream); next tick.  At the end it waits until
 the logger confirms the last tick is written, then tells everyone to shut down.  A service
 that dies (its liveliness token disappears) or stalls (no output within --tick-timeout) ends
-the run with an error event naming the service and the tick; exit 1.
+the run with an error event naming the service and the tick; exit 1.  A scenario that does
+not load, or whose leader's streamline cannot reach the goal (flowform.preflight), is refused
+with one line before the bus opens; exit 2.
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ import queue
 import sys
 import time
 
+from flowform.preflight import require_reachable
 from flowform.scenario import ScenarioError, load_scenario
 from flowform_protocol import codec, frames, topics
 from flowform_protocol.codec import MessageError
@@ -64,6 +67,10 @@ class WorldService:
         self.args = args
         scenario = load_scenario(args.scenario).with_overrides(seed=args.seed, followers=args.followers,
                                                                duration=args.duration)
+        # before the bus opens: a leader that cannot reach the goal is refused in seconds
+        check = require_reachable(scenario)
+        if not check.ok:
+            print(f"world: warning: {check.message}", file=sys.stderr, flush=True)
         self.scenario = scenario
         self.run_id = args.run_id
         self.node = WorldNode(scenario, self.run_id)
@@ -239,8 +246,10 @@ def main(argv: list[str] | None = None) -> int:
     install_signal_handlers()
     try:
         service = WorldService(args)
-    except (ScenarioError, ServiceError) as exc:
-        return fail(f"world: {exc}" if isinstance(exc, ScenarioError) else str(exc))
+    except ScenarioError as exc:  # bad input, as for the flowform command
+        return fail(f"world: {exc}", code=2)
+    except ServiceError as exc:
+        return fail(str(exc))
     try:
         service.setup()
         service.wait_for_services()
