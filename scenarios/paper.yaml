@@ -11,7 +11,11 @@ robot:
   radius: 0.2            # m
   safety_margin: 2.0     # m, beyond the robot radius; covers the followers trailing the leader
 flow:
-  free_stream: [0.75, 0.66]               # m/s, roughly from start towards the goal
+  # m/s, roughly from start towards the goal.  Or aimed: {speed: 1.0, toward: goal} (also
+  # toward: [x, y], or heading: pi/4), loaded as the [u, v] of that speed from leader.start
+  # towards the target.  Before a run the leader's streamline is traced (flowform/preflight.py):
+  # a stream that carries it past the goal, e.g. this one with the goal due east, is refused.
+  free_stream: [0.75, 0.66]
   source: {position: [-40.0, -10.0], strength: 20.0}
   sink: {position: [60.0, 60.0], strength: 40.0}
 obstacles:
