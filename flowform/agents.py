@@ -31,16 +31,20 @@ class NavigationPlan:
 class LeaderAgent:
     """Robot 1: panel-method field + streamline tracking (navigation.py)."""
 
-    def __init__(self, scenario: Scenario) -> None:
-        field = build_field(scenario)
-        lead = scenario.leader
-        streamline = trace_streamline(field, np.array(lead["start"][:2]), np.array(lead["goal"]),
-                                      lead["capture_radius"])
-        self.plan = NavigationPlan(field, streamline)
-        self.controller = LeaderController(scenario, field)
+    def __init__(self, scenario: Scenario, plan: NavigationPlan | None = None) -> None:
+        """``plan``: the plan already made for this scenario (flowform.preflight makes the same
+        one), so that a run traces the streamline once."""
+        if plan is None:
+            field = build_field(scenario)
+            lead = scenario.leader
+            streamline = trace_streamline(field, np.array(lead["start"][:2]), np.array(lead["goal"]),
+                                          lead["capture_radius"])
+            plan = NavigationPlan(field, streamline.points)
+        self.plan = plan
+        self.controller = LeaderController(scenario, plan.field)
         # moving obstacle k -> the point whose pose the world reports (motion.reference_point)
         self.references = {k: m.origin for k, m in scenario.motions().items()}
-        self.n_bodies = len(field.panel_slices)
+        self.n_bodies = len(plan.field.panel_slices)
         self.safety = scenario.safety("leader")
 
     def step(self, pose: np.ndarray, obstacles: dict[int, tuple[float, float, float, float]] | None = None,
