@@ -11,7 +11,11 @@ Definitions (robots i = 1..n, followers i >= 2, truth from the recorded true pos
   formation errors of the true state after ``FORMATION_WARMUP`` s:
   ``rms_distance_error`` = rms(rho - rho_d), ``rms_bearing_error`` = rms(wrap(phi - phi_d));
   ``unobservable_fraction``: share of ticks whose observability indicator (the line-of-sight
-  rate on the estimate, kinematics.py) is below ``estimator.observability_threshold``.
+  rate on the estimate, kinematics.py) is below ``estimator.observability_threshold``;
+  ``rms_distance_error_after_override``: rms(rho - rho_d) from ``REFORM_TIME`` s after the
+  safety layer last acted on any robot (``last_override_time``) to the end.
+* per robot (``robots["i"]``): ``min_clearance`` of its disc, and ``override_fraction``, the
+  share of ticks its safety layer overrode its command.
 """
 
 from __future__ import annotations
@@ -28,6 +32,7 @@ from flowform.scenario import Scenario
 
 ESTIMATION_WARMUP = 10.0  # s
 FORMATION_WARMUP = 20.0  # s
+REFORM_TIME = 10.0  # s after the safety layer last acted, when the formation should have re-formed
 
 
 @dataclass(frozen=True)
@@ -42,6 +47,7 @@ class RunRecord:
         observability: per follower i, the (K,) observability indicator.
         end: (kind, message, t) of the event that ended the run, None if none did.
         obstacle_offsets: per moving obstacle k, its (T, 2) displacement d(t) tick by tick.
+        overrides: per robot, (T,) whether its safety layer overrode its command, tick by tick.
     """
 
     run_id: str | None
@@ -51,6 +57,7 @@ class RunRecord:
     observability: dict[int, np.ndarray]
     end: tuple[str, str, float] | None
     obstacle_offsets: dict[int, np.ndarray] = field(default_factory=dict)
+    overrides: list[np.ndarray] = field(default_factory=list)
 
 
 def relative_states(leader_poses: np.ndarray, follower_poses: np.ndarray) -> np.ndarray:
@@ -64,8 +71,12 @@ def compute_metrics(scenario: Scenario, run: RunRecord) -> dict[str, Any]:
     tc = scenario.tc
     clearance = np.inf
     collided = 0
-    for poses in run.poses:
+    robots: dict[str, dict[str, Any]] = {}
+    overridden = [run.overrides[i] if i < len(run.overrides) else np.zeros(0, bool) for i in range(len(run.poses))]
+    for i, poses in enumerate(run.poses):
         xy = poses[:, :2]
+        robots[str(i + 1)] = {"min_clearance": None,
+                              "override_fraction": float(np.mean(overridden[i])) if len(overridden[i]) else None}
         if len(xy) == 0:
             continue
         distances = []
@@ -78,6 +89,10 @@ def compute_metrics(scenario: Scenario, run: RunRecord) -> dict[str, Any]:
         robot_clear = np.min(distances or [np.inf]) - scenario.robot_radius
         clearance = min(clearance, float(robot_clear))
         collided += int(robot_clear < 0.0)
+        robots[str(i + 1)]["min_clearance"] = float(robot_clear) if np.isfinite(robot_clear) else None
+    # the formation after the safety layer last acted on any robot
+    acted = [np.flatnonzero(o) for o in overridden]
+    last_override = max((int(a[-1]) for a in acted if len(a)), default=None)
 
     followers: dict[str, dict[str, Any]] = {}
     threshold = scenario.estimator["observability_threshold"]
@@ -98,6 +113,8 @@ def compute_metrics(scenario: Scenario, run: RunRecord) -> dict[str, Any]:
             "final_distance_error": float(truth[-1, 0] - spec.distance) if count else None,
             "final_bearing_error": float(wrap(truth[-1, 1] - spec.bearing)) if count else None,
             "unobservable_fraction": float(np.mean(obs < threshold)) if count else None,
+            "rms_distance_error_after_override": None if last_override is None else
+            _rms(truth[t >= (last_override * tc + REFORM_TIME), 0] - spec.distance),
         }
     end = run.end
     return {
@@ -113,6 +130,8 @@ def compute_metrics(scenario: Scenario, run: RunRecord) -> dict[str, Any]:
         "min_clearance": float(clearance) if np.isfinite(clearance) else None,
         "collisions": collided,
         "followers": followers,
+        "robots": robots,
+        "last_override_time": None if last_override is None else last_override * tc,
     }
 
 

@@ -53,4 +53,12 @@ def format_report(m: dict) -> str:
                          f" {f(fm['rms_distance_error']):>16} {f(fm['rms_bearing_error']):>18}"
                          f" {f(None if unobservable is None else unobservable * 100, '%', 1):>12}")
         lines.append("  (estimation errors after 10 s, formation errors after 20 s)")
+    if m.get("last_override_time") is not None:
+        lines.append(f"  safety layer: last acted at t = {m['last_override_time']:.2f} s; per robot min clearance, "
+                     "share of ticks overridden" + (", rms(rho-rho_d) from 10 s later" if m["followers"] else ""))
+        for i, rm in m["robots"].items():
+            after = m["followers"].get(i, {}).get("rms_distance_error_after_override")
+            share = None if rm["override_fraction"] is None else rm["override_fraction"] * 100
+            lines.append(f"  R{i:<8} {f(rm['min_clearance'], ' m'):>10} {f(share, '%', 1):>8}"
+                         + (f" {f(after, ' m'):>10}" if after is not None else ""))
     return "\n".join(lines)

@@ -49,7 +49,9 @@ def run_record(messages: Messages, scenario_dict: dict[str, Any]) -> RunRecord:
                      poses=[pose_array(messages, i) for i in range(1, n_robots + 1)],
                      estimates=estimates, observability=observability,
                      end=(end["kind"], end["message"], end["t"]) if end else None,
-                     obstacle_offsets=obstacle_offsets(messages, scenario_dict))
+                     obstacle_offsets=obstacle_offsets(messages, scenario_dict),
+                     overrides=[np.array([bool(m.get("safety")) for m in messages.get(topics.cmd(i), [])], dtype=bool)
+                                for i in range(1, n_robots + 1)])
 
 
 def obstacle_offsets(messages: Messages, scenario_dict: dict[str, Any]) -> dict[int, np.ndarray]:

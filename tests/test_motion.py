@@ -89,3 +89,56 @@ def test_world_moves_obstacles_and_detects_a_moving_collision():
     # the box's front (x = start + 8) meets the robot's disc (r = 0.2) after (8 - 0.2) / 2 = 3.9 s
     assert tick * world.tc == pytest.approx(3.9, abs=0.02)
     assert world.obstacle_states()[k][0] == pytest.approx(x0 - 2.0 * tick * world.tc)
+
+
+@pytest.mark.slow
+def test_the_crossing_scenario_keeps_every_robot_clear_and_the_formation_reforms(tmp_path):
+    """A cart crosses the formation's path as it passes: the leader's field goes around it, the
+    followers' safety layers take over near it, nobody collides, and the formation re-forms."""
+    from pathlib import Path
+
+    from flowform.scenario import load_scenario
+    from flowform_cli.runner import run_in_process
+    from flowform_protocol.recording import read_recording
+    from flowform_protocol.tables import recording_metrics
+
+    scenario = load_scenario(Path(__file__).resolve().parents[1] / "scenarios" / "crossing.yaml")
+    run_in_process(scenario, tmp_path / "crossing.mcap")
+    rec = read_recording(tmp_path / "crossing.mcap")
+    m = recording_metrics(rec.scenario, rec.messages)
+    assert m["goal_reached"] and m["collisions"] == 0
+    margin = scenario.data["safety"]["margin"]
+    assert all(r["min_clearance"] > margin - 0.01 for r in m["robots"].values())
+    assert max(r["override_fraction"] for r in m["robots"].values()) > 0.0
+    kinds = [e["kind"] for e in rec.messages["/events"]]
+    assert "safety" in kinds
+    assert all(f["rms_distance_error_after_override"] < 0.1 for f in m["followers"].values())
+
+
+def test_range_sensor_reading_is_the_outline_in_the_body_frame():
+    """The world's proximity reading of a robot facing a wall 1 m ahead; none when disabled."""
+    from conftest import paper_scenario
+
+    from flowform.scenario import scenario_from_dict
+    from flowform_protocol.nodes import WorldNode
+
+    data = paper_scenario().to_dict()
+    lead = np.array(data["leader"]["start"])
+    follower = lead[:2] + np.array(data["formation"]["followers"][0]["start_offset"])
+    heading = data["formation"]["followers"][0]["heading"]
+    ahead = follower + 1.0 * np.array([np.cos(heading), np.sin(heading)])
+    normal = np.array([-np.sin(heading), np.cos(heading)])
+    wall = [list(ahead - 3.0 * normal), list(ahead + 0.2 * normal + 0.0)]
+    wall.insert(1, list(ahead - 1.4 * normal))
+    data["obstacles"].append({"name": "wall", "points": wall, "closed": False})
+    data["robot"]["safety_margin"] = 0.1
+    world = WorldNode(scenario_from_dict(data, "test"), "t")
+    reading = world.world.proximity()
+    assert 2 in reading
+    points, velocities = reading[2]
+    # the wall crosses the follower's heading 1 m ahead: the nearest point is ~(1, 0) in the body frame
+    assert np.min(np.hypot(points[:, 0] - 1.0, points[:, 1])) < 0.05
+    assert np.all(velocities == 0.0)
+    assert np.all(np.hypot(*points.T) <= data["safety"]["sensing_range"] + 0.2)
+    data["safety"]["enabled"] = False
+    assert WorldNode(scenario_from_dict(data, "test"), "t").world.proximity() == {}
