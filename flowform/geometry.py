@@ -65,3 +65,16 @@ def polygons_overlap(a: np.ndarray, b: np.ndarray) -> bool:
 
     crosses = (orient(p, q, r) * orient(p, q, s) < 0.0) & (orient(r, s, p) * orient(r, s, q) < 0.0)
     return bool(np.any(crosses))
+
+
+def resample_closed(ring: np.ndarray, n_panels: int) -> np.ndarray:
+    """N+1 nodes at equal arc length along a closed ring, counter-clockwise, first = last."""
+    if signed_area(ring) < 0.0:
+        ring = ring[::-1]
+    closed = np.vstack([ring, ring[:1]])
+    seg = np.linalg.norm(np.diff(closed, axis=0), axis=1)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    stations = np.linspace(0.0, s[-1], n_panels + 1)
+    nodes = np.column_stack([np.interp(stations, s, closed[:, 0]), np.interp(stations, s, closed[:, 1])])
+    nodes[-1] = nodes[0]
+    return nodes

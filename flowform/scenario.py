@@ -24,8 +24,8 @@ import yaml
 
 from flowform.conventions import BEARING_REFERENCE, wrap
 from flowform.fitting import FitError
-from flowform.geometry import inside_polygon, polygons_overlap
-from flowform.obstacles import Obstacle, build_obstacle
+from flowform.geometry import inside_polygon
+from flowform.obstacles import DEFAULT_MODEL, MODELS, Obstacle, ObstacleSpec, Outline, build_bodies, build_obstacle
 
 
 class ScenarioError(ValueError):
@@ -68,9 +68,12 @@ DEFAULTS: dict[str, Any] = {
     },
 }
 FOLLOWER_DEFAULTS: dict[str, Any] = {"heading": None, "initial_distance": None}
-OBSTACLE_DEFAULTS: dict[str, Any] = {"name": None, "closed": True, "panels": None}
+OBSTACLE_DEFAULTS: dict[str, Any] = {"name": None, "closed": True, "panels": None, "model": None}
+# `obstacle_model` and `obstacles[].model` are kept in the normalised dict only where they differ
+# from the default (the paper's `circle`, resp. the top-level model), so a scenario that does not
+# use them normalises, and records, exactly as before they existed.
 ALLOWED_TOP = {"name", "seed", "tc", "duration", "panels_per_obstacle", "robot", "flow",
-               "obstacles", "leader", "formation", "estimator", "description"}
+               "obstacles", "obstacle_model", "leader", "formation", "estimator", "description"}
 
 _PI_RE = re.compile(r"^\s*([+-]?\d*\.?\d*)\s*\*?\s*pi\s*(?:/\s*(\d+\.?\d*))?\s*$")
 
@@ -171,13 +174,21 @@ class Scenario:
             poses.append(np.array([lead[0] + f.start_offset[0], lead[1] + f.start_offset[1], f.heading]))
         return np.array(poses)
 
+    def obstacle_model(self, k: int) -> str:
+        """The model of obstacles[k]: its own ``model``, else ``obstacle_model``, else circle."""
+        return self.data["obstacles"][k].get("model", self.data.get("obstacle_model", DEFAULT_MODEL))
+
+    def obstacle_specs(self) -> list[ObstacleSpec]:
+        """Every obstacle's outline, name, panel count and model, in scenario order."""
+        return [ObstacleSpec(Outline(np.array(o["points"], dtype=float), o["closed"]), o["name"],
+                             o["panels"] or self.data["panels_per_obstacle"], self.obstacle_model(k))
+                for k, o in enumerate(self.data["obstacles"])]
+
     def obstacles(self) -> list[Obstacle]:
-        """Fitted and inflated obstacles (see flowform.obstacles for the models and the safety rule)."""
-        return [
-            build_obstacle(np.array(o["points"]), o["closed"],
-                           o["panels"] or self.data["panels_per_obstacle"], self.clearance)
-            for o in self.data["obstacles"]
-        ]
+        """The bodies the flow goes around: fitted and inflated obstacles, those with
+        overlapping safety boundaries merged into one (see flowform.obstacles for the models,
+        the safety rule and the merging)."""
+        return build_bodies(self.obstacle_specs(), self.clearance)
 
     def to_dict(self) -> dict[str, Any]:
         """The normalised scenario (all defaults filled in), safe to serialise as JSON."""
@@ -319,7 +330,10 @@ class _Validator:
         robot["safety_margin"] = self.number("robot.safety_margin", robot["safety_margin"], nonneg=True)
         top["robot"] = robot
         top["flow"] = self.flow(top["flow"])
-        top["obstacles"] = self.obstacles(top["obstacles"])
+        default_model = self.model("obstacle_model", top.pop("obstacle_model", DEFAULT_MODEL))
+        if default_model != DEFAULT_MODEL:
+            top["obstacle_model"] = default_model
+        top["obstacles"] = self.obstacles(top["obstacles"], default_model)
         top["leader"] = self.leader(top["leader"])
         top["formation"] = self.formation(top["formation"])
         for f in top["formation"]["followers"]:
@@ -338,7 +352,16 @@ class _Validator:
             flow[key] = item
         return flow
 
-    def obstacles(self, raw: Any) -> list[dict[str, Any]]:
+    def model(self, path: str, value: Any) -> str:
+        if not isinstance(value, str):
+            self.fail(path, f"expected an obstacle model name ({', '.join(sorted(MODELS))}), got {_kind(value)}")
+        if value not in MODELS:
+            hint = _closest(value, set(MODELS))
+            self.fail(path, f"unknown obstacle model '{value}'" + (f" (did you mean '{hint}'?)" if hint else "")
+                      + f"; known: {', '.join(sorted(MODELS))}")
+        return value
+
+    def obstacles(self, raw: Any, default_model: str) -> list[dict[str, Any]]:
         if not isinstance(raw, list):
             self.fail("obstacles", f"expected a list, got {_kind(raw)}")
         out = []
@@ -357,6 +380,9 @@ class _Validator:
                 ob["panels"] = self.number(f"{path}.panels", ob["panels"], positive=True, integer=True)
                 if ob["panels"] < 3:
                     self.fail(f"{path}.panels", f"need at least 3 panels, got {ob['panels']}")
+            model = ob.pop("model")
+            if model is not None and self.model(f"{path}.model", model) != default_model:
+                ob["model"] = model
             if ob["name"] is None:
                 ob["name"] = f"obstacle{k + 1}"
             elif not isinstance(ob["name"], str):
@@ -423,7 +449,8 @@ class _Validator:
 
 
 def _check_geometry(scenario: Scenario) -> None:
-    """Start, goal, source, sink and robots must lie in free space, outside every boundary."""
+    """Start, goal, source, sink and robots must lie in free space, outside every boundary
+    (merged boundaries included: a point enclosed by merged obstacles cannot be navigated)."""
     origin = scenario.origin
     try:
         obstacles = scenario.obstacles()
@@ -436,19 +463,13 @@ def _check_geometry(scenario: Scenario) -> None:
     poses = scenario.start_poses()
     checks += [(f"formation.followers[{k}].start_offset", poses[k + 1, :2]) for k in range(len(poses) - 1)]
     for path, point in checks:
-        for k, ob in enumerate(obstacles):
+        for ob in obstacles:
             if inside_polygon(np.array([point]), ob.boundary[:-1])[0]:
-                raise ScenarioError(
-                    f"{origin}: {path}: point ({point[0]:g}, {point[1]:g}) lies inside obstacles[{k}] "
-                    f"or its safety boundary (outline + robot radius + safety margin)")
-    # Overlapping boundaries put panels inside another body: the field is meaningless there and
-    # the leader can be led straight through an obstacle.
-    for k, ob in enumerate(obstacles):
-        for j in range(k):
-            if polygons_overlap(ob.boundary[:-1], obstacles[j].boundary[:-1]):
-                raise ScenarioError(
-                    f"{origin}: obstacles[{k}]: its safety boundary overlaps that of obstacles[{j}]; "
-                    "the panel method needs disjoint boundaries (merge the outlines or move them apart)")
+                where = (f"the merged safety boundary of {' + '.join(f'obstacles[{m}]' for m in ob.members)} "
+                         f"('{ob.name}')" if ob.merged else
+                         f"obstacles[{ob.members[0]}] or its safety boundary")
+                raise ScenarioError(f"{origin}: {path}: point ({point[0]:g}, {point[1]:g}) lies inside {where} "
+                                    "(outline + robot radius + safety margin)")
     for i in range(len(poses)):
         for j in range(i):
             if np.hypot(*(poses[i, :2] - poses[j, :2])) < 2.0 * scenario.robot_radius:
@@ -460,9 +481,9 @@ def _check_geometry(scenario: Scenario) -> None:
 
 
 def _failing_obstacle(scenario: Scenario) -> int:
-    for k, o in enumerate(scenario.data["obstacles"]):
+    for k, spec in enumerate(scenario.obstacle_specs()):
         try:
-            build_obstacle(np.array(o["points"]), o["closed"], 4, scenario.clearance)
+            build_obstacle(spec.outline.points, spec.outline.closed, spec.panels, scenario.clearance, spec.model)
         except FitError:
             return k
     return -1

@@ -98,13 +98,6 @@ def _centroid(k):
     return mutate
 
 
-def _overlap(d):
-    # a copy of the first obstacle, shifted by a third of its size: the boundaries overlap
-    pts = np.array(d["obstacles"][0]["points"])
-    shift = (pts.max(axis=0) - pts.min(axis=0)) / 3.0
-    d["obstacles"].append({"name": "twin", "points": (pts + shift).tolist()})
-
-
 BAD = {
     # case: (mutation of paper.yaml's dict, key path in the message, what is wrong)
     "too few points": (lambda d: d["obstacles"][0].update(points=d["obstacles"][0]["points"][:2]),
@@ -138,7 +131,10 @@ BAD = {
     "one panel": (_set(("panels_per_obstacle",), 1), "panels_per_obstacle", "at least 3 panels"),
     "two panels on one obstacle": (_set(("obstacles", 0, "panels"), 2), "obstacles[0].panels",
                                    "at least 3 panels"),
-    "overlapping obstacles": (_overlap, "obstacles[2]", "overlaps that of obstacles[0]"),
+    "unknown obstacle model": (_set(("obstacles", 1, "model"), "outlines"), "obstacles[1].model",
+                               "unknown obstacle model 'outlines' (did you mean 'outline'?); known: circle, outline"),
+    "unknown default model": (_set(("obstacle_model",), "circel"), "obstacle_model", "did you mean 'circle'?"),
+    "model not a name": (_set(("obstacles", 0, "model"), 3), "obstacles[0].model", "expected an obstacle model"),
 }
 
 

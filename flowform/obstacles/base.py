@@ -6,6 +6,7 @@ imports them.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, ClassVar, Protocol
 
@@ -41,20 +42,53 @@ class Shape(Protocol):
 
 
 @dataclass(frozen=True)
-class Obstacle:
-    """One obstacle: its true outline, the fitted shape, and the inflated panel boundary.
+class Outline:
+    """One true outline: a polygon (``closed``) or an open polyline (a wall), (K, 2) points."""
 
-    ``boundary`` is the (N+1, 2) closed (first node = last), counter-clockwise node array handed
-    to the panel method; every outline point lies at least ``clearance`` inside it.  ``model``
-    names the registry entry that built it.
+    points: np.ndarray
+    closed: bool = True
+
+
+@dataclass(frozen=True)
+class Obstacle:
+    """One body the flow goes around: its true outlines, the fitted shape, the panel boundary.
+
+    A body is one obstacle, or several whose safety boundaries overlapped and were merged
+    (:mod:`flowform.obstacles.merging`); ``parts`` are the true outlines it contains, in
+    scenario order.  ``boundary`` is the (N+1, 2) closed (first node = last), counter-clockwise
+    node array handed to the panel method; every outline point lies at least ``clearance``
+    inside it.  ``model`` names the registry entry that built it.  ``members`` and ``names``
+    are the scenario indices and names of the obstacles it contains (empty when built outside
+    a scenario).
     """
 
-    outline: np.ndarray
-    closed: bool
+    parts: tuple[Outline, ...]
     clearance: float
     boundary: np.ndarray
     fit: Shape
     model: str
+    members: tuple[int, ...] = ()
+    names: tuple[str, ...] = ()
+
+    @property
+    def outline(self) -> np.ndarray:
+        """(M, 2) the points of every part, stacked (what the model fitted)."""
+        return np.vstack([part.points for part in self.parts])
+
+    @property
+    def closed(self) -> bool:
+        """Every part is a closed outline."""
+        return all(part.closed for part in self.parts)
+
+    @property
+    def merged(self) -> bool:
+        """The body holds more than one scenario obstacle."""
+        return len(self.parts) > 1
+
+    @property
+    def name(self) -> str:
+        """The body's name: its obstacles' names joined, e.g. ``"rock + ridge"``."""
+        return " + ".join(self.names)
 
     def fit_polyline(self, segments: int = FIT_SEGMENTS) -> np.ndarray:
         """(K, 2) points along the fitted shape."""
@@ -75,5 +109,7 @@ class Obstacle:
 class ObstacleModel(Protocol):
     """A registry entry: fits an outline and inflates it into a panel boundary."""
 
-    def __call__(self, points: np.ndarray, closed: bool, n_panels: int, clearance: float) -> Obstacle:
+    def __call__(self, parts: Sequence[Outline], n_panels: int, clearance: float) -> Obstacle:
+        """Fit ``parts`` (one outline, or several merged into one body) and inflate the fit by
+        ``clearance`` into a boundary of ``n_panels`` panels."""
         ...

@@ -19,13 +19,13 @@ Every boundary is a closed, counter-clockwise polygon cut into N panels of equal
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
 from flowform.fitting import FitError, fit_arc, fit_circle
-from flowform.geometry import distance_to_edges, outline_edges, signed_area, signed_distance
-from flowform.obstacles.base import Obstacle, Shape
+from flowform.geometry import distance_to_edges, outline_edges, resample_closed, signed_distance
+from flowform.obstacles.base import Obstacle, Outline, Shape
 from flowform.obstacles.shapes import Arc, Circle, Segment
 from flowform.panel import circle_nodes
 
@@ -36,21 +36,26 @@ MODEL = "circle"
 _DENSE = 256
 
 
-def build(points: np.ndarray, closed: bool, n_panels: int, clearance: float) -> Obstacle:
+def build(parts: Sequence[Outline], n_panels: int, clearance: float) -> Obstacle:
     """Fit an outline and inflate it by ``clearance`` (robot radius + safety margin).
 
+    Several parts (a merged body) get one least-squares circle through all their points and
+    the enclosing N-gon around all of them: the disc holds every point, so it holds their
+    convex hull, and with it every edge of every part, open or closed.
+
     Raises:
-        FitError: a closed outline whose points do not define a circle.
+        FitError: a closed outline (or merged points) that does not define a circle.
     """
-    pts = np.asarray(points, dtype=float)
-    if closed:
+    parts = tuple(Outline(np.asarray(p.points, dtype=float), p.closed) for p in parts)
+    if len(parts) > 1 or parts[0].closed:
+        pts = np.vstack([p.points for p in parts])
         center, radius = fit_circle(pts)
-        return _obstacle(pts, True, clearance, _enclosing_ngon(pts, center, n_panels, clearance),
-                         Circle(center, radius))
+        return _obstacle(parts, clearance, _enclosing_ngon(pts, center, n_panels, clearance), Circle(center, radius))
+    pts = parts[0].points
     try:
         center, radius, start, end = fit_arc(pts)
     except FitError:
-        return _segment_obstacle(pts, n_panels, clearance)
+        return _segment_obstacle(parts, n_panels, clearance)
     sweep = end - start
     angles = start + sweep * np.linspace(0.0, 1.0, _DENSE)
     unit = np.column_stack([np.cos(angles), np.sin(angles)])
@@ -72,11 +77,11 @@ def build(points: np.ndarray, closed: bool, n_panels: int, clearance: float) -> 
                                       max_half_width=radius / 1.25)
     if boundary is None:  # the band would fold over the arc's centre: enclose it in a circle
         boundary = _enclosing_ngon(pts, center, n_panels, clearance)
-    return _obstacle(pts, False, clearance, boundary, Arc(center, radius, start, end))
+    return _obstacle(parts, clearance, boundary, Arc(center, radius, start, end))
 
 
-def _obstacle(pts: np.ndarray, closed: bool, clearance: float, boundary: np.ndarray, fit: Shape) -> Obstacle:
-    return Obstacle(outline=pts, closed=closed, clearance=clearance, boundary=boundary, fit=fit, model=MODEL)
+def _obstacle(parts: tuple[Outline, ...], clearance: float, boundary: np.ndarray, fit: Shape) -> Obstacle:
+    return Obstacle(parts=parts, clearance=clearance, boundary=boundary, fit=fit, model=MODEL)
 
 
 def _widen_until_clear(pts: np.ndarray, ring: Callable[[float], np.ndarray], half_width: float,
@@ -86,7 +91,7 @@ def _widen_until_clear(pts: np.ndarray, ring: Callable[[float], np.ndarray], hal
     for _ in range(50):
         if half_width > max_half_width:
             return None
-        nodes = _resample_closed(ring(half_width), n_panels)
+        nodes = resample_closed(ring(half_width), n_panels)
         depth = -signed_distance(pts, nodes[:-1], closed=True)  # > 0 inside
         deficit = clearance - float(np.min(depth))
         if deficit <= 1e-9 * max(1.0, clearance):
@@ -109,7 +114,8 @@ def _cap(point: np.ndarray, radial_angle: float, direction: float, half_width: f
     return point + half_width * np.column_stack([np.cos(angle), np.sin(angle)])
 
 
-def _segment_obstacle(pts: np.ndarray, n_panels: int, clearance: float) -> Obstacle:
+def _segment_obstacle(parts: tuple[Outline, ...], n_panels: int, clearance: float) -> Obstacle:
+    pts = parts[0].points
     mean = pts.mean(axis=0)
     _, _, vt = np.linalg.svd(pts - mean)
     axis = vt[0]
@@ -130,17 +136,4 @@ def _segment_obstacle(pts: np.ndarray, n_panels: int, clearance: float) -> Obsta
     boundary = _widen_until_clear(pts, ring, half_width, clearance, n_panels)
     # the band is built from a to b (SVD's sign of the axis); the fit runs in outline order
     fit = Segment(a, b) if t[0] <= t[-1] else Segment(b, a)
-    return _obstacle(pts, False, clearance, boundary, fit)
-
-
-def _resample_closed(ring: np.ndarray, n_panels: int) -> np.ndarray:
-    """N+1 nodes at equal arc length along a closed ring, counter-clockwise, first = last."""
-    if signed_area(ring) < 0.0:
-        ring = ring[::-1]
-    closed = np.vstack([ring, ring[:1]])
-    seg = np.linalg.norm(np.diff(closed, axis=0), axis=1)
-    s = np.concatenate([[0.0], np.cumsum(seg)])
-    stations = np.linspace(0.0, s[-1], n_panels + 1)
-    nodes = np.column_stack([np.interp(stations, s, closed[:, 0]), np.interp(stations, s, closed[:, 1])])
-    nodes[-1] = nodes[0]
-    return nodes
+    return _obstacle(parts, clearance, boundary, fit)

@@ -3,7 +3,8 @@
 * :class:`Circle` ``(x - c)^2 = r^2``, the fit of a closed outline;
 * :class:`Arc` the points ``c + r (cos a, sin a)`` for a from ``start_angle`` to ``end_angle``
   (radians; ``end < start`` for a clockwise arc, ``|end - start|`` may exceed pi);
-* :class:`Segment` the straight piece from ``start`` to ``end``, the fit of collinear points.
+* :class:`Segment` the straight piece from ``start`` to ``end``, the fit of collinear points;
+* :class:`OffsetPolygon` an outline offset outward, the fit of the ``outline`` model.
 
 Each satisfies :class:`flowform.obstacles.base.Shape`.
 """
@@ -15,6 +16,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from flowform.geometry import signed_area
 from flowform.obstacles.base import FIT_SEGMENTS
 
 
@@ -94,3 +96,40 @@ class Segment:
 
     def summary(self) -> dict[str, Any]:
         return {"kind": self.kind, "start": [float(c) for c in self.start], "end": [float(c) for c in self.end]}
+
+
+@dataclass(frozen=True)
+class OffsetPolygon:
+    """The closed ring ``ring`` (K, 2), counter-clockwise, first point not repeated: the
+    outline(s) offset outward by ``offset`` (the ``outline`` model's fit).  ``panel_offset``
+    is the (larger) offset whose ring was cut into the panels."""
+
+    ring: np.ndarray
+    offset: float
+    panel_offset: float = float("nan")
+    kind: ClassVar[str] = "offset"
+
+    @property
+    def area(self) -> float:
+        return signed_area(self.ring)
+
+    @property
+    def perimeter(self) -> float:
+        return float(np.sum(np.linalg.norm(self.ring - np.roll(self.ring, -1, axis=0), axis=1)))
+
+    def polyline(self, segments: int = FIT_SEGMENTS) -> np.ndarray:
+        # already a polygon: drawn as computed, closed
+        return np.vstack([self.ring, self.ring[:1]])
+
+    @property
+    def label(self) -> str:
+        return f"offset +{self.offset:.2f} m"
+
+    def describe(self) -> str:
+        return (f"outline offset by {self.offset:.3f} m: {len(self.ring)} vertices, "
+                f"area {self.area:.2f} m^2, perimeter {self.perimeter:.2f} m; "
+                f"panels along its offset by {self.panel_offset:.3f} m")
+
+    def summary(self) -> dict[str, Any]:
+        return {"kind": self.kind, "offset": float(self.offset), "panel_offset": float(self.panel_offset),
+                "area": self.area, "perimeter": self.perimeter, "vertices": len(self.ring)}
