@@ -1,6 +1,8 @@
 """``flowform panels``: fitted shapes and the panel strengths (the paper's Tables 1-2).
 
-Per obstacle the report holds its name, the obstacle model's ``summary()`` of the fit
+Per body (one obstacle, or several whose safety boundaries overlapped, merged) the report holds
+its name (merged: the members' names joined, "rock + ridge"), its ``members`` (scenario indices)
+and their ``names``, the obstacle model's ``summary()`` of the fit
 (``model``, ``kind`` and the shape's numbers), the boundary's perimeter, how deep the outline
 lies inside it, and every panel's vortex and collocation points and strength.  The JSON is
 strict (no NaN or Infinity).
@@ -23,8 +25,7 @@ from flowform.scenario import Scenario
 def print_panels(scenario: Scenario, as_json: bool = False) -> int:
     obstacles = scenario.obstacles()
     field = build_field(scenario, obstacles)
-    records = [_record(spec["name"], ob, field, sl) for spec, ob, sl
-               in zip(scenario.data["obstacles"], obstacles, field.panel_slices, strict=True)]
+    records = [_record(ob, field, sl) for ob, sl in zip(obstacles, field.panel_slices, strict=True)]
     if as_json:
         result = {"scenario": scenario.name, "condition_number": field.condition_number, "obstacles": records}
         print(json.dumps(result, indent=2, allow_nan=False))
@@ -34,6 +35,9 @@ def print_panels(scenario: Scenario, as_json: bool = False) -> int:
     print(f"clearance added to each boundary: robot radius + safety margin = {scenario.clearance:g} m")
     for ob, rec in zip(obstacles, records, strict=True):
         print(f"\n{rec['name']}: {ob.describe()}")
+        if ob.merged:
+            print("  merged body of " + ", ".join(f"obstacles[{k}] {name}" for k, name in zip(
+                ob.members, ob.names, strict=True)) + " (their safety boundaries overlap)")
         print(f"  panel boundary: {len(rec['panels'])} panels, perimeter {rec['boundary_perimeter']:.2f} m; "
               f"every outline point is >= {rec['outline_depth']:.3f} m inside it")
         print("  panel   vortex (x, y)          collocation (x, y)     strength gamma (m^2/s, clockwise +)")
@@ -44,12 +48,13 @@ def print_panels(scenario: Scenario, as_json: bool = False) -> int:
     return 0
 
 
-def _record(name: str, ob: Obstacle, field: PanelField, sl: slice) -> dict[str, Any]:
-    """One obstacle's entry of the JSON report."""
+def _record(ob: Obstacle, field: PanelField, sl: slice) -> dict[str, Any]:
+    """One body's entry of the JSON report."""
+    edges = outline_edges(ob.boundary[:-1], True)
     return {
-        "name": name, **ob.summary(),
+        "name": ob.name, "members": list(ob.members), "names": list(ob.names), **ob.summary(),
         "boundary_perimeter": float(np.sum(np.linalg.norm(np.diff(ob.boundary, axis=0), axis=1))),
-        "outline_depth": float(np.min(distance_to_edges(ob.outline, *outline_edges(ob.boundary[:-1], True)))),
+        "outline_depth": float(np.min(distance_to_edges(ob.outline, *edges))),
         "panels": [{"vortex": [float(v) for v in field.vortex_points[j]],
                     "collocation": [float(c) for c in field.collocation_points[j]],
                     "strength": float(field.strengths[j])} for j in range(sl.start, sl.stop)],

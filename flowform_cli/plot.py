@@ -12,6 +12,7 @@ matplotlib is optional (``pip install 'flowform[plot]'``); the Agg backend needs
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -20,6 +21,7 @@ import numpy as np
 from flowform.conventions import wrap
 from flowform.geometry import inside_polygon
 from flowform.navigation import build_field
+from flowform.obstacles import Obstacle
 from flowform.scenario import Scenario, scenario_from_dict
 from flowform_protocol import topics
 from flowform_protocol.recording import Recording, read_recording
@@ -100,11 +102,26 @@ def _padded_limits(points: np.ndarray, margin: float, min_span: float = 0.0,
     return (mid[0] - half[0], mid[0] + half[0]), (mid[1] - half[1], mid[1] + half[1])
 
 
+def _draw_outlines(ax: Any, ob: Obstacle, fc: str, ec: str, open_color: str, zorder: int,
+                   label: Callable[[str], str | None] = lambda _: None) -> None:
+    """The true outlines of a body (several when obstacles merged): filled polygons, thick
+    lines for open walls; ``label`` gives each kind's legend entry (or None)."""
+    from matplotlib.patches import Polygon
+
+    for part in ob.parts:
+        if part.closed:
+            ax.add_patch(Polygon(part.points, closed=True, fc=fc, ec=ec, lw=1.0, zorder=zorder,
+                                 label=label("obstacle outline")))
+        else:
+            ax.plot(*part.points.T, color=open_color, lw=4, solid_capstyle="round", zorder=zorder,
+                    label=label("obstacle outline (open)"))
+
+
 # -- figure 3 --------------------------------------------------------------------------------
 
 def _navigation_figure(rec: Recording, scenario: Scenario) -> Any:
     import matplotlib.pyplot as plt
-    from matplotlib.patches import Circle, Polygon
+    from matplotlib.patches import Circle
 
     obstacles = scenario.obstacles()
     field = build_field(scenario, obstacles)
@@ -132,15 +149,23 @@ def _navigation_figure(rec: Recording, scenario: Scenario) -> Any:
     ax.streamplot(xs, ys, u, v, density=1.6, color="#9db4cc", linewidth=0.7, arrowsize=0.8, zorder=1)
     ax.plot([], [], color="#9db4cc", lw=0.7, label="field streamlines")
 
+    legend: set[str] = set()
+
+    def once(label: str) -> str | None:
+        """The legend entry the first time it is drawn, none after."""
+        if label in legend:
+            return None
+        legend.add(label)
+        return label
+
     for k, ob in enumerate(obstacles):
         first = k == 0
-        if ob.closed:
-            ax.add_patch(Polygon(ob.outline, closed=True, fc="#8c8c8c", ec="black", lw=1.0, zorder=3,
-                                 label="obstacle outline" if first else None))
-        else:
-            ax.plot(*ob.outline.T, color="#555555", lw=4, solid_capstyle="round", zorder=3,
-                    label="obstacle outline (open)" if first else None)
-        ax.plot(*ob.fit_polyline().T, "k--", lw=1.0, zorder=4, label="least-squares fit" if first else None)
+        _draw_outlines(ax, ob, fc="#8c8c8c", ec="black", open_color="#555555", zorder=3, label=once)
+        ax.plot(*ob.fit_polyline().T, "k--", lw=1.0, zorder=4, label=once(f"fit ({ob.model} model)"))
+        if ob.merged:  # name the merged body at its top, outside the boundary
+            top = ob.boundary[np.argmax(ob.boundary[:, 1])]
+            ax.annotate(ob.name, top, textcoords="offset points", xytext=(0, 6), ha="center", fontsize=9,
+                        color="#c0392b", zorder=9, bbox={"fc": "white", "ec": "#c0392b", "alpha": 0.85, "pad": 2})
         ax.plot(*ob.boundary.T, color="#c0392b", lw=1.0, zorder=4,
                 label="panel boundary (inflated)" if first else None)
         s = field.panel_slices[k]
@@ -184,7 +209,6 @@ def _draw_formation(ax: Any, poses: list[np.ndarray], k: int, colors: list[Any],
 
 def _formation_figure(rec: Recording, scenario: Scenario) -> Any:
     import matplotlib.pyplot as plt
-    from matplotlib.patches import Polygon
 
     n = scenario.n_robots
     poses = _poses(rec, n)
@@ -200,10 +224,7 @@ def _formation_figure(rec: Recording, scenario: Scenario) -> Any:
 
     for ob in scenario.obstacles():
         for a in (ax, zoom):
-            if ob.closed:
-                a.add_patch(Polygon(ob.outline, closed=True, fc="#bbbbbb", ec="0.3", zorder=1))
-            else:
-                a.plot(*ob.outline.T, color="0.4", lw=4, zorder=1)
+            _draw_outlines(a, ob, fc="#bbbbbb", ec="0.3", open_color="0.4", zorder=1)
     line_width = 1.4 if n <= 5 else 0.9
     for i, p in enumerate(poses):
         ax.plot(p[:, 0], p[:, 1], color=colors[i], lw=line_width, zorder=2, label=f"R{i + 1}")

@@ -94,11 +94,13 @@ class SceneLogger:
 
         self._log("map", rr.Transform3D(scale=[1.0, -1.0, 1.0]), static=True)
         strengths = field.strengths
-        for k, (ob, raw) in enumerate(zip(obstacles, scenario.data["obstacles"], strict=True)):
-            base = f"map/obstacles/{rr.escape_entity_path_part(raw['name'])}"
-            outline = np.vstack([ob.outline, ob.outline[:1]]) if ob.closed else ob.outline
-            self._log(f"{base}/outline", rr.LineStrips2D([outline], colors=[OUTLINE], radii=[-2.0],
-                                                         labels=[raw["name"]], show_labels=True), static=True)
+        for k, ob in enumerate(obstacles):
+            # one entity per body; a merged one is named after its members ("rock + ridge") and
+            # draws every member's true outline, each labelled with its own name
+            base = f"map/obstacles/{rr.escape_entity_path_part(ob.name)}"
+            outlines = [np.vstack([p.points, p.points[:1]]) if p.closed else p.points for p in ob.parts]
+            self._log(f"{base}/outline", rr.LineStrips2D(outlines, colors=[OUTLINE], radii=[-2.0],
+                                                         labels=list(ob.names), show_labels=True), static=True)
             self._log(f"{base}/fit", rr.LineStrips2D([ob.fit_polyline(CIRCLE_SEGMENTS)], colors=[FIT], radii=[-1.0],
                                                      labels=[f"fit: {ob.label}"]), static=True)
             nodes = ob.boundary
