@@ -1,8 +1,11 @@
 """Obstacle models: from an outline to the panel boundary the flow goes around.
 
-Every model turns outline points into an :class:`Obstacle`, which gives
+Every model turns one outline, or the several of a merged body, into an :class:`Obstacle`
+(a body), which gives
 
-* ``outline``, ``closed``: the true outline as given (a polygon, or an open polyline = wall);
+* ``parts``: the true outlines as given (:class:`Outline`: a polygon, or an open polyline =
+  wall); ``members``, ``names``: the scenario indices and names of the obstacles it holds,
+  ``name`` ("rock + ridge"), ``merged``;
 * ``clearance``: robot radius + safety margin, the least distance from every outline point
   to the boundary's edges;
 * ``boundary``: (N+1, 2) closed (first node = last), counter-clockwise nodes, N panels, handed
