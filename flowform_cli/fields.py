@@ -1,7 +1,7 @@
 """Random obstacle fields, measured: how often the cascade reaches the goal, per obstacle model.
 
 ``python -m flowform_cli.fields [--seeds N] [--first K] [--models circle,outline] [--jobs J]
-[--obstacles LO,HI]``
+[--obstacles LO,HI] [--spread M]``
 runs :func:`flowform.random_fields.random_field` for seeds K..K+N-1 with every model, each
 in process with the paper's 3-robot cascade, plus the paper scenario with each model, and
 prints one line per failure (its seed, model and cause) and a table: share reaching the goal,
@@ -45,13 +45,13 @@ class FieldRun:
     cause: str
 
 
-def run_case(case: str, model: str, n_obstacles: tuple[int, int] = (1, 4)) -> FieldRun:
+def run_case(case: str, model: str, n_obstacles: tuple[int, int] = (1, 4), spread: float = 6.0) -> FieldRun:
     """Run one case (``"paper"`` or a seed number as text) with every obstacle of ``model``."""
     if case == "paper":
         raw = load_scenario(PAPER).to_dict()
         raw["obstacle_model"] = model
     else:
-        raw = random_field(int(case), n_obstacles, model=model)
+        raw = random_field(int(case), n_obstacles, model=model, spread=spread)
     scenario = scenario_from_dict(raw, f"{case}/{model}")
     bodies = scenario.obstacles()
     with tempfile.TemporaryDirectory() as tmp:
@@ -104,13 +104,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--models", default="circle,outline", help="comma-separated models")
     parser.add_argument("--jobs", type=int, default=2, help="processes (default 2)")
     parser.add_argument("--obstacles", default="1,4", help="least and most obstacles per field (default 1,4)")
+    parser.add_argument("--spread", type=float, default=6.0, help="obstacle centres within this of the cluster's (m)")
     args = parser.parse_args(argv)
     models = args.models.split(",")
     low, high = (int(v) for v in args.obstacles.split(","))
     cases = ["paper"] + [str(k) for k in range(args.first, args.first + args.seeds)]
     jobs: list[tuple[str, str]] = [(c, m) for c in cases for m in models]
     with ProcessPoolExecutor(args.jobs) as pool:
-        runs = list(pool.map(run_case, *zip(*jobs, strict=True), [(low, high)] * len(jobs)))
+        runs = list(pool.map(run_case, *zip(*jobs, strict=True), [(low, high)] * len(jobs), [args.spread] * len(jobs)))
     for r in runs:
         if not r.reached or r.collisions:
             print(f"FAIL {r.case} {r.model}: {r.cause}")
