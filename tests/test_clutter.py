@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from conftest import ROOT
 
-from flowform.geometry import distance_to_edges, inside_polygon, outline_edges
+from flowform.geometry import distance_to_edges, inside_polygon, outline_edges, polygons_overlap
 from flowform.navigation import build_field, trace_streamline
 from flowform.obstacles import build_obstacle
 from flowform.obstacles.shapes import OffsetPolygon
@@ -58,6 +58,19 @@ def test_overlapping_obstacles_become_one_body(model):
         assert np.min(distance_to_edges(part.points, *outline_edges(merged.boundary[:-1], True))) >= 2.2 - 1e-9
     # the true outlines are kept as given (the world's collision checks use them)
     np.testing.assert_array_equal(merged.parts[1].points, np.array(scenario.data["obstacles"][1]["points"]))
+
+
+def test_a_merged_body_that_reaches_a_further_obstacle_takes_it_in():
+    # rock + ridge touch; the circle enclosing both reaches "cap", which neither reaches alone
+    raw = _pair("circle")
+    raw["obstacles"][2]["points"] = _blob([35.0, 14.5], 1.0)
+    raw["flow"]["sink"]["position"] = raw["leader"]["goal"] = [90.0, 0.0]
+    alone = [scenario_from_dict({**raw, "obstacles": [o]}, "one").obstacles()[0] for o in raw["obstacles"]]
+    assert polygons_overlap(alone[0].boundary[:-1], alone[1].boundary[:-1])
+    assert not any(polygons_overlap(alone[2].boundary[:-1], ob.boundary[:-1]) for ob in alone[:2])
+    bodies = scenario_from_dict(raw, "three").obstacles()
+    assert [ob.names for ob in bodies] == [("rock", "ridge", "far")]
+    assert bodies[0].boundary.shape == (49, 2)
 
 
 @pytest.mark.parametrize("model", ["circle", "outline"])

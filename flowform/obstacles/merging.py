@@ -54,7 +54,7 @@ def merge_bodies(specs: Sequence[ObstacleSpec], clearance: float, build: BodyBui
         pairs = {(i, j) for i in range(len(bodies)) for j in range(i) if _overlap(bodies[i], bodies[j])}
         if not pairs:
             return bodies
-        joined = _components(len(bodies), pairs.__contains__)
+        joined = _components(len(bodies), lambda i, j, found=pairs: (i, j) in found)
         groups = [sorted(k for b in comp for k in groups[b]) for comp in joined]
         bodies = [body(g) for g in groups]
 
