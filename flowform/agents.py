@@ -44,7 +44,9 @@ class LeaderAgent:
         self.controller = LeaderController(scenario, plan.field)
         # moving obstacle k -> the point whose pose the world reports (motion.reference_point)
         self.references = {k: m.origin for k, m in scenario.motions().items()}
-        self.n_bodies = len(plan.field.panel_slices)
+        bodies = scenario.obstacles()
+        self.body_of = {k: b for b, body in enumerate(bodies) for k in body.members}  # a moving one is alone
+        self.n_bodies = len(bodies)
         self.safety = scenario.safety("leader")
 
     def step(self, pose: np.ndarray, obstacles: dict[int, tuple[float, float, float, float]] | None = None,
@@ -59,7 +61,7 @@ class LeaderAgent:
             offsets, velocities = [(0.0, 0.0)] * self.n_bodies, [(0.0, 0.0)] * self.n_bodies
             for k, (x, y, u, v) in obstacles.items():
                 ref = self.references[k]
-                offsets[k], velocities[k] = (x - ref[0], y - ref[1]), (u, v)
+                offsets[self.body_of[k]], velocities[self.body_of[k]] = (x - ref[0], y - ref[1]), (u, v)
             cmd = self.controller.command(pose, self.plan.field.moved(offsets, velocities))
         v, omega, overridden = _filtered(self.safety, cmd.v, cmd.omega, proximity)
         return LeaderCommand(v, omega, cmd.status, cmd.flow_speed, overridden) if overridden else cmd
