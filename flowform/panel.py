@@ -23,9 +23,11 @@ field is unbounded, and the navigation layer bounds what it takes from it.
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Sequence
 
 import numpy as np
+import scipy.linalg
 
 #: Point-singularity pairs per block in the direct sum (fits in cache; tuned on 2 cores).
 BLOCK_PAIRS = 1 << 16
@@ -162,40 +164,58 @@ class PanelField:
 
         self.influence_matrix = _normal_influence(self.collocation_points, self.normals, self.vortex_points) \
             if influence is None else influence
+        self.boundaries = [np.asarray(nodes, dtype=float) for nodes in boundaries]
+        self._lu: tuple | None = None  # LU factors of the influence matrix, made when moved() needs them
+        self._solve(body_velocities)
+
+    def _solve(self, body_velocities: Sequence[Point] | None, lu: tuple | None = None) -> None:
+        """Vortex strengths from the boundary condition (with ``lu``, the LU factors of an
+        unchanged influence matrix), and the poles the field sums."""
         rhs = -np.einsum("ik,ik->i", self.background_velocity(self.collocation_points), self.normals)
         if body_velocities is not None:  # moving bodies: (V - V_b) . n = 0
-            for s, (u, v) in zip(slices, body_velocities, strict=True):
+            for s, (u, v) in zip(self.panel_slices, body_velocities, strict=True):
                 rhs[s] += u * self.normals[s, 0] + v * self.normals[s, 1]
-        self.strengths = np.linalg.solve(self.influence_matrix, rhs) if count else np.zeros(0)
-
+        if not len(rhs):
+            self.strengths = np.zeros(0)
+        elif lu is not None:
+            self.strengths = scipy.linalg.lu_solve(lu, rhs)
+        else:
+            self.strengths = np.linalg.solve(self.influence_matrix, rhs)
         self._c_vortex = self.strengths * (0.5j / np.pi)
         self._z_all = np.concatenate([self._z_bg, self._z_vortex])
         self._c_all = np.concatenate([self._c_bg, self._c_vortex])
         self._far_fields: list[_FarField] | None = None
         self._condition_number: float | None = None
-        self.boundaries = [np.asarray(nodes, dtype=float) for nodes in boundaries]
 
     def moved(self, offsets: Sequence[Point], body_velocities: Sequence[Point]) -> PanelField:
         """This field with boundary b shifted rigidly by ``offsets[b]`` and moving with
         ``body_velocities[b]``: the boundary condition becomes (V - V_b) . n = 0 at every
         collocation point of body b.
 
-        A translation changes neither a body's panel geometry relative to itself nor its
-        normals, so the diagonal blocks of the influence matrix (a body's vortices at its own
-        collocation points) are reused, and so is every block between two bodies shifted by
-        the same offset; only the blocks between bodies that moved relative to each other are
-        recomputed, then the N x N system is solved again."""
-        shifts = [np.asarray(o, dtype=float) for o in offsets]
-        influence = self.influence_matrix.copy()
-        for a, sa in enumerate(self.panel_slices):
-            for b, sb in enumerate(self.panel_slices):
-                if a != b and not np.array_equal(shifts[a], shifts[b]):
-                    influence[sa, sb] = _normal_influence(self.collocation_points[sa] + shifts[a], self.normals[sa],
-                                                          self.vortex_points[sb] + shifts[b])
-        return PanelField([nodes + shift for nodes, shift in zip(self.boundaries, shifts, strict=True)],
-                          free_stream=tuple(self.free_stream), sources=[(tuple(p), s) for p, s in self.sources],
-                          sinks=[(tuple(p), s) for p, s in self.sinks], body_velocities=body_velocities,
-                          influence=influence)
+        A translation changes neither a body's panels and normals relative to itself nor the
+        free stream, sources and sinks, so these are shared with this field.  If no two bodies
+        moved relative to each other (one body, or all shifted alike) the influence matrix is
+        unchanged too, and its LU factors, computed once, are reused: a solve costs O(N^2).
+        Otherwise the matrix is assembled again with the shifted points (at these sizes that
+        costs less than the O(N^3) solve that follows it) and solved."""
+        body_shift = np.asarray(offsets, dtype=float).reshape(-1, 2)
+        body = np.repeat(np.arange(len(self.panel_slices)), [s.stop - s.start for s in self.panel_slices])
+        shift = body_shift[body]
+        out = copy.copy(self)
+        out.vortex_points = self.vortex_points + shift
+        out.collocation_points = self.collocation_points + shift
+        out._z_vortex = _to_complex(out.vortex_points)
+        out.boundaries = [nodes + o for nodes, o in zip(self.boundaries, body_shift, strict=True)]
+        if np.any(body_shift != body_shift[:1]):
+            out.influence_matrix = _normal_influence(out.collocation_points, self.normals, out.vortex_points)
+            out._lu = None
+            out._solve(body_velocities)
+        else:
+            if self._lu is None:
+                self._lu = scipy.linalg.lu_factor(self.influence_matrix)
+            out._lu = self._lu
+            out._solve(body_velocities, self._lu)
+        return out
 
     @property
     def _far(self) -> list[_FarField]:

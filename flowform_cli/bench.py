@@ -96,12 +96,14 @@ def bench_panel(repeats: int) -> None:
     point = np.array([40.0, 30.0])
     print("  moving field update (re-solve + evaluation at the leader), 4 obstacles x 40 panels "
           "(target <= 1 ms per tick):")
-    for label, moving in (("4 moving", 4), ("1 moving, 3 at rest", 1)):
-        shifts = np.zeros((50, 4, 2))
+    for label, moving, field in (("4 moving", 4, base), ("1 moving, 3 at rest", 1, base),
+                                 ("1 body of 160 panels, moving (LU reused)", 1, _obstacle_field(160, 1))):
+        bodies = len(field.panel_slices)
+        shifts = np.zeros((50, bodies, 2))
         shifts[:, :moving] = rng.uniform(-1.0, 1.0, (50, moving, 2))
-        moved = _median_time(lambda s=shifts: [base.moved(o, o).velocity(point) for o in s], repeats) / 50
-        fresh = _median_time(lambda s=shifts: [PanelField(
-            [b + d for b, d in zip(base.boundaries, o, strict=True)], (0.75, 0.66), [((-40.0, -10.0), 20.0)],
+        moved = _median_time(lambda s=shifts, f=field: [f.moved(o, o).velocity(point) for o in s], repeats) / 50
+        fresh = _median_time(lambda s=shifts, f=field: [PanelField(
+            [b + d for b, d in zip(f.boundaries, o, strict=True)], (0.75, 0.66), [((-40.0, -10.0), 20.0)],
             [((60.0, 60.0), 40.0)], body_velocities=o).velocity(point) for o in s], repeats) / 50
         print(f"    {label}: {moved * 1e3:6.3f} ms per tick (assembled anew: {fresh * 1e3:6.3f} ms)")
 

@@ -49,8 +49,9 @@ def test_moving_cylinder_has_no_relative_normal_flow_and_is_galilean():
     assert speed[0] / speed[1] == pytest.approx(4.0, rel=0.05)
 
 
-def test_moved_field_reuses_blocks_and_equals_a_fresh_solve():
-    """Shifting one of two bodies gives the same strengths as assembling the whole system anew."""
+def test_moved_field_equals_a_fresh_solve_and_reuses_the_factors_of_one_body():
+    """Shifting one of two bodies gives the same strengths as assembling the whole system anew;
+    a lone body keeps its influence matrix and LU factors however it moves."""
     a, b = circle_nodes((0.0, 0.0), 2.0, 40), circle_nodes((10.0, 3.0), 1.5, 40)
     base = PanelField([a, b], free_stream=(1.0, 0.2), sources=[((-20.0, 0.0), 5.0)], sinks=[((30.0, 5.0), 8.0)])
     shift, vel = np.array([1.5, -2.0]), (0.3, 0.1)
@@ -60,6 +61,11 @@ def test_moved_field_reuses_blocks_and_equals_a_fresh_solve():
     np.testing.assert_allclose(moved.influence_matrix, fresh.influence_matrix, rtol=0, atol=1e-12)
     np.testing.assert_allclose(moved.strengths, fresh.strengths, rtol=1e-12, atol=1e-12)
     assert np.array_equal(moved.influence_matrix[:40, :40], base.influence_matrix[:40, :40])
+    lone = PanelField([b], free_stream=(1.0, 0.2))
+    again = lone.moved([tuple(shift)], [vel])
+    assert again.influence_matrix is lone.influence_matrix and again._lu is lone._lu
+    fresh = PanelField([b + shift], free_stream=(1.0, 0.2), body_velocities=[vel])
+    np.testing.assert_allclose(again.strengths, fresh.strengths, rtol=1e-10, atol=1e-12)
 
 
 def test_world_moves_obstacles_and_detects_a_moving_collision():
