@@ -102,16 +102,6 @@ def _padded_limits(points: np.ndarray, margin: float, min_span: float = 0.0,
     return (mid[0] - half[0], mid[0] + half[0]), (mid[1] - half[1], mid[1] + half[1])
 
 
-def _draw_outline(ax: Any, outline: np.ndarray, closed: bool, **style: Any) -> None:
-    from matplotlib.patches import Polygon
-
-    if closed:
-        ax.add_patch(Polygon(outline, closed=True, **style))
-    else:
-        ax.plot(*outline.T, color=style.get("ec", "0.4"), lw=4, alpha=style.get("alpha", 1.0),
-                zorder=style.get("zorder", 1))
-
-
 def _draw_moving(ax: Any, rec: Recording, scenario: Scenario, ticks: np.ndarray, label: bool = False) -> None:
     """Each moving obstacle's outline at ``ticks`` (fading with time) and its reference track."""
     for k, offsets in obstacle_offsets(rec.messages, rec.scenario).items():
@@ -123,23 +113,28 @@ def _draw_moving(ax: Any, rec: Recording, scenario: Scenario, ticks: np.ndarray,
         shown = [j for j in ticks if j < len(offsets)]
         for n, j in enumerate(shown):
             alpha = 0.25 + 0.6 * n / max(len(shown) - 1, 1)
-            _draw_outline(ax, outline + offsets[j], o["closed"], fc="#b996c9", ec="#7f3c8d", lw=0.8,
-                          alpha=alpha, zorder=3)
+            _draw_part(ax, outline + offsets[j], o["closed"], fc="#b996c9", ec="#7f3c8d", open_color="#7f3c8d",
+                       zorder=3, alpha=alpha)
 
 
 def _draw_outlines(ax: Any, ob: Obstacle, fc: str, ec: str, open_color: str, zorder: int,
                    label: Callable[[str], str | None] = lambda _: None) -> None:
     """The true outlines of a body (several when obstacles merged): filled polygons, thick
     lines for open walls; ``label`` gives each kind's legend entry (or None)."""
+    for part in ob.parts:
+        _draw_part(ax, part.points, part.closed, fc, ec, open_color, zorder,
+                   label=label("obstacle outline" if part.closed else "obstacle outline (open)"))
+
+
+def _draw_part(ax: Any, points: np.ndarray, closed: bool, fc: str, ec: str, open_color: str, zorder: int,
+               label: str | None = None, alpha: float = 1.0) -> None:
+    """One true outline: a filled polygon, or a thick line for an open wall."""
     from matplotlib.patches import Polygon
 
-    for part in ob.parts:
-        if part.closed:
-            ax.add_patch(Polygon(part.points, closed=True, fc=fc, ec=ec, lw=1.0, zorder=zorder,
-                                 label=label("obstacle outline")))
-        else:
-            ax.plot(*part.points.T, color=open_color, lw=4, solid_capstyle="round", zorder=zorder,
-                    label=label("obstacle outline (open)"))
+    if closed:
+        ax.add_patch(Polygon(points, closed=True, fc=fc, ec=ec, lw=1.0, zorder=zorder, label=label, alpha=alpha))
+    else:
+        ax.plot(*points.T, color=open_color, lw=4, solid_capstyle="round", zorder=zorder, label=label, alpha=alpha)
 
 
 # -- figure 3 --------------------------------------------------------------------------------
