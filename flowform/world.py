@@ -100,21 +100,22 @@ class World:
             return {}
         reach = self.safety.sensing_range + self.safety.offset
         t = self.tick * self.tc
+        shifts = self._offsets()
+        centers = np.array([center + shift for (center, _), shift in zip(self._bounds, shifts, strict=True)])
+        radii = np.array([radius for _, radius in self._bounds])
+        # broad phase for all robots at once: outlines whose bounding circle is within reach
+        gaps = np.hypot(self.poses[:, None, 0] - centers[None, :, 0], self.poses[:, None, 1] - centers[None, :, 1])
+        near_any = gaps - radii <= reach
         out = {}
-        for i, pose in enumerate(self.poses, start=1):
-            near, closed, velocities = [], [], []
-            for k, ((outline, is_closed, _), (center, radius), shift) in enumerate(
-                    zip(self._outlines, self._bounds, self._offsets(), strict=True)):
-                if np.hypot(pose[0] - center[0] - shift[0], pose[1] - center[1] - shift[1]) - radius <= reach:
-                    near.append(outline + shift)
-                    closed.append(is_closed)
-                    velocities.append(self.motions[k].velocity_at(t) if k in self.motions else (0.0, 0.0))
-            if near:
-                points, vel = measure_obstacles(pose, near, self.safety.sensing_range, closed=closed,
-                                                velocities=np.array(velocities), per_edge=True,
-                                                lookahead=self.safety.lookahead_point)
-                if len(points):
-                    out[i] = (points, vel)
+        for i in np.flatnonzero(near_any.any(axis=1)):
+            ks = np.flatnonzero(near_any[i])
+            velocities = np.array([self.motions[k].velocity_at(t) if k in self.motions else (0.0, 0.0) for k in ks])
+            points, vel = measure_obstacles(self.poses[i], [self._outlines[k][0] + shifts[k] for k in ks],
+                                            self.safety.sensing_range, closed=[self._outlines[k][1] for k in ks],
+                                            velocities=velocities, per_edge=True,
+                                            lookahead=self.safety.lookahead_point)
+            if len(points):
+                out[int(i) + 1] = (points, vel)
         return out
 
     def clearances(self) -> np.ndarray:
