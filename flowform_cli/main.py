@@ -317,7 +317,8 @@ def _cmd_info(args: argparse.Namespace) -> int:
     info = {
         "path": str(rec.path), "run_id": rec.run_id, "scenario": rec.scenario["name"],
         "seed": rec.scenario["seed"], "tc": rec.scenario["tc"], "n_robots": rec.n_robots,
-        "ticks": rec.ticks, "truncated": rec.truncated, "truncation_reason": rec.truncation_reason,
+        "ticks": rec.ticks, "complete": rec.complete, "incomplete_reason": rec.incomplete_reason,
+        "truncated": rec.truncated, "truncation_reason": rec.truncation_reason,
         "topics": rec.counts(),
     }
     if args.json:
@@ -325,10 +326,10 @@ def _cmd_info(args: argparse.Namespace) -> int:
         return EXIT_OK
     print(f"{info['path']}: run {info['run_id']}, scenario {info['scenario']} (seed {info['seed']}), "
           f"{info['n_robots']} robots, tc {info['tc']} s")
-    print(f"  {info['ticks']} ticks ({info['ticks'] * info['tc']:.2f} s of sim time)"
-          + (f", TRUNCATED: {info['truncation_reason']}" if rec.truncated else ", complete"))
+    print(f"  {info['ticks']} ticks ({info['ticks'] * info['tc']:.2f} s of sim time), "
+          + ("complete" if rec.complete else f"INCOMPLETE: {rec.incomplete_reason}"))
     for topic, count in info["topics"].items():
-        print(f"  {topic:<24} {count:>8} messages")
+        print(f"  {topic:<24} {count:>8} {'message' if count == 1 else 'messages'}")
     return EXIT_OK
 
 

@@ -11,9 +11,13 @@ from flowform_protocol.tables import recording_metrics
 
 
 def report_metrics(rec: Recording) -> dict[str, Any]:
-    """The metrics of ``flowform report``; ``truncated`` says whether they cover a cut run."""
+    """The metrics of ``flowform report``; ``complete`` (and ``incomplete_reason``) say whether
+    they cover the whole run (Recording.complete, the rule ``flowform info`` uses too),
+    ``truncated`` whether the file itself was cut."""
     metrics = recording_metrics(rec.scenario, rec.messages)
     metrics["truncated"] = rec.truncated
+    metrics["complete"] = rec.complete
+    metrics["incomplete_reason"] = rec.incomplete_reason
     return metrics
 
 
@@ -42,8 +46,8 @@ def format_report(m: dict) -> str:
         f"  ticks {m['ticks']}, sim time {m['sim_time']:.2f} s, time to goal {f(m['time_to_goal'], ' s', 2)}",
         f"  min clearance {f(m['min_clearance'], ' m')}, robots that collided: {m['collisions']}",
     ]
-    if m.get("truncated"):
-        lines.append("  recording is TRUNCATED: metrics cover the ticks it holds")
+    if m.get("incomplete_reason"):
+        lines.append(f"  recording is INCOMPLETE ({m['incomplete_reason']}): metrics cover the ticks it holds")
     if m["followers"]:
         lines.append("  follower  max|e_phi| rad  max|e_rho| m  rms(rho-rho_d) m  rms(phi-phi_d) rad  unobservable")
         for i, fm in m["followers"].items():

@@ -99,6 +99,11 @@ class RecordingWriter:
             self.closed = True
 
 
+def end_event(messages: dict[str, list[dict[str, Any]]]) -> dict[str, Any] | None:
+    """The last /events message of an end kind (topics.END_KINDS) among ``messages``, if any."""
+    return next((e for e in reversed(messages.get(topics.EVENTS, [])) if e["kind"] in topics.END_KINDS), None)
+
+
 class RecordingError(ValueError):
     """A file that is not a flowform recording (one line)."""
 
@@ -128,6 +133,28 @@ class Recording:
 
     def counts(self) -> dict[str, int]:
         return {t: len(m) for t, m in self.messages.items()}
+
+    @property
+    def end_event(self) -> dict[str, Any] | None:
+        """The /events message that ended the run (arrived, timeout, collision, fault), if recorded."""
+        return end_event(self.messages)
+
+    @property
+    def incomplete_reason(self) -> str:
+        """Why the recording does not hold the whole run, "" if it does: the one rule that
+        ``flowform info``, ``report`` and ``view`` use.  A recording is complete when its file is
+        whole (it has its MCAP footer) and it holds the event that ended the run; a run that
+        was stopped (Ctrl-C, a killed world) may leave a whole file without that event."""
+        if self.truncated:
+            return f"file is truncated ({self.truncation_reason})"
+        if self.end_event is None:
+            return f"recording ends before the run did (no end event after {self.ticks} ticks)"
+        return ""
+
+    @property
+    def complete(self) -> bool:
+        """Whether the recording holds the whole run (:attr:`incomplete_reason`)."""
+        return not self.incomplete_reason
 
 
 def read_recording(path: str | Path) -> Recording:

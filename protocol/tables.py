@@ -14,6 +14,7 @@ from flowform.metrics import RunRecord, compute_metrics, relative_states
 from flowform.motion import reference_point
 from flowform.scenario import scenario_from_dict
 from flowform_protocol import topics
+from flowform_protocol.recording import end_event
 
 Messages = dict[str, list[dict[str, Any]]]
 
@@ -44,7 +45,7 @@ def run_record(messages: Messages, scenario_dict: dict[str, Any]) -> RunRecord:
         estimates[i] = np.array([[m["rho"], m["phi"], m["alpha"]] for m in est]).reshape(-1, 3)
         observability[i] = np.array([m["observability"] for m in est])
     clock = messages.get(topics.CLOCK, [])
-    end = next((e for e in reversed(messages.get(topics.EVENTS, [])) if e["kind"] in topics.END_KINDS), None)
+    end = end_event(messages)
     return RunRecord(run_id=clock[0]["run_id"] if clock else None, ticks=len(clock),
                      poses=[pose_array(messages, i) for i in range(1, n_robots + 1)],
                      estimates=estimates, observability=observability,

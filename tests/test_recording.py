@@ -2,14 +2,18 @@
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
+from pathlib import Path
 
 from conftest import paper_scenario
 
 from flowform_cli.runner import run_in_process
 from flowform_protocol import topics
-from flowform_protocol.recording import read_recording
+from flowform_protocol.recording import RecordingWriter, read_recording
+
+GOLDEN = Path(__file__).resolve().parents[1] / "recordings" / "paper-5s.mcap"
 
 
 def flowform(*args: str) -> subprocess.CompletedProcess:
@@ -34,9 +38,51 @@ def test_truncated_recording_keeps_every_flushed_second(tmp_path):
         assert msgs == full.messages[topic][: len(msgs)]
         assert [m["tick"] for m in msgs] == list(range(len(msgs)))
     info = flowform("info", str(cut))
-    assert info.returncode == 0 and "TRUNCATED" in info.stdout
+    assert info.returncode == 0 and "INCOMPLETE: file is truncated" in info.stdout
     report = flowform("report", str(cut), "--json")
     assert report.returncode == 1 and '"truncated": true' in report.stdout  # goal not reached in the file
+
+
+def _rewrite(source, path, last_tick: int, drop_end: bool) -> None:
+    """source's ticks 0..last_tick into a whole (finished) file, without its end event if drop_end."""
+    from collections import defaultdict
+
+    rec = read_recording(source)
+    by_tick = defaultdict(list)
+    for topic, msgs in rec.messages.items():
+        for m in msgs:
+            if m["tick"] <= last_tick and not (drop_end and topic == topics.EVENTS and m["kind"] in topics.END_KINDS):
+                by_tick[m["tick"]].append((topic, m))
+    writer = RecordingWriter(path, rec.scenario, rec.run_id)
+    for tick in sorted(by_tick):
+        writer.write_tick(tick, by_tick[tick])
+    writer.close()
+
+
+def test_info_and_report_agree_on_an_aborted_run(tmp_path):
+    """A run stopped at tick 300 (the file is whole, but the run never ended) is incomplete for
+    info and report alike; the whole golden run is complete for both."""
+    aborted = tmp_path / "aborted.mcap"
+    _rewrite(GOLDEN, aborted, 300, drop_end=True)
+    rec = read_recording(aborted)
+    assert not rec.truncated and rec.ticks == 301 and not rec.complete
+    info = json.loads(flowform("info", str(aborted), "--json").stdout)
+    report = json.loads(flowform("report", str(aborted), "--json").stdout)
+    assert info["complete"] is report["complete"] is False
+    assert info["incomplete_reason"] == report["incomplete_reason"] == \
+        "recording ends before the run did (no end event after 301 ticks)"
+    assert report["outcome"] == "incomplete"
+    text = flowform("info", str(aborted)).stdout
+    assert "301 ticks (3.01 s of sim time), INCOMPLETE: recording ends before the run did" in text
+    assert "INCOMPLETE (recording ends before the run did" in flowform("report", str(aborted)).stdout
+    assert "/leader/plan                    1 message\n" in text   # one, not "1 messages"
+
+    whole = tmp_path / "whole.mcap"
+    _rewrite(GOLDEN, whole, 10**9, drop_end=False)
+    for command in ("info", "report"):
+        assert json.loads(flowform(command, str(whole), "--json").stdout)["complete"] is True
+    assert "complete" in flowform("info", str(whole)).stdout
+    assert "INCOMPLETE" not in flowform("report", str(whole)).stdout
 
 
 def test_not_a_recording_is_one_clear_line(tmp_path):
