@@ -109,6 +109,7 @@ def _parser() -> argparse.ArgumentParser:
             "rerun out/paper.rrd                                # open it later (layout included)\n"
             "flowform view out/paper.mcap --serve               # serve for a viewer elsewhere; Ctrl-C stops\n"
             "rerun --connect rerun+http://HOST:9876/proxy       # ... connect to it from that machine\n"
+            "flowform view out/paper.mcap --screenshot out/view.png --time 40  # render the layout to a PNG\n"
             "(needs rerun-sdk: pip install 'flowform[viewer]')")
     p.add_argument("recording", type=Path)
     mode = p.add_mutually_exclusive_group()
@@ -116,6 +117,13 @@ def _parser() -> argparse.ArgumentParser:
                       help="write the converted recording and its layout to an .rrd file instead of viewing it")
     mode.add_argument("--serve", action="store_true",
                       help="host a gRPC server for a remote viewer, print its URL, run until Ctrl-C")
+    mode.add_argument("--screenshot", type=Path, metavar="OUT.png",
+                      help="render the viewer with the default layout to a PNG (headless: no display, "
+                           "but a Vulkan driver, e.g. Mesa's llvmpipe)")
+    p.add_argument("--time", type=float, metavar="T",
+                   help="--screenshot: the time cursor, s of sim time (default: the end of the recording)")
+    p.add_argument("--window-size", metavar="WxH", default="1600x1000",
+                   help="--screenshot: the viewer's size in points (default 1600x1000)")
     p.add_argument("--port", type=int, help="viewer (spawn) or gRPC server (--serve) port (default 9876)")
 
     p = add("bench", "benchmarks; print medians and ratios",
@@ -194,6 +202,18 @@ def _cmd_view(args: argparse.Namespace) -> int:
 
     if args.port is not None and not 0 < args.port < 65536:
         raise UsageError(f"--port must be in 1..65535, got {args.port}")
+    if args.screenshot is None and (args.time is not None or args.window_size != "1600x1000"):
+        raise UsageError("--time and --window-size need --screenshot")
+    if args.screenshot is not None:
+        if args.port is not None:
+            raise UsageError("--port needs a viewer or --serve, not --screenshot")
+        size = args.window_size.lower().split("x")
+        if len(size) != 2 or not all(v.isdigit() and 200 <= int(v) <= 8000 for v in size):
+            raise UsageError(f"--window-size must be WxH, each 200..8000, got '{args.window_size}'")
+        counts = view.screenshot(args.recording, args.screenshot, at=args.time, size=(int(size[0]), int(size[1])))
+        print(f"{args.screenshot}: the viewer at t = {counts['time']:.2f} s of sim time, "
+              f"{size[0]}x{size[1]}, {counts['ticks']} ticks")
+        return EXIT_OK
     if args.save is not None:
         if args.port is not None:
             raise UsageError("--port needs a viewer or --serve, not --save")

@@ -22,3 +22,10 @@ def open_viewer(recording_path: Path, serve: bool = False, port: int | None = No
     """``flowform view [--serve]``: spawn a local viewer, or serve for one elsewhere."""
     recording = read_recording(recording_path)
     session.open_viewer(recording, serve=serve, port=port, report=report_text(recording))
+
+
+def screenshot(recording_path: Path, png_path: Path, at: float | None = None,
+               size: tuple[int, int] = session.SCREENSHOT_SIZE) -> dict[str, Any]:
+    """``flowform view --screenshot``: the viewer with the default layout rendered to a PNG."""
+    recording = read_recording(recording_path)
+    return session.screenshot(recording, png_path, at=at, size=size, report=report_text(recording))

@@ -13,7 +13,9 @@ from flowform.kinematics import relative_state
 from flowform_protocol import topics
 from flowform_protocol.recording import Recording
 from flowform_protocol.tables import obstacle_offsets, pose_table
+from flowform_rerun.formation import formation_columns
 from flowform_rerun.layout import DECORATE_EVERY, LEVELS
+from flowform_rerun.scene import time_columns
 from flowform_rerun.ticks import RerunLogger, body_outline, event_text
 
 if TYPE_CHECKING:
@@ -30,10 +32,7 @@ class _Columns:
     def send(self, path: str, ticks: np.ndarray, columns: Any) -> None:
         if len(ticks) == 0:
             return
-        ticks = np.asarray(ticks, dtype=np.int64)
-        indexes = [self.rr.TimeColumn("tick", sequence=ticks),
-                   self.rr.TimeColumn("sim_time", duration=(ticks * self.tick_ns).astype("timedelta64[ns]"))]
-        self.rec.send_columns(path, indexes=indexes, columns=columns)
+        self.rec.send_columns(path, indexes=time_columns(self.rr, ticks, self.tick_ns), columns=columns)
         self.rows[path] = self.rows.get(path, 0) + len(ticks)
 
 
@@ -51,7 +50,6 @@ def send_bulk(logger: RerunLogger, recording: Recording, rec: rr.RecordingStream
         cols.send(f"map/robots/{i}/pose", ticks, rr.Points2D.columns(positions=poses[:, :2]))
         bodies = body_outline(poses[:, 0], poses[:, 1], poses[:, 2], logger.radius)
         cols.send(f"map/robots/{i}/body", ticks, rr.LineStrips2D.columns(strips=bodies))
-        logger.log_path(i, poses[:, :2])
 
         cmd = recording.messages.get(topics.cmd(i), [])
         ticks = np.array([m["tick"] for m in cmd], dtype=np.int64)
@@ -62,6 +60,7 @@ def send_bulk(logger: RerunLogger, recording: Recording, rec: rr.RecordingStream
             ft, fv = zip(*flow, strict=True)
             cols.send(f"series/{i}/flow_speed", np.array(ft), rr.Scalars.columns(scalars=list(fv)))
 
+    est_by_tick: dict[int, dict[str, np.ndarray]] = {}
     for i, spec in logger.specs.items():
         lead, foll = by_tick[i - 1], by_tick[i]
         valid = np.flatnonzero(~np.isnan(lead[:, 0]) & ~np.isnan(foll[:, 0]))
@@ -77,6 +76,12 @@ def send_bulk(logger: RerunLogger, recording: Recording, rec: rr.RecordingStream
         e_rho = np.array([m["rho"] for m in est], dtype=float)
         e_phi = np.array([m["phi"] for m in est], dtype=float)
         cov = np.array([m["covariance"] for m in est], dtype=float).reshape(-1, 9)
+        table = {"rho": np.full(len(lead), np.nan), "phi": np.full(len(lead), np.nan),
+                 "cov": np.full((len(lead), 9), np.nan)}
+        inside = et < len(lead)
+        table["rho"][et[inside]], table["phi"][et[inside]], table["cov"][et[inside]] = \
+            e_rho[inside], e_phi[inside], cov[inside]
+        est_by_tick[i] = table
         known = (et < len(rho))
         known[known] = ~np.isnan(rho[et[known]])
         cols.send(f"series/{i}/bearing_error", et[known],
@@ -89,6 +94,14 @@ def send_bulk(logger: RerunLogger, recording: Recording, rec: rr.RecordingStream
                   rr.Scalars.columns(scalars=np.column_stack([sr, -sr]).ravel()).partition([2] * len(et)))
         cols.send(f"series/{i}/observability", et,
                   rr.Scalars.columns(scalars=[m["observability"] for m in est]))
+
+    # the formation view, on decorated ticks where the leader's pose is known
+    dec = np.flatnonzero(~np.isnan(by_tick[1, :, 0]))
+    dec = dec[dec % logger.decorate_every == 0]
+    for path, (ticks, columns) in formation_columns(
+            rr, logger.scenario, dec, {i: by_tick[i, dec] for i in range(1, n + 1)},
+            {i: {k: v[dec] for k, v in t.items()} for i, t in est_by_tick.items()}).items():
+        cols.send(path, ticks, columns)
 
     for k, offsets in obstacle_offsets(recording.messages, logger.scenario.data).items():
         ticks = np.array([m["tick"] for m in recording.messages.get(topics.topic("obstacle_pose", k), [])],
@@ -126,6 +139,8 @@ def convert(recording: Recording, rec: rr.RecordingStream, *, bulk: bool = True,
     rows: dict[str, int] = {}
     if bulk:
         rows.update(send_bulk(logger, recording, rec))
+        for i in range(1, logger.n + 1):
+            logger.log_path(i, pose_table(recording.messages, i)[1][:, :2])
         ticks = _messages_by_tick(recording, {"pose", "estimate"})
         for tick in sorted(t for t in ticks if logger.decorates(t)):
             logger.log_tick(tick, ticks[tick])

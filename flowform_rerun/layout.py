@@ -15,11 +15,17 @@ PALETTE = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 1
            (140, 86, 75), (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207)]
 OUTLINE = (90, 90, 90)
 FIT = (20, 20, 20)
+GOAL = (190, 140, 0)
+LABEL = (255, 255, 255)  # robot names in the formation view, beside each disc
+NAME = (25, 25, 25)   # obstacle names: dark text on the viewer's light label box
 PANEL_A, PANEL_B = (192, 57, 43), (241, 148, 138)
 VORTEX = (192, 57, 43)
 COLLOCATION = (44, 62, 80)
 PLAN_COLOR = (0, 0, 0)
 LEVELS = {"info": "INFO", "warning": "WARN", "error": "ERROR"}
+
+
+FORMATION_TITLE = "Formation in R1's frame (heading up): ring = slot, dot + ellipse = leader as estimated (2σ)"
 
 
 def robot_color(i: int, n: int) -> tuple[int, int, int]:
@@ -33,26 +39,40 @@ def robot_color(i: int, n: int) -> tuple[int, int, int]:
 
 
 def default_blueprint(scenario_dict: dict[str, Any]) -> Any:
-    """The layout: the map on the left; estimation errors (Figs. 5-6), formation errors,
-    commands/observability and events/run info stacked on the right; sim time selected."""
+    """The layout: the map and the formation view (leader frame) side by side on top; below
+    them the estimation errors (Figs. 5-6), the formation errors, and commands, observability,
+    events and the run's info as tabs.  Time series show the whole run, every sample; the
+    views open at sensible bounds (the map's extent; the formation's slots and start)."""
     import_rerun()
     import rerun.blueprint as rrb
 
-    n = 1 + len(scenario_dict["formation"]["followers"])
+    from flowform.scenario import scenario_from_dict
+    from flowform_rerun.formation import nominal_bounds
+    from flowform_rerun.scene import map_extent
+
+    scenario = scenario_from_dict(scenario_dict, "<recording>")
+    n = scenario.n_robots
     followers = list(range(2, n + 1))
     robots = list(range(1, n + 1))
+    whole_run = [rrb.VisibleTimeRange(timeline, start=rrb.TimeRangeBoundary.infinite(),
+                                      end=rrb.TimeRangeBoundary.infinite()) for timeline in ("sim_time", "tick")]
 
     def series(name: str, leaves: list[str], who: list[int]) -> Any:
         contents = [f"+ /series/{i}/{leaf}" for i in who for leaf in leaves] or ["- /**"]
-        return rrb.TimeSeriesView(origin="/series", contents=contents, name=name,
-                                  plot_legend=rrb.PlotLegend(visible=True))
+        return rrb.TimeSeriesView(origin="/series", contents=contents, name=name, time_ranges=whole_run,
+                                  plot_legend=rrb.PlotLegend(corner="RightTop", visible=True))
 
-    map_view = rrb.Spatial2DView(origin="/", contents=["+ /map/**"], name="Map",
-                                 background=[250, 250, 250])
-    right = rrb.Vertical(
-        series("Bearing estimation error wrap(φ̂ - φ) [rad] (Fig. 5)", ["bearing_error", "bearing_2sigma"],
+    lo, hi = map_extent(scenario)
+    map_view = rrb.Spatial2DView(origin="/", contents=["+ /map/**"], name="Map", background=[250, 250, 250],
+                                 visual_bounds=rrb.VisualBounds2D(x_range=[lo[0], hi[0]], y_range=[-hi[1], -lo[1]]))
+    (x0, x1), (y0, y1) = nominal_bounds(scenario)
+    formation_view = rrb.Spatial2DView(
+        origin="/", contents=["+ /formation/**"], name=FORMATION_TITLE,
+        background=[250, 250, 250], visual_bounds=rrb.VisualBounds2D(x_range=[x0, x1], y_range=[-y1, -y0]))
+    plots = rrb.Horizontal(
+        series("Fig. 5: bearing estimation error φ̂ - φ [rad]", ["bearing_error", "bearing_2sigma"],
                followers),
-        series("Distance estimation error ρ̂ - ρ [m] (Fig. 6)", ["distance_error", "distance_2sigma"],
+        series("Fig. 6: distance estimation error ρ̂ - ρ [m]", ["distance_error", "distance_2sigma"],
                followers),
         rrb.Tabs(
             series("Formation ρ - ρ_d [m]", ["formation/rho"], followers),
@@ -64,18 +84,15 @@ def default_blueprint(scenario_dict: dict[str, Any]) -> Any:
             series("Turn rate ω [rad/s]", ["cmd/omega"], robots),
             series("Observability (LOS rate) [rad/s]", ["observability"], followers),
             series("Leader flow speed |V| [m/s]", ["flow_speed"], [1]),
-            name="Commands",
-        ),
-        rrb.Tabs(
             rrb.TextLogView(origin="/events", name="Events"),
             rrb.TextDocumentView(origin="/info", name="Run"),
-            name="Events",
+            name="Commands, events, run",
         ),
-        row_shares=[1.0, 1.0, 0.9, 0.9, 0.7],
     )
     return rrb.Blueprint(
-        rrb.Horizontal(map_view, right, column_shares=[3.0, 2.0]),
+        rrb.Vertical(rrb.Horizontal(map_view, formation_view, column_shares=[3.0, 2.0]), plots,
+                     row_shares=[1.25, 1.0]),
         rrb.BlueprintPanel(state="collapsed"),
         rrb.SelectionPanel(state="collapsed"),
-        rrb.TimePanel(state="expanded", timeline="sim_time"),
+        rrb.TimePanel(state="collapsed", timeline="sim_time"),
     )

@@ -17,6 +17,9 @@ from flowform_rerun.layout import (
     COLLOCATION,
     DECORATE_EVERY,
     FIT,
+    GOAL,
+    LABEL,
+    NAME,
     OUTLINE,
     PALETTE,
     PANEL_A,
@@ -44,15 +47,24 @@ def _circle(center: np.ndarray, radius: float, start: float = 0.0, end: float = 
     return np.column_stack([center[0] + radius * np.cos(angles), center[1] + radius * np.sin(angles)])
 
 
-def _map_extent(scenario: Scenario, obstacles: list, plan: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def map_extent(scenario: Scenario, plan: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """(lo, hi) corners of the map: start, goal, flow elements, boundaries, plan, padded."""
     pts = [scenario.start_poses()[:, :2], np.array([scenario.leader["goal"]]),
-           np.array([scenario.flow["source"]["position"], scenario.flow["sink"]["position"]]), plan]
-    pts += [ob.boundary for ob in obstacles]
+           np.array([scenario.flow["source"]["position"], scenario.flow["sink"]["position"]])]
+    pts += [ob.boundary for ob in scenario.obstacles()]
+    if plan is not None:
+        pts.append(plan)
     allp = np.vstack([p for p in pts if len(p)])
     lo, hi = allp.min(axis=0), allp.max(axis=0)
     pad = 0.08 * np.maximum(hi - lo, 1.0)
     return lo - pad, hi + pad
+
+
+def time_columns(rr: Any, ticks: np.ndarray, tick_ns: int) -> list[Any]:
+    """The two timelines (tick, sim_time) of rows at ``ticks``, for ``send_columns``."""
+    ticks = np.asarray(ticks, dtype=np.int64)
+    return [rr.TimeColumn("tick", sequence=ticks),
+            rr.TimeColumn("sim_time", duration=(ticks * tick_ns).astype("timedelta64[ns]"))]
 
 
 class SceneLogger:
@@ -74,6 +86,14 @@ class SceneLogger:
         self.entities.add(path)
         if not static:
             self.rows[path] += 1
+
+    def _send(self, path: str, ticks: np.ndarray, columns: Any) -> None:
+        """Rows at ``ticks`` as columns (counted as :meth:`_log` counts rows)."""
+        if len(ticks) == 0:
+            return
+        self.rec.send_columns(path, indexes=time_columns(self.rr, ticks, self.tick_ns), columns=columns)
+        self.entities.add(path)
+        self.rows[path] += len(ticks)
 
     # -- static ----------------------------------------------------------------------------
     def log_static(self, scenario_dict: dict[str, Any], plan_payload: dict[str, Any] | None = None,
@@ -105,14 +125,20 @@ class SceneLogger:
             base = f"map/obstacles/{rr.escape_entity_path_part(ob.name)}"
             outlines = [np.vstack([p.points, p.points[:1]]) if p.closed else p.points for p in ob.parts]
             self._log(f"{base}/outline", rr.LineStrips2D(outlines, colors=[OUTLINE], radii=[-2.0],
-                                                         labels=list(ob.names), show_labels=True), static=True)
+                                                         labels=list(ob.names), show_labels=False), static=True)
+            # the names, just above each member's outline: the only labels the map shows
+            # (fits, panels, vortices and the rest show theirs on hover)
+            tops = np.array([[0.5 * (p.points[:, 0].min() + p.points[:, 0].max()), p.points[:, 1].max()]
+                             for p in ob.parts])
+            self._log(f"{base}/name", rr.Points2D(tops, colors=[NAME], radii=[-0.5], labels=list(ob.names),
+                                                  show_labels=True), static=True)
             self._log(f"{base}/fit", rr.LineStrips2D([ob.fit_polyline(CIRCLE_SEGMENTS)], colors=[FIT], radii=[-1.0],
-                                                     labels=[f"fit: {ob.label}"]), static=True)
+                                                     labels=[f"fit: {ob.label}"], show_labels=False), static=True)
             nodes = ob.boundary
             panels = [nodes[j:j + 2] for j in range(len(nodes) - 1)]
             self._log(f"{base}/panels", rr.LineStrips2D(
                 panels, colors=[PANEL_A if j % 2 == 0 else PANEL_B for j in range(len(panels))], radii=[-1.5],
-                labels=[f"panel {j}" for j in range(len(panels))]), static=True)
+                labels=[f"panel {j}" for j in range(len(panels))], show_labels=False), static=True)
             s = field.panel_slices[k]
             self._log(f"{base}/vortices", rr.Points2D(
                 field.vortex_points[s], colors=[VORTEX], radii=[-3.0],
@@ -125,56 +151,77 @@ class SceneLogger:
         self._log_plan(plan)
         lead = scenario.leader
         goal = np.array(lead["goal"], dtype=float)
-        self._log("map/goal", rr.Points2D([goal], colors=[(241, 196, 15)], radii=[-7.0], labels=["goal"],
-                                          show_labels=True), static=True)
+        self._log("map/goal", rr.Points2D([goal], colors=[GOAL], radii=[-7.0], labels=["goal"],
+                                          show_labels=False), static=True)
+        self._log("map/goal/name", rr.Points2D([goal + [0.0, lead["capture_radius"]]], colors=[NAME], radii=[-0.5],
+                                               labels=["goal"], show_labels=True), static=True)
         self._log("map/goal/capture", rr.LineStrips2D([_circle(goal, lead["capture_radius"])], colors=[FIT],
                                                       radii=[-1.0],
-                                                      labels=[f"capture radius {lead['capture_radius']:g} m"]),
+                                                      labels=[f"capture radius {lead['capture_radius']:g} m"],
+                                                      show_labels=False),
                   static=True)
         self._log("map/start", rr.Points2D([lead["start"][:2]], colors=[PALETTE[1]], radii=[-5.0],
                                            labels=["leader start"], show_labels=False), static=True)
         src, snk = scenario.flow["source"], scenario.flow["sink"]
         self._log("map/source", rr.Points2D([src["position"]], colors=[(39, 174, 96)], radii=[-7.0],
-                                            labels=[f"source σ={src['strength']:g}"], show_labels=True), static=True)
+                                            labels=[f"source σ={src['strength']:g}"], show_labels=False), static=True)
         self._log("map/sink", rr.Points2D([snk["position"]], colors=[(142, 68, 173)], radii=[-9.0],
-                                          labels=[f"sink μ={snk['strength']:g}"], show_labels=True), static=True)
+                                          labels=[f"sink μ={snk['strength']:g}"], show_labels=False), static=True)
 
+        self._log("formation", rr.Transform3D(scale=[1.0, -1.0, 1.0]), static=True)
         for i in range(1, self.n + 1):
             color = robot_color(i, self.n)
+            # on the map a robot is a marker of fixed screen size (at its true 0.2 m it would be
+            # a speck); its true disc, heading and slot are in the formation view
             self._log(f"map/robots/{i}/pose", rr.Points2D.from_fields(
-                colors=[_faded(color, 110)], radii=[self.radius], labels=[f"R{i}"], show_labels=[True]), static=True)
-            self._log(f"map/robots/{i}/body", rr.LineStrips2D.from_fields(colors=[color], radii=[-1.5]),
+                colors=[color], radii=[-4.0], labels=[f"R{i}"], show_labels=[False]), static=True)
+            self._log(f"map/robots/{i}/body", rr.LineStrips2D.from_fields(colors=[color], radii=[-1.0]),
                       static=True)
             self._log(f"map/robots/{i}/trail", rr.LineStrips2D.from_fields(colors=[color], radii=[-1.5]),
                       static=True)
-            self._log(f"series/{i}/cmd/v", rr.SeriesLines(colors=[color], names=[f"R{i}"]), static=True)
-            self._log(f"series/{i}/cmd/omega", rr.SeriesLines(colors=[color], names=[f"R{i}"]), static=True)
-        self._log("series/1/flow_speed", rr.SeriesLines(colors=[robot_color(1, self.n)], names=["|V| at R1"]),
-                  static=True)
+            self._log(f"formation/robots/{i}/disc", rr.Points2D.from_fields(
+                colors=[_faded(color, 170)], radii=[self.radius], labels=[f"R{i}"], show_labels=[False]),
+                static=True)
+            self._log(f"formation/robots/{i}/label", rr.Points2D.from_fields(
+                colors=[LABEL], radii=[-0.5], labels=[f"R{i}"], show_labels=[True]), static=True)
+            self._log(f"formation/robots/{i}/heading", rr.Arrows2D.from_fields(colors=[color], radii=[-1.5]),
+                      static=True)
+            self._series(f"series/{i}/cmd/v", [color], [f"R{i}"])
+            self._series(f"series/{i}/cmd/omega", [color], [f"R{i}"])
+        self._series("series/1/flow_speed", [robot_color(1, self.n)], ["|V| at R1"])
         for i, spec in self.specs.items():
             color = robot_color(i, self.n)
-            self._log(f"map/bearing/{i}", rr.LineStrips2D.from_fields(colors=[_faded(color, 160)], radii=[-1.0]),
-                      static=True)
-            self._log(f"map/slot/{i}", rr.Points2D.from_fields(
-                colors=[_faded(color, 200)], radii=[-4.0], labels=[f"slot of R{i}"], show_labels=[False]),
+            self._log(f"formation/bearing/{i}", rr.LineStrips2D.from_fields(
+                colors=[_faded(color, 150)], radii=[-1.0], labels=[f"bearing ray R{i} → R{i - 1}"],
+                show_labels=[False]), static=True)
+            self._log(f"formation/slot/{i}", rr.LineStrips2D.from_fields(
+                colors=[color], radii=[-1.0], labels=[f"slot of R{i} (ρ_d = {spec.distance:g} m, "
+                                                      f"φ_d = {spec.bearing:.3f} rad)"], show_labels=[False]),
                 static=True)
-            self._log(f"map/estimate/{i}", rr.Points2D.from_fields(
-                colors=[_faded(color, 200)], radii=[-3.0], labels=[f"R{i - 1} as estimated by R{i}"],
+            self._log(f"formation/estimate/{i}", rr.Points2D.from_fields(
+                colors=[color], radii=[-3.0], labels=[f"R{i - 1} as R{i} estimates it"], show_labels=[False]),
+                static=True)
+            self._log(f"formation/estimate/{i}/ellipse", rr.LineStrips2D.from_fields(
+                colors=[_faded(color, 200)], radii=[-1.0], labels=[f"2σ ellipse of R{i}'s estimate"],
                 show_labels=[False]), static=True)
             band = _faded(color, 90)
             for leaf, name in (("bearing_error", f"R{i}"), ("distance_error", f"R{i}"),
                                ("formation/rho", f"R{i} (ρ_d = {spec.distance:g} m)"),
                                ("formation/phi", f"R{i} (φ_d = {spec.bearing:.4f} rad)"),
                                ("observability", f"R{i}")):
-                self._log(f"series/{i}/{leaf}", rr.SeriesLines(colors=[color], names=[name], widths=[1.2]),
-                          static=True)
+                self._series(f"series/{i}/{leaf}", [color], [name], [1.2])
             for leaf in ("bearing_2sigma", "distance_2sigma"):
-                self._log(f"series/{i}/{leaf}", rr.SeriesLines(colors=[band, band], names=[f"R{i} +2σ", f"R{i} -2σ"],
-                                                               widths=[0.8, 0.8]), static=True)
+                self._series(f"series/{i}/{leaf}", [band, band], [f"R{i} ±2σ", f"R{i} ±2σ"], [0.8, 0.8])
         self.log_info(report)
 
+    def _series(self, path: str, colors: list, names: list[str], widths: list[float] | None = None) -> None:
+        """A series' style; every sample is drawn (no aggregation: a burst of chattering
+        commands must not average to a flat line when the whole run is in view)."""
+        self._log(path, self.rr.SeriesLines(colors=colors, names=names, widths=widths or [1.0] * len(names),
+                                            aggregation_policy="Off"), static=True)
+
     def _log_field(self, field: Any, obstacles: list, plan: np.ndarray) -> None:
-        lo, hi = _map_extent(self.scenario, obstacles, plan)
+        lo, hi = map_extent(self.scenario, plan)
         span = hi - lo
         step = float(max(span)) / FIELD_GRID
         xs = np.arange(lo[0] + 0.5 * step, hi[0], step)
@@ -197,6 +244,10 @@ class SceneLogger:
                                                 radii=[-0.8], labels=[f"|V| = {v:.3f} m/s" for v in speed],
                                                 show_labels=False), static=True)
 
+    def log_plan(self, plan_payload: dict[str, Any]) -> None:
+        """The leader's plan (a /leader/plan message), when it comes after the scene."""
+        self._log_plan(np.array(plan_payload["streamline"], dtype=float).reshape(-1, 2))
+
     def _log_plan(self, plan: np.ndarray) -> None:
         if len(plan) == 0:
             return
@@ -205,7 +256,8 @@ class SceneLogger:
             return
         self._plan_key = key
         self._log("map/plan", self.rr.LineStrips2D([plan], colors=[PLAN_COLOR], radii=[-1.5],
-                                                   labels=["planned streamline (/leader/plan)"]), static=True)
+                                                   labels=["planned streamline (/leader/plan)"], show_labels=False),
+                  static=True)
 
     def log_info(self, report: str | None = None) -> None:
         """The ``info`` document: run parameters, and the report if given."""
@@ -225,5 +277,5 @@ class SceneLogger:
         """Robot i's whole path as one faint static strip (when the whole run is known)."""
         if len(xy):
             self._log(f"map/robots/{i}/path", self.rr.LineStrips2D(
-                [xy], colors=[_faded(robot_color(i, self.n), 70)], radii=[-1.0], labels=[f"R{i} path"]),
-                static=True)
+                [xy], colors=[_faded(robot_color(i, self.n), 70)], radii=[-1.0], labels=[f"R{i} path"],
+                show_labels=False), static=True)

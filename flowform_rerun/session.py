@@ -145,3 +145,112 @@ def open_live(scenario: dict[str, Any], run_id: str, target: str) -> rr.Recordin
         rec.save(target, default_blueprint=blueprint)
     rec.send_recording_name(f"{run_id} (live)")
     return rec
+
+
+SCREENSHOT_SIZE = (1600, 1000)
+VIEWER_START_TIMEOUT = 30.0   # s for the headless viewer to answer
+SETTLE = 7.0                  # s after the viewer starts: its start-up notifications have faded
+NO_ADAPTER = "No graphics adapter"
+
+
+def vulkan_driver_problem() -> str | None:
+    """Why the headless viewer could not render here (no Vulkan loader or driver), or None."""
+    import ctypes.util
+    import glob
+    import os
+
+    if sys.platform.startswith("linux"):
+        if not ctypes.util.find_library("vulkan"):
+            return "no Vulkan loader (libvulkan.so.1; Debian: apt-get install mesa-vulkan-drivers)"
+        icds = [f for d in ("/usr/share/vulkan/icd.d", "/etc/vulkan/icd.d", "/usr/local/share/vulkan/icd.d")
+                for f in glob.glob(os.path.join(d, "*.json"))]
+        if not icds and not os.environ.get("VK_ICD_FILENAMES") and not os.environ.get("VK_DRIVER_FILES"):
+            return "no Vulkan driver (Debian: apt-get install mesa-vulkan-drivers, which renders on the CPU)"
+    return None
+
+
+def screenshot(recording: Recording, png_path: Path, at: float | None = None,
+               size: tuple[int, int] = SCREENSHOT_SIZE, report: str | None = None) -> dict[str, Any]:
+    """Render the viewer with the default layout to a PNG: a headless ``rerun`` viewer (no
+    display needed, but a Vulkan driver; Mesa's llvmpipe will do) opens the converted
+    recording, its time cursor at ``at`` seconds of sim time (default: the last tick), and
+    saves a screenshot of the whole window.  Returns the counts of :func:`save_rrd` plus
+    ``png``, ``time``."""
+    import_rerun()
+    from rerun.experimental import ViewerClient
+
+    png_path = Path(png_path).resolve()
+    png_path.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        png_path.open("wb").close()
+    except OSError as exc:
+        raise ViewerError(f"{png_path}: cannot write: {exc.strerror or exc}") from None
+    problem = vulkan_driver_problem()
+    if problem:
+        raise ViewerError(f"cannot render a screenshot: {problem}")
+    end = max(recording.ticks - 1, 0) * recording.scenario["tc"]
+    if at is not None and not 0.0 <= at <= end:
+        raise ViewerError(f"--time must be within the recording's 0..{end:g} s, got {at:g}")
+    t = end if at is None else at
+    try:
+        counts = _render(recording, png_path, t, size, report, ViewerClient)
+    except BaseException:
+        if png_path.exists() and png_path.stat().st_size == 0:
+            png_path.unlink()   # the placeholder of the writability check
+        raise
+    counts.update(png=str(png_path), time=t)
+    return counts
+
+
+def _render(recording: Recording, png_path: Path, t: float, size: tuple[int, int], report: str | None,
+            ViewerClient: Any) -> dict[str, Any]:
+    import socket
+    import subprocess
+    import tempfile
+
+    executable = rerun_executable() or "rerun"
+    with tempfile.TemporaryDirectory(prefix="flowform-shot-") as tmp:
+        rrd = Path(tmp) / "view.rrd"
+        counts = save_rrd(recording, rrd, report=report)
+        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+            sock.bind(("127.0.0.1", 0))
+            port = sock.getsockname()[1]
+        log = (Path(tmp) / "viewer.log").open("w+")
+        started = time.monotonic()
+        viewer = subprocess.Popen([executable, "--headless", "--port", str(port), "--hide-welcome-screen",
+                                   "--window-size", f"{size[0]}x{size[1]}", "--memory-limit", "25%"],
+                                  stdout=log, stderr=subprocess.STDOUT)
+        try:
+            client = None
+            while client is None:
+                if viewer.poll() is not None:
+                    log.seek(0)
+                    text = log.read()
+                    why = "no Vulkan adapter to render with" if NO_ADAPTER in text else \
+                        f"exit code {viewer.returncode}"
+                    raise ViewerError(f"the headless Rerun viewer did not start ({why})")
+                if time.monotonic() - started > VIEWER_START_TIMEOUT:
+                    raise ViewerError(f"the headless Rerun viewer did not answer within {VIEWER_START_TIMEOUT:g} s")
+                try:
+                    candidate = ViewerClient(f"rerun+http://127.0.0.1:{port}/proxy")
+                    candidate.get_state()
+                    client = candidate
+                except Exception:   # not listening yet
+                    time.sleep(0.2)
+            client.open(str(rrd))
+            while client.get_state().loading:
+                time.sleep(0.2)
+            client.set_time("sim_time", duration=t, play_state="paused")
+            time.sleep(max(0.5, SETTLE - (time.monotonic() - started)))
+            client.save_screenshot(str(png_path))
+        finally:
+            viewer.terminate()
+            try:
+                viewer.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                viewer.kill()
+                viewer.wait()
+            log.close()
+    if not png_path.stat().st_size:
+        raise ViewerError("the headless Rerun viewer wrote no screenshot")
+    return counts

@@ -9,9 +9,10 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from flowform.conventions import BEARING_REFERENCE, wrap
+from flowform.conventions import wrap
 from flowform.kinematics import relative_state
 from flowform_protocol import topics
+from flowform_rerun.formation import formation_columns
 from flowform_rerun.layout import DECORATE_EVERY, LEVELS, TRAIL_POINTS
 from flowform_rerun.scene import SceneLogger
 
@@ -26,17 +27,6 @@ def body_outline(x: np.ndarray, y: np.ndarray, theta: np.ndarray, radius: float)
     px = x[:, None] + c * local[:, 0] - s * local[:, 1]
     py = y[:, None] + s * local[:, 0] + c * local[:, 1]
     return np.stack([px, py], axis=-1)
-
-
-def _line_of_sight(theta: np.ndarray | float, phi: np.ndarray | float) -> np.ndarray | float:
-    """World angle of a bearing phi seen from heading theta (conventions.py)."""
-    return theta + BEARING_REFERENCE + phi
-
-
-def _slot(leader_xy: np.ndarray, follower_theta: np.ndarray | float, rho_d: float,
-          phi_d: float) -> np.ndarray:
-    lam = _line_of_sight(follower_theta, phi_d)
-    return np.column_stack([leader_xy[..., 0] - rho_d * np.cos(lam), leader_xy[..., 1] - rho_d * np.sin(lam)])
 
 
 def event_text(ev: dict[str, Any]) -> str:
@@ -113,17 +103,14 @@ class RerunLogger(SceneLogger):
             trail.append((float(poses[i][0]), float(poses[i][1])))
             del trail[:-TRAIL_POINTS]
             self._log(f"map/robots/{i}/trail", rr.LineStrips2D.from_fields(strips=[np.array(trail)]))
-        for i, spec in self.specs.items():
-            if i in poses and i - 1 in poses:
-                foll, lead = poses[i], poses[i - 1]
-                self._log(f"map/bearing/{i}", rr.LineStrips2D.from_fields(strips=[np.array([foll[:2], lead[:2]])]))
-                slot = _slot(lead[None, :2], foll[2], spec.distance, spec.bearing)
-                self._log(f"map/slot/{i}", rr.Points2D.from_fields(positions=slot))
-            if i in poses and i in estimates:
-                est, foll = estimates[i], poses[i]
-                lam = _line_of_sight(foll[2], est["phi"])
-                seen = [[foll[0] + est["rho"] * math.cos(lam), foll[1] + est["rho"] * math.sin(lam)]]
-                self._log(f"map/estimate/{i}", rr.Points2D.from_fields(positions=seen))
+        if not self.bulk and 1 in poses:   # bulk: send_bulk sends the formation view as columns
+            nan = np.full(3, np.nan)
+            table = {i: {"rho": np.array([float(e["rho"])]), "phi": np.array([float(e["phi"])]),
+                         "cov": np.array([e["covariance"]], dtype=float)} for i, e in estimates.items()}
+            for path, (ticks, columns) in formation_columns(
+                    rr, self.scenario, np.array([tick]), {i: poses.get(i, nan)[None, :] for i in range(1, self.n + 1)},
+                    table).items():
+                self._send(path, ticks, columns)
 
     def _log_series_tick(self, poses: dict[int, np.ndarray], estimates: dict[int, dict[str, Any]],
                          cmds: dict[int, dict[str, Any]], events: list[dict[str, Any]]) -> None:

@@ -62,8 +62,8 @@ class LiveView:
     def tick(self, tick: int, messages: list[tuple[str, dict]]) -> None:
         """One tick's decoded messages (any order); the plan is drawn when it comes."""
         for topic, payload in messages:
-            if topic == topics.PLAN:
-                self.logger.log_static(self.scenario, payload)
+            if topic == topics.PLAN:   # the scene is static and logged once; the plan comes at tick 0
+                self.logger.log_plan(payload)
                 continue
             self.window.messages[topic].append(payload)
             if topics.kind_of(topic) == "pose":
@@ -76,15 +76,16 @@ class LiveView:
 
     def flush(self) -> None:
         if self.window.ticks:
-            import numpy as np
-
             send_bulk(self.logger, self.window, self.rec)
-            for i, xy in self.paths.items():
-                self.logger.log_path(i, np.array(xy))
         self.window = _Window()
 
     def close(self) -> None:
+        """The last window, and each robot's whole path (static, once: as ``flowform view``)."""
+        import numpy as np
+
         self.flush()
+        for i, xy in sorted(self.paths.items()):
+            self.logger.log_path(i, np.array(xy))
         self.rec.flush()
         self.rec.disconnect()
 

@@ -31,6 +31,7 @@ from flowform.kinematics import relative_state
 from flowform_protocol import topics
 from flowform_protocol.recording import read_recording
 from flowform_protocol.tables import pose_array, true_relative_states
+from flowform_rerun.layout import FORMATION_TITLE
 
 ROOT = Path(__file__).resolve().parents[1]
 GOLDEN = ROOT / "recordings" / "paper-5s.mcap"
@@ -106,6 +107,13 @@ def _close(a: Any, b: Any) -> bool:
     return a == b
 
 
+def _world(leader_pose: np.ndarray, local: np.ndarray) -> np.ndarray:
+    """A point of the formation view (leader frame, heading up) back in the world."""
+    turn = np.pi / 2 - leader_pose[2]
+    c, s = np.cos(-turn), np.sin(-turn)
+    return leader_pose[:2] + np.array([c * local[0] - s * local[1], s * local[0] + c * local[1]])
+
+
 # -- the .rrd written by the command line ----------------------------------------------------
 
 def test_rrd_verifies(converted: Path) -> None:
@@ -119,15 +127,17 @@ def test_rrd_holds_the_entities_and_every_pose(converted: Path) -> None:
     chunks = _chunks(converted)
     entities = {c.entity_path for c in chunks}
     expected = {"/map", "/map/field", "/map/plan", "/map/goal", "/map/goal/capture", "/map/source", "/map/sink",
-                "/events", "/info"}
+                "/events", "/info", "/formation"}
     for name in ("rock", "ridge"):
         expected |= {f"/map/obstacles/{name}/{leaf}"
-                     for leaf in ("outline", "fit", "panels", "vortices", "collocation")}
+                     for leaf in ("outline", "name", "fit", "panels", "vortices", "collocation")}
     for i in (1, 2, 3):
         expected |= {f"/map/robots/{i}/{leaf}" for leaf in ("pose", "body", "trail", "path")}
+        expected |= {f"/formation/robots/{i}/{leaf}" for leaf in ("disc", "heading", "label")}
         expected |= {f"/series/{i}/cmd/v", f"/series/{i}/cmd/omega"}
     for i in (2, 3):
-        expected |= {f"/map/bearing/{i}", f"/map/slot/{i}", f"/map/estimate/{i}"}
+        expected |= {f"/formation/bearing/{i}", f"/formation/slot/{i}", f"/formation/estimate/{i}",
+                     f"/formation/estimate/{i}/ellipse"}
         expected |= {f"/series/{i}/{leaf}" for leaf in ("bearing_error", "distance_error", "bearing_2sigma",
                                                           "distance_2sigma", "formation/rho", "formation/phi",
                                                           "observability")}
@@ -147,7 +157,8 @@ def test_rrd_holds_the_entities_and_every_pose(converted: Path) -> None:
         assert rows[f"/map/robots/{i}/trail"] == 51          # every 10th tick of 0..500
     for i in (2, 3):
         assert rows[f"/series/{i}/bearing_error"] == len(rec.messages[topics.estimate(i)])
-        assert rows[f"/map/bearing/{i}"] == 51
+        for leaf in (f"bearing/{i}", f"slot/{i}", f"estimate/{i}", f"estimate/{i}/ellipse"):
+            assert rows[f"/formation/{leaf}"] == 51           # every 10th tick, as the trails
     assert rows["/events"] == len(rec.messages[topics.EVENTS]) == 2
 
     contents = _contents(converted)
@@ -173,6 +184,49 @@ def test_map_draws_and_labels_every_fitted_shape(need_rerun: None, three_shapes_
                       "rock": "fit: circle r=2.13 m"}
     wall = contents[("/map/obstacles/straight-wall/fit", "LineStrips2D:strips", None)][0]
     assert np.allclose(wall, [[20.0, -9.0], [20.0, 3.0]])  # the segment's two endpoints
+
+
+MAP_VIEW_PIXELS = (0.6 * 1600, 0.55 * 1000)   # the map's share of a 1600x1000 viewer
+CHAR_PIXELS, LINE_PIXELS = 7.5, 18.0           # a label box: about 7.5 px a character, 18 px high
+
+
+@pytest.mark.parametrize("scenario_file", ["paper.yaml", "walls.yaml", "clutter.yaml", "crossing.yaml"])
+def test_map_labels_are_few_and_do_not_overlap(need_rerun: None, tmp_path: Path, scenario_file: str) -> None:
+    """The map shows only obstacle names and the goal; panels, fits, flow elements, the plan and
+    robots keep their labels for hover; at the default zoom no two shown labels overlap."""
+    from flowform.scenario import load_scenario
+    from flowform_rerun.layout import default_blueprint
+    from flowform_rerun.scene import SceneLogger
+
+    scenario = load_scenario(ROOT / "scenarios" / scenario_file)
+    path = tmp_path / "scene.rrd"
+    stream = rr.RecordingStream("flowform", recording_id="labels", send_properties=False)
+    stream.save(path, default_blueprint=default_blueprint(scenario.to_dict()))
+    SceneLogger(stream).log_static(scenario.to_dict())
+    stream.flush()
+    stream.disconnect()
+    contents = _contents(path)
+    shown = [e for (e, c, t), v in contents.items() if c.endswith(":show_labels") and v == [True]]
+    assert all(e.startswith("/formation/") or e.endswith("/name") for e in shown), shown
+    names = {label for e in shown if e.startswith("/map/obstacles/")
+             for label in contents[(e, "Points2D:labels", None)]}
+    assert names == {name for ob in scenario.obstacles() for name in ob.names}
+    for e in ("/map/obstacles/rock/panels", "/map/obstacles/rock/fit", "/map/plan", "/map/sink"):
+        if (e, "LineStrips2D:labels", None) in contents or (e, "Points2D:labels", None) in contents:
+            assert e not in shown   # labelled, for hover
+
+    bounds = _blueprint_views(path)
+    bounds = next(v["VisualBounds2D:range"] for v in bounds.values() if v["ViewBlueprint:display_name"] == "Map")
+    scale = min(MAP_VIEW_PIXELS[0] / np.ptp(bounds["x_range"]), MAP_VIEW_PIXELS[1] / np.ptp(bounds["y_range"]))
+    boxes = []
+    for e in (e for e in shown if e.startswith("/map/")):
+        for (x, y), label in zip(contents[(e, "Points2D:positions", None)], contents[(e, "Points2D:labels", None)],
+                                 strict=True):
+            boxes.append((label, x * scale, y * scale, CHAR_PIXELS * len(label) + 8))
+    for a, (la, xa, ya, wa) in enumerate(boxes):
+        for lb, xb, yb, wb in boxes[a + 1:]:
+            apart = abs(xa - xb) > 0.5 * (wa + wb) or abs(ya - yb) > LINE_PIXELS
+            assert apart, f"labels '{la}' and '{lb}' overlap at the default zoom"
 
 
 def test_sim_time_is_tick_times_tc(converted: Path) -> None:
@@ -202,16 +256,36 @@ def test_series_and_map_decorations_follow_the_conventions(converted: Path) -> N
         formation = _series(contents, f"/series/{i}/formation/rho", "Scalars:scalars")
         assert np.allclose([formation[k][0] for k in range(len(truth))], truth[:, 0] - spec["distance"])
 
-        # The slot, with the follower's heading, sees its leader at (rho_d, phi_d).
-        lead, foll = pose_array(rec.messages, i - 1), pose_array(rec.messages, i)
-        slots = _series(contents, f"/map/slot/{i}", "Points2D:positions")
+        # The formation view is in the leader's frame: back in the world, the slot (a ring of
+        # the robot's radius) seen with the follower's heading has its leader at (rho_d, phi_d),
+        # the ray joins follower and leader, and the estimate sits at (rho_hat, phi_hat).
+        lead, foll, leader = pose_array(rec.messages, i - 1), pose_array(rec.messages, i), pose_array(rec.messages, 1)
+        radius = scenario["robot"]["radius"]
+        slots = _series(contents, f"/formation/slot/{i}", "LineStrips2D:strips")
         assert sorted(slots) == list(range(0, 501, 10))
         for k, value in slots.items():
-            rho, phi, _ = relative_state(lead[k], np.array([*value[0], foll[k, 2]]))
+            ring = np.array(value[0])
+            centre = _world(leader[k], ring[:-1].mean(axis=0))
+            assert np.allclose(np.hypot(*(ring - ring[:-1].mean(axis=0)).T), radius, atol=1e-4)
+            rho, phi, _ = relative_state(lead[k], np.array([*centre, foll[k, 2]]))
             assert rho == pytest.approx(spec["distance"], abs=1e-4)
             assert wrap(phi - spec["bearing"]) == pytest.approx(0.0, abs=1e-4)
-        rays = _series(contents, f"/map/bearing/{i}", "LineStrips2D:strips")
-        assert np.allclose(rays[250][0], [foll[250, :2], lead[250, :2]], atol=1e-4)
+        rays = _series(contents, f"/formation/bearing/{i}", "LineStrips2D:strips")
+        ends = [_world(leader[250], np.array(p)) for p in rays[250][0]]
+        assert np.allclose(ends, [foll[250, :2], lead[250, :2]], atol=1e-4)
+        seen = _series(contents, f"/formation/estimate/{i}", "Points2D:positions")
+        by_tick = {m["tick"]: m for m in est}
+        for k in (0, 250, 500):
+            rho, phi, _ = relative_state(np.array([*_world(leader[k], np.array(seen[k][0])), 0.0]), foll[k])
+            assert rho == pytest.approx(by_tick[k]["rho"], abs=1e-4)
+            assert wrap(phi - by_tick[k]["phi"]) == pytest.approx(0.0, abs=1e-4)
+
+    # The leader sits at the view's origin, heading up.
+    discs = _series(contents, "/formation/robots/1/disc", "Points2D:positions")
+    arrows = _series(contents, "/formation/robots/1/heading", "Arrows2D:vectors")
+    for k in (0, 250, 500):
+        assert np.allclose(discs[k][0], [0.0, 0.0], atol=1e-6)
+        assert arrows[k][0][0] == pytest.approx(0.0, abs=1e-6) and arrows[k][0][1] > 0
 
     # The body triangle points along the heading.
     poses = pose_array(rec.messages, 1)
@@ -223,19 +297,68 @@ def test_series_and_map_decorations_follow_the_conventions(converted: Path) -> N
         assert np.allclose(tip, heading, atol=1e-4)
 
 
-def test_rrd_carries_the_default_blueprint(converted: Path) -> None:
-    reader = RrdReader(converted)
-    assert len(reader.recordings()) == 1
+def _blueprint_views(rrd: Path) -> dict[str, dict[str, Any]]:
+    """view id -> {"class", "name", and its other blueprint components by name}."""
+    reader = RrdReader(rrd)
     blueprints = reader.blueprints()
     assert len(blueprints) == 1
-    names = set()
+    views: dict[str, dict[str, Any]] = {}
     for chunk in reader.stream(store=blueprints[0]).to_chunks():
+        parts = chunk.entity_path.strip("/").split("/")
+        if parts[0] != "view":
+            continue
         batch = chunk.to_record_batch()
-        if "ViewBlueprint:display_name" in batch.schema.names:
-            names.update(v[0] for v in batch.column("ViewBlueprint:display_name").to_pylist() if v)
+        view = views.setdefault(parts[1], {})
+        for name in batch.schema.names:
+            if ":" in name:
+                value = batch.column(name).to_pylist()[-1]
+                view[name] = value[0] if isinstance(value, list) and len(value) == 1 else value
+    return views
+
+
+def test_rrd_carries_the_default_blueprint(converted: Path) -> None:
+    """The map and the formation view are the two 2D views, side by side on top; every time
+    series shows the whole run (both timelines unbounded)."""
+    views = _blueprint_views(converted)
+    names = {v["ViewBlueprint:display_name"] for v in views.values()}
     assert "Map" in names
     assert any("Fig. 5" in n for n in names) and any("Fig. 6" in n for n in names)
-    assert any("Formation" in n for n in names) and "Events" in names
+    assert any("Formation ρ" in n for n in names) and "Events" in names
+    spatial = {v["ViewBlueprint:display_name"]: v for v in views.values()
+               if v["ViewBlueprint:class_identifier"] == "2D"}
+    assert set(spatial) == {"Map", FORMATION_TITLE}
+    series = [v for v in views.values() if v["ViewBlueprint:class_identifier"] == "TimeSeries"]
+    assert len(series) == 8
+    for view in series:
+        ranges = {r["timeline"]: r["range"] for r in view["VisibleTimeRanges:ranges"]}
+        assert ranges == {"sim_time": {"start": None, "end": None}, "tick": {"start": None, "end": None}}
+    # the formation view opens on the formation: the leader and both slots of the held formation
+    bounds = spatial[FORMATION_TITLE]["VisualBounds2D:range"]
+    scenario = read_recording(GOLDEN).scenario
+    here = np.zeros(2)
+    for spec in scenario["formation"]["followers"]:
+        lam = np.pi + spec["bearing"]
+        here = here - spec["distance"] * np.array([np.cos(lam), np.sin(lam)])
+        assert bounds["x_range"][0] < here[0] < bounds["x_range"][1]
+        assert bounds["y_range"][0] < -here[1] < bounds["y_range"][1]   # the view's y points down
+    # the map opens on the whole map: start, goal and obstacles
+    bounds = spatial["Map"]["VisualBounds2D:range"]
+    for x, y in [scenario["leader"]["start"][:2], scenario["leader"]["goal"]]:
+        assert bounds["x_range"][0] < x < bounds["x_range"][1] and bounds["y_range"][0] < -y < bounds["y_range"][1]
+
+
+def test_every_sample_is_drawn(converted: Path) -> None:
+    """No series is aggregated when zoomed out (an average draws a chattering command as a
+    flat line): every series style says Off, and every recorded command is a row."""
+    contents = _contents(converted)
+    styles = {e: v for (e, c, t), v in contents.items() if c == "SeriesLines:aggregation_policy" and t is None}
+    series_entities = {e for (e, c, t) in contents if e.startswith("/series/") and c == "Scalars:scalars"}
+    assert series_entities and series_entities <= set(styles)
+    assert all(v == [1] or v == ["Off"] for v in styles.values()), set(map(str, styles.values()))   # 1 = Off
+    rec = read_recording(GOLDEN)
+    omega = _series(contents, "/series/3/cmd/omega", "Scalars:scalars")
+    assert [omega[m["tick"]][0] for m in rec.messages[topics.cmd(3)]] == \
+        pytest.approx([m["omega"] for m in rec.messages[topics.cmd(3)]])
 
 
 def test_two_conversions_compare_equal(converted: Path, tmp_path: Path) -> None:
