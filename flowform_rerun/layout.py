@@ -56,11 +56,15 @@ def default_blueprint(scenario_dict: dict[str, Any]) -> Any:
     robots = list(range(1, n + 1))
     whole_run = [rrb.VisibleTimeRange(timeline, start=rrb.TimeRangeBoundary.infinite(),
                                       end=rrb.TimeRangeBoundary.infinite()) for timeline in ("sim_time", "tick")]
+    # the x axis spans all the data (the viewer's default is a window around the cursor)
+    whole_axis = rrb.archetypes.TimeAxis(view_range=rrb.TimeRange(start=rrb.TimeRangeBoundary.infinite(),
+                                                                  end=rrb.TimeRangeBoundary.infinite()),
+                                         link="Independent")
 
     def series(name: str, leaves: list[str], who: list[int]) -> Any:
         contents = [f"+ /series/{i}/{leaf}" for i in who for leaf in leaves] or ["- /**"]
         return rrb.TimeSeriesView(origin="/series", contents=contents, name=name, time_ranges=whole_run,
-                                  plot_legend=rrb.PlotLegend(corner="RightTop", visible=True))
+                                  axis_x=whole_axis, plot_legend=rrb.PlotLegend(corner="RightTop", visible=True))
 
     lo, hi = map_extent(scenario)
     map_view = rrb.Spatial2DView(origin="/", contents=["+ /map/**"], name="Map", background=[250, 250, 250],

@@ -151,6 +151,7 @@ SCREENSHOT_SIZE = (1600, 1000)
 VIEWER_START_TIMEOUT = 30.0   # s for the headless viewer to answer
 SETTLE = 7.0                  # s after the viewer starts: its start-up notifications have faded
 NO_ADAPTER = "No graphics adapter"
+SHOT_ATTEMPTS = 3
 
 
 def vulkan_driver_problem() -> str | None:
@@ -179,19 +180,19 @@ def screenshot(recording: Recording, png_path: Path, at: float | None = None,
     import_rerun()
     from rerun.experimental import ViewerClient
 
-    png_path = Path(png_path).resolve()
-    png_path.parent.mkdir(parents=True, exist_ok=True)
-    try:
-        png_path.open("wb").close()
-    except OSError as exc:
-        raise ViewerError(f"{png_path}: cannot write: {exc.strerror or exc}") from None
-    problem = vulkan_driver_problem()
-    if problem:
-        raise ViewerError(f"cannot render a screenshot: {problem}")
     end = max(recording.ticks - 1, 0) * recording.scenario["tc"]
     if at is not None and not 0.0 <= at <= end:
         raise ViewerError(f"--time must be within the recording's 0..{end:g} s, got {at:g}")
+    problem = vulkan_driver_problem()
+    if problem:
+        raise ViewerError(f"cannot render a screenshot: {problem}")
     t = end if at is None else at
+    png_path = Path(png_path).resolve()
+    try:
+        png_path.parent.mkdir(parents=True, exist_ok=True)
+        png_path.open("wb").close()   # an unwritable path fails here, before the viewer starts
+    except OSError as exc:
+        raise ViewerError(f"{png_path}: cannot write: {exc.strerror or exc}") from None
     try:
         counts = _render(recording, png_path, t, size, report, ViewerClient)
     except BaseException:
@@ -237,12 +238,23 @@ def _render(recording: Recording, png_path: Path, t: float, size: tuple[int, int
                     client = candidate
                 except Exception:   # not listening yet
                     time.sleep(0.2)
-            client.open(str(rrd))
-            while client.get_state().loading:
-                time.sleep(0.2)
-            client.set_time("sim_time", duration=t, play_state="paused")
-            time.sleep(max(0.5, SETTLE - (time.monotonic() - started)))
-            client.save_screenshot(str(png_path))
+            try:
+                client.open(str(rrd))
+                while client.get_state().loading:
+                    time.sleep(0.2)
+                client.set_time("sim_time", duration=t, play_state="paused")
+                time.sleep(max(0.5, SETTLE - (time.monotonic() - started)))
+                for attempt in range(SHOT_ATTEMPTS):   # a busy machine can miss the SDK's 15 s deadline
+                    try:
+                        client.save_screenshot(str(png_path))
+                        break
+                    except Exception:
+                        if attempt == SHOT_ATTEMPTS - 1:
+                            raise
+            except ViewerError:
+                raise
+            except Exception as exc:   # the SDK's errors are plain RuntimeErrors and the like
+                raise ViewerError(f"the headless Rerun viewer failed: {str(exc).splitlines()[0]}") from None
         finally:
             viewer.terminate()
             try:

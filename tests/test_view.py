@@ -318,7 +318,7 @@ def _blueprint_views(rrd: Path) -> dict[str, dict[str, Any]]:
 
 def test_rrd_carries_the_default_blueprint(converted: Path) -> None:
     """The map and the formation view are the two 2D views, side by side on top; every time
-    series shows the whole run (both timelines unbounded)."""
+    series shows the whole run (data on both timelines unbounded, and so is its x axis)."""
     views = _blueprint_views(converted)
     names = {v["ViewBlueprint:display_name"] for v in views.values()}
     assert "Map" in names
@@ -332,6 +332,7 @@ def test_rrd_carries_the_default_blueprint(converted: Path) -> None:
     for view in series:
         ranges = {r["timeline"]: r["range"] for r in view["VisibleTimeRanges:ranges"]}
         assert ranges == {"sim_time": {"start": None, "end": None}, "tick": {"start": None, "end": None}}
+        assert view["TimeAxis:view_range"] == {"start": None, "end": None}   # the x axis spans it all
     # the formation view opens on the formation: the leader and both slots of the held formation
     bounds = spatial[FORMATION_TITLE]["VisualBounds2D:range"]
     scenario = read_recording(GOLDEN).scenario
@@ -494,23 +495,71 @@ def test_view_help_has_examples() -> None:
     assert proc.stderr == ""
 
 
+def _static_rows(rrd: Path) -> dict[str, int]:
+    rows: dict[str, int] = {}
+    for c in _chunks(rrd):
+        if c.is_static:
+            rows[c.entity_path] = rows.get(c.entity_path, 0) + c.num_rows
+    return rows
+
+
+def _temporal_rows(rrd: Path) -> dict[str, int]:
+    rows: dict[str, int] = {}
+    for c in _chunks(rrd):
+        if not c.is_static:
+            rows[c.entity_path] = rows.get(c.entity_path, 0) + c.num_rows
+    return rows
+
+
+def test_screenshot_flags_are_checked(need_rerun: None, tmp_path: Path) -> None:
+    """Bad --screenshot input: one line naming the flag, exit 2, no picture left behind."""
+    out = tmp_path / "never.png"
+    cases = {("--screenshot", str(out), "--time", "7"): "--time must be within the recording's 0..5 s, got 7",
+             ("--screenshot", str(out), "--time", "-1"): "--time must be within",
+             ("--screenshot", str(out), "--window-size", "big"): "--window-size must be WxH",
+             ("--time", "2"): "--time and --window-size need --screenshot",
+             ("--screenshot", str(out), "--port", "9000"): "--port needs a viewer or --serve",
+             ("--screenshot", str(out), "--save", str(tmp_path / "x.rrd")): "not allowed with argument"}
+    for args, message in cases.items():
+        proc = _flowform("view", "recordings/paper-5s.mcap", *args)
+        assert proc.returncode == 2, (args, proc.stderr)
+        assert message in proc.stderr and proc.stderr.count("\n") == 1, (args, proc.stderr)
+        assert not out.exists()
+
+
 @pytest.mark.slow
-def test_live_view_streams_a_bus_run_into_an_rrd(need_rerun: None, tmp_path: Path) -> None:
-    """`flowform run --view-save`: the logger's live view writes the same entities as
-    `flowform view`, every pose of every robot included."""
+def test_live_view_gives_the_entities_of_a_converted_recording(need_rerun: None, tmp_path: Path) -> None:
+    """`flowform run --view-save` (the logger's live view, in windows of ticks) and `flowform
+    view --save` of the run's recording hold the same entities: every static row once, the
+    same temporal rows per entity, the same values (the info document of the converted file
+    adds the report; the recording's name says where it came from)."""
     scenario = tmp_path / "short.json"
     data = yaml.safe_load((ROOT / "scenarios" / "paper.yaml").read_text())
     data["duration"] = 2.0
     scenario.write_text(json.dumps(data))
-    live, out = tmp_path / "live.rrd", tmp_path / "live.mcap"
+    live, out, converted = tmp_path / "live.rrd", tmp_path / "live.mcap", tmp_path / "converted.rrd"
     run = _flowform("run", str(scenario), "--out", str(out), "--view-save", str(live), "--quiet")
     assert run.returncode == 1, run.stderr  # a 2 s run ends by time-out: "run failed", files complete
     assert _rerun("rrd", "verify", str(live)).returncode == 0
+    assert _flowform("view", str(out), "--save", str(converted)).returncode == 0
     ticks = read_recording(out).ticks
     for i in (1, 2, 3):
         assert _pose_rows(live, f"/map/robots/{i}/pose") == ticks
-    paths = {c.entity_path for c in _chunks(live)}
-    assert {"/map/plan", "/map/bearing/2", "/series/2/distance_error", "/events"} <= paths
+
+    static_live, static_conv = _static_rows(live), _static_rows(converted)
+    assert set(static_live) == set(static_conv)
+    assert set(static_live.values()) == {1}, {e: n for e, n in static_live.items() if n != 1}
+    assert set(static_conv.values()) == {1}
+    assert {"/map/plan", "/map/robots/1/path", "/formation/estimate/2/ellipse", "/events"} <= \
+        set(static_live) | set(_temporal_rows(live))
+    assert _temporal_rows(live) == _temporal_rows(converted)
+
+    live_cells, conv_cells = _contents(live), _contents(converted)
+    assert live_cells.keys() == conv_cells.keys()
+    # the recording's name says "(live)" or the file it came from
+    differ = [k for k in live_cells if k[0] not in ("/info", "/__properties")
+              and not _close(live_cells[k], conv_cells[k])]
+    assert not differ, differ[:5]
 
 
 @pytest.mark.slow
