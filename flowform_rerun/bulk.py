@@ -14,7 +14,7 @@ from flowform_protocol import topics
 from flowform_protocol.recording import Recording
 from flowform_protocol.tables import obstacle_offsets, pose_table
 from flowform_rerun.formation import formation_columns
-from flowform_rerun.layout import DECORATE_EVERY, LEVELS
+from flowform_rerun.layout import DECORATE_EVERY, LEVELS, TRAIL_POINTS
 from flowform_rerun.scene import time_columns
 from flowform_rerun.ticks import RerunLogger, body_outline, event_text
 
@@ -95,6 +95,20 @@ def send_bulk(logger: RerunLogger, recording: Recording, rec: rr.RecordingStream
         cols.send(f"series/{i}/observability", et,
                   rr.Scalars.columns(scalars=[m["observability"] for m in est]))
 
+    # trails: at each decorated tick, the robot's last TRAIL_POINTS decorated positions (the
+    # logger keeps the tail of each trail, for the next window of a live run)
+    for i in range(1, n + 1):
+        at = np.flatnonzero(~np.isnan(by_tick[i, :, 0]))
+        at = at[at % logger.decorate_every == 0]
+        if len(at) == 0:
+            continue
+        before = np.array(logger._trail[i], dtype=float).reshape(-1, 2)
+        points = np.vstack([before, by_tick[i, at, :2]])
+        ends = len(before) + np.arange(1, len(at) + 1)
+        strips = [points[max(0, e - TRAIL_POINTS):e] for e in ends]
+        cols.send(f"map/robots/{i}/trail", at, rr.LineStrips2D.columns(strips=strips))
+        logger._trail[i] = [tuple(p) for p in points[-TRAIL_POINTS:]]
+
     # the formation view, on decorated ticks where the leader's pose is known
     dec = np.flatnonzero(~np.isnan(by_tick[1, :, 0]))
     dec = dec[dec % logger.decorate_every == 0]
@@ -117,11 +131,9 @@ def send_bulk(logger: RerunLogger, recording: Recording, rec: rr.RecordingStream
     return cols.rows
 
 
-def _messages_by_tick(recording: Recording, wanted: set[str] | None = None) -> dict[int, list[tuple[str, dict]]]:
+def _messages_by_tick(recording: Recording) -> dict[int, list[tuple[str, dict]]]:
     out: dict[int, list[tuple[str, dict]]] = defaultdict(list)
     for topic, msgs in recording.messages.items():
-        if wanted is not None and topics.kind_of(topic) not in wanted:
-            continue
         for m in msgs:
             out[m["tick"]].append((topic, m))
     return out
@@ -141,9 +153,6 @@ def convert(recording: Recording, rec: rr.RecordingStream, *, bulk: bool = True,
         rows.update(send_bulk(logger, recording, rec))
         for i in range(1, logger.n + 1):
             logger.log_path(i, pose_table(recording.messages, i)[1][:, :2])
-        ticks = _messages_by_tick(recording, {"pose", "estimate"})
-        for tick in sorted(t for t in ticks if logger.decorates(t)):
-            logger.log_tick(tick, ticks[tick])
     else:
         ticks = _messages_by_tick(recording)
         for tick in sorted(ticks):

@@ -3,9 +3,14 @@ often the map is decorated (entity tree: flowform_rerun/__init__.py)."""
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
 
 from flowform_rerun import import_rerun
+
+if TYPE_CHECKING:
+    from flowform.scenario import Scenario
 
 DECORATE_EVERY = 10   # ticks between map decorations
 TRAIL_POINTS = 150    # decorated positions in a trail (15 s at 0.1 s)
@@ -38,6 +43,19 @@ def robot_color(i: int, n: int) -> tuple[int, int, int]:
     return round(255 * r), round(255 * g), round(255 * b)
 
 
+def map_extent(scenario: Scenario, plan: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(lo, hi) corners of the map: start, goal, flow elements, boundaries, plan, padded."""
+    pts = [scenario.start_poses()[:, :2], np.array([scenario.leader["goal"]]),
+           np.array([scenario.flow["source"]["position"], scenario.flow["sink"]["position"]])]
+    pts += [ob.boundary for ob in scenario.obstacles()]
+    if plan is not None:
+        pts.append(plan)
+    allp = np.vstack([p for p in pts if len(p)])
+    lo, hi = allp.min(axis=0), allp.max(axis=0)
+    pad = 0.08 * np.maximum(hi - lo, 1.0)
+    return lo - pad, hi + pad
+
+
 def default_blueprint(scenario_dict: dict[str, Any]) -> Any:
     """The layout: the map and the formation view (leader frame) side by side on top; below
     them the estimation errors (Figs. 5-6), the formation errors, and commands, observability,
@@ -48,7 +66,6 @@ def default_blueprint(scenario_dict: dict[str, Any]) -> Any:
 
     from flowform.scenario import scenario_from_dict
     from flowform_rerun.formation import nominal_bounds
-    from flowform_rerun.scene import map_extent
 
     scenario = scenario_from_dict(scenario_dict, "<recording>")
     n = scenario.n_robots
@@ -74,9 +91,9 @@ def default_blueprint(scenario_dict: dict[str, Any]) -> Any:
         origin="/", contents=["+ /formation/**"], name=FORMATION_TITLE,
         background=[250, 250, 250], visual_bounds=rrb.VisualBounds2D(x_range=[x0, x1], y_range=[-y1, -y0]))
     plots = rrb.Horizontal(
-        series("Fig. 5: bearing estimation error φ̂ - φ [rad]", ["bearing_error", "bearing_2sigma"],
+        series("Fig. 5: bearing estimation error φ̂ - φ [rad], faint: ±2σ", ["bearing_error", "bearing_2sigma"],
                followers),
-        series("Fig. 6: distance estimation error ρ̂ - ρ [m]", ["distance_error", "distance_2sigma"],
+        series("Fig. 6: distance estimation error ρ̂ - ρ [m], faint: ±2σ", ["distance_error", "distance_2sigma"],
                followers),
         rrb.Tabs(
             series("Formation ρ - ρ_d [m]", ["formation/rho"], followers),

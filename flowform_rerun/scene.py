@@ -27,6 +27,7 @@ from flowform_rerun.layout import (
     PLAN_COLOR,
     TRAIL_POINTS,
     VORTEX,
+    map_extent,
     robot_color,
 )
 
@@ -45,19 +46,6 @@ def _circle(center: np.ndarray, radius: float, start: float = 0.0, end: float = 
             segments: int = CIRCLE_SEGMENTS) -> np.ndarray:
     angles = np.linspace(start, end, segments + 1)
     return np.column_stack([center[0] + radius * np.cos(angles), center[1] + radius * np.sin(angles)])
-
-
-def map_extent(scenario: Scenario, plan: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """(lo, hi) corners of the map: start, goal, flow elements, boundaries, plan, padded."""
-    pts = [scenario.start_poses()[:, :2], np.array([scenario.leader["goal"]]),
-           np.array([scenario.flow["source"]["position"], scenario.flow["sink"]["position"]])]
-    pts += [ob.boundary for ob in scenario.obstacles()]
-    if plan is not None:
-        pts.append(plan)
-    allp = np.vstack([p for p in pts if len(p)])
-    lo, hi = allp.min(axis=0), allp.max(axis=0)
-    pad = 0.08 * np.maximum(hi - lo, 1.0)
-    return lo - pad, hi + pad
 
 
 def time_columns(rr: Any, ticks: np.ndarray, tick_ns: int) -> list[Any]:
@@ -211,7 +199,7 @@ class SceneLogger:
                                ("observability", f"R{i}")):
                 self._series(f"series/{i}/{leaf}", [color], [name], [1.2])
             for leaf in ("bearing_2sigma", "distance_2sigma"):
-                self._series(f"series/{i}/{leaf}", [band, band], [f"R{i} ±2σ", f"R{i} ±2σ"], [0.8, 0.8])
+                self._series(f"series/{i}/{leaf}", [band, band], [f"R{i}", f"R{i}"], [0.8, 0.8])
         self.log_info(report)
 
     def _series(self, path: str, colors: list, names: list[str], widths: list[float] | None = None) -> None:

@@ -40,10 +40,11 @@ class RerunLogger(SceneLogger):
     Call :meth:`log_static` once (scenario, and the plan if known), then :meth:`log_tick`
     for every tick with that tick's ``(topic, payload)`` messages in any order.
 
-    ``bulk=False`` (live mode): :meth:`log_tick` logs everything: poses, bodies, series,
-    events and the decorations.  ``bulk=True``: it logs the decorations only, and the caller
-    sends poses, series and events as columns (:func:`~flowform_rerun.bulk.convert`); both give the same data.
-    Decorations are logged on ticks that are multiples of ``decorate_every``.
+    ``bulk=False`` (row by row): :meth:`log_tick` logs everything: poses, bodies, series,
+    events, trails and the formation view.  ``bulk=True``: it logs only a plan that comes
+    late, and the caller sends the rest as columns (:func:`~flowform_rerun.bulk.send_bulk`,
+    a whole recording or a window of a live run); both give the same data.  Trails and the
+    formation view are logged on ticks that are multiples of ``decorate_every``.
     """
 
     def __init__(self, rec: rr.RecordingStream, *, decorate_every: int = DECORATE_EVERY,
@@ -57,13 +58,13 @@ class RerunLogger(SceneLogger):
         self.rec.set_time("sim_time", duration=np.timedelta64(tick * self.tick_ns, "ns"))
 
     def decorates(self, tick: int) -> bool:
-        """Whether :meth:`log_tick` draws the map decorations at this tick."""
+        """Whether trails and the formation view are drawn at this tick."""
         return tick % self.decorate_every == 0
 
     # -- per tick --------------------------------------------------------------------------
     def log_tick(self, tick: int, messages: list[tuple[str, dict[str, Any]]]) -> None:
-        """One tick's messages: decorations (every ``decorate_every`` ticks) and, in live
-        mode, poses, bodies, series and events."""
+        """One tick's messages (``bulk=False``): poses, bodies, series, events and, every
+        ``decorate_every`` ticks, trails and the formation view; ``bulk=True``: a late plan only."""
         if self.scenario is None:
             raise RuntimeError("RerunLogger.log_static must be called before log_tick")
         rr = self.rr
@@ -86,24 +87,22 @@ class RerunLogger(SceneLogger):
                 events.append(payload)
             elif kind == "plan":
                 self._log_plan(np.array(payload["streamline"], dtype=float).reshape(-1, 2))
-        decorate = self.decorates(tick)
-        if not (decorate or not self.bulk):
+        if self.bulk:
             return
         self._set_time(tick)
-        if not self.bulk:
-            self._log_series_tick(poses, estimates, cmds, events)
-            for k, payload in obstacles.items():
-                ref = self.obstacle_references[k]
-                self._log(self.obstacle_paths[k], rr.Transform3D(
-                    translation=[payload["x"] - ref[0], payload["y"] - ref[1], 0.0]))
-        if not decorate:
+        self._log_series_tick(poses, estimates, cmds, events)
+        for k, payload in obstacles.items():
+            ref = self.obstacle_references[k]
+            self._log(self.obstacle_paths[k], rr.Transform3D(
+                translation=[payload["x"] - ref[0], payload["y"] - ref[1], 0.0]))
+        if not self.decorates(tick):
             return
         for i in sorted(poses):
             trail = self._trail[i]
             trail.append((float(poses[i][0]), float(poses[i][1])))
             del trail[:-TRAIL_POINTS]
             self._log(f"map/robots/{i}/trail", rr.LineStrips2D.from_fields(strips=[np.array(trail)]))
-        if not self.bulk and 1 in poses:   # bulk: send_bulk sends the formation view as columns
+        if 1 in poses:
             nan = np.full(3, np.nan)
             table = {i: {"rho": np.array([float(e["rho"])]), "phi": np.array([float(e["phi"])]),
                          "cov": np.array([e["covariance"]], dtype=float)} for i, e in estimates.items()}

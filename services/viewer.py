@@ -54,7 +54,7 @@ class LiveView:
         except ViewerError as exc:
             raise ServiceError(f"viewer: {exc}") from None
         self.scenario = scenario
-        self.logger = RerunLogger(self.rec, bulk=True)  # per-tick decorations; the rest as columns
+        self.logger = RerunLogger(self.rec, bulk=True)  # everything as columns, a window at a time
         self.logger.log_static(scenario)
         self.window = _Window()
         self.paths: dict[int, list[tuple[float, float]]] = defaultdict(list)
@@ -68,8 +68,6 @@ class LiveView:
             self.window.messages[topic].append(payload)
             if topics.kind_of(topic) == "pose":
                 self.paths[topics.robot_of(topic)].append((payload["x"], payload["y"]))
-        if self.logger.decorates(tick):
-            self.logger.log_tick(tick, [m for m in messages if topics.kind_of(m[0]) in ("pose", "estimate")])
         self.window.ticks.append(tick)
         if len(self.window.ticks) >= WINDOW:
             self.flush()
