@@ -78,19 +78,18 @@ def rings(centre: np.ndarray, radius: float, segments: int = RING_SEGMENTS) -> n
 
 
 def nominal_bounds(scenario: Scenario) -> tuple[tuple[float, float], tuple[float, float]]:
-    """x and y ranges of the formation view: the slots of the formation held with every
-    heading equal to the leader's, and the start poses, in the leader frame, padded."""
+    """x and y ranges the formation view opens on: the slots of the formation held with every
+    heading equal to the leader's, in the leader frame, padded (a start far from the slots
+    is seen when zoomed out; the view is for the formation up close)."""
     pts = [np.zeros(2)]
     here = np.zeros(2)
     for spec in scenario.followers:   # follower i at rho_d from i-1 along its line of sight, reversed
         lam = 0.5 * np.pi + BEARING_REFERENCE + spec.bearing
         here = here - spec.distance * np.array([np.cos(lam), np.sin(lam)])
         pts.append(here)
-    start = scenario.start_poses()
-    pts += list(to_leader_frame(np.repeat(start[:1], len(start), axis=0), start[:, :2]))
     allp = np.array(pts)
     lo, hi = allp.min(axis=0), allp.max(axis=0)
-    pad = np.maximum(0.25 * (hi - lo), 1.0) + 4 * scenario.robot_radius
+    pad = np.maximum(0.3 * (hi - lo), 1.0) + 2 * scenario.robot_radius
     return (float(lo[0] - pad[0]), float(hi[0] + pad[0])), (float(lo[1] - pad[1]), float(hi[1] + pad[1]))
 
 

@@ -58,9 +58,9 @@ def map_extent(scenario: Scenario, plan: np.ndarray | None = None) -> tuple[np.n
 
 def default_blueprint(scenario_dict: dict[str, Any]) -> Any:
     """The layout: the map and the formation view (leader frame) side by side on top; below
-    them the estimation errors (Figs. 5-6), the formation errors, and commands, observability,
-    events and the run's info as tabs.  Time series show the whole run, every sample; the
-    views open at sensible bounds (the map's extent; the formation's slots and start)."""
+    them the estimation errors (Figs. 5-6: bearing, distance), the formation errors, and
+    commands, observability, events and the run's info as tabs.  Time series show the whole
+    run, every sample; the views open at the map's extent and on the formation's slots."""
     import_rerun()
     import rerun.blueprint as rrb
 
@@ -91,9 +91,9 @@ def default_blueprint(scenario_dict: dict[str, Any]) -> Any:
         origin="/", contents=["+ /formation/**"], name=FORMATION_TITLE,
         background=[250, 250, 250], visual_bounds=rrb.VisualBounds2D(x_range=[x0, x1], y_range=[-y1, -y0]))
     plots = rrb.Horizontal(
-        series("Fig. 5: bearing estimation error φ̂ - φ [rad], faint: ±2σ", ["bearing_error", "bearing_2sigma"],
+        series("Fig. 5: φ̂ - φ [rad] (faint: ±2σ)", ["bearing_error", "bearing_2sigma"],
                followers),
-        series("Fig. 6: distance estimation error ρ̂ - ρ [m], faint: ±2σ", ["distance_error", "distance_2sigma"],
+        series("Fig. 6: ρ̂ - ρ [m] (faint: ±2σ)", ["distance_error", "distance_2sigma"],
                followers),
         rrb.Tabs(
             series("Formation ρ - ρ_d [m]", ["formation/rho"], followers),

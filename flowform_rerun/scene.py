@@ -255,8 +255,11 @@ class SceneLogger:
                  f"robot radius {s.robot_radius:g} m, clearance {s.clearance:g} m.", "",
                  "| follower | follows | ρ_d [m] | φ_d [rad] |", "| --- | --- | --- | --- |"]
         lines += [f"| R{i} | R{i - 1} | {sp.distance:g} | {sp.bearing:.4f} |" for i, sp in self.specs.items()]
-        lines += ["", f"Map decorations every {self.decorate_every} ticks; trails of the last "
-                  f"{TRAIL_POINTS} decorated positions. The map is flipped to y up."]
+        lines += ["", f"Trails and the formation view every {self.decorate_every} ticks; trails of the last "
+                  f"{TRAIL_POINTS} such positions. The map is flipped to y up. The formation view is in R1's "
+                  "frame, heading up: each robot's disc (true size) and heading, its slot (ring), the leader "
+                  "as its filter estimates it (dot) with the 2σ ellipse of that estimate, the bearing rays. "
+                  "Hover for the labels of panels, fits, vortices and flow elements."]
         if report:
             lines += ["", "## Report", "", "```", report, "```"]
         self._log("info", self.rr.TextDocument("\n".join(lines), media_type="text/markdown"), static=True)

@@ -81,9 +81,9 @@ def test_rings_have_the_radius() -> None:
 
 
 @pytest.mark.parametrize("followers", [2, 9])
-def test_nominal_bounds_hold_the_formation_and_the_start(followers: int) -> None:
+def test_nominal_bounds_hold_the_formation(followers: int) -> None:
     """The view opens on every slot of the held formation (each follower at rho_d, phi_d
-    from its leader, all headed as the leader) and on the start poses."""
+    from its leader, all headed as the leader), whole discs in view."""
     scenario = paper_scenario().with_overrides(followers=followers)
     (x0, x1), (y0, y1) = nominal_bounds(scenario)
     theta = 0.3
@@ -94,6 +94,9 @@ def test_nominal_bounds_hold_the_formation_and_the_start(followers: int) -> None
         rho, phi, _ = relative_state(poses[-2], poses[-1])
         assert rho == pytest.approx(spec.distance) and wrap(phi - spec.bearing) == pytest.approx(0.0, abs=1e-12)
     local = to_leader_frame(np.repeat(poses[0][None], len(poses), axis=0), np.array(poses)[:, :2])
-    start = scenario.start_poses()
-    local = np.vstack([local, to_leader_frame(np.repeat(start[:1], len(start), axis=0), start[:, :2])])
-    assert np.all((x0 < local[:, 0]) & (local[:, 0] < x1) & (y0 < local[:, 1]) & (local[:, 1] < y1))
+    radius = scenario.robot_radius
+    assert np.all((x0 + radius < local[:, 0]) & (local[:, 0] < x1 - radius)
+                  & (y0 + radius < local[:, 1]) & (local[:, 1] < y1 - radius))
+    # up close: the held formation fills a good part of the view
+    span = np.ptp(local, axis=0).max()
+    assert max(x1 - x0, y1 - y0) < span + 2 * (0.3 * span + 1.0 + 2 * radius) + 1e-9
