@@ -146,7 +146,7 @@ class Recording:
         whole (it has its MCAP footer) and it holds the event that ended the run; a run that
         was stopped (Ctrl-C, a killed world) may leave a whole file without that event."""
         if self.truncated:
-            return f"file is truncated ({self.truncation_reason})"
+            return f"file is truncated: {self.truncation_reason}"
         if self.end_event is None:
             return f"recording ends before the run did (no end event after {self.ticks} ticks)"
         return ""
