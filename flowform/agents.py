@@ -11,6 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from flowform.apf import ApfController, PotentialField, plan_path, potential_field
 from flowform.control import formation_command
 from flowform.estimator import RelativeStateEstimator
 from flowform.kinematics import line_of_sight_rate
@@ -22,26 +23,34 @@ from flowform.scenario import Scenario
 
 @dataclass(frozen=True)
 class NavigationPlan:
-    """What the leader plans at start-up: the field and the streamline through its start."""
+    """What the leader plans at start-up: the field and the streamline through its start (for
+    APF, the potential's field and the point-mass descent from the start)."""
 
-    field: PanelField
+    field: PanelField | PotentialField
     streamline: np.ndarray
 
 
 class LeaderAgent:
-    """Robot 1: panel-method field + streamline tracking (navigation.py)."""
+    """Robot 1: panel-method field + streamline tracking (navigation.py), or with
+    ``leader.planner: apf`` the potential field baseline with the same tracking law (apf.py)."""
 
     def __init__(self, scenario: Scenario, plan: NavigationPlan | None = None) -> None:
         """``plan``: the plan already made for this scenario (flowform.preflight makes the same
         one), so that a run traces the streamline once."""
-        if plan is None:
+        lead = scenario.leader
+        apf = lead.get("planner", "panel") == "apf"
+        if plan is None and apf:
+            potential = potential_field(scenario)
+            plan = NavigationPlan(potential, plan_path(potential, np.array(lead["start"][:2]), lead["capture_radius"],
+                                                       lead["max_speed"]))
+        elif plan is None:
             field = build_field(scenario)
-            lead = scenario.leader
             streamline = trace_streamline(field, np.array(lead["start"][:2]), np.array(lead["goal"]),
                                           lead["capture_radius"])
             plan = NavigationPlan(field, streamline.points)
         self.plan = plan
-        self.controller = LeaderController(scenario, plan.field)
+        self.controller = (ApfController(lead, scenario.tc, plan.field) if apf
+                           else LeaderController(scenario, plan.field))
         # moving obstacle k -> the point whose pose the world reports (motion.reference_point)
         self.references = {k: m.origin for k, m in scenario.motions().items()}
         bodies = scenario.obstacles()

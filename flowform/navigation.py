@@ -38,6 +38,7 @@ class Status(enum.StrEnum):
     STAGNATION = "stagnation"
     COLLISION = "collision"
     TIMEOUT = "timeout"
+    LOCAL_MINIMUM = "local_minimum"  # the APF leader is trapped (flowform/apf.py)
 
 
 def build_field(scenario: Scenario, obstacles: list[Obstacle] | None = None) -> PanelField:

@@ -51,6 +51,8 @@ from flowform.scenario import Scenario, ScenarioError
 
 REACHES_GOAL, TOO_SLOW = "reaches_goal", "too_slow"
 MISSES_GOAL, CIRCLES, STAGNATION, SINK = "misses_goal", "circles", "stagnation", "sink"
+#: leader.planner is not the panel method: there is no streamline to check (flowform/apf.py)
+NOT_CHECKED = "not_checked"
 
 #: the trace's own floor for |V| (navigation.trace_streamline's default): a lower leader
 #: threshold must not let the pre-flight trace run on where the leader's plan stops
@@ -72,7 +74,7 @@ class Preflight:
     streamline: Streamline
     closest_approach: float     # m, from the streamline to the goal
     time_needed: float | None   # s along the streamline, when it reaches the goal
-    field: PanelField
+    field: PanelField | None
 
     @property
     def ok(self) -> bool:
@@ -81,7 +83,7 @@ class Preflight:
     @property
     def refused(self) -> bool:
         """Whether a run must not start: the leader cannot reach the goal at all."""
-        return self.cause not in (REACHES_GOAL, TOO_SLOW)
+        return self.cause not in (REACHES_GOAL, TOO_SLOW, NOT_CHECKED)
 
     @property
     def plan(self) -> NavigationPlan | None:
@@ -125,7 +127,14 @@ def preflight(scenario: Scenario, field: PanelField | None = None) -> Preflight:
 
 
 def require_reachable(scenario: Scenario) -> Preflight:
-    """:func:`preflight`, raising :class:`PreflightError` when a run must not start."""
+    """:func:`preflight`, raising :class:`PreflightError` when a run must not start.  An APF
+    leader is not checked: its failures (local minima) are what a campaign measures."""
+    if scenario.leader.get("planner", "panel") != "panel":
+        lead = scenario.leader
+        start, goal = np.array(lead["start"][:2], dtype=float), np.array(lead["goal"], dtype=float)
+        return Preflight(NOT_CHECKED, f"{scenario.origin}: leader.planner: {lead['planner']}: the pre-flight check "
+                         "traces the panel leader's streamline only; this run is not checked",
+                         Streamline(start[None], StreamlineEnd.LENGTH), float(np.hypot(*(goal - start))), None, None)
     check = preflight(scenario)
     if check.refused:
         raise PreflightError(check.message)

@@ -94,6 +94,18 @@ MOTION_KEYS: dict[str, tuple[dict[str, Any], set[str]]] = {
     "velocity": ({}, {"velocity"}),
     "waypoints": ({"loop": False}, {"points", "speed"}),
 }
+#: leader.planner: the panel method (the paper) or the artificial potential field baseline.
+PLANNERS = ("panel", "apf")
+#: leader.apf, the potential field's parameters (flowform/apf.py): the conic pull d* k_att is
+#: 1 m/s (the leader's max speed); a body's push equals it at rho = 1.1 m.
+APF_DEFAULTS: dict[str, Any] = {
+    "attractive_gain": 0.2,    # k_att, 1/s
+    "attractive_range": 5.0,   # d*, m: quadratic within, conic beyond
+    "repulsive_gain": 2.0,     # eta, m^3/s
+    "influence": 4.0,          # rho_0, m: no push from a body farther than this
+    "stall_time": 10.0,        # s: the stall detector's window
+    "stall_distance": 0.5,     # m: less progress than this over the window is a stall
+}
 ALLOWED_TOP = {"name", "seed", "tc", "duration", "panels_per_obstacle", "robot", "flow",
                "obstacles", "obstacle_model", "leader", "formation", "estimator", "safety",
                "description"}
@@ -498,13 +510,33 @@ class _Validator:
         return motion
 
     def leader(self, raw: Any) -> dict[str, Any]:
-        lead = self.mapping("leader", raw, DEFAULTS["leader"], {"start", "goal"})
+        lead = self.mapping("leader", raw, DEFAULTS["leader"], {"start", "goal"},
+                            set(DEFAULTS["leader"]) | {"start", "goal", "planner", "apf"})
+        self.planner(lead)
         lead["start"] = self.vector("leader.start", lead["start"], 3, angle_last=True)
         lead["goal"] = self.vector("leader.goal", lead["goal"], 2)
         for key in ("max_speed", "max_turn_rate", "heading_gain", "capture_radius"):
             lead[key] = self.number(f"leader.{key}", lead[key], positive=True)
         lead["stagnation_speed"] = self.number("leader.stagnation_speed", lead["stagnation_speed"], nonneg=True)
         return lead
+
+    def planner(self, lead: dict[str, Any]) -> None:
+        """``leader.planner`` (panel | apf) and ``leader.apf`` (flowform/apf.py), kept in the
+        normalised dict only for apf, so panel scenarios normalise (and record) as before."""
+        planner = lead.pop("planner", "panel")
+        if planner not in PLANNERS:
+            hint = _closest(str(planner), set(PLANNERS))
+            self.fail("leader.planner", f"unknown planner {planner!r}" + (f" (did you mean '{hint}'?)" if hint else "")
+                      + f"; known: {', '.join(PLANNERS)}")
+        apf = lead.pop("apf", None)
+        if planner == "panel":
+            if apf is not None:
+                self.fail("leader.apf", "needs leader.planner: apf")
+            return
+        apf = self.mapping("leader.apf", {} if apf is None else apf, APF_DEFAULTS, set())
+        for key in apf:
+            apf[key] = self.number(f"leader.apf.{key}", apf[key], positive=True)
+        lead["planner"], lead["apf"] = planner, apf
 
     def formation(self, raw: Any) -> dict[str, Any]:
         form = self.mapping("formation", raw, DEFAULTS["formation"], set())

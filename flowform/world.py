@@ -148,6 +148,10 @@ class World:
             x, y, _ = self.poses[0]
             return Outcome(Status.STAGNATION, tick, f"leader stopped at a stagnation point of the flow "
                            f"at ({x:.2f}, {y:.2f}), t={tick * self.tc:.2f} s")
+        if leader_status == Status.LOCAL_MINIMUM:
+            x, y, _ = self.poses[0]
+            return Outcome(Status.LOCAL_MINIMUM, tick, f"leader trapped in a local minimum of the potential field "
+                           f"near ({x:.2f}, {y:.2f}), t={tick * self.tc:.2f} s")
         if tick >= self.scenario.max_ticks:
             return Outcome(Status.TIMEOUT, tick, f"time-out: goal not reached within {self.scenario.duration:g} s")
         return Outcome(Status.RUNNING, tick, "")
