@@ -118,6 +118,15 @@ def _parser() -> argparse.ArgumentParser:
                       help="host a gRPC server for a remote viewer, print its URL, run until Ctrl-C")
     p.add_argument("--port", type=int, help="viewer (spawn) or gRPC server (--serve) port (default 9876)")
 
+    p = add("sweep", "a campaign of runs on Dask, one table row per run; `sweep report DIR` summarises it",
+            "flowform sweep campaigns/panel-vs-apf.yaml --out out/panel-vs-apf\n"
+            "flowform sweep campaigns/panel-vs-apf.yaml --out out/pva --scheduler tcp://10.0.0.5:8786\n"
+            "flowform sweep campaigns/panel-vs-apf.yaml --out out/pva --limit 40 --workers 1 --keep-recordings\n"
+            "flowform sweep report out/panel-vs-apf")
+    from flowform_cli.sweep import add_arguments as add_sweep_arguments
+
+    add_sweep_arguments(p)
+
     p = add("bench", "benchmarks; print medians and ratios",
             "flowform bench panel\nflowform bench runner\nflowform bench bus --repeats 3\n"
             "flowform bench preflight")
@@ -182,6 +191,10 @@ def _dispatch(args: argparse.Namespace) -> int:
         return EXIT_OK
     if args.command == "view":
         return _cmd_view(args)
+    if args.command == "sweep":
+        from flowform_cli.sweep import run as run_sweep
+
+        return run_sweep(args)
     if args.command == "bench":
         from flowform_cli import bench
 
