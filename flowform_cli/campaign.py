@@ -37,6 +37,7 @@ in every expansion, which is what makes a sweep resumable.
 from __future__ import annotations
 
 import copy
+import functools
 import hashlib
 import itertools
 import json
@@ -194,11 +195,10 @@ def _scenario(base: dict[str, Any] | None, field_seed: int | None, field_params:
             fp[sub] = value
     if field_seed is not None:
         try:
-            field = random_field(field_seed, tuple(fp["obstacles"]), model=fp["model"], length=float(fp["length"]),
-                                 spread=float(fp["spread"]), size=tuple(fp["size"]), speed=float(fp["speed"]))
+            field = _field(field_seed, json.dumps(fp, sort_keys=True))
         except (TypeError, ValueError) as exc:
             raise CampaignError(f"{origin}: fields: {exc}") from None
-        raw = field if base is None else _on_field(base, field)
+        raw = copy.deepcopy(field) if base is None else _on_field(base, field)
     else:
         raw = copy.deepcopy(base)
     followers = None
@@ -221,11 +221,20 @@ def _scenario(base: dict[str, Any] | None, field_seed: int | None, field_params:
     return scenario.to_dict()
 
 
+@functools.lru_cache(maxsize=64)
+def _field(seed: int, params: str) -> dict[str, Any]:
+    """random_field for a seed and the fields parameters (JSON), drawn once for all the axis
+    values that share it (callers copy it before changing it)."""
+    fp = json.loads(params)
+    return random_field(seed, tuple(fp["obstacles"]), model=fp["model"], length=float(fp["length"]),
+                        spread=float(fp["spread"]), size=tuple(fp["size"]), speed=float(fp["speed"]))
+
+
 def _on_field(base: dict[str, Any], field: dict[str, Any]) -> dict[str, Any]:
     """The base scenario on a generated field: the field's obstacles, flow, start and goal;
     the base's follower start offsets turned with the start heading."""
     raw = copy.deepcopy(base)
-    raw["obstacles"], raw["flow"] = field["obstacles"], field["flow"]
+    raw["obstacles"], raw["flow"] = copy.deepcopy(field["obstacles"]), copy.deepcopy(field["flow"])
     turn = field["leader"]["start"][2] - raw["leader"]["start"][2]
     c, s = math.cos(turn), math.sin(turn)
     for f in raw["formation"]["followers"]:
