@@ -272,4 +272,8 @@ def run(what: str, repeats: int) -> int:
         bench_bus(repeats)
     elif what == "preflight":
         bench_preflight(repeats)
+    elif what == "sweep":
+        from flowform_cli.sweep import bench_scaling
+
+        bench_scaling(Path(__file__).resolve().parent.parent / "campaigns" / "panel-vs-apf.yaml", repeats=repeats)
     return 0

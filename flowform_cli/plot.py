@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from flowform.apf import potential_field
 from flowform.conventions import wrap
 from flowform.geometry import inside_polygon
 from flowform.navigation import build_field
@@ -158,7 +159,8 @@ def _navigation_figure(rec: Recording, scenario: Scenario) -> Any:
     xs, ys = np.linspace(x0, x1, GRID), np.linspace(y0, y1, GRID)
     gx, gy = np.meshgrid(xs, ys)
     grid = np.column_stack([gx.ravel(), gy.ravel()])
-    vel = field.velocity(grid)
+    apf = lead.get("planner", "panel") == "apf"  # the APF leader follows -grad U (flowform/apf.py)
+    vel = (potential_field(scenario) if apf else field).velocity(grid)
     blocked = np.zeros(len(grid), dtype=bool)
     for ob in obstacles:
         blocked |= inside_polygon(grid, ob.boundary[:-1])
@@ -167,7 +169,7 @@ def _navigation_figure(rec: Recording, scenario: Scenario) -> Any:
 
     fig, ax = plt.subplots(figsize=(10, 7.5))
     ax.streamplot(xs, ys, u, v, density=1.6, color="#9db4cc", linewidth=0.7, arrowsize=0.8, zorder=1)
-    ax.plot([], [], color="#9db4cc", lw=0.7, label="field streamlines")
+    ax.plot([], [], color="#9db4cc", lw=0.7, label="-grad U (APF)" if apf else "field streamlines")
 
     legend: set[str] = set()
 
@@ -195,7 +197,8 @@ def _navigation_figure(rec: Recording, scenario: Scenario) -> Any:
                 label="collocation points" if first else None)
 
     if len(planned):
-        ax.plot(*planned.T, "k--", lw=1.4, zorder=6, label="planned streamline (/leader/plan)")
+        ax.plot(*planned.T, "k--", lw=1.4, zorder=6,
+                label="planned descent of U (/leader/plan)" if apf else "planned streamline (/leader/plan)")
     if len(path):
         ax.plot(*path.T, color="#e67e22", lw=2.0, alpha=0.9, zorder=6, label="leader path (/robot/1/pose)")
     ax.plot(*source, "o", ms=10, mfc="#27ae60", mec="black", zorder=7, label="source")
@@ -213,8 +216,13 @@ def _navigation_figure(rec: Recording, scenario: Scenario) -> Any:
     ax.set_aspect("equal")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
-    ax.set_title(f"Navigation field ({scenario.name}): {field.n_panels} panels, "
-                 f"cond = {field.condition_number:.3g}")
+    if apf:
+        prm = lead["apf"]
+        ax.set_title(f"Potential field ({scenario.name}, APF): k_att = {prm['attractive_gain']:g} 1/s, "
+                     f"eta = {prm['repulsive_gain']:g} m^3/s, rho_0 = {prm['influence']:g} m")
+    else:
+        ax.set_title(f"Navigation field ({scenario.name}): {field.n_panels} panels, "
+                     f"cond = {field.condition_number:.3g}")
     ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize=9, framealpha=1.0)
     return fig
 

@@ -307,3 +307,29 @@ def _duration(seconds: float) -> str:
 
 
 __all__ = ["EXIT_BAD_INPUT", "add_arguments", "run", "sweep"]
+
+
+def bench_scaling(campaign_path: Path, runs: int = 24, repeats: int = 2) -> dict[str, float]:
+    """``flowform bench sweep``: the first ``runs`` runs of the campaign on a LocalCluster of 1
+    and of 2 workers, alternating, each pass into a fresh directory; prints runs/min of each
+    pass and the ratio of the medians (cluster start-up included, as a user sees it), and
+    checks that both give the same table."""
+    import statistics
+    import tempfile
+
+    campaign = load_campaign(campaign_path)
+    rates: dict[int, list[float]] = {1: [], 2: []}
+    tables: dict[int, bytes] = {}
+    print(f"sweep scaling: first {runs} runs of {campaign_path}, {repeats} alternating passes per worker count")
+    for k in range(repeats):
+        for workers in (1, 2):
+            with tempfile.TemporaryDirectory(prefix="flowform-bench-sweep-") as tmp:
+                result = sweep(campaign, Path(tmp), workers=workers, limit=runs, quiet=True)
+                tables[workers] = (Path(tmp) / TABLE).read_bytes()
+            rates[workers].append(result["runs_per_minute"])
+            print(f"  pass {k + 1}, {workers} worker{'s' if workers > 1 else ' '}: {result['elapsed']:6.1f} s, "
+                  f"{result['runs_per_minute']:6.1f} runs/min")
+    one, two = statistics.median(rates[1]), statistics.median(rates[2])
+    print(f"  median runs/min: 1 worker {one:.1f}, 2 workers {two:.1f}: scaling {two / one:.2f}x; "
+          f"tables {'identical' if tables[1] == tables[2] else 'DIFFER'}")
+    return {"one": one, "two": two, "ratio": two / one}

@@ -129,3 +129,22 @@ def test_planner_keys_are_validated_and_kept_only_for_apf():
     raw["leader"].update(planner="panel", apf={"influence": 2})
     with pytest.raises(ScenarioError, match=r"leader.apf: needs leader.planner: apf"):
         scenario_from_dict(raw)
+
+
+@pytest.mark.slow
+def test_flowform_run_with_apf_warns_that_the_preflight_does_not_apply_and_ends_in_the_minimum(tmp_path):
+    import subprocess
+    import sys
+
+    import yaml
+
+    path = tmp_path / "pocket.yaml"
+    path.write_text(yaml.safe_dump(pocket_scenario("apf")))
+    proc = subprocess.run([sys.executable, "-m", "flowform_cli.main", "run", str(path), "--bus", "none",
+                           "--out", str(tmp_path / "p.mcap")], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 1, proc.stderr
+    assert "leader.planner: apf: the pre-flight check traces the panel leader's streamline only" in proc.stderr
+    assert "local_minimum - leader trapped in a local minimum of the potential field" in proc.stdout
+    replay = subprocess.run([sys.executable, "-m", "flowform_cli.main", "replay", str(tmp_path / "p.mcap"), "--check"],
+                            capture_output=True, text=True, timeout=300)
+    assert replay.returncode == 0 and "bit for bit" in replay.stdout, replay.stdout + replay.stderr
