@@ -13,7 +13,7 @@ Store (``DIR``):
   elsewhere (the driver writes a result once, when its future completes).
 * ``recordings/<run_id>.mcap`` with ``--keep-recordings`` (the worker sends the bytes back,
   so a remote cluster needs no shared disk); open one with ``flowform view``.
-* ``results.csv``: the table, rebuilt from the rows after every sweep in expansion order.
+* ``results.csv``: the table (sweep_rows.py), rebuilt from the rows after every sweep in expansion order.
   CSV rather than Parquet: it needs nothing beyond the standard library (Parquet would need
   pyarrow, only in the viewer extra), every tool reads it, and with floats written as their
   shortest round-trip repr it is byte-identical whenever the rows are, which is how
@@ -25,11 +25,8 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import csv
-import io
 import json
 import logging
-import math
 import os
 import sys
 import time
@@ -37,12 +34,8 @@ from pathlib import Path
 from typing import Any
 
 from flowform_cli.campaign import Campaign, RunSpec, execute_run, load_campaign
-from flowform_cli.errors import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_OK, UsageError
-
-TABLE = "results.csv"
-#: the table's first columns; the report's keys follow, sorted
-LEAD_COLUMNS = ["run_id", "index", "field", "field_seed", "seed", "repeat", "planner", "obstacle_model",
-                "followers", "status", "outcome", "outcome_message", "error"]
+from flowform_cli.errors import EXIT_FAILED, EXIT_OK, UsageError
+from flowform_cli.sweep_rows import TABLE, write_atomic, write_row, write_table
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -90,7 +83,7 @@ def sweep(campaign: Campaign, out: Path, *, scheduler: str | None = None, worker
     rows_dir.mkdir(parents=True, exist_ok=True)
     if keep_recordings:
         (out / "recordings").mkdir(exist_ok=True)
-    _write_atomic(out / "campaign.json", json.dumps(
+    write_atomic(out / "campaign.json", json.dumps(
         {"name": campaign.name, "seed": campaign.seed, "campaign": str(campaign.path), "axes": campaign.axes,
          "runs": [r.run_id for r in runs]}, indent=1).encode())
     todo = [r for r in runs if _needs_run(rows_dir / f"{r.run_id}.json", retry_crashed)
@@ -173,79 +166,6 @@ def _execute(client: Any, todo: list[RunSpec], out: Path, keep: bool, progress: 
     return crashed
 
 
-def write_row(out: Path, spec: RunSpec, result: dict[str, Any]) -> None:
-    """The run's recording (if any), then its row file: both atomically."""
-    if result.get("mcap") is not None:
-        _write_atomic(out / "recordings" / f"{spec.run_id}.mcap", result["mcap"])
-    scenario = spec.scenario
-    lead = scenario["leader"]
-    row = {"run_id": spec.run_id, "index": spec.index, **spec.params,
-           "planner": lead.get("planner", "panel"), "obstacle_model": scenario.get("obstacle_model", "circle"),
-           "followers": len(scenario["formation"]["followers"]), **result["row"]}
-    record = {"row": row, "extra": result.get("extra", {}), "timing": {"wall_time": result.get("wall_time")}}
-    _write_atomic(out / "rows" / f"{spec.run_id}.json", json.dumps(_finite(record), allow_nan=False).encode())
-
-
-def _finite(value: Any) -> Any:
-    """NaN and infinities (not JSON) as None, all the way down."""
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if isinstance(value, dict):
-        return {k: _finite(v) for k, v in value.items()}
-    if isinstance(value, list):
-        return [_finite(v) for v in value]
-    return value
-
-
-def _write_atomic(path: Path, data: bytes) -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    with open(tmp, "wb") as fh:
-        fh.write(data)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
-
-
-def read_rows(out: Path, run_ids: list[str] | None = None) -> list[dict[str, Any]]:
-    """The row files of ``out`` (all, or those of ``run_ids`` that exist), in expansion order."""
-    rows_dir = out / "rows"
-    if run_ids is None:
-        files = sorted(rows_dir.glob("*.json"))
-    else:
-        files = [rows_dir / f"{r}.json" for r in run_ids if (rows_dir / f"{r}.json").exists()]
-    records = [json.loads(f.read_text()) for f in files]
-    return sorted(records, key=lambda rec: rec["row"]["index"])
-
-
-def write_table(out: Path, runs: list[RunSpec]) -> dict[str, int]:
-    """Rebuild ``results.csv`` from the row files of ``runs``; counts by status."""
-    rows = [rec["row"] for rec in read_rows(out, [r.run_id for r in runs])]
-    axis_columns = sorted({k for r in runs for k in r.params} - set(LEAD_COLUMNS))
-    metric_columns = sorted({k for row in rows for k in row} - set(LEAD_COLUMNS) - set(axis_columns))
-    columns = LEAD_COLUMNS[:9] + axis_columns + LEAD_COLUMNS[9:] + metric_columns
-    text = io.StringIO()
-    writer = csv.writer(text, lineterminator="\n")
-    writer.writerow(columns)
-    for row in rows:
-        writer.writerow([_cell(row.get(c)) for c in columns])
-    _write_atomic(out / TABLE, text.getvalue().encode())
-    statuses = [row["status"] for row in rows]
-    return {"ok": statuses.count("ok"), "failed": statuses.count("failed"), "crashed": statuses.count("crashed"),
-            "missing": len(runs) - len(rows)}
-
-
-def _cell(value: Any) -> str:
-    if value is None:
-        return ""
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, float):
-        return repr(value)
-    if isinstance(value, (list, dict)):
-        return json.dumps(value, separators=(",", ":"))
-    return str(value)
-
-
 class SweepProgress:
     """A bar with runs done, failures, runs per minute and ETA: rewritten in place on a
     terminal (at most 4 times a second), a plain line every 5 % (or 30 s) otherwise."""
@@ -306,7 +226,6 @@ def _duration(seconds: float) -> str:
     return f"{seconds // 60}m{seconds % 60:02d}s" if seconds >= 60 else f"{seconds}s"
 
 
-__all__ = ["EXIT_BAD_INPUT", "add_arguments", "run", "sweep"]
 
 
 def bench_scaling(campaign_path: Path, runs: int = 24, repeats: int = 2) -> dict[str, float]:

@@ -27,6 +27,7 @@ from typing import Any
 
 from flowform.scenario import ScenarioError, scenario_from_dict
 from flowform_cli.errors import EXIT_OK, UsageError
+from flowform_cli.sweep_rows import read_rows
 
 Z95 = 1.959963984540054
 #: at most this many thumbnails in the failure gallery (the first failures in campaign order)
@@ -47,8 +48,6 @@ def wilson_interval(successes: int, n: int, z: float = Z95) -> tuple[float, floa
 
 def load_sweep(out: Path) -> tuple[dict[str, Any], list[dict[str, Any]]]:
     """The sweep's campaign.json and its row records, in campaign order."""
-    from flowform_cli.sweep import read_rows
-
     meta_file = out / "campaign.json"
     if not meta_file.exists():
         raise UsageError(f"{out}: not a sweep directory (no campaign.json)")
