@@ -126,10 +126,19 @@ def _parser() -> argparse.ArgumentParser:
                    help="--screenshot: the viewer's size in points (default 1600x1000)")
     p.add_argument("--port", type=int, help="viewer (spawn) or gRPC server (--serve) port (default 9876)")
 
+    p = add("sweep", "a campaign of runs on Dask, one table row per run; `sweep report DIR` summarises it",
+            "flowform sweep campaigns/panel-vs-apf.yaml --out out/panel-vs-apf\n"
+            "flowform sweep campaigns/panel-vs-apf.yaml --out out/pva --scheduler tcp://10.0.0.5:8786\n"
+            "flowform sweep campaigns/panel-vs-apf.yaml --out out/pva --limit 40 --workers 1 --keep-recordings\n"
+            "flowform sweep report out/panel-vs-apf")
+    from flowform_cli.sweep import add_arguments as add_sweep_arguments
+
+    add_sweep_arguments(p)
+
     p = add("bench", "benchmarks; print medians and ratios",
             "flowform bench panel\nflowform bench runner\nflowform bench bus --repeats 3\n"
-            "flowform bench preflight")
-    p.add_argument("what", choices=["panel", "runner", "bus", "preflight"])
+            "flowform bench preflight\nflowform bench sweep --repeats 2")
+    p.add_argument("what", choices=["panel", "runner", "bus", "preflight", "sweep"])
     p.add_argument("--repeats", type=int, default=5)
     return parser
 
@@ -190,6 +199,10 @@ def _dispatch(args: argparse.Namespace) -> int:
         return EXIT_OK
     if args.command == "view":
         return _cmd_view(args)
+    if args.command == "sweep":
+        from flowform_cli.sweep import run as run_sweep
+
+        return run_sweep(args)
     if args.command == "bench":
         from flowform_cli import bench
 
