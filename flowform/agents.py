@@ -112,17 +112,28 @@ class FollowerAgent:
         self.last_command = (0.0, 0.0)
         self.safety = scenario.safety("follower")
 
-    def step(self, measurement: tuple[float, float], leader_previous: tuple[float, float],
-             proximity: Proximity | None = None) -> FollowerOutput:
+    def estimate(self, measurement: tuple[float, float], leader_previous: tuple[float, float]
+                 ) -> tuple[np.ndarray, np.ndarray]:
+        """The estimation half of ``step``: (x, P) of this tick from its own filter (filterpy).
+        A FollowerBatch does this half for many followers at once instead."""
         if self.filter is None:
             self.filter = RelativeStateEstimator(self.tc, measurement, self.initial_distance, self.params)
         else:
             self.filter.predict(leader_previous, self.last_command)
             self.filter.update(measurement)
-        x = self.filter.x
+        return self.filter.x, self.filter.P
+
+    def command(self, x: np.ndarray, covariance: np.ndarray, leader_previous: tuple[float, float],
+                proximity: Proximity | None = None) -> FollowerOutput:
+        """The command half of ``step``, from this tick's estimate (x, P)."""
         state = (float(x[0]), float(x[1]), float(x[2]))
         v, omega = formation_command(state, leader_previous, self.desired, self.gains, *self.limits)
         v, omega, overridden = _filtered(self.safety, v, omega, proximity)
         observability = line_of_sight_rate(x, leader_previous, self.last_command)
         self.last_command = (v, omega)  # what was applied: the filter predicts with it
-        return FollowerOutput(v, omega, x.copy(), self.filter.P.copy(), observability, overridden)
+        return FollowerOutput(v, omega, x.copy(), covariance.copy(), observability, overridden)
+
+    def step(self, measurement: tuple[float, float], leader_previous: tuple[float, float],
+             proximity: Proximity | None = None) -> FollowerOutput:
+        x, covariance = self.estimate(measurement, leader_previous)
+        return self.command(x, covariance, leader_previous, proximity)

@@ -72,6 +72,9 @@ DEFAULTS: dict[str, Any] = {
         "sigma_alpha": 0.5,
         "sigma_beta": 2.0,
         "sigma_kappa": 0.0,
+        # who runs the followers' filters: "filterpy" (one UKF per follower, the reference) or
+        # "batched" (flowform/batched_estimator.py: all at once; equal to rounding, not bits)
+        "implementation": "batched",
     },
     # Every robot's safety layer (flowform/safety.py): a barrier-function filter on (v, omega)
     # that acts only near an obstacle (within sensing_range of the robot).
@@ -297,6 +300,10 @@ def scenario_from_dict(raw: Any, origin: str = "<scenario>") -> Scenario:
     scenario = Scenario(data=data, origin=origin)
     _check_geometry(scenario)
     return scenario
+
+
+#: The followers' filter implementations (estimator.implementation); recordings name theirs.
+ESTIMATOR_IMPLEMENTATIONS = ("filterpy", "batched")
 
 
 class _Validator:
@@ -561,6 +568,10 @@ class _Validator:
         for key in ("observability_threshold", "sigma_beta"):
             est[key] = self.number(f"estimator.{key}", est[key], nonneg=True)
         est["sigma_kappa"] = self.number("estimator.sigma_kappa", est["sigma_kappa"])
+        if est["implementation"] not in ESTIMATOR_IMPLEMENTATIONS:
+            value = est["implementation"]
+            self.fail("estimator.implementation", f"expected one of {', '.join(ESTIMATOR_IMPLEMENTATIONS)}, got "
+                      + (f"'{value}'" if isinstance(value, str) else _kind(value)))
         for key in ("initial_std", "process_std"):
             vec = self.vector(f"estimator.{key}", est[key], 3)
             for k, v in enumerate(vec):

@@ -60,8 +60,9 @@ def free_port() -> int:
 def service_commands(scenario_path: Path, scenario: Scenario, out: Path, run_id: str, endpoint: str,
                      seed: int | None, followers: int | None, realtime: bool,
                      tick_timeout: float, duration: float | None = None,
-                     view: str | None = None) -> dict[str, list[str]]:
-    """Command line of every process, world first."""
+                     view: str | None = None, groups: int | None = None) -> dict[str, list[str]]:
+    """Command line of every process, world first; ``groups``: host the followers in that
+    many processes (consecutive ranges of indices, as even as can be) instead of one each."""
     def service(name: str) -> list[str]:
         return [sys.executable, "-m", f"flowform_services.{name}"]
 
@@ -79,9 +80,25 @@ def service_commands(scenario_path: Path, scenario: Scenario, out: Path, run_id:
     cmds = {"world": world,
             "logger": service("logger") + ["--out", str(out)] + (["--view", view] if view else []) + client,
             "leader": service("leader") + client}
-    for i in range(2, scenario.n_robots + 1):
-        cmds[topics.service_name(i)] = service("follower") + ["--index", str(i)] + client
+    for robots in follower_groups(scenario.n_robots, groups):
+        cmds[topics.group_service_name(robots)] = (service("follower") + ["--index", topics.group_stream(robots)]
+                                                   + client)
     return cmds
+
+
+def follower_groups(n_robots: int, groups: int | None) -> list[list[int]]:
+    """Followers 2..n split into ``groups`` consecutive ranges whose sizes differ by at most
+    one (None: one follower each)."""
+    followers = list(range(2, n_robots + 1))
+    if groups is None:
+        return [[i] for i in followers]
+    size, extra = divmod(len(followers), groups)
+    out, start = [], 0
+    for g in range(groups):
+        end = start + size + (1 if g < extra else 0)
+        out.append(followers[start:end])
+        start = end
+    return [g for g in out if g]
 
 
 def run_cosim(commands: dict[str, list[str]], progress=None, env: dict | None = None,

@@ -41,6 +41,7 @@ def _parser() -> argparse.ArgumentParser:
             "flowform run scenarios/paper.yaml --out out/paper.mcap\n"
             "flowform run scenarios/paper.yaml --bus none --out out/paper.mcap\n"
             "flowform run scenarios/paper.yaml --followers 9 --realtime --out out/ten.mcap\n"
+            "flowform run scenarios/paper.yaml --followers 99 --follower-groups 4 --realtime --out out/hundred.mcap\n"
             "flowform run scenarios/paper.yaml --bus none --followers 9 --seed 3 --out out/ten.mcap")
     p.add_argument("scenario", type=Path, help="scenario YAML file")
     p.add_argument("--out", type=Path, help="recording to write (default: out/<run_id>.mcap)")
@@ -56,6 +57,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--tick-timeout", type=float, default=10.0,
                    help="zenoh bus: seconds without progress before the run is declared stalled")
     p.add_argument("--followers", type=int, help="number of followers (repeats the last follower spec)")
+    p.add_argument("--follower-groups", type=int, metavar="G",
+                   help="zenoh bus: host the followers in G processes (consecutive ranges) instead of one each")
     p.add_argument("--seed", type=int, help="override the scenario's seed")
     p.add_argument("--duration", type=float, help="override the scenario's time limit, s")
     p.add_argument("--run-id", help="run id (default: <name>-<seed>)")
@@ -218,6 +221,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
         raise UsageError(f"--duration must be > 0, got {args.duration}")
     scenario = load_scenario(args.scenario).with_overrides(seed=args.seed, followers=args.followers,
                                                            duration=args.duration)
+    if args.follower_groups is not None and not 1 <= args.follower_groups <= max(1, scenario.n_robots - 1):
+        raise UsageError(f"--follower-groups must be in 1..{max(1, scenario.n_robots - 1)} (the number of "
+                         f"followers), got {args.follower_groups}")
     # Refused before any process starts (PreflightError is a ScenarioError: one line, exit 2).
     check = require_reachable(scenario)
     if not check.ok and not args.quiet:  # too slow for `duration`: it will end by time-out
@@ -229,8 +235,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     out.parent.mkdir(parents=True, exist_ok=True)
     progress = Progress(scenario.tc, scenario.max_ticks, enabled=not args.quiet)
     if args.bus == "none":
-        if args.realtime or args.view or args.view_save:
-            raise UsageError("--realtime, --view and --view-save need --bus zenoh")
+        if args.realtime or args.view or args.view_save or args.follower_groups is not None:
+            raise UsageError("--realtime, --view, --view-save and --follower-groups need --bus zenoh")
         result = run_in_process(scenario, out, run_id, progress=progress.update, plan=check.plan)
         progress.close()
         arrived = result.outcome.status.value == "arrived"
@@ -239,7 +245,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
         commands = service_commands(args.scenario, scenario, out, run_id, f"tcp/127.0.0.1:{free_port()}",
                                     args.seed, args.followers, args.realtime, args.tick_timeout,
-                                    duration=args.duration, view=_view_target(args))
+                                    duration=args.duration, view=_view_target(args),
+                                    groups=args.follower_groups)
         cosim = run_cosim(commands, progress=progress.update)
         progress.close()
         if not cosim.ok:

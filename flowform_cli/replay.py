@@ -17,6 +17,7 @@ recorded inputs tick by tick and compares what it publishes.
 
 from __future__ import annotations
 
+import copy
 import queue
 import subprocess
 import sys
@@ -29,7 +30,7 @@ from flowform.scenario import scenario_from_dict
 from flowform_cli.runner import robot_nodes
 from flowform_protocol import codec, frames, topics
 from flowform_protocol.messages import Message
-from flowform_protocol.nodes import WorldNode
+from flowform_protocol.nodes import FollowerGroupNode, WorldNode
 from flowform_protocol.recording import Recording, scenario_json
 
 
@@ -108,9 +109,19 @@ class Checker:
             self.first = diff
 
 
+def recorded_scenario(recording: Recording) -> dict[str, Any]:
+    """The embedded scenario as it ran: a recording made before ``estimator.implementation``
+    existed ran every filter through filterpy."""
+    data = copy.deepcopy(recording.scenario)
+    estimator = data.get("estimator")
+    if isinstance(estimator, dict) and "implementation" not in estimator:
+        estimator["implementation"] = "filterpy"
+    return data
+
+
 def check_in_process(recording: Recording) -> tuple[Difference | None, int]:
     """Replay every node; returns (first difference or None, number of comparisons)."""
-    scenario = scenario_from_dict(recording.scenario, f"{recording.path} (embedded scenario)")
+    scenario = scenario_from_dict(recorded_scenario(recording), f"{recording.path} (embedded scenario)")
     run_id, n, ticks = recording.run_id, recording.n_robots, recording.ticks
     checker = Checker(recording)
 
@@ -127,13 +138,22 @@ def check_in_process(recording: Recording) -> tuple[Difference | None, int]:
         if world.done:
             break
 
-    # robots: each fed the input frames the world sent it, as recorded
+    # robots: each fed the input frames the world sent it, as recorded; the followers as one
+    # group (their filters in one batch, as the runner steps them)
     for node in robot_nodes(scenario, run_id):
+        if not isinstance(node, FollowerGroupNode):
+            for k in range(ticks):
+                inputs = checker.input_frame(node.robot, k)
+                if inputs is None:
+                    break
+                checker.compare(k, node.on_inputs(inputs), topics.expected_outputs(node.robot, k))
+            continue
         for k in range(ticks):
-            inputs = checker.input_frame(node.robot, k)
-            if inputs is None:
-                break
-            checker.compare(k, node.on_inputs(inputs), topics.expected_outputs(node.robot, k))
+            frames_k = [checker.input_frame(i, k) for i in node.robots]
+            if any(f is None for f in frames_k):
+                break  # the recording ends here (a truncated last tick)
+            for i, out in zip(node.robots, node.on_frames(frames_k), strict=True):  # type: ignore[arg-type]
+                checker.compare(k, out, topics.expected_outputs(i, k))
     return checker.first, checker.compared
 
 
@@ -166,7 +186,7 @@ def check_service(recording: Recording, service: str, index: int | None, timeout
     checker = Checker(recording)
     proc = None
     try:
-        text = scenario_json(recording.scenario).encode()
+        text = scenario_json(recorded_scenario(recording)).encode()
         bus.serve("scenario", lambda _p: text)
         bus.subscribe(topics.robot_output(robot))
         bus.watch_liveliness()

@@ -16,7 +16,7 @@ from flowform.scenario import Scenario
 from flowform.world import Outcome
 from flowform_protocol import topics
 from flowform_protocol.messages import Message
-from flowform_protocol.nodes import FollowerNode, LeaderNode, WorldNode, input_frame
+from flowform_protocol.nodes import FollowerGroupNode, LeaderNode, WorldNode, input_frame
 from flowform_protocol.recording import RecordingWriter
 
 
@@ -32,13 +32,22 @@ def default_run_id(scenario: Scenario) -> str:
     return f"{scenario.name}-{scenario.seed}"
 
 
-def robot_nodes(scenario: Scenario, run_id: str, plan: NavigationPlan | None = None) -> list[LeaderNode | FollowerNode]:
-    """The leader's and every follower's node, in robot order; ``plan``: the leader's, if made."""
-    return [LeaderNode(scenario, run_id, plan)] + [FollowerNode(scenario, run_id, i)
-                                                   for i in range(2, scenario.n_robots + 1)]
+def robot_nodes(scenario: Scenario, run_id: str, plan: NavigationPlan | None = None
+                ) -> list[LeaderNode | FollowerGroupNode]:
+    """The leader's node and one node hosting every follower (their filters in one batch);
+    ``plan``: the leader's, if made."""
+    nodes: list[LeaderNode | FollowerGroupNode] = [LeaderNode(scenario, run_id, plan)]
+    if scenario.n_robots > 1:
+        nodes.append(FollowerGroupNode(scenario, run_id, list(range(2, scenario.n_robots + 1))))
+    return nodes
 
 
-def step_tick(world: WorldNode, robots: list[LeaderNode | FollowerNode],
+def robots_of(node: LeaderNode | FollowerGroupNode) -> list[int]:
+    """The robots a node hosts."""
+    return node.robots if isinstance(node, FollowerGroupNode) else [node.robot]
+
+
+def step_tick(world: WorldNode, robots: list[LeaderNode | FollowerGroupNode],
               previous: dict[str, dict]) -> tuple[list[Message], dict[str, dict]]:
     """One tick of the time model (flowform.world) with every node in this process.
 
@@ -47,11 +56,17 @@ def step_tick(world: WorldNode, robots: list[LeaderNode | FollowerNode],
     Returns the messages of this tick, and the same by topic (the next tick's ``previous``)."""
     sent = world.start_tick()
     current = dict(sent)
+    hosted = []
     for node in robots:
-        out = node.on_inputs(input_frame(node.robot, current, previous, world.moving))
+        if isinstance(node, FollowerGroupNode):
+            frames = [input_frame(i, current, previous, world.moving) for i in node.robots]
+            out = [m for part in node.on_frames(frames) for m in part]
+        else:
+            out = node.on_inputs(input_frame(node.robot, current, previous, world.moving))
         sent += out
         current.update(out)
-    sent += world.finish_tick({node.robot: current[topics.cmd(node.robot)] for node in robots})
+        hosted += robots_of(node)
+    sent += world.finish_tick({i: current[topics.cmd(i)] for i in hosted})
     return sent, current
 
 

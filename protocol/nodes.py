@@ -15,7 +15,8 @@ from typing import Any, TypeVar
 
 import numpy as np
 
-from flowform.agents import FollowerAgent, LeaderAgent, NavigationPlan
+from flowform.agents import FollowerAgent, FollowerOutput, LeaderAgent, NavigationPlan
+from flowform.follower_batch import FollowerBatch, FollowerInputs
 from flowform.navigation import Status
 from flowform.scenario import Scenario
 from flowform.world import Outcome, World
@@ -153,6 +154,7 @@ class FollowerNode:
         if not 2 <= index <= scenario.n_robots:
             raise ValueError(f"follower index {index} outside 2..{scenario.n_robots}")
         self.agent = FollowerAgent(scenario, index)
+        self.batch = FollowerBatch([self.agent], scenario.estimator["implementation"])  # a batch of one
         self.robot = index
         self.run_id = run_id
         self._bearing, self._lead = topics.bearing(index), topics.cmd(index - 1)
@@ -161,6 +163,11 @@ class FollowerNode:
     def on_inputs(self, messages: dict[str, dict[str, Any]]) -> list[Message]:
         """The output frame for one input frame: bearing(k) and robot i-1's cmd(k-1), none at
         k = 0 (the robots were at rest before it)."""
+        k, inputs = self.parse(messages)
+        return self.outputs(k, self.batch.step([inputs])[0])
+
+    def parse(self, messages: dict[str, dict[str, Any]]) -> tuple[int, FollowerInputs]:
+        """(tick k, the agent's inputs) of an input frame; MessageError if it is incomplete."""
         bearing = messages.get(self._bearing)
         if bearing is None:
             raise MessageError(f"no {self._bearing}")
@@ -169,9 +176,37 @@ class FollowerNode:
         if (lead is None) != (k == 0) or (lead is not None and lead["tick"] != k - 1):
             raise MessageError(f"tick {k} needs {self._lead} of tick {k - 1}")
         u_lead = (0.0, 0.0) if lead is None else (lead["v"], lead["omega"])
-        out = self.agent.step((bearing["phi"], bearing["alpha"]), u_lead, _proximity(messages.get(self._near)))
+        return k, ((bearing["phi"], bearing["alpha"]), u_lead, _proximity(messages.get(self._near)))
+
+    def outputs(self, k: int, out: FollowerOutput) -> list[Message]:
+        """The output frame of tick k for the agent's output."""
         rho, phi, alpha = (float(c) for c in out.estimate)
         i, rid = self.robot, self.run_id
         return [Command(i, rid, k, out.v, out.omega, safety=True if out.safety else None).record(),
                 Estimate(i, rid, k, rho, phi, alpha, [float(c) for c in out.covariance.ravel()],
                          out.observability).record()]
+
+
+class FollowerGroupNode:
+    """Followers ``indices`` hosted together: their filters run as one batch (FollowerBatch,
+    the scenario's estimator.implementation), their messages are those of a FollowerNode each.
+
+    ``on_inputs`` takes the union of the followers' input frames (their topics never overlap)
+    and returns the union of their output frames, in robot order; ``on_frames`` the same with
+    one input frame and one output frame per follower."""
+
+    def __init__(self, scenario: Scenario, run_id: str, indices: list[int]) -> None:
+        self.nodes = [FollowerNode(scenario, run_id, i) for i in indices]
+        self.robots = list(indices)
+        self.robot = self.robots[0]
+        self.batch = FollowerBatch([node.agent for node in self.nodes], scenario.estimator["implementation"])
+
+    def on_frames(self, frames: list[dict[str, dict[str, Any]]]) -> list[list[Message]]:
+        """One output frame per follower for one input frame per follower (in ``robots`` order)."""
+        parsed = [node.parse(frame) for node, frame in zip(self.nodes, frames, strict=True)]
+        results = self.batch.step([inputs for _, inputs in parsed])
+        return [node.outputs(k, out) for node, (k, _), out in zip(self.nodes, parsed, results, strict=True)]
+
+    def on_inputs(self, messages: dict[str, dict[str, Any]]) -> list[Message]:
+        """The group's output frame (every follower's records, robot order) for its input frame."""
+        return [m for out in self.on_frames([messages] * len(self.nodes)) for m in out]

@@ -76,6 +76,41 @@ def robot_of_stream(stream: str) -> int | None:
     return None
 
 
+def group_stream(robots: list[int]) -> str:
+    """The stream id of a process hosting ``robots``: ``i`` for one robot, ``a-b`` for the
+    consecutive robots a..b of a follower group (``/world/to/a-b``, ``/robot/a-b/out``)."""
+    return str(robots[0]) if len(robots) == 1 else f"{robots[0]}-{robots[-1]}"
+
+
+def parse_range(text: str) -> list[int] | None:
+    """``"i"`` -> [i], ``"a-b"`` (a <= b) -> [a..b]; None if it is neither."""
+    first, sep, last = text.partition("-")
+    if not first.isdigit() or (sep and not last.isdigit()):
+        return None
+    a, b = int(first), int(last) if sep else int(first)
+    return list(range(a, b + 1)) if a <= b else None
+
+
+def robots_of_stream(stream: str) -> list[int] | None:
+    """Robots of a /robot/<i>/out or /robot/<a-b>/out stream, else None."""
+    parts = stream.split("/")
+    if len(parts) == 4 and parts[1] == "robot" and parts[3] == "out":
+        return parse_range(parts[2])
+    return None
+
+
+def robots_of_service(service: str) -> list[int] | None:
+    """Robots a service hosts (``leader``, ``follower-<i>``, ``followers-<a>-<b>``), else None."""
+    if service == "leader":
+        return [1]
+    name, _, rest = service.partition("-")
+    if name == "follower" and rest.isdigit():
+        return [int(rest)]
+    if name == "followers":
+        return parse_range(rest)
+    return None
+
+
 def moving_obstacles(scenario_dict: dict[str, Any]) -> tuple[int, ...]:
     """Indices of the obstacles of a (normalised) scenario that move (flowform/motion.py)."""
     return tuple(k for k, o in enumerate(scenario_dict["obstacles"]) if o.get("motion"))
@@ -175,3 +210,9 @@ def key_expr(run_id: str, stream: str = "") -> str:
 def service_name(robot: int) -> str:
     """The service (process and liveliness token) name of robot i: ``leader`` or ``follower-<i>``."""
     return "leader" if robot == 1 else f"follower-{robot}"
+
+
+def group_service_name(robots: list[int]) -> str:
+    """The service name of a process hosting followers ``robots`` (consecutive):
+    ``follower-<i>`` for one, ``followers-<a>-<b>`` for a group."""
+    return service_name(robots[0]) if len(robots) == 1 else f"followers-{robots[0]}-{robots[-1]}"

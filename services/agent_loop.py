@@ -7,7 +7,7 @@ import time
 
 from flowform_protocol import codec, frames, topics
 from flowform_protocol.codec import MessageError
-from flowform_protocol.nodes import FollowerNode, LeaderNode
+from flowform_protocol.nodes import FollowerGroupNode, FollowerNode, LeaderNode
 from flowform_services.bus import Bus, Inbound, ServiceError
 
 
@@ -49,16 +49,19 @@ def decoded_frame(item: Inbound, service: str) -> dict[str, dict]:
     return dict(decoded_records(item, service))
 
 
-def run_agent(bus: Bus, node: LeaderNode | FollowerNode, timeout: float, first_timeout: float) -> int:
-    """Subscribe to the input frames of the node's robot, declare the service alive, then
-    answer every input frame with the node's output frame, until shutdown.
+def run_agent(bus: Bus, node: LeaderNode | FollowerNode | FollowerGroupNode, timeout: float,
+              first_timeout: float) -> int:
+    """Subscribe to the input frames of the node's robot (or group: one frame holding all its
+    robots' inputs), declare the service alive, then answer every input frame with the node's
+    output frame, until shutdown.
 
     Until the first tick the wait is ``first_timeout`` (the world may still be waiting for
     slower services to start), then ``timeout`` per frame."""
     bus.on_control("shutdown", lambda data: bus.inbox.put(("shutdown", data.decode())))
-    bus.subscribe(topics.robot_input(node.robot))
+    stream = topics.group_stream(node.robots) if isinstance(node, FollowerGroupNode) else str(node.robot)
+    bus.subscribe(topics.robot_input(stream))
     bus.declare_alive()
-    out_stream = topics.robot_output(node.robot)
+    out_stream = topics.robot_output(stream)
     last_tick = -1
     try:
         while True:

@@ -1,20 +1,25 @@
-"""Follower service: UKF + feedback-linearising control for robot i >= 2.
+"""Follower service: UKF + feedback-linearising control for robot i >= 2, or for a group.
 
-    python -m flowform_services.follower [--index I] [--connect tcp/127.0.0.1:7447] [--run-id ID]
+    python -m flowform_services.follower [--index I | --index A-B] [--group-size K]
+        [--connect tcp/127.0.0.1:7447] [--run-id ID]
 
-Without --index (a scaled compose replica) it claims a free index from the world.  The input
-frame of tick k holds /robot/<i>/bearing of tick k and /robot/<i-1>/cmd of tick k-1 (none at
-k=0); the output frame /robot/<i>/cmd and /robot/<i>/estimate.
+Without --index (a scaled compose replica) it claims a free index from the world, or, with
+--group-size K (env FLOWFORM_GROUP_SIZE), up to K consecutive free indices.  The input frame
+of tick k holds /robot/<i>/bearing of tick k and /robot/<i-1>/cmd of tick k-1 (none at k=0);
+the output frame /robot/<i>/cmd and /robot/<i>/estimate.  A group A-B (service
+followers-A-B) gets one frame on /world/to/A-B holding every member's input records and sends
+one on /robot/A-B/out holding every member's output records; its filters run as one batch.
 """
 
 from __future__ import annotations
 
+import argparse
 import os
 import sys
 
 from flowform.scenario import scenario_from_dict
 from flowform_protocol import codec, topics
-from flowform_protocol.nodes import FollowerNode
+from flowform_protocol.nodes import FollowerGroupNode, FollowerNode
 from flowform_services.agent_loop import run_agent
 from flowform_services.args import OneLineParser
 from flowform_services.bus import Bus, ServiceError, add_bus_arguments, fetch_scenario, run_client
@@ -22,25 +27,41 @@ from flowform_services.bus import Bus, ServiceError, add_bus_arguments, fetch_sc
 
 def main(argv: list[str] | None = None) -> int:
     parser = OneLineParser(prog="python -m flowform_services.follower", description=__doc__.splitlines()[0])
-    parser.add_argument("--index", type=int, default=int(os.environ["FLOWFORM_INDEX"])
-                        if os.environ.get("FLOWFORM_INDEX") else None, help="robot index i >= 2 (env FLOWFORM_INDEX)")
+    parser.add_argument("--index", type=_indices, default=os.environ.get("FLOWFORM_INDEX") or None,
+                        help="robot index i >= 2, or a range A-B of them (env FLOWFORM_INDEX)")
+    parser.add_argument("--group-size", type=int, default=os.environ.get("FLOWFORM_GROUP_SIZE") or "1",
+                        help="without --index: claim up to this many consecutive indices (env FLOWFORM_GROUP_SIZE)")
     add_bus_arguments(parser)
     args = parser.parse_args(argv)
+    if args.group_size < 1:
+        parser.error(f"--group-size must be >= 1, got {args.group_size}")
 
     def body(bus: Bus) -> int:
         bus.watch_liveliness()
         scenario = scenario_from_dict(fetch_scenario(bus, args.startup_timeout), "world")
-        index = args.index
-        if index is None:
-            index = codec.decode(bus.query("claim", args.startup_timeout))["index"]
-            if index is None:
+        robots = args.index
+        if robots is None:
+            reply = codec.decode(bus.query("claim", args.startup_timeout, f"count={args.group_size}"))
+            if reply["index"] is None:
                 raise ServiceError(f"follower: the world has no free follower index (all 2..{scenario.n_robots} taken)")
-            bus.service = topics.service_name(index)
-        if not 2 <= index <= scenario.n_robots:
-            raise ServiceError(f"follower: --index {index} outside 2..{scenario.n_robots} for this scenario")
-        return run_agent(bus, FollowerNode(scenario, args.run_id, index), args.tick_timeout, args.startup_timeout)
+            robots = list(range(reply["index"], reply["index"] + reply.get("count", 1)))
+            bus.service = topics.group_service_name(robots)
+        if not 2 <= robots[0] <= robots[-1] <= scenario.n_robots:
+            raise ServiceError(f"follower: --index {topics.group_stream(robots)} outside 2..{scenario.n_robots} "
+                               "for this scenario")
+        node = (FollowerNode(scenario, args.run_id, robots[0]) if len(robots) == 1
+                else FollowerGroupNode(scenario, args.run_id, robots))
+        return run_agent(bus, node, args.tick_timeout, args.startup_timeout)
 
-    return run_client(topics.service_name(args.index) if args.index else "follower", args, body)
+    return run_client(topics.group_service_name(args.index) if args.index else "follower", args, body)
+
+
+def _indices(text: str) -> list[int]:
+    """--index I or A-B (A <= B) as the list of robot indices."""
+    robots = topics.parse_range(text.strip())
+    if robots is None:
+        raise argparse.ArgumentTypeError(f"expected a robot index I or a range A-B with A <= B, got '{text}'")
+    return robots
 
 
 if __name__ == "__main__":

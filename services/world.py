@@ -35,16 +35,34 @@ from flowform_services.bus import Bus, Inbound, ServiceError, add_bus_arguments,
 SERVICE = "world"
 
 
-def expected_services(n_robots: int) -> set[str]:
-    return {"logger"} | {topics.service_name(i) for i in range(1, n_robots + 1)}
-
-
 def check_output_frame(frame: bytes, robot: int, tick: int, allowed: set[str]) -> tuple[list[frames.Record], dict]:
     """The records of robot ``robot``'s output frame of ``tick`` and its command payload.
 
     MessageError unless every record matches its schema, is one of ``allowed``, belongs to
     ``tick`` and appears once, and the frame holds the robot's cmd."""
-    checked = frames.decode_checked(frame)
+    return _check_records(frames.decode_checked(frame), robot, tick, allowed)
+
+
+def check_group_frame(frame: bytes, robots: list[int], tick: int, outputs_of: dict[int, set[str]]
+                      ) -> tuple[list[frames.Record], dict[int, dict]]:
+    """The records of a follower group's output frame of ``tick`` and each member's command:
+    the frame is the members' output frames one after another, each checked as
+    :func:`check_output_frame` checks a robot's own."""
+    by_robot: dict[int, list[frames.Checked]] = {i: [] for i in robots}
+    for record in frames.decode_checked(frame):
+        robot = topics.robot_of(record[0])
+        if robot not in by_robot:
+            raise MessageError(f"{record[0]} is not an output of the group {topics.group_stream(robots)}")
+        by_robot[robot].append(record)
+    records, commands = [], {}
+    for i in robots:
+        part, commands[i] = _check_records(by_robot[i], i, tick, outputs_of[i])
+        records += part
+    return records, commands
+
+
+def _check_records(checked: list[frames.Checked], robot: int, tick: int, allowed: set[str]
+                   ) -> tuple[list[frames.Record], dict]:
     seen: set[str] = set()
     command = None
     for topic, _, payload in checked:
@@ -78,6 +96,7 @@ class WorldService:
         self.bus = Bus.open_router(SERVICE, self.run_id, args.listen)
         self.alive: set[str] = set()
         self.claimed: set[int] = set()
+        self.hosts: dict[str, list[int]] = {}  # robot service -> its robots, fixed at start-up
         self.logged_tick = -1
         self.lateness: list[float] = []
         self.moving = topics.moving_obstacles(scenario.data)
@@ -87,13 +106,41 @@ class WorldService:
         self.partial_tick = -1  # ... which is this tick
         self.logged_through = -1  # the last tick published on /world/log
 
-    def _claim(self, _params: str) -> bytes:
-        """A free follower index for a replica that was not given one (compose --scale)."""
-        free = [i for i in range(2, self.n + 1) if i not in self.claimed and topics.service_name(i) not in self.alive]
+    def _claim(self, params: str) -> bytes:
+        """A free follower index for a replica that was not given one (compose --scale), or
+        with ``count=K`` up to K consecutive free indices (a group): {"index": a, "count": c}."""
+        _, _, text = params.partition("count=")
+        count = int(text) if text.isdigit() and int(text) > 0 else 1
+        taken = set(self.claimed)
+        for service in list(self.alive):
+            taken.update(topics.robots_of_service(service) or [])
+        free = [i for i in range(2, self.n + 1) if i not in taken]
         if not free:
             return codec.encode({"index": None})
-        self.claimed.add(free[0])
-        return codec.encode({"index": free[0]})
+        robots = [free[0]]
+        while len(robots) < count and robots[-1] + 1 in free:
+            robots.append(robots[-1] + 1)
+        self.claimed.update(robots)
+        return codec.encode({"index": robots[0], "count": len(robots)})
+
+    def _covered(self) -> dict[str, list[int]] | None:
+        """The live robot services by name and their robots if they host every robot exactly
+        once (a follower may run alone or in a group), else None; ServiceError on an overlap."""
+        owner: dict[int, str] = {}
+        for service in sorted(self.alive):
+            robots = topics.robots_of_service(service)
+            for i in robots or []:
+                if i in owner:
+                    raise ServiceError(f"world: robot {i} is hosted by both {owner[i]} and {service}")
+                if not 1 <= i <= self.n:
+                    raise ServiceError(f"world: {service} hosts robot {i}, outside 1..{self.n}")
+                owner[i] = service
+        if len(owner) < self.n:
+            return None
+        hosts: dict[str, list[int]] = {}
+        for i in range(1, self.n + 1):
+            hosts.setdefault(owner[i], []).append(i)
+        return hosts
 
     def setup(self) -> None:
         bus = self.bus
@@ -108,14 +155,17 @@ class WorldService:
     def wait_for_services(self) -> None:
         # --wait-for names optional onlookers (the live viewer): awaited at the start, but
         # their leaving later does not end the run.
-        needed = expected_services(self.n) | set(self.args.wait_for)
+        needed = {"logger"} | set(self.args.wait_for)
         deadline = time.monotonic() + self.args.startup_timeout
-        while not needed <= self.alive:
+        while not (needed <= self.alive and (hosts := self._covered()) is not None):
             item = self._next(deadline - time.monotonic())
             if item is None:
-                missing = ", ".join(sorted(needed - self.alive))
+                hosted = {i for s in self.alive for i in topics.robots_of_service(s) or []}
+                missing = ", ".join(sorted((needed - self.alive) | {topics.service_name(i)
+                                                                    for i in range(1, self.n + 1) if i not in hosted}))
                 raise ServiceError(f"world: services not up within {self.args.startup_timeout:g} s: {missing}")
             self._handle_control(item, tick=0)
+        self.hosts = hosts
 
     def _next(self, timeout: float) -> Inbound | tuple[str, str] | None:
         try:
@@ -131,7 +181,7 @@ class WorldService:
             self.alive.add(value)
         elif kind == "gone":
             self.alive.discard(value)
-            if value in expected_services(self.n):
+            if value == "logger" or value in self.hosts:
                 raise ServiceError(f"world: service {value} disappeared (liveliness lost) at tick {tick}")
         elif kind == "logged":
             self.logged_tick = json.loads(value)["tick"]
@@ -139,7 +189,7 @@ class WorldService:
     def run_ticks(self) -> None:
         node, bus = self.node, self.bus
         tc = self.scenario.tc
-        streams = [(i, topics.robot_input(i)) for i in range(1, self.n + 1)]
+        streams = [(robots, topics.robot_input(topics.group_stream(robots))) for robots in self.hosts.values()]
         start = time.perf_counter()
         last_progress = 0.0
         previous: dict[str, bytes] = {}  # every record of the last tick, as sent
@@ -154,8 +204,9 @@ class WorldService:
             own = [(topic, codec.encode(payload)) for topic, payload in node.start_tick()]
             self.partial, self.partial_tick = list(own), k
             current = dict(own)
-            for robot, stream in streams:
-                bus.publish_frame(stream, list(input_frame(robot, current, previous, self.moving).items()))
+            for robots, stream in streams:  # a group's frame: its members' input frames one after another
+                bus.publish_frame(stream, [r for robot in robots
+                                           for r in input_frame(robot, current, previous, self.moving).items()])
             commands = self._collect_outputs(k)
             previous = dict(self.partial)
             events = [(topic, codec.encode(payload)) for topic, payload in node.finish_tick(commands)]
@@ -183,16 +234,20 @@ class WorldService:
             if not isinstance(item, Inbound):
                 self._handle_control(item, k)
                 continue
-            robot = topics.robot_of_stream(item.topic)
-            if robot is None or not 1 <= robot <= self.n:
+            robots = topics.robots_of_stream(item.topic)
+            if robots is None or robots not in self.hosts.values():
                 raise ServiceError(f"world: unexpected sample on {item.topic} at tick {k}")
             try:  # the content first: it names the field that is wrong
-                records, command = check_output_frame(item.data, robot, k, self.outputs_of[robot])
-                if robot in commands:
-                    raise MessageError(f"a second output frame from robot {robot}")
+                if len(robots) == 1:
+                    records, command = check_output_frame(item.data, robots[0], k, self.outputs_of[robots[0]])
+                    got = {robots[0]: command}
+                else:
+                    records, got = check_group_frame(item.data, robots, k, self.outputs_of)
+                if robots[0] in commands:
+                    raise MessageError(f"a second output frame from {item.topic}")
             except MessageError as exc:
                 raise ServiceError(f"world: bad message on {item.topic} at tick {k}: {exc}") from None
-            commands[robot] = command
+            commands.update(got)
             self.partial += records
         return commands
 
@@ -211,7 +266,7 @@ class WorldService:
         # Stay up until the others have left: a client that saw the world vanish before the
         # shutdown message would report a fault.
         deadline = time.monotonic() + 5.0
-        while self.alive & expected_services(self.n) and time.monotonic() < deadline:
+        while self.alive & ({"logger"} | set(self.hosts)) and time.monotonic() < deadline:
             item = self._next(min(0.1, deadline - time.monotonic()))
             if isinstance(item, tuple) and item[0] == "gone":
                 self.alive.discard(item[1])
