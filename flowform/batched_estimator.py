@@ -45,12 +45,13 @@ def cholesky3(m: np.ndarray) -> np.ndarray:
     Raises numpy.linalg.LinAlgError where a matrix is not positive definite (as filterpy's
     ``numpy.linalg.cholesky`` does)."""
     a = m
-    l00 = np.sqrt(a[..., 0, 0])
-    l10 = a[..., 1, 0] / l00
-    l20 = a[..., 2, 0] / l00
-    l11 = np.sqrt(a[..., 1, 1] - l10 * l10)
-    l21 = (a[..., 2, 1] - l20 * l10) / l11
-    l22 = np.sqrt(a[..., 2, 2] - l20 * l20 - l21 * l21)
+    with np.errstate(invalid="ignore", divide="ignore"):  # reported below, as one error
+        l00 = np.sqrt(a[..., 0, 0])
+        l10 = a[..., 1, 0] / l00
+        l20 = a[..., 2, 0] / l00
+        l11 = np.sqrt(a[..., 1, 1] - l10 * l10)
+        l21 = (a[..., 2, 1] - l20 * l10) / l11
+        l22 = np.sqrt(a[..., 2, 2] - l20 * l20 - l21 * l21)
     out = np.zeros(m.shape)
     out[..., 0, 0], out[..., 1, 0], out[..., 2, 0] = l00, l10, l20
     out[..., 1, 1], out[..., 2, 1], out[..., 2, 2] = l11, l21, l22
