@@ -212,3 +212,59 @@ def test_a_crossing_obstacle_run_over_the_bus_equals_in_process_and_replays(tmp_
     poses = rec.messages["/obstacle/1/pose"]
     assert len(poses) == rec.ticks == 301 and poses[-1]["x"] != poses[0]["x"]
     assert check_in_process(rec)[0] is None
+
+
+@pytest.mark.parametrize("implementation", ["batched", "filterpy"])
+def test_grouped_followers_record_the_same_bytes_as_one_process_each_and_in_process(tmp_path, implementation):
+    """7 followers in 3 group processes (--index A-B), one process each, and in process: one
+    recording, for either estimator implementation."""
+    data = paper_scenario(duration=1.0).to_dict()
+    data["estimator"]["implementation"] = implementation
+    scenario_path = tmp_path / "scenario.json"
+    scenario_path.write_text(json.dumps(data))
+    from flowform.scenario import load_scenario
+
+    scenario = load_scenario(scenario_path).with_overrides(followers=7)
+    outs = {}
+    for groups in (None, 3):
+        outs[groups] = tmp_path / f"bus-{groups}.mcap"
+        cmds = service_commands(scenario_path, scenario, outs[groups], "groups", f"tcp/127.0.0.1:{free_port()}",
+                                None, 7, False, 10.0, groups=groups)
+        if groups:
+            assert [name for name in cmds if name.startswith("follower")] == [
+                "followers-2-4", "followers-5-6", "followers-7-8"]
+        result = run_cosim(cmds)
+        assert result.ok, result.errors
+    local = tmp_path / "local.mcap"
+    run_in_process(scenario, local, "groups")
+    assert filecmp.cmp(outs[3], local, shallow=False)
+    assert filecmp.cmp(outs[None], local, shallow=False)
+    assert read_recording(local).scenario["estimator"]["implementation"] == implementation
+
+
+def test_replicas_claim_ranges_of_followers(tmp_path):
+    """Followers started without --index but with --group-size claim consecutive ranges from
+    the world (as scaled compose replicas do); the run equals the in-process one."""
+    scenario_path = write_scenario(tmp_path, duration=1.0)
+    from flowform.scenario import load_scenario
+
+    scenario = load_scenario(scenario_path).with_overrides(followers=5)
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    cmds = service_commands(scenario_path, scenario, tmp_path / "bus.mcap", "claims", endpoint, None, 5, False, 10.0)
+    follower = [c for name, c in cmds.items() if name.startswith("follower")][0]
+    base = follower[:follower.index("--index")] + follower[follower.index("--index") + 2:]
+    cmds = {k: v for k, v in cmds.items() if not k.startswith("follower")}
+    cmds["replica-a"] = base + ["--group-size", "3"]
+    cmds["replica-b"] = base + ["--group-size", "3"]
+    result = run_cosim(cmds)
+    assert result.ok, result.errors
+    run_in_process(scenario, tmp_path / "local.mcap", "claims")
+    assert filecmp.cmp(tmp_path / "bus.mcap", tmp_path / "local.mcap", shallow=False)
+
+
+@pytest.mark.parametrize("index", ["7-3", "x", "2-"])
+def test_a_bad_follower_range_is_one_line_exit_2(index):
+    proc = subprocess.run([sys.executable, "-m", "flowform_services.follower", "--index", index],
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2
+    assert proc.stderr.count("\n") == 1 and "--index" in proc.stderr and "Traceback" not in proc.stderr
