@@ -23,7 +23,7 @@ import numpy as np
 
 from flowform.conventions import wrap
 from flowform.geometry import signed_distance
-from flowform.kinematics import relative_state, step_pose
+from flowform.kinematics import relative_state
 from flowform.navigation import Status
 from flowform.randomness import MEASUREMENT_NOISE, make_rng
 from flowform.safety import measure_obstacles
@@ -69,10 +69,13 @@ class World:
 
     def measure(self) -> list[tuple[float, float]]:
         """Noisy (phi, alpha) for followers 2..n, in that order (step 1)."""
+        if self.n < 2:
+            return []
+        # every follower's true state at once (relative_state on arrays), its noise from its own stream
+        _, phis, alphas = relative_state(self.poses[:-1], self.poses[1:])
         out = []
-        for k, rng in enumerate(self._rngs):
+        for phi, alpha, rng in zip(phis.tolist(), alphas.tolist(), self._rngs, strict=True):
             noise = rng.standard_normal(2) * self._noise_std
-            _, phi, alpha = self.true_relative_state(k + 2)
             out.append((wrap(phi + float(noise[0])), wrap(alpha + float(noise[1]))))
         return out
 
@@ -154,7 +157,11 @@ class World:
 
     def advance(self, commands: list[tuple[float, float]]) -> None:
         """Step 3b: integrate every robot over one tick with its command."""
-        self.poses = np.array([step_pose(p, v, w, self.tc) for p, (v, w) in zip(self.poses, commands, strict=True)])
+        # kinematics.step_pose for every robot at once (the same arithmetic, element-wise)
+        v, omega = np.array(commands, dtype=float).reshape(-1, 2).T
+        x, y, theta = self.poses.T
+        self.poses = np.column_stack([x + self.tc * v * np.cos(theta), y + self.tc * v * np.sin(theta),
+                                      wrap(theta + self.tc * omega)])
         self.tick += 1
 
     def _nearest_obstacle(self, robot: int) -> str:

@@ -144,16 +144,14 @@ def bench_runner(repeats: int, seconds: float = 5.0) -> None:
             ukf_time[0] += time.perf_counter() - start
         return wrapper
 
-    print(f"in-process runner, {seconds:g} s of the paper scenario (median of {repeats}); recording excluded")
+    print(f"in-process runner, {seconds:g} s of the paper scenario (median of {repeats}); recording excluded; "
+          "estimator.implementation: filterpy (see bench scale for both)")
     print("  robots  us/tick  us/follower/tick  UKF share   (target <= 400 us per follower)")
     estimator.RelativeStateEstimator.predict = timed(original[0])
     estimator.RelativeStateEstimator.update = timed(original[1])
     try:
         for n in (3, 10, 30):
-            scenario = load_scenario(PAPER).with_overrides(followers=n - 1)
-            data = scenario.to_dict()
-            data["duration"] = seconds
-            scenario = scenario_from_dict(data, "bench")
+            scenario = _scaled(n, seconds, "filterpy")  # the UKF share of the reference filter
             per_tick, shares = [], []
             for _ in range(repeats):
                 world, robots = WorldNode(scenario, "bench"), robot_nodes(scenario, "bench")
@@ -272,4 +270,185 @@ def run(what: str, repeats: int) -> int:
         bench_bus(repeats)
     elif what == "preflight":
         bench_preflight(repeats)
+    elif what == "scale":
+        bench_scale(repeats)
     return 0
+
+
+def _scaled(n: int, seconds: float, implementation: str) -> Scenario:
+    """The paper scenario with n robots, ``seconds`` long, filters by ``implementation``."""
+    data = load_scenario(PAPER).with_overrides(followers=n - 1, duration=seconds).to_dict()
+    data["estimator"]["implementation"] = implementation
+    return scenario_from_dict(data, f"bench n={n} {implementation}")
+
+
+def _tick_loop(scenario: Scenario) -> float:
+    """Seconds per tick of the in-process runner's tick loop (node set-up and recording excluded)."""
+    from flowform_cli.runner import robot_nodes, step_tick
+    from flowform_protocol.nodes import WorldNode
+
+    world, robots = WorldNode(scenario, "bench"), robot_nodes(scenario, "bench")
+    previous: dict[str, dict] = {}
+    start = time.perf_counter()
+    while not world.done:
+        _, previous = step_tick(world, robots, previous)
+    return (time.perf_counter() - start) / (world.tick + 1)
+
+
+def _rss_sampler(run_id: str, service: str, samples: list[tuple[float, float]]):
+    """A thread recording (wall s, resident MB) of the process of ``service`` in run ``run_id``."""
+    import threading
+
+    stop = threading.Event()
+
+    def find() -> int | None:
+        for entry in Path("/proc").iterdir():
+            if entry.name.isdigit():
+                try:
+                    cmd = (entry / "cmdline").read_bytes().split(b"\0")
+                except OSError:
+                    continue
+                if f"flowform_services.{service}".encode() in cmd and run_id.encode() in cmd:
+                    return int(entry.name)
+        return None
+
+    def loop() -> None:
+        start, pid = time.perf_counter(), None
+        while not stop.is_set():
+            pid = pid or find()
+            if pid is not None:
+                try:
+                    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+                        if line.startswith("VmRSS:"):
+                            samples.append((time.perf_counter() - start, int(line.split()[1]) / 1024))
+                except OSError:
+                    return
+            stop.wait(0.5)
+
+    thread = threading.Thread(target=loop, daemon=True)
+    thread.start()
+    return stop
+
+
+def bench_scale(repeats: int, seconds: float = 1.0, plot: Path | None = Path("out/bench-scale.png")) -> None:
+    """Per-tick cost against the number of robots: in process with both filter
+    implementations, and over the bus with the followers in 4 group processes; then the
+    realtime pace at n = 100, the recording, replay --check and the logger's memory."""
+    import json
+    import tempfile
+
+    from flowform_cli.cosim import free_port, run_cosim, service_commands
+    from flowform_cli.replay import check_in_process
+    from flowform_cli.runner import run_in_process
+    from flowform_protocol.recording import read_recording
+
+    sizes = (3, 10, 30, 100, 300)
+    print(f"scale: per-tick cost, {seconds:g} s of the paper scenario per run (median of {repeats}); in process: "
+          "tick loop, recording excluded; bus: followers in min(4, n-1) group processes, as fast as possible")
+    print("  robots  filterpy us/tick  batched us/tick  ratio  batched us/follower  bus us/tick  bus/batched")
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for n in sizes:
+            fp = statistics.median(_tick_loop(_scaled(n, seconds, "filterpy")) for _ in range(repeats))
+            bt = statistics.median(_tick_loop(_scaled(n, seconds, "batched")) for _ in range(repeats))
+            scenario = _scaled(n, seconds, "batched")
+            path = Path(tmp) / f"s{n}.json"
+            path.write_text(json.dumps(scenario.to_dict()))
+            bus = []
+            for r in range(repeats):
+                cmds = service_commands(path, scenario, Path(tmp) / "bus.mcap", f"scale{n}-{r}",
+                                        f"tcp/127.0.0.1:{free_port()}", None, None, False, 60.0,
+                                        groups=min(4, n - 1))
+                result = run_cosim(cmds)
+                if not result.ok:
+                    print(f"  n={n}: co-simulation failed: {result.errors[:1]}")
+                    break
+                bus.append(result.summary["wall"] / result.summary["ticks"])
+            bs = statistics.median(bus) if bus else float("nan")
+            rows.append((n, fp, bt, bs))
+            print(f"  {n:>6} {fp * 1e6:17.0f} {bt * 1e6:16.0f} {fp / bt:6.1f} {bt / (n - 1) * 1e6:20.1f} "
+                  f"{bs * 1e6:12.0f} {bs / bt:12.2f}")
+        tc = load_scenario(PAPER).tc
+        at100 = next(r for r in rows if r[0] == 100)
+        print(f"  n = 100: batched in process is {tc / at100[2]:.1f}x faster than real time (tc = {tc * 1e3:g} ms), "
+              f"{at100[2] / (99) * 1e6:.1f} us per follower; filterpy {tc / at100[1]:.2f}x")
+
+        # realtime over the bus, n = 100 in 4 groups, against the bare pacing loop, one run
+        rt_seconds = 10.0
+        scenario = _scaled(100, rt_seconds, "batched")
+        path = Path(tmp) / "rt.json"
+        path.write_text(json.dumps(scenario.to_dict()))
+        late = sorted(pacing_lateness(tc, round(rt_seconds / tc) + 1))
+        cmds = service_commands(path, scenario, Path(tmp) / "rt.mcap", "scale-rt", f"tcp/127.0.0.1:{free_port()}",
+                                None, None, True, 60.0, groups=4)
+        result = run_cosim(cmds)
+        print(f"realtime (--realtime, tc = {tc * 1e3:g} ms), {rt_seconds:g} s, n = 100 in 4 follower groups:")
+        print("                 ticks  median lateness ms  worst ms  ticks > 2 ms late")
+        print(f"  bare loop     {len(late):6d} {late[len(late) // 2] * 1e3:19.2f} {late[-1] * 1e3:9.1f} "
+              f"{sum(x > 0.002 for x in late):18d}")
+        s = result.summary
+        if result.ok and s:
+            print(f"  co-simulation {s['ticks']:6d} {s['median_lateness'] * 1e3:19.2f} {s['max_lateness'] * 1e3:9.1f} "
+                  f"{s['late_ticks']:18d}   (wall {s['wall']:.2f} s)")
+        else:
+            print(f"  co-simulation failed: {result.errors[:1]}")
+
+        # recording and replay at n = 100: bytes per sim second, write throughput, replay --check
+        rec_seconds = 10.0
+        scenario = _scaled(100, rec_seconds, "batched")
+        out = Path(tmp) / "rec.mcap"
+        run = run_in_process(scenario, out, "bench")
+        loop = _tick_loop(scenario) * run.ticks
+        size = out.stat().st_size
+        start = time.perf_counter()
+        diff, compared = check_in_process(read_recording(out))
+        replay = time.perf_counter() - start
+        print(f"recording, n = 100, {rec_seconds:g} s: {size / 1e6:.1f} MB = {size / rec_seconds / 1e6:.2f} MB per sim "
+              f"second ({size / rec_seconds * 120 / 1e6:.0f} MB for 120 s); run {run.wall_time:.2f} s of which "
+              f"recording {max(0.0, run.wall_time - loop):.2f} s "
+              f"({size / 1e6 / max(1e-9, run.wall_time - loop):.1f} MB/s)")
+        print(f"  replay --check: {replay:.2f} s, {'ok' if diff is None else diff}, {compared} comparisons; "
+              f"the run took {run.wall_time:.2f} s ({run.wall_time / replay:.1f}x)")
+
+        # the logger's resident memory over a bus run at n = 100 (as fast as possible)
+        mem_seconds = 30.0
+        scenario = _scaled(100, mem_seconds, "batched")
+        path = Path(tmp) / "mem.json"
+        path.write_text(json.dumps(scenario.to_dict()))
+        samples: list[tuple[float, float]] = []
+        cmds = service_commands(path, scenario, Path(tmp) / "mem.mcap", "scale-mem", f"tcp/127.0.0.1:{free_port()}",
+                                None, None, False, 60.0, groups=4)
+        stop = _rss_sampler("scale-mem", "logger", samples)
+        result = run_cosim(cmds)
+        stop.set()
+        if samples:
+            tenth = max(1, len(samples) // 10)
+            early = statistics.median(m for _, m in samples[tenth:2 * tenth])
+            late_mb = statistics.median(m for _, m in samples[-2 * tenth:-tenth] or samples[-1:])
+            print(f"logger resident memory, n = 100, {mem_seconds:g} s over the bus: {early:.0f} MB early, "
+                  f"{late_mb:.0f} MB late, peak {max(m for _, m in samples):.0f} MB ({len(samples)} samples); "
+                  f"recording {(Path(tmp) / 'mem.mcap').stat().st_size / 1e6:.1f} MB")
+
+    if plot is not None and rows:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        plot.parent.mkdir(parents=True, exist_ok=True)
+        fig, ax = plt.subplots(figsize=(7, 4.5))
+        ns = [r[0] for r in rows]
+        for col, label in ((1, "in process, filterpy"), (2, "in process, batched"), (3, "bus, 4 follower groups")):
+            ax.plot(ns, [r[col] * 1e3 for r in rows], "o-", label=label)
+        ax.axhline(tc * 1e3, color="grey", ls="--", label=f"real time (tc = {tc * 1e3:g} ms)")
+        ax.axhline(tc * 1e2, color="grey", ls=":", label="10x faster than real time")
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xlabel("robots n")
+        ax.set_ylabel("wall time per tick, ms")
+        ax.set_title("flowform: per-tick cost against the number of robots")
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend()
+        fig.tight_layout()
+        fig.savefig(plot, dpi=120)
+        print(f"plot: {plot}")

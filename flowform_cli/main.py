@@ -123,8 +123,8 @@ def _parser() -> argparse.ArgumentParser:
 
     p = add("bench", "benchmarks; print medians and ratios",
             "flowform bench panel\nflowform bench runner\nflowform bench bus --repeats 3\n"
-            "flowform bench preflight")
-    p.add_argument("what", choices=["panel", "runner", "bus", "preflight"])
+            "flowform bench preflight\nflowform bench scale")
+    p.add_argument("what", choices=["panel", "runner", "bus", "preflight", "scale"])
     p.add_argument("--repeats", type=int, default=5)
     return parser
 

@@ -10,6 +10,8 @@ and without optional fields left at None.  Give plain ``float`` / ``int`` / ``li
 from __future__ import annotations
 
 import dataclasses
+import operator
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
@@ -27,14 +29,14 @@ class _Message:
     _FIELDS: ClassVar[tuple[str, ...]]
     _INDEX: ClassVar[str | None]
 
+    _VALUES: ClassVar[Callable[[Any], tuple]]
+
     def payload(self) -> dict[str, Any]:
         """The message as its schema's JSON object."""
-        out = {}
-        for name in self._FIELDS:
-            value = getattr(self, name)
-            if value is not None:
-                out[name] = value
-        return out
+        values = self._VALUES(self)  # one C call for all fields (a per-message hot path)
+        if any(v is None for v in values):
+            return {name: v for name, v in zip(self._FIELDS, values, strict=True) if v is not None}
+        return dict(zip(self._FIELDS, values, strict=True))
 
     def record(self) -> Message:
         """(topic, payload) of this message."""
@@ -50,6 +52,8 @@ def _typed(kind: str):
         names = [f.name for f in dataclasses.fields(cls)]
         cls._FIELDS = tuple(name for name in names if name not in INDEX_FIELDS)
         cls._INDEX = next((name for name in names if name in INDEX_FIELDS), None)
+        getter = operator.attrgetter(*cls._FIELDS)
+        cls._VALUES = getter if len(cls._FIELDS) > 1 else (lambda m: (getter(m),))
         return cls
 
     return wrap

@@ -180,11 +180,10 @@ class FollowerNode:
 
     def outputs(self, k: int, out: FollowerOutput) -> list[Message]:
         """The output frame of tick k for the agent's output."""
-        rho, phi, alpha = (float(c) for c in out.estimate)
+        rho, phi, alpha = out.estimate.tolist()  # plain floats, as the encoder wants
         i, rid = self.robot, self.run_id
         return [Command(i, rid, k, out.v, out.omega, safety=True if out.safety else None).record(),
-                Estimate(i, rid, k, rho, phi, alpha, [float(c) for c in out.covariance.ravel()],
-                         out.observability).record()]
+                Estimate(i, rid, k, rho, phi, alpha, out.covariance.ravel().tolist(), out.observability).record()]
 
 
 class FollowerGroupNode:

@@ -10,6 +10,7 @@ Layout (deterministic: the same messages give the same bytes)
                 (tick * round(tc * 1e9)), sequence = tick; zstd chunks, closed and flushed to
                 disk every second of sim time, so a killed run keeps everything up to the
                 last whole second.
+    summary     chunk, attachment and metadata indexes (no per-message index), statistics
 
 Reading uses the sequential stream reader, so a truncated file (no summary) yields every
 complete chunk and is flagged ``truncated``.
@@ -27,12 +28,16 @@ from typing import Any, BinaryIO
 from mcap.exceptions import McapError
 from mcap.records import Attachment, Channel, DataEnd, Footer, Message, Metadata
 from mcap.stream_reader import StreamReader
-from mcap.writer import CompressionType, Writer
+from mcap.writer import CompressionType, IndexType, Writer
 
 from flowform_protocol import codec, topics
 
 LIBRARY = "flowform"
 CHUNK_SIZE = 4 * 1024 * 1024  # bytes; chunks normally close on the sim-time schedule first
+#: Chunk, attachment and metadata indexes, no per-message index: a message index costs 16
+#: uncompressed bytes a message (about a third of a 100-robot recording), and every reader
+#: of ours reads chunks in order; a chunk's index still gives its time range.
+INDEX_TYPES = IndexType.CHUNK | IndexType.ATTACHMENT | IndexType.METADATA
 
 
 def scenario_json(scenario_dict: dict[str, Any]) -> str:
@@ -52,7 +57,8 @@ class RecordingWriter:
         moving = topics.moving_obstacles(scenario_dict)
         self.rank = topics.topic_rank(self.n, moving)
         self._file: BinaryIO = open(self.path, "wb")  # noqa: SIM115 - closed in close()
-        self._writer = Writer(self._file, chunk_size=CHUNK_SIZE, compression=CompressionType.ZSTD)
+        self._writer = Writer(self._file, chunk_size=CHUNK_SIZE, compression=CompressionType.ZSTD,
+                              index_types=INDEX_TYPES)
         self._writer.start(profile="", library=LIBRARY)
         channels = topics.channel_topics(self.n, moving)
         used = {kind for _, kind in channels}  # a schema per kind this run has channels of

@@ -25,6 +25,7 @@ __all__ = ["KINDS"]
 _SPEC = {spec.kind: spec for spec in TABLE}
 
 
+@functools.cache  # every message of every tick names its topic; a run has few distinct ones
 def topic(kind: str, robot: int | None = None) -> str:
     """The topic of a message kind (of robot ``robot`` for per-robot kinds)."""
     return _SPEC[kind].topic.format(i=robot)

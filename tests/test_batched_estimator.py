@@ -190,7 +190,8 @@ def test_estimator_implementation_is_validated():
     data = paper_scenario().to_dict()
     assert data["estimator"]["implementation"] == "batched"
     data["estimator"]["implementation"] = "kalman"
-    with pytest.raises(ScenarioError, match=r"estimator\.implementation: expected one of filterpy, batched, got 'kalman'"):
+    with pytest.raises(ScenarioError,
+                       match=r"estimator\.implementation: expected one of filterpy, batched, got 'kalman'"):
         scenario_from_dict(data, "bad")
     data["estimator"]["implementation"] = 3
     with pytest.raises(ScenarioError, match=r"estimator\.implementation: expected one of filterpy, batched, got "):

@@ -251,7 +251,7 @@ def test_replicas_claim_ranges_of_followers(tmp_path):
     scenario = load_scenario(scenario_path).with_overrides(followers=5)
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     cmds = service_commands(scenario_path, scenario, tmp_path / "bus.mcap", "claims", endpoint, None, 5, False, 10.0)
-    follower = [c for name, c in cmds.items() if name.startswith("follower")][0]
+    follower = next(c for name, c in cmds.items() if name.startswith("follower"))
     base = follower[:follower.index("--index")] + follower[follower.index("--index") + 2:]
     cmds = {k: v for k, v in cmds.items() if not k.startswith("follower")}
     cmds["replica-a"] = base + ["--group-size", "3"]

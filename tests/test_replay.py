@@ -116,3 +116,16 @@ def test_replay_to_the_real_service_catches_an_altered_input(tmp_path):
     rewrite(golden, bad, tamper)
     diff, _ = check_service(read_recording(bad), "follower", 3)
     assert diff is not None and diff.tick == 200 and diff.topic in (topics.cmd(3), topics.estimate(3))
+
+
+def test_a_recording_from_before_the_implementation_key_replays_with_filterpy():
+    """Recordings made before estimator.implementation existed ran filterpy's UKF."""
+    from flowform_cli.replay import recorded_scenario
+
+    rec = read_recording(GOLDEN[0])
+    data = rec.scenario
+    assert data["estimator"]["implementation"] == "batched"
+    del data["estimator"]["implementation"]
+    assert recorded_scenario(rec)["estimator"]["implementation"] == "filterpy"
+    data["estimator"]["implementation"] = "batched"
+    assert recorded_scenario(rec)["estimator"]["implementation"] == "batched"
