@@ -7,7 +7,9 @@
 # (`down` after each run: podman-compose cannot replace containers of a different scale.)
 #
 # Variables: FLOWFORM_SCENARIO (a path inside the image, relative to /app),
-# FLOWFORM_FOLLOWERS (follower replicas = the world's --followers), FLOWFORM_RUN_ID.
+# FLOWFORM_FOLLOWERS (follower replicas = the world's --followers), FLOWFORM_RUN_ID,
+# FLOWFORM_GROUP_SIZE (followers per replica; e.g. 100 robots in 4 replicas:
+#   FLOWFORM_FOLLOWERS=99 FLOWFORM_GROUP_SIZE=25 flowform up --scale follower=4).
 # Recordings: ./out/<run id>.mcap.
 name: flowform
 
@@ -43,9 +45,12 @@ services:
     depends_on: [world]
     command: [python, -m, flowform_services.leader]
 
-  follower:              # scaled; each replica claims a free robot index from the world
-    <<: *service
+  follower:              # scaled; each replica claims a free robot index from the world, or with
+    <<: *service         # FLOWFORM_GROUP_SIZE=K up to K consecutive ones (one process, one batch)
     depends_on: [world]
+    environment:
+      <<: *environment
+      FLOWFORM_GROUP_SIZE: ${FLOWFORM_GROUP_SIZE:-1}
     deploy:
       mode: replicated   # the default, but podman-compose reads replicas only with it
       replicas: ${FLOWFORM_FOLLOWERS:-2}

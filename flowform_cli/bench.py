@@ -410,6 +410,22 @@ def bench_scale(repeats: int, seconds: float = 1.0, plot: Path | None = Path("ou
         print(f"  replay --check: {replay:.2f} s, {'ok' if diff is None else diff}, {compared} comparisons; "
               f"the run took {run.wall_time:.2f} s ({run.wall_time / replay:.1f}x)")
 
+        # replay --check of the paper run against the co-simulation over the bus that made it
+        paper = load_scenario(PAPER)
+        path = Path(tmp) / "paper.json"
+        path.write_text(json.dumps(paper.to_dict()))
+        out = Path(tmp) / "paper.mcap"
+        cmds = service_commands(path, paper, out, "scale-paper", f"tcp/127.0.0.1:{free_port()}",
+                                None, None, False, 60.0)
+        result = run_cosim(cmds)
+        if result.ok:
+            start = time.perf_counter()
+            diff, _ = check_in_process(read_recording(out))
+            replay = time.perf_counter() - start
+            print(f"replay --check of the paper run ({result.summary['ticks']} ticks, 3 robots): {replay:.2f} s, "
+                  f"{'ok' if diff is None else diff}; the co-simulation took {result.wall_time:.2f} s "
+                  f"({result.wall_time / replay:.1f}x)")
+
         # the logger's resident memory over a bus run at n = 100 (as fast as possible)
         mem_seconds = 30.0
         scenario = _scaled(100, mem_seconds, "batched")

@@ -367,7 +367,8 @@ def launch_plan(files: list[Path] | None, scale_items: list[str], out: Path | No
     for name, count in scale.items():  # deploy.replicas: ${VAR...} -> VAR=N, so its users agree
         replicas = (raw["services"][name].get("deploy") or {}).get("replicas")
         m = _VAR.fullmatch(replicas.strip()) if isinstance(replicas, str) else None
-        if m and (m["braced"] or m["named"]):
+        grouped = (env.get("FLOWFORM_GROUP_SIZE") or "1") != "1"  # replicas host ranges: the count is not theirs
+        if m and (m["braced"] or m["named"]) and not grouped:
             env[m["braced"] or m["named"]] = str(count)
     doc = interpolate(raw, env)
     if WORLD not in doc["services"]:
@@ -417,10 +418,16 @@ def _check_followers(services: list[LocalService]) -> None:
     wanted = _option(world.argv, "--followers") if world else None
     if wanted is None or not followers or not wanted.isdigit():
         return
+    # a replica with FLOWFORM_GROUP_SIZE (or --group-size) K claims up to K followers
+    sizes = [int(_option(s.argv, "--group-size") or s.env.get("FLOWFORM_GROUP_SIZE") or 1) for s in followers]
     replicas = sum(s.replicas for s in followers)
-    if int(wanted) != replicas:
+    hosted = sum(s.replicas * k for s, k in zip(followers, sizes, strict=True))
+    if max(sizes) == 1 and int(wanted) != replicas:
         raise UsageError(f"the world runs with --followers {wanted} but {replicas} follower replica(s) would "
                      f"run (use --scale {followers[0].name}={wanted})")
+    if max(sizes) > 1 and not hosted - max(sizes) < int(wanted) <= hosted:
+        raise UsageError(f"the world runs with --followers {wanted} but {replicas} follower replica(s) of up to "
+                         f"{max(sizes)} followers each would host {hosted} (too few, or a replica with none)")
 
 
 def run_up(files: list[Path] | None, scale_items: list[str], out: Path | None = None,

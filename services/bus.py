@@ -191,9 +191,15 @@ class Bus:
                          congestion_control=zenoh.CongestionControl.BLOCK)
 
     # -- closing --------------------------------------------------------------------------
+    def _drain(self) -> None:
+        with contextlib.suppress(queue.Empty):
+            while True:
+                self.inbox.get_nowait()
+
     def close(self) -> None:
         """Undeclare everything first (a session with live subscribers can hang at close)."""
         for entity in self._declared:
+            self._drain()  # undeclaring waits for running callbacks: none may wait on a full inbox
             with contextlib.suppress(zenoh.ZError):
                 entity.undeclare()
         self._declared.clear()

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import queue
 import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -28,6 +29,7 @@ if TYPE_CHECKING:
     from flowform_services.viewer import LiveView
 
 SERVICE = "logger"
+LOG_BACKLOG = 50  # frames (ticks) received and not yet written
 
 
 class LogStream:
@@ -78,6 +80,10 @@ def main(argv: list[str] | None = None) -> int:
 
 def record(bus: Bus, args: argparse.Namespace) -> int:
     """Write the run to ``args.out``; whatever happens, the file is closed and readable."""
+    # A bounded inbox: a logger that falls behind blocks its Zenoh callback, and the reliable,
+    # blocking /world/log makes the world wait, instead of frames piling up here (memory
+    # stays flat however long the run).
+    bus.inbox = queue.Queue(maxsize=LOG_BACKLOG)
     bus.watch_liveliness()
     scenario = fetch_scenario(bus, args.startup_timeout)
     out = args.out / f"{args.run_id}.mcap" if args.out.is_dir() else args.out
