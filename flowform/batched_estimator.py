@@ -13,9 +13,10 @@ update   Z_i = G chi_i,  z = circular mean,  S = sum_i Wc_i e_i e_i^T + R,  e_i 
          Pxz = sum_i Wc_i r_i e_i^T,  K = Pxz S^-1
          x = x + K wrap(y - z),  P = P - K S K^T,  then angles wrapped and rho >= RHO_MIN
 
-Determinism: every reduction (over sigma points, over matrix dimensions) is written as a
-fixed sequence of element-wise operations, never a BLAS call whose blocking may depend on the
-array's size, and the 3x3 Cholesky factor and the 2x2 inverse are closed forms.  So a
+Determinism: every reduction (over sigma points, over matrix dimensions) is a fixed sequence
+of element-wise operations (numpy sums fewer than 8 terms in order), never a BLAS product whose
+blocking may depend on the array's size; the 2x2 inverse is the closed form and the Cholesky
+factors come from LAPACK one matrix at a time.  So a
 follower's result depends on its own inputs only, not on how many followers share the batch
 or in which order: grouping the followers over processes gives the same bits (tested).  It
 agrees with filterpy to rounding (1e-9 over 10 000 ticks, tested), not bit for bit, which is
@@ -40,40 +41,24 @@ def _wrap(a: np.ndarray) -> np.ndarray:
 
 
 def cholesky3(m: np.ndarray) -> np.ndarray:
-    """Lower-triangular L with L L^T = m for stacked (..., 3, 3) symmetric positive-definite m.
+    """Lower-triangular L with L L^T = m for stacked (..., 3, 3) symmetric positive-definite m
+    (LAPACK, one matrix at a time: each factor is the same whatever else the stack holds).
 
     Raises numpy.linalg.LinAlgError where a matrix is not positive definite (as filterpy's
     ``numpy.linalg.cholesky`` does)."""
-    a = m
-    with np.errstate(invalid="ignore", divide="ignore"):  # reported below, as one error
-        l00 = np.sqrt(a[..., 0, 0])
-        l10 = a[..., 1, 0] / l00
-        l20 = a[..., 2, 0] / l00
-        l11 = np.sqrt(a[..., 1, 1] - l10 * l10)
-        l21 = (a[..., 2, 1] - l20 * l10) / l11
-        l22 = np.sqrt(a[..., 2, 2] - l20 * l20 - l21 * l21)
-    out = np.zeros(m.shape)
-    out[..., 0, 0], out[..., 1, 0], out[..., 2, 0] = l00, l10, l20
-    out[..., 1, 1], out[..., 2, 1], out[..., 2, 2] = l11, l21, l22
-    if not np.all(np.isfinite(out)):
-        raise np.linalg.LinAlgError("Matrix is not positive definite")
-    return out
+    return np.linalg.cholesky(m)
 
 
 def _weighted_sum(weights: np.ndarray, values: np.ndarray) -> np.ndarray:
-    """sum_i w_i values[:, i] over the sigma-point axis 1, in the fixed order i = 0, 1, ..."""
-    acc = weights[0] * values[:, 0]
-    for i in range(1, len(weights)):
-        acc = acc + weights[i] * values[:, i]
-    return acc
+    """sum_i w_i values[:, i] over the sigma-point axis 1 (7 terms, summed in order i = 0, 1, ...
+    element by element: numpy adds fewer than 8 terms sequentially, whatever the batch size)."""
+    shape = (1, len(weights)) + (1,) * (values.ndim - 2)
+    return (values * weights.reshape(shape)).sum(axis=1)
 
 
 def _weighted_outer(weights: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """sum_i w_i a_i b_i^T for a (F, K, m), b (F, K, n): (F, m, n), fixed order over i."""
-    acc = weights[0] * (a[:, 0, :, None] * b[:, 0, None, :])
-    for i in range(1, len(weights)):
-        acc = acc + weights[i] * (a[:, i, :, None] * b[:, i, None, :])
-    return acc
+    """sum_i w_i a_i b_i^T for a (F, K, m), b (F, K, n): (F, m, n), summed as _weighted_sum."""
+    return ((a * weights[None, :, None])[:, :, :, None] * b[:, :, None, :]).sum(axis=1)
 
 
 def _matmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
