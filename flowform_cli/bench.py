@@ -284,15 +284,22 @@ def _scaled(n: int, seconds: float, implementation: str) -> Scenario:
 
 def _tick_loop(scenario: Scenario) -> float:
     """Seconds per tick of the in-process runner's tick loop (node set-up and recording excluded)."""
+    return _tick_loop_cpu(scenario)[0]
+
+
+def _tick_loop_cpu(scenario: Scenario) -> tuple[float, float]:
+    """(wall, CPU) seconds per tick of the in-process runner's tick loop.  On a shared machine
+    the CPU time is the steadier figure: it leaves out the time other work takes the core."""
     from flowform_cli.runner import robot_nodes, step_tick
     from flowform_protocol.nodes import WorldNode
 
     world, robots = WorldNode(scenario, "bench"), robot_nodes(scenario, "bench")
     previous: dict[str, dict] = {}
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     while not world.done:
         _, previous = step_tick(world, robots, previous)
-    return (time.perf_counter() - start) / (world.tick + 1)
+    ticks = world.tick + 1
+    return (time.perf_counter() - start) / ticks, (time.process_time() - cpu) / ticks
 
 
 def _rss_sampler(run_id: str, service: str, samples: list[tuple[float, float]]):
@@ -335,6 +342,7 @@ def bench_scale(repeats: int, seconds: float = 1.0, plot: Path | None = Path("ou
     implementations, and over the bus with the followers in 4 group processes; then the
     realtime pace at n = 100, the recording, replay --check and the logger's memory."""
     import json
+    import resource
     import tempfile
 
     from flowform_cli.cosim import free_port, run_cosim, service_commands
@@ -342,20 +350,31 @@ def bench_scale(repeats: int, seconds: float = 1.0, plot: Path | None = Path("ou
     from flowform_cli.runner import run_in_process
     from flowform_protocol.recording import read_recording
 
+    def children_cpu() -> float:
+        usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+        return usage.ru_utime + usage.ru_stime
+
     sizes = (3, 10, 30, 100, 300)
     print(f"scale: per-tick cost, {seconds:g} s of the paper scenario per run (median of {repeats}); in process: "
-          "tick loop, recording excluded; bus: followers in min(4, n-1) group processes, as fast as possible")
-    print("  robots  filterpy us/tick  batched us/tick  ratio  batched us/follower  bus us/tick  bus/batched")
+          "tick loop, recording excluded; bus: followers in min(4, n-1) group processes, as fast as possible, "
+          "tick loop (start-up excluded); CPU: this process's (in process), all service processes' (bus, "
+          "start-up included)")
+    print("                 in process, wall us/tick         in process, CPU us/tick           bus, us/tick")
+    print("  robots  filterpy  batched  ratio  us/fol.   filterpy  batched  ratio  us/fol.    wall  wall/batched"
+          "    CPU")
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for n in sizes:
-            fp = statistics.median(_tick_loop(_scaled(n, seconds, "filterpy")) for _ in range(repeats))
-            bt = statistics.median(_tick_loop(_scaled(n, seconds, "batched")) for _ in range(repeats))
+            fps = [_tick_loop_cpu(_scaled(n, seconds, "filterpy")) for _ in range(repeats)]
+            bts = [_tick_loop_cpu(_scaled(n, seconds, "batched")) for _ in range(repeats)]
+            fp, fc = statistics.median(f[0] for f in fps), statistics.median(f[1] for f in fps)
+            bt, bc = statistics.median(b[0] for b in bts), statistics.median(b[1] for b in bts)
             scenario = _scaled(n, seconds, "batched")
             path = Path(tmp) / f"s{n}.json"
             path.write_text(json.dumps(scenario.to_dict()))
-            bus = []
+            bus, bus_cpu = [], []
             for r in range(repeats):
+                before = children_cpu()
                 cmds = service_commands(path, scenario, Path(tmp) / "bus.mcap", f"scale{n}-{r}",
                                         f"tcp/127.0.0.1:{free_port()}", None, None, False, 60.0,
                                         groups=min(4, n - 1))
@@ -364,14 +383,18 @@ def bench_scale(repeats: int, seconds: float = 1.0, plot: Path | None = Path("ou
                     print(f"  n={n}: co-simulation failed: {result.errors[:1]}")
                     break
                 bus.append(result.summary["wall"] / result.summary["ticks"])
+                bus_cpu.append((children_cpu() - before) / result.summary["ticks"])
             bs = statistics.median(bus) if bus else float("nan")
-            rows.append((n, fp, bt, bs))
-            print(f"  {n:>6} {fp * 1e6:17.0f} {bt * 1e6:16.0f} {fp / bt:6.1f} {bt / (n - 1) * 1e6:20.1f} "
-                  f"{bs * 1e6:12.0f} {bs / bt:12.2f}")
+            bsc = statistics.median(bus_cpu) if bus_cpu else float("nan")
+            rows.append((n, fp, bt, bs, fc, bc))
+            print(f"  {n:>6} {fp * 1e6:9.0f} {bt * 1e6:8.0f} {fp / bt:6.1f} {bt / (n - 1) * 1e6:8.1f}   "
+                  f"{fc * 1e6:8.0f} {bc * 1e6:8.0f} {fc / bc:6.1f} {bc / (n - 1) * 1e6:8.1f} "
+                  f"{bs * 1e6:7.0f} {bs / bt:13.2f} {bsc * 1e6:6.0f}")
         tc = load_scenario(PAPER).tc
         at100 = next(r for r in rows if r[0] == 100)
-        print(f"  n = 100: batched in process is {tc / at100[2]:.1f}x faster than real time (tc = {tc * 1e3:g} ms), "
-              f"{at100[2] / (99) * 1e6:.1f} us per follower; filterpy {tc / at100[1]:.2f}x")
+        print(f"  n = 100: batched in process is {tc / at100[2]:.1f}x faster than real time by wall time, "
+              f"{tc / at100[5]:.1f}x by CPU time (tc = {tc * 1e3:g} ms), {at100[5] / 99 * 1e6:.1f} us CPU per "
+              f"follower; filterpy {tc / at100[1]:.2f}x / {tc / at100[4]:.2f}x")
 
         # realtime over the bus, n = 100 in 4 groups, against the bare pacing loop, one run
         rt_seconds = 10.0
@@ -397,18 +420,23 @@ def bench_scale(repeats: int, seconds: float = 1.0, plot: Path | None = Path("ou
         rec_seconds = 10.0
         scenario = _scaled(100, rec_seconds, "batched")
         out = Path(tmp) / "rec.mcap"
+        cpu = time.process_time()
         run = run_in_process(scenario, out, "bench")
-        loop = _tick_loop(scenario) * run.ticks
+        run_cpu = time.process_time() - cpu
+        loop_wall, loop_cpu = _tick_loop_cpu(scenario)
+        loop = loop_wall * run.ticks
         size = out.stat().st_size
-        start = time.perf_counter()
+        start, cpu = time.perf_counter(), time.process_time()
         diff, compared = check_in_process(read_recording(out))
-        replay = time.perf_counter() - start
+        replay, replay_cpu = time.perf_counter() - start, time.process_time() - cpu
         print(f"recording, n = 100, {rec_seconds:g} s: {size / 1e6:.1f} MB = {size / rec_seconds / 1e6:.2f} MB per sim "
               f"second ({size / rec_seconds * 120 / 1e6:.0f} MB for 120 s); run {run.wall_time:.2f} s of which "
               f"recording {max(0.0, run.wall_time - loop):.2f} s "
               f"({size / 1e6 / max(1e-9, run.wall_time - loop):.1f} MB/s)")
-        print(f"  replay --check: {replay:.2f} s, {'ok' if diff is None else diff}, {compared} comparisons; "
-              f"the run took {run.wall_time:.2f} s ({run.wall_time / replay:.1f}x)")
+        print(f"  CPU: run {run_cpu:.2f} s, of which recording {max(0.0, run_cpu - loop_cpu * run.ticks):.2f} s "
+              f"({size / 1e6 / max(1e-9, run_cpu - loop_cpu * run.ticks):.1f} MB/s)")
+        print(f"  replay --check: {replay:.2f} s ({replay_cpu:.2f} s CPU), {'ok' if diff is None else diff}, "
+              f"{compared} comparisons; the run took {run.wall_time:.2f} s ({run.wall_time / replay:.1f}x)")
 
         # replay --check of the paper run against the co-simulation over the bus that made it
         paper = load_scenario(PAPER)
@@ -417,14 +445,17 @@ def bench_scale(repeats: int, seconds: float = 1.0, plot: Path | None = Path("ou
         out = Path(tmp) / "paper.mcap"
         cmds = service_commands(path, paper, out, "scale-paper", f"tcp/127.0.0.1:{free_port()}",
                                 None, None, False, 60.0)
+        before = children_cpu()
         result = run_cosim(cmds)
+        cosim_cpu = children_cpu() - before
         if result.ok:
-            start = time.perf_counter()
+            start, cpu = time.perf_counter(), time.process_time()
             diff, _ = check_in_process(read_recording(out))
-            replay = time.perf_counter() - start
-            print(f"replay --check of the paper run ({result.summary['ticks']} ticks, 3 robots): {replay:.2f} s, "
-                  f"{'ok' if diff is None else diff}; the co-simulation took {result.wall_time:.2f} s "
-                  f"({result.wall_time / replay:.1f}x)")
+            replay, replay_cpu = time.perf_counter() - start, time.process_time() - cpu
+            print(f"replay --check of the paper run ({result.summary['ticks']} ticks, 3 robots): {replay:.2f} s "
+                  f"({replay_cpu:.2f} s CPU), {'ok' if diff is None else diff}; the co-simulation took "
+                  f"{result.wall_time:.2f} s ({cosim_cpu:.2f} s CPU in its processes): "
+                  f"{result.wall_time / replay:.1f}x by wall time")
 
         # the logger's resident memory over a bus run at n = 100 (as fast as possible)
         mem_seconds = 30.0

@@ -22,8 +22,13 @@ class MessageError(ValueError):
     """A message that is not valid JSON or does not match its schema (one line)."""
 
 
+#: json.dumps with these options builds a new encoder each call; every message is encoded,
+#: so one encoder (the same options, the same bytes) is kept.
+_ENCODER = json.JSONEncoder(separators=(",", ":"), allow_nan=False)
+
+
 def encode(payload: dict[str, Any]) -> bytes:
-    return json.dumps(payload, separators=(",", ":"), allow_nan=False).encode()
+    return _ENCODER.encode(payload).encode()
 
 
 def decode(data: bytes) -> dict[str, Any]:

@@ -34,7 +34,7 @@ class _Message:
     def payload(self) -> dict[str, Any]:
         """The message as its schema's JSON object."""
         values = self._VALUES(self)  # one C call for all fields (a per-message hot path)
-        if any(v is None for v in values):
+        if None in values:  # fields are plain floats, ints, strings, lists: never equal to None
             return {name: v for name, v in zip(self._FIELDS, values, strict=True) if v is not None}
         return dict(zip(self._FIELDS, values, strict=True))
 
