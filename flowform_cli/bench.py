@@ -485,17 +485,19 @@ def bench_scale(repeats: int, seconds: float = 1.0, plot: Path | None = Path("ou
         plot.parent.mkdir(parents=True, exist_ok=True)
         fig, ax = plt.subplots(figsize=(7, 4.5))
         ns = [r[0] for r in rows]
-        for col, label in ((1, "in process, filterpy"), (2, "in process, batched"), (3, "bus, 4 follower groups")):
-            ax.plot(ns, [r[col] * 1e3 for r in rows], "o-", label=label)
+        for col, label, style in ((1, "in process, filterpy, wall", "o-C0"), (4, "in process, filterpy, CPU", "o--C0"),
+                                  (2, "in process, batched, wall", "o-C1"), (5, "in process, batched, CPU", "o--C1"),
+                                  (3, "bus, 4 follower groups, wall", "o-C2")):
+            ax.plot(ns, [r[col] * 1e3 for r in rows], style, label=label)
         ax.axhline(tc * 1e3, color="grey", ls="--", label=f"real time (tc = {tc * 1e3:g} ms)")
         ax.axhline(tc * 1e2, color="grey", ls=":", label="10x faster than real time")
         ax.set_xscale("log")
         ax.set_yscale("log")
         ax.set_xlabel("robots n")
-        ax.set_ylabel("wall time per tick, ms")
+        ax.set_ylabel("time per tick, ms")
         ax.set_title("flowform: per-tick cost against the number of robots")
         ax.grid(True, which="both", alpha=0.3)
-        ax.legend()
+        ax.legend(fontsize=8)
         fig.tight_layout()
         fig.savefig(plot, dpi=120)
         print(f"plot: {plot}")
