@@ -236,3 +236,20 @@ def test_podman_compose_runs_the_containers_and_records_like_in_process(tmp_path
     assert len(codes) == 3 + FOLLOWERS and set(codes.values()) == {"0"}, exits
     assert '"done": "timeout", "ticks": 201' in run.stdout
     assert_equals_in_process(recordings / "podman-test.mcap", scenario, "podman-test", tmp_path)
+
+
+def test_up_with_grouped_replicas_keeps_the_worlds_follower_count(capsys, monkeypatch):
+    """FLOWFORM_GROUP_SIZE=25: 4 replicas host the 99 followers of FLOWFORM_FOLLOWERS=99, so
+    --scale sets only the replica count; 3 replicas (75 followers) are refused."""
+    monkeypatch.setenv("FLOWFORM_FOLLOWERS", "99")
+    monkeypatch.setenv("FLOWFORM_GROUP_SIZE", "25")
+    monkeypatch.delenv("FLOWFORM_SCENARIO", raising=False)
+    assert main(["up", "-f", str(COMPOSE), "--scale", "follower=4", "--dry-run"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    cmds = {line.split(":", 1)[0]: line.split(": ", 1)[1].split() for line in lines}
+    world = cmds["world"]
+    assert world[world.index("--followers") + 1] == "99"
+    followers = [cmd for name, cmd in cmds.items() if name.startswith("follower_")]
+    assert len(followers) == 4 and all("FLOWFORM_GROUP_SIZE=25" in cmd for cmd in followers)
+    assert main(["up", "-f", str(COMPOSE), "--scale", "follower=3", "--dry-run"]) == 2
+    assert "would host 75" in capsys.readouterr().err
