@@ -25,6 +25,7 @@ __all__ = ["KINDS"]
 _SPEC = {spec.kind: spec for spec in TABLE}
 
 
+@functools.cache  # every message of every tick names its topic; a run has few distinct ones
 def topic(kind: str, robot: int | None = None) -> str:
     """The topic of a message kind (of robot ``robot`` for per-robot kinds)."""
     return _SPEC[kind].topic.format(i=robot)
@@ -73,6 +74,41 @@ def robot_of_stream(stream: str) -> int | None:
     parts = stream.split("/")
     if len(parts) == 4 and parts[1] == "robot" and parts[3] == "out" and parts[2].isdigit():
         return int(parts[2])
+    return None
+
+
+def group_stream(robots: list[int]) -> str:
+    """The stream id of a process hosting ``robots``: ``i`` for one robot, ``a-b`` for the
+    consecutive robots a..b of a follower group (``/world/to/a-b``, ``/robot/a-b/out``)."""
+    return str(robots[0]) if len(robots) == 1 else f"{robots[0]}-{robots[-1]}"
+
+
+def parse_range(text: str) -> list[int] | None:
+    """``"i"`` -> [i], ``"a-b"`` (a <= b) -> [a..b]; None if it is neither."""
+    first, sep, last = text.partition("-")
+    if not first.isdigit() or (sep and not last.isdigit()):
+        return None
+    a, b = int(first), int(last) if sep else int(first)
+    return list(range(a, b + 1)) if a <= b else None
+
+
+def robots_of_stream(stream: str) -> list[int] | None:
+    """Robots of a /robot/<i>/out or /robot/<a-b>/out stream, else None."""
+    parts = stream.split("/")
+    if len(parts) == 4 and parts[1] == "robot" and parts[3] == "out":
+        return parse_range(parts[2])
+    return None
+
+
+def robots_of_service(service: str) -> list[int] | None:
+    """Robots a service hosts (``leader``, ``follower-<i>``, ``followers-<a>-<b>``), else None."""
+    if service == "leader":
+        return [1]
+    name, _, rest = service.partition("-")
+    if name == "follower" and rest.isdigit():
+        return [int(rest)]
+    if name == "followers":
+        return parse_range(rest)
     return None
 
 
@@ -175,3 +211,9 @@ def key_expr(run_id: str, stream: str = "") -> str:
 def service_name(robot: int) -> str:
     """The service (process and liveliness token) name of robot i: ``leader`` or ``follower-<i>``."""
     return "leader" if robot == 1 else f"follower-{robot}"
+
+
+def group_service_name(robots: list[int]) -> str:
+    """The service name of a process hosting followers ``robots`` (consecutive):
+    ``follower-<i>`` for one, ``followers-<a>-<b>`` for a group."""
+    return service_name(robots[0]) if len(robots) == 1 else f"followers-{robots[0]}-{robots[-1]}"
