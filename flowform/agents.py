@@ -11,11 +11,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from flowform.control import formation_command
+from flowform.control import SmoothFormationControl, formation_command
+from flowform.conventions import wrap
 from flowform.estimator import RelativeStateEstimator
+from flowform.excitation import BearingExcitation
 from flowform.kinematics import line_of_sight_rate
 from flowform.navigation import LeaderCommand, LeaderController, build_field, trace_streamline
 from flowform.panel import PanelField
+from flowform.reference import SetpointReference
 from flowform.safety import SafetyParams, safe_command
 from flowform.scenario import Scenario
 
@@ -88,6 +91,8 @@ class FollowerOutput:
     covariance: np.ndarray   # 3x3
     observability: float     # line-of-sight rate on the estimate, rad/s
     safety: bool = False     # the safety layer overrode the formation command
+    excitation: float | None = None  # the bearing excitation's offset, rad, while it runs
+    desired: tuple[float, float] | None = None  # the (rho_d, phi_d) tracked this tick
 
 
 class FollowerAgent:
@@ -103,26 +108,63 @@ class FollowerAgent:
         form = scenario.formation
         self.index = index
         self.tc = scenario.tc
-        self.desired = (spec.distance, spec.bearing)
+        self.reference = SetpointReference(spec.distance, spec.bearing, form["transition_time"])
         self.gains = tuple(form["gains"])
         self.limits = (form["max_speed"], form["max_turn_rate"], form["min_bearing_sine"])
+        transient = scenario.transient()
+        self.smooth = None if transient is None else SmoothFormationControl(self.gains, *self.limits, transient,
+                                                                             self.tc)
+        self.excitation = BearingExcitation(scenario.excitation(), self.tc, scenario.estimator["bearing_noise_var"])
         self.initial_distance = spec.initial_distance
         self.params = scenario.estimator
         self.filter: RelativeStateEstimator | None = None
         self.last_command = (0.0, 0.0)
+        self.observability = 0.0  # the line-of-sight rate of the last tick
+        self.tick = 0
         self.safety = scenario.safety("follower")
 
+    @property
+    def desired(self) -> tuple[float, float]:
+        """The (rho_d, phi_d) the follower tracks now."""
+        return self.reference.at(self.tick * self.tc)[:2]
+
+    def set_setpoint(self, tick: int, distance: float, bearing: float) -> None:
+        """A formation transformation: from tick ``tick`` on, move to (distance, bearing)."""
+        self.reference.change(tick * self.tc, distance, bearing)
+
     def step(self, measurement: tuple[float, float], leader_previous: tuple[float, float],
-             proximity: Proximity | None = None) -> FollowerOutput:
+             proximity: Proximity | None = None, tick: int | None = None) -> FollowerOutput:
+        """One tick: the filter (:meth:`estimate`), then the command (:meth:`command`)."""
+        self.estimate(measurement, leader_previous)
+        return self.command(leader_previous, proximity, tick)
+
+    def estimate(self, measurement: tuple[float, float], leader_previous: tuple[float, float]) -> None:
+        """The estimation half: predict over the last tick and update with y_k."""
         if self.filter is None:
             self.filter = RelativeStateEstimator(self.tc, measurement, self.initial_distance, self.params)
         else:
             self.filter.predict(leader_previous, self.last_command)
             self.filter.update(measurement)
+
+    def command(self, leader_previous: tuple[float, float], proximity: Proximity | None = None,
+                tick: int | None = None) -> FollowerOutput:
+        """The command half, on the filter's estimate: setpoint reference (+ excitation), the
+        formation law, the safety layer."""
+        if tick is not None:
+            self.tick = tick
+        t = self.tick * self.tc
         x = self.filter.x
         state = (float(x[0]), float(x[1]), float(x[2]))
-        v, omega = formation_command(state, leader_previous, self.desired, self.gains, *self.limits)
+        rho_d, phi_d, rho_rate, phi_rate = self.reference.at(t)
+        offset, offset_rate = self.excitation.offset(t, state[0], state[1], self.last_command[1])
+        if self.smooth is None:
+            v, omega = formation_command(state, leader_previous, (rho_d, phi_d + offset), self.gains, *self.limits)
+        else:
+            v, omega = self.smooth.command(state, leader_previous, (rho_d, wrap(phi_d + offset)),
+                                           (rho_rate, phi_rate + offset_rate), self.last_command)
         v, omega, overridden = _filtered(self.safety, v, omega, proximity)
-        observability = line_of_sight_rate(x, leader_previous, self.last_command)
+        self.observability = line_of_sight_rate(x, leader_previous, self.last_command)
         self.last_command = (v, omega)  # what was applied: the filter predicts with it
-        return FollowerOutput(v, omega, x.copy(), self.filter.P.copy(), observability, overridden)
+        self.tick += 1
+        return FollowerOutput(v, omega, x.copy(), self.filter.P.copy(), self.observability, overridden,
+                              offset if self.excitation.active else None, (rho_d, phi_d))

@@ -9,11 +9,21 @@ Definitions (robots i = 1..n, followers i >= 2, truth from the recorded true pos
 * per follower, estimation errors |estimate - truth| after ``ESTIMATION_WARMUP`` s:
   ``max_bearing_estimation_error`` (rad, wrapped), ``max_distance_estimation_error`` (m);
   formation errors of the true state after ``FORMATION_WARMUP`` s:
-  ``rms_distance_error`` = rms(rho - rho_d), ``rms_bearing_error`` = rms(wrap(phi - phi_d));
+  ``rms_distance_error`` = rms(rho - rho_d), ``rms_bearing_error`` = rms(wrap(phi - phi_d)),
+  against the reference the follower tracks at each tick (constant unless the formation is
+  transformed: reference.py rebuilt from the /formation messages; without the excitation's
+  offset, which is part of its cost);
   ``unobservable_fraction``: share of ticks whose observability indicator (the line-of-sight
   rate on the estimate, kinematics.py) is below ``estimator.observability_threshold``;
   ``rms_distance_error_after_override``: rms(rho - rho_d) from ``REFORM_TIME`` s after the
   safety layer last acted on any robot (``last_override_time``) to the end.
+* per follower, the smoothness of its commands (v, omega):  ``v_sign_changes``, how often v
+  changes sign (a tick with |v| < ``STANDSTILL`` m/s belongs to neither sign, so a stop in
+  between is one change, not two); ``omega_total_variation`` = sum |omega(k+1) - omega(k)|,
+  rad/s; ``longest_at_bound``, the longest run of consecutive ticks after ``BOUND_WARMUP`` s
+  with |v| or |omega| within ``AT_BOUND`` of its bound, s.
+* ``min_robot_separation``: the smallest distance between any two robots' discs over the run,
+  m (negative = they overlapped); ``formation_changes``: the (t, robots) of every change.
 * per robot (``robots["i"]``): ``min_clearance`` of its disc, and ``override_fraction``, the
   share of ticks its safety layer overrode its command.
 """
@@ -28,11 +38,15 @@ import numpy as np
 from flowform.conventions import wrap
 from flowform.geometry import signed_distance
 from flowform.kinematics import relative_state
+from flowform.reference import SetpointReference
 from flowform.scenario import Scenario
 
 ESTIMATION_WARMUP = 10.0  # s
 FORMATION_WARMUP = 20.0  # s
 REFORM_TIME = 10.0  # s after the safety layer last acted, when the formation should have re-formed
+BOUND_WARMUP = 5.0  # s
+AT_BOUND = 0.98  # a command at >= 98 % of its bound counts as at the bound (the saturation is smooth)
+STANDSTILL = 1e-3  # m/s: |v| below this has no sign
 
 
 @dataclass(frozen=True)
@@ -48,6 +62,8 @@ class RunRecord:
         end: (kind, message, t) of the event that ended the run, None if none did.
         obstacle_offsets: per moving obstacle k, its (T, 2) displacement d(t) tick by tick.
         overrides: per robot, (T,) whether its safety layer overrode its command, tick by tick.
+        commands: per follower i, its (K, 2) commands (v, omega) tick by tick.
+        formation_changes: (tick, [{robot, distance, bearing}, ...]) of every /formation message.
     """
 
     run_id: str | None
@@ -58,6 +74,8 @@ class RunRecord:
     end: tuple[str, str, float] | None
     obstacle_offsets: dict[int, np.ndarray] = field(default_factory=dict)
     overrides: list[np.ndarray] = field(default_factory=list)
+    commands: dict[int, np.ndarray] = field(default_factory=dict)
+    formation_changes: list[tuple[int, list[dict[str, Any]]]] = field(default_factory=list)
 
 
 def relative_states(leader_poses: np.ndarray, follower_poses: np.ndarray) -> np.ndarray:
@@ -95,6 +113,7 @@ def compute_metrics(scenario: Scenario, run: RunRecord) -> dict[str, Any]:
     last_override = max((int(a[-1]) for a in acted if len(a)), default=None)
 
     followers: dict[str, dict[str, Any]] = {}
+    references = desired_references(scenario, run)
     threshold = scenario.estimator["observability_threshold"]
     for spec in scenario.followers:
         i = spec.index
@@ -105,16 +124,19 @@ def compute_metrics(scenario: Scenario, run: RunRecord) -> dict[str, Any]:
         t = np.arange(count) * tc
         warm = t >= ESTIMATION_WARMUP
         settled = t >= FORMATION_WARMUP
+        desired = references[i][:count]
+        rho_error, phi_error = truth[:, 0] - desired[:, 0], wrap(truth[:, 1] - desired[:, 1])
         followers[str(i)] = {
             "max_bearing_estimation_error": _max(np.abs(wrap(est[warm, 1] - truth[warm, 1]))),
             "max_distance_estimation_error": _max(np.abs(est[warm, 0] - truth[warm, 0])),
-            "rms_distance_error": _rms(truth[settled, 0] - spec.distance),
-            "rms_bearing_error": _rms(wrap(truth[settled, 1] - spec.bearing)),
-            "final_distance_error": float(truth[-1, 0] - spec.distance) if count else None,
-            "final_bearing_error": float(wrap(truth[-1, 1] - spec.bearing)) if count else None,
+            "rms_distance_error": _rms(rho_error[settled]),
+            "rms_bearing_error": _rms(phi_error[settled]),
+            "final_distance_error": float(rho_error[-1]) if count else None,
+            "final_bearing_error": float(phi_error[-1]) if count else None,
             "unobservable_fraction": float(np.mean(obs < threshold)) if count else None,
             "rms_distance_error_after_override": None if last_override is None else
-            _rms(truth[t >= (last_override * tc + REFORM_TIME), 0] - spec.distance),
+            _rms(rho_error[t >= (last_override * tc + REFORM_TIME)]),
+            **command_smoothness(run.commands.get(i, np.zeros((0, 2))), scenario.formation, tc),
         }
     end = run.end
     return {
@@ -129,10 +151,77 @@ def compute_metrics(scenario: Scenario, run: RunRecord) -> dict[str, Any]:
         "time_to_goal": float(end[2]) if end and end[0] == "arrived" else None,
         "min_clearance": float(clearance) if np.isfinite(clearance) else None,
         "collisions": collided,
+        "min_robot_separation": min_separation(run.poses, scenario.robot_radius),
+        "formation_changes": [{"t": k * tc, "robots": [c["robot"] for c in changes]}
+                              for k, changes in run.formation_changes],
         "followers": followers,
         "robots": robots,
         "last_override_time": None if last_override is None else last_override * tc,
     }
+
+
+def desired_references(scenario: Scenario, run: RunRecord) -> dict[int, np.ndarray]:
+    """Per follower, the (T, 2) (rho_d, phi_d) it tracked tick by tick (reference.py, fed the
+    recorded /formation changes as the follower was)."""
+    tc, ticks = scenario.tc, max([run.ticks] + [len(p) for p in run.poses])
+    out = {}
+    for spec in scenario.followers:
+        ref = SetpointReference(spec.distance, spec.bearing, scenario.formation["transition_time"])
+        changes = [(k, c) for k, cs in run.formation_changes for c in cs if c["robot"] == spec.index]
+        values = np.empty((ticks, 2))
+        if not changes:
+            values[:] = (spec.distance, spec.bearing)
+        else:
+            pending = iter(changes + [(None, None)])
+            nxt = next(pending)
+            for k in range(ticks):
+                while nxt[0] is not None and nxt[0] == k:
+                    ref.change(k * tc, nxt[1]["distance"], nxt[1]["bearing"])
+                    nxt = next(pending)
+                values[k] = ref.at(k * tc)[:2]
+        out[spec.index] = values
+    return out
+
+
+def min_separation(poses: list[np.ndarray], radius: float) -> float | None:
+    """Smallest distance between two robots' discs over the ticks they share, m."""
+    count = min((len(p) for p in poses), default=0)
+    if len(poses) < 2 or count == 0:
+        return None
+    xy = np.stack([p[:count, :2] for p in poses], axis=1)  # (T, n, 2)
+    best = np.inf
+    for i in range(len(poses) - 1):
+        gaps = np.linalg.norm(xy[:, i + 1:] - xy[:, i:i + 1], axis=2)
+        best = min(best, float(gaps.min()))
+    return best - 2.0 * radius
+
+
+def v_sign_changes(v: np.ndarray) -> int:
+    """How often the speed changes sign; ticks at a standstill (|v| < STANDSTILL) are skipped."""
+    signs = np.sign(v[np.abs(v) >= STANDSTILL])
+    return int(np.count_nonzero(signs[1:] != signs[:-1]))
+
+
+def longest_run(flags: np.ndarray) -> int:
+    """Length of the longest run of consecutive True in ``flags``."""
+    best = run = 0
+    for f in flags:
+        run = run + 1 if f else 0
+        best = max(best, run)
+    return best
+
+
+def command_smoothness(commands: np.ndarray, formation: dict[str, Any], tc: float) -> dict[str, Any]:
+    """``v_sign_changes``, ``omega_total_variation`` and ``longest_at_bound`` of (K, 2) commands."""
+    if len(commands) == 0:
+        return {"v_sign_changes": None, "omega_total_variation": None, "longest_at_bound": None}
+    v, omega = commands[:, 0], commands[:, 1]
+    late = np.arange(len(commands)) * tc >= BOUND_WARMUP
+    at_bound = ((np.abs(v) >= AT_BOUND * formation["max_speed"])
+                | (np.abs(omega) >= AT_BOUND * formation["max_turn_rate"]))[late]
+    return {"v_sign_changes": v_sign_changes(v),
+            "omega_total_variation": float(np.sum(np.abs(np.diff(omega)))),
+            "longest_at_bound": longest_run(at_bound) * tc}
 
 
 def _max(values: np.ndarray) -> float | None:

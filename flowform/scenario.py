@@ -27,7 +27,9 @@ from typing import Any
 import numpy as np
 import yaml
 
+from flowform.control import TransientParams
 from flowform.conventions import BEARING_REFERENCE, wrap
+from flowform.excitation import ExcitationParams
 from flowform.fitting import FitError
 from flowform.geometry import inside_polygon
 from flowform.motion import Motion, build_motion
@@ -61,6 +63,15 @@ DEFAULTS: dict[str, Any] = {
         "max_turn_rate": 3.0,
         "min_bearing_sine": 0.1,
         "followers": [],
+        # The smooth transient near the singular set (control.py); enabled: false is the paper's law.
+        "transient": {"enabled": True, "enter_sine": 0.05, "exit_sine": 0.5, "turn_rate": 2.5,
+                      "max_acceleration": 2.0, "max_angular_acceleration": 6.0, "knee": 0.8},
+        # The observability-aware bearing excitation (excitation.py).
+        "excitation": {"enabled": False, "amplitude": 0.25, "period": 6.0, "window": 10.0,
+                       "sigma_on": 0.06, "sigma_off": 0.03},
+        # Formation transformations (reference.py): [{t, followers: [{robot, distance, bearing}]}]
+        "schedule": [],
+        "transition_time": 10.0,  # s, of the smooth reference from one setpoint to the next
     },
     "estimator": {
         "bearing_noise_var": 0.03,
@@ -218,6 +229,14 @@ class Scenario:
         """The safety layer's parameters for the leader or a follower (None when disabled)."""
         return safety_params(self.data["safety"], self.data, role) if self.data["safety"]["enabled"] else None
 
+    def transient(self) -> TransientParams | None:
+        """The smooth transient's parameters (None: the paper's law)."""
+        tr = dict(self.data["formation"]["transient"])
+        return TransientParams(**{k: v for k, v in tr.items() if k != "enabled"}) if tr.pop("enabled") else None
+
+    def excitation(self) -> ExcitationParams:
+        return ExcitationParams(**self.data["formation"]["excitation"])
+
     def motions(self) -> dict[int, Motion]:
         """The motion of every moving obstacle, by its index in ``obstacles``."""
         return {k: build_motion(o["motion"], np.array(o["points"]))
@@ -263,6 +282,56 @@ class Scenario:
                 starts.append(start)
             del specs[followers:]
         return scenario_from_dict(data, self.origin)
+
+
+def setpoint_problem(formation: dict[str, Any], robot: int, bearing: float) -> str | None:
+    """Why a desired bearing of follower ``robot`` cannot be set (None if it can): it puts the
+    leader abeam (B(s) singular), or, as a transformation, it is on the other side of the
+    abeam line than the follower's desired bearing at the start, so the reference would cross
+    the singular set (a follower does not change sides at runtime)."""
+    if abs(math.sin(bearing)) < formation["min_bearing_sine"]:
+        return (f"desired bearing {bearing:.4g} rad puts the leader abeam, where the controller is singular "
+                "(|sin(phi)| < formation.min_bearing_sine)")
+    start = formation["followers"][robot - 2]["bearing"]
+    if math.sin(start) * math.sin(bearing) < 0.0:
+        return (f"desired bearing {bearing:.4g} rad puts the leader {'behind' if math.sin(bearing) > 0 else 'ahead'} "
+                f"while follower {robot} starts with it {'behind' if math.sin(start) > 0 else 'ahead'}: the "
+                "transition would cross the abeam bearings, where the controller is singular")
+    return None
+
+
+def parse_setpoints(text: str, formation: dict[str, Any]) -> list[dict[str, Any]]:
+    """The changes of a live formation command ``"3:0.9,3pi/2;2:1.2,7pi/4"`` (robot:distance,bearing
+    separated by ';' or whitespace), checked against ``formation`` like schedule entries;
+    ValueError with one line naming the part that is wrong."""
+    parts = [p for p in re.split(r"[;\s]+", text.strip()) if p]
+    if not parts:
+        raise ValueError("--set: expected ROBOT:DISTANCE,BEARING (e.g. 3:0.9,3pi/2)")
+    n = len(formation["followers"])
+    changes = []
+    for part in parts:
+        match = re.fullmatch(r"(\d+):([^,]+),(.+)", part)
+        if not match:
+            raise ValueError(f"--set: '{part}': expected ROBOT:DISTANCE,BEARING (e.g. 3:0.9,3pi/2)")
+        robot = int(match.group(1))
+        if not 2 <= robot <= n + 1:
+            raise ValueError(f"--set: '{part}': no follower {robot} (followers are 2..{n + 1})")
+        try:
+            distance = float(match.group(2))
+        except ValueError:
+            raise ValueError(f"--set: '{part}': cannot read distance '{match.group(2)}'") from None
+        if not math.isfinite(distance) or distance <= 0:
+            raise ValueError(f"--set: '{part}': distance must be > 0")
+        bearing = _read_angle(match.group(3), f"--set: '{part}': cannot read bearing '{match.group(3)}' "
+                              "(radians, or like 3pi/2)")
+        if not math.isfinite(bearing):
+            raise ValueError(f"--set: '{part}': bearing must be finite")
+        bearing = float(wrap(bearing))
+        problem = setpoint_problem(formation, robot, bearing)
+        if problem:
+            raise ValueError(f"--set: '{part}': {problem}")
+        changes.append({"robot": robot, "distance": distance, "bearing": bearing})
+    return changes
 
 
 def safety_params(safe: dict[str, Any], data: dict[str, Any], role: str) -> SafetyParams:
@@ -537,7 +606,73 @@ class _Validator:
                 f["initial_distance"] = self.number(f"{path}.initial_distance", f["initial_distance"], positive=True)
             followers.append(f)
         form["followers"] = followers
+        self.transient(form)
+        self.excitation(form)
+        self.schedule(form)
         return form
+
+    def transient(self, form: dict[str, Any]) -> None:
+        path = "formation.transient"
+        tr = self.mapping(path, form["transient"], DEFAULTS["formation"]["transient"], set())
+        if not isinstance(tr["enabled"], bool):
+            self.fail(f"{path}.enabled", f"expected true or false, got {_kind(tr['enabled'])}")
+        for key in ("enter_sine", "exit_sine", "turn_rate", "max_acceleration", "max_angular_acceleration", "knee"):
+            tr[key] = self.number(f"{path}.{key}", tr[key], positive=True)
+        if not tr["enter_sine"] < tr["exit_sine"] < 1.0:
+            self.fail(f"{path}.exit_sine", f"need enter_sine < exit_sine < 1, got {tr['enter_sine']} and "
+                      f"{tr['exit_sine']}")
+        if tr["enter_sine"] >= form["min_bearing_sine"]:
+            self.fail(f"{path}.enter_sine", f"must be < formation.min_bearing_sine ({form['min_bearing_sine']}), "
+                      "so that every allowed desired bearing is in the tracking mode")
+        if tr["turn_rate"] > form["max_turn_rate"]:
+            self.fail(f"{path}.turn_rate", f"must be <= formation.max_turn_rate ({form['max_turn_rate']})")
+        if tr["knee"] >= 1.0:
+            self.fail(f"{path}.knee", "must be < 1")
+        form["transient"] = tr
+
+    def excitation(self, form: dict[str, Any]) -> None:
+        path = "formation.excitation"
+        ex = self.mapping(path, form["excitation"], DEFAULTS["formation"]["excitation"], set())
+        if not isinstance(ex["enabled"], bool):
+            self.fail(f"{path}.enabled", f"expected true or false, got {_kind(ex['enabled'])}")
+        for key in ("amplitude", "period", "window", "sigma_on", "sigma_off"):
+            ex[key] = self.number(f"{path}.{key}", ex[key], positive=True)
+        if ex["sigma_off"] >= ex["sigma_on"]:
+            self.fail(f"{path}.sigma_off", f"must be < sigma_on ({ex['sigma_on']})")
+        if ex["amplitude"] >= 1.0:
+            self.fail(f"{path}.amplitude", f"must be < 1 rad, got {ex['amplitude']}")
+        form["excitation"] = ex
+
+    def schedule(self, form: dict[str, Any]) -> None:
+        form["transition_time"] = self.number("formation.transition_time", form["transition_time"], positive=True)
+        if not isinstance(form["schedule"], list):
+            self.fail("formation.schedule", f"expected a list, got {_kind(form['schedule'])}")
+        n = len(form["followers"])
+        out, last = [], -math.inf
+        for k, item in enumerate(form["schedule"]):
+            path = f"formation.schedule[{k}]"
+            entry = self.mapping(path, item, {}, {"t", "followers"})
+            entry["t"] = self.number(f"{path}.t", entry["t"], nonneg=True)
+            if entry["t"] < last:
+                self.fail(f"{path}.t", f"entries must be in time order ({entry['t']} < {last})")
+            last = entry["t"]
+            if not isinstance(entry["followers"], list) or not entry["followers"]:
+                self.fail(f"{path}.followers", "expected a non-empty list of {robot, distance, bearing}")
+            changes = []
+            for j, change in enumerate(entry["followers"]):
+                cpath = f"{path}.followers[{j}]"
+                c = self.mapping(cpath, change, {}, {"robot", "distance", "bearing"})
+                c["robot"] = int(self.number(f"{cpath}.robot", c["robot"], integer=True))
+                if not 2 <= c["robot"] <= n + 1:
+                    self.fail(f"{cpath}.robot", f"no follower {c['robot']} (followers are 2..{n + 1})")
+                c["distance"] = self.number(f"{cpath}.distance", c["distance"], positive=True)
+                c["bearing"] = self.number(f"{cpath}.bearing", c["bearing"], angle=True)
+                problem = setpoint_problem(form, c["robot"], c["bearing"])
+                if problem:
+                    self.fail(f"{cpath}.bearing", problem)
+                changes.append({"robot": c["robot"], "distance": c["distance"], "bearing": c["bearing"]})
+            out.append({"t": entry["t"], "followers": changes})
+        form["schedule"] = out
 
     def safety(self, raw: Any, top: dict[str, Any]) -> dict[str, Any]:
         safe = self.mapping("safety", raw, DEFAULTS["safety"], set())
@@ -609,6 +744,19 @@ def _failing_obstacle(scenario: Scenario) -> int:
         except FitError:
             return k
     return -1
+
+
+def _read_angle(text: str, error: str) -> float:
+    """A number or a multiple of pi (``3pi/2``); ValueError(error) if it is neither."""
+    try:
+        return float(text)
+    except ValueError:
+        pass
+
+    def fail() -> None:
+        raise ValueError(error)
+
+    return _parse_pi(text, fail)
 
 
 def _parse_pi(text: str, fail: Any) -> float:

@@ -118,6 +118,16 @@ def _parser() -> argparse.ArgumentParser:
                       help="host a gRPC server for a remote viewer, print its URL, run until Ctrl-C")
     p.add_argument("--port", type=int, help="viewer (spawn) or gRPC server (--serve) port (default 9876)")
 
+    p = add("formation", "change desired formation setpoints of a running world (live)",
+            "flowform formation --run-id paper-7 --set 3:0.9,3pi/2\n"
+            "flowform formation --run-id paper-7 --set 2:1.2,7pi/4 --set 3:1.2,5pi/4 --connect tcp/127.0.0.1:7447")
+    p.add_argument("--set", action="append", required=True, metavar="ROBOT:DISTANCE,BEARING",
+                   help="new rho_d (m) and phi_d (rad, or like 3pi/2) of a follower; repeatable")
+    p.add_argument("--run-id", required=True, help="the run's id")
+    p.add_argument("--connect", default=os.environ.get("FLOWFORM_CONNECT", "tcp/127.0.0.1:7447"),
+                   help="endpoint of the world (env FLOWFORM_CONNECT)")
+    p.add_argument("--timeout", type=float, default=10.0, help="seconds to wait for the world's answer")
+
     p = add("bench", "benchmarks; print medians and ratios",
             "flowform bench panel\nflowform bench runner\nflowform bench bus --repeats 3\n"
             "flowform bench preflight")
@@ -182,6 +192,10 @@ def _dispatch(args: argparse.Namespace) -> int:
         return EXIT_OK
     if args.command == "view":
         return _cmd_view(args)
+    if args.command == "formation":
+        from flowform_cli.formation import send_formation
+
+        return send_formation(args.run_id, args.connect, args.set, args.timeout)
     if args.command == "bench":
         from flowform_cli import bench
 

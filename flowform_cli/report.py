@@ -53,6 +53,17 @@ def format_report(m: dict) -> str:
                          f" {f(fm['rms_distance_error']):>16} {f(fm['rms_bearing_error']):>18}"
                          f" {f(None if unobservable is None else unobservable * 100, '%', 1):>12}")
         lines.append("  (estimation errors after 10 s, formation errors after 20 s)")
+        lines.append("  follower  v sign changes  TV(omega) rad/s  longest at a bound after 5 s")
+        for i, fm in m["followers"].items():
+            changes = fm.get("v_sign_changes")
+            lines.append(f"  R{i:<8} {'n/a' if changes is None else changes:>14}"
+                         f" {f(fm.get('omega_total_variation'), '', 1):>16}"
+                         f" {f(fm.get('longest_at_bound'), ' s', 2):>29}")
+    if m.get("min_robot_separation") is not None:
+        lines.append(f"  min distance between two robots' discs {f(m['min_robot_separation'], ' m')}")
+    for change in m.get("formation_changes", []):
+        robots = ", ".join(f"R{r}" for r in change["robots"])
+        lines.append(f"  formation change at t = {change['t']:.2f} s: {robots}")
     if m.get("last_override_time") is not None:
         lines.append(f"  safety layer: last acted at t = {m['last_override_time']:.2f} s; per robot min clearance, "
                      "share of ticks overridden" + (", rms(rho-rho_d) from 10 s later" if m["followers"] else ""))

@@ -129,6 +129,7 @@ class Estimate(_Message):
     alpha: float
     covariance: list[float]
     observability: float
+    excitation: float | None = None
 
 
 @_typed("plan")
@@ -151,6 +152,17 @@ class Event(_Message):
     message: str
 
 
+@_typed("formation")
+class Formation(_Message):
+    """A formation transformation; ``followers``: [{robot, distance, bearing}, ...]."""
+
+    run_id: str
+    tick: int
+    t: float
+    followers: list[dict[str, Any]]
+    transition: float
+
+
 #: The typed class of every message kind (spec.KINDS).
 BY_KIND: dict[str, type[_Message]] = {cls.KIND: cls for cls in (Clock, Pose, ObstaclePose, Proximity, Bearing, Command,
-                                                         Estimate, Plan, Event)}
+                                                         Estimate, Plan, Event, Formation)}

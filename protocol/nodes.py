@@ -27,6 +27,7 @@ from flowform_protocol.messages import (
     Command,
     Estimate,
     Event,
+    Formation,
     Message,
     ObstaclePose,
     Plan,
@@ -49,11 +50,31 @@ class WorldNode:
         self.outcome = Outcome(Status.RUNNING, 0, "")
         self.moving = tuple(sorted(self.world.motions))  # obstacles whose poses it publishes
         self.overridden: set[int] = set()  # robots whose safety layer acted in the last tick
+        form = scenario.formation
+        self.schedule = list(form["schedule"])  # entries still to apply, in time order
+        self.transition = form["transition_time"]
+        self.pending: list[dict[str, Any]] = []  # live formation commands for the next tick
+
+    def command_formation(self, changes: list[dict[str, Any]]) -> None:
+        """A live formation command (already checked, ``formation_problem``): applied at the
+        next tick boundary, exactly as a schedule entry at that tick's time."""
+        self.pending += changes
+
+    def _formation_changes(self, k: int) -> list[dict[str, Any]]:
+        """The changes that apply from tick k: schedule entries due by t = k tc, then live ones."""
+        changes = []
+        while self.schedule and self.schedule[0]["t"] <= k * self.tc + 1e-9:
+            changes += self.schedule.pop(0)["followers"]
+        changes, self.pending = changes + self.pending, []
+        return changes
 
     def start_tick(self) -> list[Message]:
         """Step 1 of tick k: clock, true poses, noisy bearings (plus a start event at k=0)."""
         k, t, rid = self.tick, self.tick * self.tc, self.run_id
         out: list[Message] = [Clock(rid, k, t).record()]
+        changes = self._formation_changes(k)
+        if changes:
+            out.append(Formation(rid, k, t, changes, self.transition).record())
         for i, (x, y, th) in enumerate(self.world.poses, start=1):
             out.append(Pose(i, rid, k, t, float(x), float(y), float(th)).record())
         for j, (x, y, u, v) in self.world.obstacle_states().items():
@@ -169,9 +190,12 @@ class FollowerNode:
         if (lead is None) != (k == 0) or (lead is not None and lead["tick"] != k - 1):
             raise MessageError(f"tick {k} needs {self._lead} of tick {k - 1}")
         u_lead = (0.0, 0.0) if lead is None else (lead["v"], lead["omega"])
-        out = self.agent.step((bearing["phi"], bearing["alpha"]), u_lead, _proximity(messages.get(self._near)))
+        for change in messages.get(topics.FORMATION, {}).get("followers", ()):
+            if change["robot"] == self.robot:
+                self.agent.set_setpoint(k, change["distance"], change["bearing"])
+        out = self.agent.step((bearing["phi"], bearing["alpha"]), u_lead, _proximity(messages.get(self._near)), k)
         rho, phi, alpha = (float(c) for c in out.estimate)
         i, rid = self.robot, self.run_id
         return [Command(i, rid, k, out.v, out.omega, safety=True if out.safety else None).record(),
                 Estimate(i, rid, k, rho, phi, alpha, [float(c) for c in out.covariance.ravel()],
-                         out.observability).record()]
+                         out.observability, out.excitation).record()]

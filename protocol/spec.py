@@ -68,6 +68,8 @@ class MessageSpec:
 #: recording lists messages in this order (rows first, then robot index).
 TABLE: tuple[MessageSpec, ...] = (
     MessageSpec("clock", "/clock", None, "world", (), "every", "tick k and its sim time"),
+    MessageSpec("formation", "/formation", None, "world", (Delivery("follower", every=True),), "some",
+                "new desired (rho_d, phi_d) of some followers from tick k on (schedule or live command)"),
     MessageSpec("pose", "/robot/{i}/pose", "all", "world", (Delivery("leader"),), "every",
                 "true pose of robot i"),
     MessageSpec("obstacle_pose", "/obstacle/{i}/pose", "moving", "world", (Delivery("leader", every=True),), "every",

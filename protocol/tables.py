@@ -51,7 +51,14 @@ def run_record(messages: Messages, scenario_dict: dict[str, Any]) -> RunRecord:
                      end=(end["kind"], end["message"], end["t"]) if end else None,
                      obstacle_offsets=obstacle_offsets(messages, scenario_dict),
                      overrides=[np.array([bool(m.get("safety")) for m in messages.get(topics.cmd(i), [])], dtype=bool)
-                                for i in range(1, n_robots + 1)])
+                                for i in range(1, n_robots + 1)],
+                     commands={i: _commands(messages, i) for i in range(2, n_robots + 1)},
+                     formation_changes=[(m["tick"], m["followers"]) for m in messages.get(topics.FORMATION, [])])
+
+
+def _commands(messages: Messages, i: int) -> np.ndarray:
+    """(K, 2) commands (v, omega) of robot i."""
+    return np.array([[m["v"], m["omega"]] for m in messages.get(topics.cmd(i), [])]).reshape(-1, 2)
 
 
 def obstacle_offsets(messages: Messages, scenario_dict: dict[str, Any]) -> dict[int, np.ndarray]:

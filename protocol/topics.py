@@ -47,6 +47,7 @@ def estimate(i: int) -> str:
 
 
 CLOCK = topic("clock")
+FORMATION = topic("formation")
 PLAN = topic("plan")
 EVENTS = topic("event")
 

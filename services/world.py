@@ -22,9 +22,10 @@ import os
 import queue
 import sys
 import time
+from urllib.parse import unquote
 
 from flowform.preflight import require_reachable
-from flowform.scenario import ScenarioError, load_scenario
+from flowform.scenario import ScenarioError, load_scenario, parse_setpoints
 from flowform_protocol import codec, frames, topics
 from flowform_protocol.codec import MessageError
 from flowform_protocol.nodes import WorldNode, input_frame
@@ -95,11 +96,22 @@ class WorldService:
         self.claimed.add(free[0])
         return codec.encode({"index": free[0]})
 
+    def _formation(self, params: str) -> bytes:
+        """A live formation command (``flowform formation --set``): checked here, applied by
+        the main loop at the next tick boundary (recorded on /formation)."""
+        try:
+            changes = parse_setpoints(unquote(params), self.scenario.formation)
+        except ValueError as exc:
+            return codec.encode({"error": str(exc)})
+        self.bus.inbox.put(("formation", json.dumps(changes)))
+        return codec.encode({"accepted": changes})
+
     def setup(self) -> None:
         bus = self.bus
         text = scenario_json(self.scenario.to_dict()).encode()
         bus.serve("scenario", lambda _params: text)
         bus.serve("claim", self._claim)
+        bus.serve("formation", self._formation)
         bus.subscribe(topics.robot_output("*"))
         bus.on_control("logged", lambda data: bus.inbox.put(("logged", data.decode())))
         bus.watch_liveliness()
@@ -135,6 +147,8 @@ class WorldService:
                 raise ServiceError(f"world: service {value} disappeared (liveliness lost) at tick {tick}")
         elif kind == "logged":
             self.logged_tick = json.loads(value)["tick"]
+        elif kind == "formation":
+            self.node.command_formation(json.loads(value))
 
     def run_ticks(self) -> None:
         node, bus = self.node, self.bus
