@@ -34,6 +34,13 @@ on s = sigma sin(phi_hat):
   omega = d w_t toward the desired bearing; the direction d = sign(wrap(phi_hat - phi_d)) is
   chosen on entry and kept, so that noise near phi - phi_d = +-pi cannot make it dither.
 
+In **track**, a follower behind its leader (sigma < 0) that is too far (rho_hat >= rho_d) never
+backs away: where the law asks v < 0 (the leader approaching sideways just after the turn) it
+gets v = 0, and omega is computed for the v applied.  The bearing loop is unaffected (omega =
+cos(phi) v / rho - (C_2 - A_2 U_L) cancels the bearing dynamics for *any* v), and rho' =
+C_1 + (v - v_law) sin(phi) < C_1 = -k1 (rho - rho_d): the distance error shrinks at least as
+fast as the law's until rho reaches rho_d, where the clamp lets go.
+
 Commands then pass a C^1 saturation (:func:`smooth_saturation`: identity up to ``knee`` of
 the bound, a tanh knee above) and a slew limit (:func:`slew`: |dv/dt| <= a_max,
 |domega/dt| <= alpha_max, the robot's acceleration limits), so that every command is
@@ -183,6 +190,9 @@ class SmoothFormationControl:
         else:
             v, omega = linearising_command(state, leader_input, desired, desired_rate, self.gains, side,
                                            self.min_bearing_sine)
+            if side < 0.0 and state[0] >= desired[0] and v < 0.0:
+                # too far behind a leader ahead: never back away; omega for the applied v (below)
+                v, omega = 0.0, float(omega - math.cos(state[1]) * v / max(state[0], RHO_MIN))
         v = smooth_saturation(v, self.bounds[0], p.knee)
         omega = smooth_saturation(omega, self.bounds[1], p.knee)
         return slew(previous[0], v, self.steps[0]), slew(previous[1], omega, self.steps[1])

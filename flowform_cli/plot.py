@@ -20,12 +20,13 @@ import numpy as np
 
 from flowform.conventions import wrap
 from flowform.geometry import inside_polygon
+from flowform.metrics import desired_references, min_separation
 from flowform.navigation import build_field
 from flowform.obstacles import Obstacle
 from flowform.scenario import Scenario, scenario_from_dict
 from flowform_protocol import topics
 from flowform_protocol.recording import Recording, read_recording
-from flowform_protocol.tables import obstacle_offsets, pose_array, true_relative_states
+from flowform_protocol.tables import obstacle_offsets, pose_array, run_record, true_relative_states
 
 GRID = 150            # streamplot grid points per axis
 SNAPSHOTS = 5         # formation snapshots in fig. 4
@@ -35,7 +36,8 @@ DPI = 150
 
 
 def write_figures(recording_path: Path, out_dir: Path) -> list[Path]:
-    """Write the four figures of ``recording_path`` into ``out_dir``; return their paths."""
+    """Write the four figures of ``recording_path`` into ``out_dir`` (and a fifth, the
+    transformation, when the formation changed during the run); return their paths."""
     try:
         import matplotlib
     except ImportError:
@@ -55,6 +57,8 @@ def write_figures(recording_path: Path, out_dir: Path) -> list[Path]:
         "fig5_bearing_error.png": _estimation_error_figure(rec, scenario, "phi"),
         "fig6_distance_error.png": _estimation_error_figure(rec, scenario, "rho"),
     }
+    if rec.messages.get(topics.FORMATION):
+        figures["fig7_transformation.png"] = _transformation_figure(rec, scenario)
     written = []
     for name, fig in figures.items():
         path = out_dir / name
@@ -302,6 +306,76 @@ def _formation_figure(rec: Recording, scenario: Scenario) -> Any:
             sub.set_ylabel("y [m]", fontsize=8)
         sub.grid(alpha=0.3)
     fig.suptitle(f"Formation ({scenario.name}, {n} robots; each follower Ri follows R(i-1))", y=0.95)
+    return fig
+
+
+def _transformation_figure(rec: Recording, scenario: Scenario) -> Any:
+    """The first formation change: the formation before, during and after it, in the leader's
+    frame (robots as triangles, each follower's reference slot as a ring), and every
+    follower's true rho and phi against the reference over time."""
+    import matplotlib.pyplot as plt
+
+    n = scenario.n_robots
+    poses = _poses(rec, n)
+    count = len(poses[0])
+    change = rec.messages[topics.FORMATION][0]
+    k0, tc = change["tick"], scenario.tc
+    span = round(change["transition"] / tc)
+    snaps = [k for k in (max(k0 - 1, 0), k0 + span // 2, k0 + span, k0 + span + round(15.0 / tc)) if k < count]
+    run = run_record(rec.messages, rec.scenario)
+    references = desired_references(scenario, run)
+    colors = _robot_colors(n)
+    fig = plt.figure(figsize=(3.2 * max(len(snaps), 2), 8.0))
+    grid = fig.add_gridspec(2, max(len(snaps), 1), height_ratios=[1.3, 1.0], hspace=0.35)
+    for col, k in enumerate(snaps):
+        ax = fig.add_subplot(grid[0, col])
+        lead = poses[0][k]
+        c, si = np.cos(-lead[2]), np.sin(-lead[2])
+        local = [np.array([[c, -si], [si, c]]) @ (p[k, :2] - lead[:2]) for p in poses]
+        # slots: robot i-1's true position minus the reference (rho_d, phi_d) seen from robot i
+        for i in range(2, n + 1):
+            rho_d, phi_d = references[i][k]
+            sight = poses[i - 1][k, 2] + np.pi / 2 + phi_d - lead[2]
+            slot = local[i - 2] - rho_d * np.array([np.cos(sight), np.sin(sight)])
+            ax.plot(*slot, "o", ms=13, mfc="none", mec=colors[i - 1], mew=1.2, zorder=3)
+        xy = np.array(local)
+        ax.plot(*xy.T, color="0.35", lw=0.8, zorder=4)
+        for i, p in enumerate(poses):
+            ax.plot(*local[i], ls="none", marker=_heading_marker(p[k, 2] - lead[2]), ms=10, mfc=colors[i],
+                    mec="black", mew=0.5, zorder=5)
+        (x0, x1), (y0, y1) = _padded_limits(xy, 0.4, 2.0, square=True)
+        ax.set_xlim(x0, x1)
+        ax.set_ylim(y0, y1)
+        ax.set_aspect("equal", adjustable="box")
+        phase = "before" if k < k0 else ("during" if k < k0 + span else "after")
+        ax.set_title(f"{phase}: t = {k * tc:.1f} s", fontsize=9)
+        ax.set_xlabel("along R1's heading [m]", fontsize=8)
+        if col == 0:
+            ax.set_ylabel("left of R1 [m]", fontsize=8)
+        ax.grid(alpha=0.3)
+    truth = {i: true_relative_states(rec.messages, i) for i in range(2, n + 1)}
+    for col, (which, unit) in enumerate((("rho", "m"), ("phi", "rad"))):
+        half = max(len(snaps) // 2, 1)
+        ax = fig.add_subplot(grid[1, col * half:(col + 1) * half])
+        for i in range(2, n + 1):
+            m = min(len(truth[i]), len(references[i]))
+            t = np.arange(m) * tc
+            j = 0 if which == "rho" else 1
+            value = truth[i][:m, j] if j == 0 else np.unwrap(truth[i][:m, j])
+            ref = references[i][:m, j] if j == 0 else np.unwrap(references[i][:m, j])
+            ax.plot(t, value, color=colors[i - 1], lw=1.0, label=f"R{i}")
+            ax.plot(t, ref, color=colors[i - 1], lw=1.0, ls="--")
+        for m in rec.messages[topics.FORMATION]:
+            ax.axvline(m["t"], color="0.5", lw=0.8, ls=":")
+            ax.axvspan(m["t"], m["t"] + m["transition"], color="0.9", zorder=0)
+        ax.set_xlabel("t [s]")
+        ax.set_ylabel(f"{which} [{unit}]")
+        ax.set_title(f"true {which} (solid) and its reference (dashed)", fontsize=9)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, ncol=2)
+    separation = min_separation(poses, scenario.robot_radius)
+    fig.suptitle(f"Formation transformation at t = {k0 * tc:.1f} s ({scenario.name}; rings: reference slots; "
+                 f"closest two robots' discs {separation:.2f} m)", y=0.98, fontsize=10)
     return fig
 
 

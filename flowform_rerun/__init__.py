@@ -45,6 +45,7 @@ Entity tree (``<i>`` robot index 1..n, followers 2..n; ``<name>`` obstacle name,
     series/<i>/formation/rho          rho - rho_d (true state), m
     series/<i>/formation/phi          wrap(phi - phi_d) (true state), rad
     series/<i>/observability          line-of-sight rate on the estimate, rad/s
+    series/<i>/excitation             the bearing excitation's offset, rad (0 while it rests)
     series/<i>/cmd/v, series/<i>/cmd/omega   commands of every robot (m/s, rad/s)
     series/1/flow_speed               |V| of the field at the leader, m/s
     events                            TextLog of /events (level, "kind (source): message")

@@ -89,6 +89,7 @@ def send_bulk(logger: RerunLogger, recording: Recording, rec: rr.RecordingStream
                   rr.Scalars.columns(scalars=np.column_stack([sr, -sr]).ravel()).partition([2] * len(et)))
         cols.send(f"series/{i}/observability", et,
                   rr.Scalars.columns(scalars=[m["observability"] for m in est]))
+        cols.send(f"series/{i}/excitation", et, rr.Scalars.columns(scalars=[m.get("excitation", 0.0) for m in est]))
 
     for k, offsets in obstacle_offsets(recording.messages, logger.scenario.data).items():
         ticks = np.array([m["tick"] for m in recording.messages.get(topics.topic("obstacle_pose", k), [])],

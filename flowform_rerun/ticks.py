@@ -154,5 +154,6 @@ class RerunLogger(SceneLogger):
                 self._log(f"series/{i}/bearing_2sigma", rr.Scalars([sp, -sp]))
                 self._log(f"series/{i}/distance_2sigma", rr.Scalars([sr, -sr]))
                 self._log(f"series/{i}/observability", rr.Scalars(est["observability"]))
+                self._log(f"series/{i}/excitation", rr.Scalars(est.get("excitation", 0.0)))
         for ev in events:
             self._log("events", rr.TextLog(event_text(ev), level=LEVELS.get(ev["level"], "INFO")))

@@ -75,6 +75,9 @@ class WorldNode:
         changes = self._formation_changes(k)
         if changes:
             out.append(Formation(rid, k, t, changes, self.transition).record())
+            text = ", ".join(f"R{c['robot']} to rho_d {c['distance']:g} m, phi_d {c['bearing']:.4f} rad"
+                             for c in changes)
+            out.append(self.event("info", "formation", f"formation change: {text} over {self.transition:g} s"))
         for i, (x, y, th) in enumerate(self.world.poses, start=1):
             out.append(Pose(i, rid, k, t, float(x), float(y), float(th)).record())
         for j, (x, y, u, v) in self.world.obstacle_states().items():

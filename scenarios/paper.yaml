@@ -44,7 +44,17 @@ formation:
     - start_offset: [0.0, 2.0]    # R3 follows R2
       distance: 0.9
       bearing: 3pi/2              # R2 straight ahead of R3
+  # Observability-aware bearing excitation (flowform/excitation.py; not in the paper): while the
+  # bearings of the last 10 s cannot pin the distance to 6 cm, weave the bearing setpoint by
+  # 0.25 rad with a 6 s period.  enabled: false gives the paper's method.
+  excitation: {enabled: true}
+  # formation.transient (the smooth turn-round near the singular set, control.py) is on by
+  # default; formation.schedule: [{t: 60, followers: [{robot: 3, distance: 1.5, bearing: 3pi/2}]}]
+  # would transform the formation at t = 60 s (see scenarios/transform.yaml).
 estimator:
   bearing_noise_var: 0.03   # h, rad^2 (paper)
   heading_noise_var: 0.03   # rad^2 (paper)
   initial_distance: 1.0     # m, the filter's first guess of rho (truth: 2 m and 4 m)
+  # 1-sigma of that guess, bearing, heading.  The distance's is 2 m (default 1): with truth 4 m
+  # a 1 m sigma makes R3's filter overconfident from its first second on.
+  initial_std: [2.0, 0.3, 0.3]

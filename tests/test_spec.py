@@ -24,13 +24,14 @@ def test_input_and_output_frames_follow_the_cascade():
     assert topics.inputs_of(1, (0, 3)) == ((topics.pose(1), 0), ("/obstacle/0/pose", 0), ("/obstacle/3/pose", 0),
                                           (near[0], 0))
     for i in (2, 3, 7):
-        assert topics.inputs_of(i) == ((near[i - 1], 0), (topics.bearing(i), 0), (topics.cmd(i - 1), -1))
+        assert topics.inputs_of(i) == ((topics.FORMATION, 0), (near[i - 1], 0), (topics.bearing(i), 0),
+                                       (topics.cmd(i - 1), -1))
         assert topics.inputs_of(i, (0, 3)) == topics.inputs_of(i)
     assert topics.outputs_of(1) == (topics.cmd(1), topics.PLAN)
     assert topics.outputs_of(5) == (topics.cmd(5), topics.estimate(5))
     assert topics.expected_outputs(1, 0) == [topics.cmd(1), topics.PLAN]
     assert topics.expected_outputs(1, 1) == [topics.cmd(1)]
-    assert topics.world_outputs(3) == [topics.CLOCK, topics.pose(1), topics.pose(2), topics.pose(3),
+    assert topics.world_outputs(3) == [topics.CLOCK, topics.FORMATION, topics.pose(1), topics.pose(2), topics.pose(3),
                                        *near[:3], topics.bearing(2), topics.bearing(3), topics.EVENTS]
     assert not topics.every_tick(near[0]) and topics.every_tick(topics.bearing(2))
 
@@ -38,13 +39,13 @@ def test_input_and_output_frames_follow_the_cascade():
 @pytest.mark.parametrize(("n", "moving"), [(1, ()), (2, (1,)), (3, ()), (10, (0, 2))])
 def test_channels_are_the_table_rows_in_order_and_parse_back(n, moving):
     channels = topics.channel_topics(n, moving)
-    assert len(channels) == 1 + n + len(moving) + n + (n - 1) + n + (n - 1) + 2
+    assert len(channels) == 2 + n + len(moving) + n + (n - 1) + n + (n - 1) + 2
     kinds = [kind for _, kind in channels]
     assert kinds == sorted(kinds, key=spec.KINDS.index)  # rows in table order, robots within a row
     for name, kind in channels:
         assert topics.kind_of(name) == kind
         robot = topics.robot_of(name)
-        assert (robot is None) == (kind in ("clock", "event"))
+        assert (robot is None) == (kind in ("clock", "formation", "event"))
         assert kind != "obstacle_pose" or robot in moving
         if robot is not None and kind != "plan":
             assert topics.topic(kind, robot) == name

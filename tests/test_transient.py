@@ -3,6 +3,7 @@ singular set, smooth saturation and slew limits; setpoint references (reference.
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -95,7 +96,7 @@ def test_a_follower_ahead_of_its_leader_turns_round_without_chattering(start_hea
     start = np.array([3.0, -1.0, start_heading])  # ahead of a leader driving along +x
     commands, states, modes = simulate(start, desired, seconds=60.0)
     assert modes[0] == TURN and modes[-1] == TRACK
-    switches = sum(1 for a, b in zip(modes, modes[1:], strict=False) if a != b)
+    switches = sum(1 for a, b in itertools.pairwise(modes) if a != b)
     assert switches == 1  # into track once, never back (the hysteresis argument)
     assert v_sign_changes(commands[:, 0]) <= 1
     steps = np.abs(np.diff(commands, axis=0))
