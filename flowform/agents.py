@@ -128,6 +128,17 @@ class FollowerAgent:
         """The (rho_d, phi_d) the follower tracks now."""
         return self.reference.at(self.tick * self.tc)[:2]
 
+    def relink(self, tick: int) -> None:
+        """Follow another robot from tick ``tick`` on (the one before a lost robot): the filter
+        starts anew from that tick's measurement and the distance guess, as at tick 0 (the old
+        estimate is of another robot); the transient picks its mode again and the excitation's
+        window empties."""
+        self.filter = None
+        if self.smooth is not None:
+            self.smooth.mode = None
+        self.excitation = BearingExcitation(self.excitation.params, self.tc, self.params["bearing_noise_var"])
+        self.tick = tick
+
     def set_setpoint(self, tick: int, distance: float, bearing: float) -> None:
         """A formation transformation: from tick ``tick`` on, move to (distance, bearing)."""
         self.reference.change(tick * self.tc, distance, bearing)

@@ -22,6 +22,9 @@ Definitions (robots i = 1..n, followers i >= 2, truth from the recorded true pos
   between is one change, not two); ``omega_total_variation`` = sum |omega(k+1) - omega(k)|,
   rad/s; ``longest_at_bound``, the longest run of consecutive ticks after ``BOUND_WARMUP`` s
   with |v| or |omega| within ``AT_BOUND`` of its bound, s.
+* per follower, ``relinks``: each re-link it made (formation.on_loss: relink), with its t and
+  ``recovery_time``, s until |rho - rho_d| < ``RELINKED`` m to the robot it follows now
+  (formation errors are against that robot from then on).
 * ``min_robot_separation``: the smallest distance between any two robots' discs over the run,
   m (negative = they overlapped); ``formation_changes``: the (t, robots) of every change.
 * per robot (``robots["i"]``): ``min_clearance`` of its disc, and ``override_fraction``, the
@@ -30,6 +33,7 @@ Definitions (robots i = 1..n, followers i >= 2, truth from the recorded true pos
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -47,6 +51,7 @@ REFORM_TIME = 10.0  # s after the safety layer last acted, when the formation sh
 BOUND_WARMUP = 5.0  # s
 AT_BOUND = 0.98  # a command at >= 98 % of its bound counts as at the bound (the saturation is smooth)
 STANDSTILL = 1e-3  # m/s: |v| below this has no sign
+RELINKED = 0.1  # m: a re-linked follower has recovered once |rho - rho_d| is below this
 
 
 @dataclass(frozen=True)
@@ -64,6 +69,8 @@ class RunRecord:
         overrides: per robot, (T,) whether its safety layer overrode its command, tick by tick.
         commands: per follower i, its (K, 2) commands (v, omega) tick by tick.
         formation_changes: (tick, [{robot, distance, bearing}, ...]) of every /formation message.
+        leaders: per follower i, the (K,) robot it followed tick by tick (i-1 until a re-link).
+        relinks: (tick, message) of every re-link event.
     """
 
     run_id: str | None
@@ -76,12 +83,34 @@ class RunRecord:
     overrides: list[np.ndarray] = field(default_factory=list)
     commands: dict[int, np.ndarray] = field(default_factory=dict)
     formation_changes: list[tuple[int, list[dict[str, Any]]]] = field(default_factory=list)
+    leaders: dict[int, np.ndarray] = field(default_factory=dict)
+    relinks: list[tuple[int, str]] = field(default_factory=list)
 
 
 def relative_states(leader_poses: np.ndarray, follower_poses: np.ndarray) -> np.ndarray:
     """(T, 3) true (rho, phi, alpha) of a follower to its leader, over the ticks both have."""
     count = min(len(leader_poses), len(follower_poses))
     return np.column_stack(relative_state(leader_poses[:count], follower_poses[:count])).reshape(-1, 3)
+
+
+def relative_states_to(leaders: np.ndarray, poses: list[np.ndarray], i: int) -> np.ndarray:
+    """(K, 3) true (rho, phi, alpha) of follower i to ``leaders[k]`` at each tick k."""
+    count = min(len(leaders), len(poses[i - 1]), *(len(poses[j - 1]) for j in set(leaders.tolist())))
+    lead = np.array([poses[j - 1][k] for k, j in enumerate(leaders[:count])]).reshape(-1, 3)
+    return np.column_stack(relative_state(lead, poses[i - 1][:count])).reshape(-1, 3)
+
+
+def recovery_times(run: RunRecord, truth: dict[int, np.ndarray], desired: dict[int, np.ndarray], tc: float
+                   ) -> dict[int, list[dict[str, Any]]]:
+    """Per re-linked follower, each re-link's t and recovery time: until |rho - rho_d| < RELINKED
+    m (None if never)."""
+    out: dict[int, list[dict[str, Any]]] = {}
+    for tick, message in run.relinks:
+        for j in (int(x) for x in re.findall(r"robot (\d+) now follows", message)):
+            err = np.abs(truth[j][tick:, 0] - desired[j][tick:len(truth[j]), 0])
+            hit = np.flatnonzero(err < RELINKED)
+            out.setdefault(j, []).append({"t": tick * tc, "recovery_time": float(hit[0] * tc) if len(hit) else None})
+    return out
 
 
 def compute_metrics(scenario: Scenario, run: RunRecord) -> dict[str, Any]:
@@ -115,9 +144,18 @@ def compute_metrics(scenario: Scenario, run: RunRecord) -> dict[str, Any]:
     followers: dict[str, dict[str, Any]] = {}
     references = desired_references(scenario, run)
     threshold = scenario.estimator["observability_threshold"]
+    truths = {}
     for spec in scenario.followers:
         i = spec.index
-        truth = relative_states(run.poses[i - 2], run.poses[i - 1])
+        leaders = run.leaders.get(i)
+        if leaders is not None and len(leaders) and np.any(leaders != i - 1):
+            truths[i] = relative_states_to(leaders, run.poses, i)
+        else:
+            truths[i] = relative_states(run.poses[i - 2], run.poses[i - 1])
+    recovered = recovery_times(run, truths, references, tc)
+    for spec in scenario.followers:
+        i = spec.index
+        truth = truths[i]
         est, obs = run.estimates.get(i, np.zeros((0, 3))), run.observability.get(i, np.zeros(0))
         count = min(len(truth), len(est))
         truth, est, obs = truth[:count], est[:count], obs[:count]
@@ -137,6 +175,7 @@ def compute_metrics(scenario: Scenario, run: RunRecord) -> dict[str, Any]:
             "rms_distance_error_after_override": None if last_override is None else
             _rms(rho_error[t >= (last_override * tc + REFORM_TIME)]),
             **command_smoothness(run.commands.get(i, np.zeros((0, 2))), scenario.formation, tc),
+            "relinks": recovered.get(i, []),
         }
     end = run.end
     return {

@@ -72,6 +72,7 @@ DEFAULTS: dict[str, Any] = {
         # Formation transformations (reference.py): [{t, followers: [{robot, distance, bearing}]}]
         "schedule": [],
         "transition_time": 10.0,  # s, of the smooth reference from one setpoint to the next
+        "on_loss": "abort",  # a lost follower: "abort" the run, or "relink" the cascade around it
     },
     "estimator": {
         "bearing_noise_var": 0.03,
@@ -644,6 +645,8 @@ class _Validator:
         form["excitation"] = ex
 
     def schedule(self, form: dict[str, Any]) -> None:
+        if form["on_loss"] not in ("abort", "relink"):
+            self.fail("formation.on_loss", f"expected abort or relink, got {form['on_loss']!r}")
         form["transition_time"] = self.number("formation.transition_time", form["transition_time"], positive=True)
         if not isinstance(form["schedule"], list):
             self.fail("formation.schedule", f"expected a list, got {_kind(form['schedule'])}")

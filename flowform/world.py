@@ -58,6 +58,9 @@ class World:
         self._outlines = [(np.array(o["points"]), o["closed"], o["name"]) for o in scenario.data["obstacles"]]
         self.motions = scenario.motions()
         self.tick = 0
+        # follower i -> the robot it follows (i-1 until a re-link); robots lost during the run
+        self.leader_of = {i: i - 1 for i in range(2, self.n + 1)}
+        self.lost: set[int] = set()
         self.safety = scenario.safety("leader")  # the sensor's range and reference point are shared
         # Bounding circle of each outline: robots far outside it skip the exact distance.
         self._bounds = [(pts.mean(axis=0), float(np.max(np.linalg.norm(pts - pts.mean(axis=0), axis=1))))
@@ -65,16 +68,27 @@ class World:
 
     def true_relative_state(self, index: int) -> tuple[float, float, float]:
         """(rho, phi, alpha) of robot ``index`` (2..n) to its leader, from true poses."""
-        return relative_state(self.poses[index - 2], self.poses[index - 1])
+        return relative_state(self.poses[self.leader_of[index] - 1], self.poses[index - 1])
 
-    def measure(self) -> list[tuple[float, float]]:
-        """Noisy (phi, alpha) for followers 2..n, in that order (step 1)."""
+    def measure(self) -> list[tuple[int, float, float]]:
+        """Noisy (i, phi, alpha) for the followers 2..n not lost, in that order (step 1)."""
         out = []
         for k, rng in enumerate(self._rngs):
+            if k + 2 in self.lost:
+                continue
             noise = rng.standard_normal(2) * self._noise_std
             _, phi, alpha = self.true_relative_state(k + 2)
-            out.append((wrap(phi + float(noise[0])), wrap(alpha + float(noise[1]))))
+            out.append((k + 2, wrap(phi + float(noise[0])), wrap(alpha + float(noise[1]))))
         return out
+
+    def lose(self, robot: int) -> list[int]:
+        """Follower ``robot`` is lost (its process died or stalled): it stops where it is, and
+        whoever followed it follows its leader from now on.  Returns those re-linked."""
+        self.lost.add(robot)
+        relinked = [i for i, lead in self.leader_of.items() if lead == robot and i not in self.lost]
+        for i in relinked:
+            self.leader_of[i] = self.leader_of[robot]
+        return relinked
 
     def obstacle_states(self) -> dict[int, tuple[float, float, float, float]]:
         """Moving obstacle k -> (x, y, u, v) of its reference point at this tick (motion.py)."""

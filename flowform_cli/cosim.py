@@ -85,8 +85,10 @@ def service_commands(scenario_path: Path, scenario: Scenario, out: Path, run_id:
 
 
 def run_cosim(commands: dict[str, list[str]], progress=None, env: dict | None = None,
-              grace: float = 10.0) -> CosimResult:
-    """Run the processes to the end; ``progress(tick, wall)`` is fed from the world."""
+              grace: float = 10.0, expendable: frozenset[str] = frozenset()) -> CosimResult:
+    """Run the processes to the end; ``progress(tick, wall)`` is fed from the world.  A process
+    in ``expendable`` that fails does not stop the others (followers, when the world re-links
+    the cascade around a lost one: formation.on_loss)."""
     start = time.perf_counter()
     procs: dict[str, subprocess.Popen] = {}
     summary: dict = {}
@@ -117,7 +119,7 @@ def run_cosim(commands: dict[str, list[str]], progress=None, env: dict | None = 
             codes = {name: p.poll() for name, p in procs.items()}
             if all(c is not None for c in codes.values()):
                 break
-            if failed_at is None and any(c not in (None, 0) for c in codes.values()):
+            if failed_at is None and any(c not in (None, 0) for n, c in codes.items() if n not in expendable):
                 failed_at = time.monotonic()  # give the others a moment to record and close
             if failed_at is not None and time.monotonic() - failed_at > grace:
                 break
@@ -141,9 +143,9 @@ def run_cosim(commands: dict[str, list[str]], progress=None, env: dict | None = 
         logs[name].seek(0)
         lines = logs[name].read().strip().splitlines()
         logs[name].close()
-        if p.returncode not in (0, None):
+        if p.returncode not in (0, None) and name not in expendable:
             errors.append(lines[-1] if lines else f"{name}: exited with code {p.returncode}")
-    ok = all(p.returncode == 0 for p in procs.values())
+    ok = all(p.returncode == 0 for name, p in procs.items() if name not in expendable)
     return CosimResult(ok, errors, summary, time.perf_counter() - start)
 
 

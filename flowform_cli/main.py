@@ -254,7 +254,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
         commands = service_commands(args.scenario, scenario, out, run_id, f"tcp/127.0.0.1:{free_port()}",
                                     args.seed, args.followers, args.realtime, args.tick_timeout,
                                     duration=args.duration, view=_view_target(args))
-        cosim = run_cosim(commands, progress=progress.update)
+        followers = frozenset(name for name in commands if name.startswith("follower-"))
+        cosim = run_cosim(commands, progress=progress.update,
+                          expendable=followers if scenario.formation["on_loss"] == "relink" else frozenset())
         progress.close()
         if not cosim.ok:
             for line in cosim.errors[:1]:

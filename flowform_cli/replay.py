@@ -18,6 +18,7 @@ recorded inputs tick by tick and compares what it publishes.
 from __future__ import annotations
 
 import queue
+import re
 import subprocess
 import sys
 import time
@@ -61,6 +62,10 @@ def _describe(recorded: dict | None, replayed: dict | None) -> str:
     return "messages differ"
 
 
+#: The message of a re-link event (WorldNode.lose): the robot lost and why.
+LOST = re.compile(r"robot (\d+) lost \((.*)\) at tick \d+:")
+
+
 class Checker:
     """Accumulates the earliest difference between recorded and replayed messages."""
 
@@ -94,7 +99,11 @@ class Checker:
         """The input frame ``robot`` got at ``tick`` (topics.inputs_of), from the recording;
         None where the recording ends before it (an every-tick input of tick k is missing)."""
         frame = {}
-        for topic, offset in topics.inputs_of(robot, self.moving):
+        routes = topics.inputs_of(robot, self.moving)
+        bearing = self.recorded_one(topics.bearing(robot), tick) if robot >= 2 else None
+        if bearing is not None and "leader" in bearing:  # re-linked: its new leader's command
+            routes = tuple((topics.cmd(bearing["leader"]) if t == topics.cmd(robot - 1) else t, o) for t, o in routes)
+        for topic, offset in routes:
             message = self.recorded_one(topic, tick + offset)
             if message is not None:
                 frame[topic] = message
@@ -116,9 +125,17 @@ def check_in_process(recording: Recording) -> tuple[Difference | None, int]:
 
     # world: commands in, observations and events out
     world = WorldNode(scenario, run_id)
+    relinks: dict[int, list[tuple[int, str]]] = defaultdict(list)
+    for event in recording.messages.get(topics.EVENTS, []):
+        match = LOST.match(event["message"]) if event["kind"] == "relink" else None
+        if match:
+            relinks[event["tick"]].append((int(match.group(1)), match.group(2)))
     for k in range(ticks):
         produced = world.start_tick()
+        for robot, cause in relinks.get(k, []):  # followers the world lost during this tick
+            world.lose(robot, cause)
         commands = {i: checker.recorded_one(topics.cmd(i), k) for i in range(1, n + 1)}
+        commands = {i: c for i, c in commands.items() if not (c is None and i in world.world.lost)}
         if any(c is None for c in commands.values()):
             checker.compare(k, produced, [t for t, _ in produced])
             break  # a truncated last tick: nothing to integrate

@@ -48,7 +48,7 @@ def step_tick(world: WorldNode, robots: list[LeaderNode | FollowerNode],
     sent = world.start_tick()
     current = dict(sent)
     for node in robots:
-        out = node.on_inputs(input_frame(node.robot, current, previous, world.moving))
+        out = node.on_inputs(input_frame(node.robot, current, previous, world.moving, world.leader_of(node.robot)))
         sent += out
         current.update(out)
     sent += world.finish_tick({node.robot: current[topics.cmd(node.robot)] for node in robots})

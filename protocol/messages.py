@@ -97,11 +97,14 @@ class Proximity(_Message):
 
 @_typed("bearing")
 class Bearing(_Message):
+    """Follower i's measurement; ``leader`` only after a re-link (the robot it now follows)."""
+
     robot: int
     run_id: str
     tick: int
     phi: float
     alpha: float
+    leader: int | None = None
 
 
 @_typed("cmd")

@@ -54,6 +54,26 @@ class WorldNode:
         self.schedule = list(form["schedule"])  # entries still to apply, in time order
         self.transition = form["transition_time"]
         self.pending: list[dict[str, Any]] = []  # live formation commands for the next tick
+        self.loss_events: list[Message] = []  # re-link events of the tick in progress
+
+    def lose(self, robot: int, cause: str) -> None:
+        """Follower ``robot`` was lost during this tick (``cause``: how the world knows); from
+        the next tick on it is left out and whoever followed it follows its leader
+        (formation.on_loss: relink).  The event goes into this tick's log."""
+        relinked = self.world.lose(robot)
+        lead = self.world.leader_of.get(robot, robot - 1)
+        text = ", ".join(f"robot {i} now follows robot {lead}" for i in relinked) or "no robot followed it"
+        self.loss_events.append(self.event("warning", "relink", f"robot {robot} lost ({cause}) at tick {self.tick}: "
+                                           f"{text}"))
+
+    @property
+    def active(self) -> list[int]:
+        """The robots still in the run (1..n less the lost), in order."""
+        return [i for i in range(1, self.n + 1) if i not in self.world.lost]
+
+    def leader_of(self, robot: int) -> int | None:
+        """The robot ``robot`` follows now (None for the leader)."""
+        return self.world.leader_of.get(robot)
 
     def command_formation(self, changes: list[dict[str, Any]]) -> None:
         """A live formation command (already checked, ``formation_problem``): applied at the
@@ -84,8 +104,9 @@ class WorldNode:
             out.append(ObstaclePose(j, rid, k, t, x, y, 0.0, u, v).record())
         for i, (points, velocities) in self.world.proximity().items():
             out.append(Proximity(i, rid, k, points.tolist(), velocities.tolist()).record())
-        for i, (phi, alpha) in enumerate(self.world.measure(), start=2):
-            out.append(Bearing(i, rid, k, float(phi), float(alpha)).record())
+        for i, phi, alpha in self.world.measure():
+            lead = self.world.leader_of[i]
+            out.append(Bearing(i, rid, k, float(phi), float(alpha), None if lead == i - 1 else lead).record())
         if k == 0:
             out.append(self.event("info", "start", f"{self.n} robots, tc={self.tc:g} s"))
         return out
@@ -93,7 +114,9 @@ class WorldNode:
     def finish_tick(self, commands: dict[int, dict[str, Any]]) -> list[Message]:
         """Step 3 of tick k, given every robot's command payload: end or integrate (with an
         event when a robot's safety layer starts to override its command)."""
-        out = []
+        out, self.loss_events = self.loss_events, []
+        stopped = {"v": 0.0, "omega": 0.0}  # a lost robot stands where it is
+        commands = {i: commands.get(i, stopped) if i not in self.world.lost else stopped for i in range(1, self.n + 1)}
         for i in range(1, self.n + 1):
             if commands[i].get("safety") and i not in self.overridden:
                 clear = float(self.world.clearances()[i - 1])
@@ -119,13 +142,19 @@ class WorldNode:
         return Event(self.run_id, k, k * self.tc, level, kind, source, message).record()
 
 
-def input_frame(robot: int, current: dict[str, T], previous: dict[str, T], moving: tuple[int, ...] = ()
-                ) -> dict[str, T]:
+def input_frame(robot: int, current: dict[str, T], previous: dict[str, T], moving: tuple[int, ...] = (),
+                leader: int | None = None) -> dict[str, T]:
     """What ``robot`` receives in its input frame of tick k (topics.inputs_of; ``moving``: the
     indices of the moving obstacles): records of ``current`` (tick k) and of ``previous``
-    (tick k-1; empty at k = 0), by topic; a record the tick does not have is left out."""
+    (tick k-1; empty at k = 0), by topic; a record the tick does not have is left out.
+    ``leader``: the robot a follower follows after a re-link, whose command it gets instead of
+    robot i-1's."""
+    routes = topics.inputs_of(robot, moving)
+    if leader is not None and leader != robot - 1:
+        routes = tuple((topics.cmd(leader) if topic == topics.cmd(robot - 1) else topic, offset)
+                       for topic, offset in routes)
     return {topic: (current if offset == 0 else previous)[topic]
-            for topic, offset in topics.inputs_of(robot, moving) if topic in (current if offset == 0 else previous)}
+            for topic, offset in routes if topic in (current if offset == 0 else previous)}
 
 
 def _proximity(message: dict[str, Any] | None) -> tuple[np.ndarray, np.ndarray] | None:
@@ -179,6 +208,7 @@ class FollowerNode:
         self.agent = FollowerAgent(scenario, index)
         self.robot = index
         self.run_id = run_id
+        self.leader = index - 1
         self._bearing, self._lead = topics.bearing(index), topics.cmd(index - 1)
         self._near = topics.topic("proximity", index)
 
@@ -189,6 +219,10 @@ class FollowerNode:
         if bearing is None:
             raise MessageError(f"no {self._bearing}")
         k = bearing["tick"]
+        leader = bearing.get("leader", self.robot - 1)
+        relinked = leader != self.leader
+        if relinked:  # re-linked: the bearing is of another robot now, and so is the command
+            self.leader, self._lead = leader, topics.cmd(leader)
         lead = messages.get(self._lead)
         if (lead is None) != (k == 0) or (lead is not None and lead["tick"] != k - 1):
             raise MessageError(f"tick {k} needs {self._lead} of tick {k - 1}")
@@ -196,6 +230,8 @@ class FollowerNode:
         for change in messages.get(topics.FORMATION, {}).get("followers", ()):
             if change["robot"] == self.robot:
                 self.agent.set_setpoint(k, change["distance"], change["bearing"])
+        if relinked:
+            self.agent.relink(k)
         out = self.agent.step((bearing["phi"], bearing["alpha"]), u_lead, _proximity(messages.get(self._near)), k)
         rho, phi, alpha = (float(c) for c in out.estimate)
         i, rid = self.robot, self.run_id

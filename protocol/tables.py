@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from flowform.metrics import RunRecord, compute_metrics, relative_states
+from flowform.metrics import RunRecord, compute_metrics, relative_states, relative_states_to
 from flowform.motion import reference_point
 from flowform.scenario import scenario_from_dict
 from flowform_protocol import topics
@@ -31,8 +31,13 @@ def pose_array(messages: Messages, i: int) -> np.ndarray:
 
 
 def true_relative_states(messages: Messages, i: int) -> np.ndarray:
-    """(T, 3) true (rho, phi, alpha) of follower i to robot i-1."""
-    return relative_states(pose_array(messages, i - 1), pose_array(messages, i))
+    """(T, 3) true (rho, phi, alpha) of follower i to the robot it follows (i-1, or after a
+    re-link the robot its bearing names), over the ticks it has bearings of."""
+    leaders = np.array([m.get("leader", i - 1) for m in messages.get(topics.bearing(i), [])], dtype=np.int64)
+    if not len(leaders) or np.all(leaders == i - 1):
+        return relative_states(pose_array(messages, i - 1), pose_array(messages, i))
+    n = max(int(leaders.max()), i)
+    return relative_states_to(leaders, [pose_array(messages, j) for j in range(1, n + 1)], i)
 
 
 def run_record(messages: Messages, scenario_dict: dict[str, Any]) -> RunRecord:
@@ -53,7 +58,11 @@ def run_record(messages: Messages, scenario_dict: dict[str, Any]) -> RunRecord:
                      overrides=[np.array([bool(m.get("safety")) for m in messages.get(topics.cmd(i), [])], dtype=bool)
                                 for i in range(1, n_robots + 1)],
                      commands={i: _commands(messages, i) for i in range(2, n_robots + 1)},
-                     formation_changes=[(m["tick"], m["followers"]) for m in messages.get(topics.FORMATION, [])])
+                     formation_changes=[(m["tick"], m["followers"]) for m in messages.get(topics.FORMATION, [])],
+                     leaders={i: np.array([m.get("leader", i - 1) for m in messages.get(topics.bearing(i), [])],
+                                          dtype=np.int64) for i in range(2, n_robots + 1)},
+                     relinks=[(e["tick"], e["message"]) for e in messages.get(topics.EVENTS, [])
+                              if e["kind"] == "relink"])
 
 
 def _commands(messages: Messages, i: int) -> np.ndarray:

@@ -176,3 +176,12 @@ def key_expr(run_id: str, stream: str = "") -> str:
 def service_name(robot: int) -> str:
     """The service (process and liveliness token) name of robot i: ``leader`` or ``follower-<i>``."""
     return "leader" if robot == 1 else f"follower-{robot}"
+
+
+def robot_of_service(name: str) -> int | None:
+    """The robot of a service name (:func:`service_name`), else None."""
+    if name == "leader":
+        return 1
+    if name.startswith("follower-") and name[9:].isdigit():
+        return int(name[9:])
+    return None

@@ -75,6 +75,7 @@ class WorldService:
         self.scenario = scenario
         self.run_id = args.run_id
         self.node = WorldNode(scenario, self.run_id)
+        self.relinks = scenario.formation["on_loss"] == "relink"
         self.n = scenario.n_robots
         self.bus = Bus.open_router(SERVICE, self.run_id, args.listen)
         self.alive: set[str] = set()
@@ -95,6 +96,10 @@ class WorldService:
             return codec.encode({"index": None})
         self.claimed.add(free[0])
         return codec.encode({"index": free[0]})
+
+    def needed(self) -> set[str]:
+        """The services the run needs now: all but the followers lost (formation.on_loss)."""
+        return expected_services(self.n) - {topics.service_name(i) for i in self.node.world.lost}
 
     def _formation(self, params: str) -> bytes:
         """A live formation command (``flowform formation --set``): checked here, applied by
@@ -143,7 +148,11 @@ class WorldService:
             self.alive.add(value)
         elif kind == "gone":
             self.alive.discard(value)
-            if value in expected_services(self.n):
+            if value in self.needed():
+                robot = topics.robot_of_service(value)
+                if self.relinks and robot is not None and robot >= 2 and tick > 0:
+                    self.node.lose(robot, "liveliness lost")
+                    return
                 raise ServiceError(f"world: service {value} disappeared (liveliness lost) at tick {tick}")
         elif kind == "logged":
             self.logged_tick = json.loads(value)["tick"]
@@ -169,7 +178,10 @@ class WorldService:
             self.partial, self.partial_tick = list(own), k
             current = dict(own)
             for robot, stream in streams:
-                bus.publish_frame(stream, list(input_frame(robot, current, previous, self.moving).items()))
+                if robot in node.world.lost:
+                    continue
+                frame = input_frame(robot, current, previous, self.moving, node.leader_of(robot))
+                bus.publish_frame(stream, list(frame.items()))
             commands = self._collect_outputs(k)
             previous = dict(self.partial)
             events = [(topic, codec.encode(payload)) for topic, payload in node.finish_tick(commands)]
@@ -188,18 +200,25 @@ class WorldService:
         """Wait for the output frame of tick k of every robot; check and keep its records."""
         commands: dict[int, dict] = {}
         deadline = time.monotonic() + self.args.tick_timeout
-        while len(commands) < self.n:
+        lost = self.node.world.lost
+        while any(i not in commands and i not in lost for i in range(1, self.n + 1)):
             item = self._next(deadline - time.monotonic())
             if item is None:
-                missing = [topics.service_name(i) for i in range(1, self.n + 1) if i not in commands]
-                raise ServiceError(f"world: no command from {', '.join(missing)} for tick {k} within "
-                                   f"{self.args.tick_timeout:g} s (stalled)")
+                missing = [i for i in range(1, self.n + 1) if i not in commands and i not in lost]
+                if self.relinks and k > 0 and 1 not in missing:
+                    for i in missing:
+                        self.node.lose(i, f"no command within {self.args.tick_timeout:g} s")
+                    break
+                raise ServiceError(f"world: no command from {', '.join(topics.service_name(i) for i in missing)} "
+                                   f"for tick {k} within {self.args.tick_timeout:g} s (stalled)")
             if not isinstance(item, Inbound):
                 self._handle_control(item, k)
                 continue
             robot = topics.robot_of_stream(item.topic)
             if robot is None or not 1 <= robot <= self.n:
                 raise ServiceError(f"world: unexpected sample on {item.topic} at tick {k}")
+            if robot in lost:  # a stalled follower that woke up: it is out of the run
+                continue
             try:  # the content first: it names the field that is wrong
                 records, command = check_output_frame(item.data, robot, k, self.outputs_of[robot])
                 if robot in commands:
@@ -225,7 +244,7 @@ class WorldService:
         # Stay up until the others have left: a client that saw the world vanish before the
         # shutdown message would report a fault.
         deadline = time.monotonic() + 5.0
-        while self.alive & expected_services(self.n) and time.monotonic() < deadline:
+        while self.alive & self.needed() and time.monotonic() < deadline:
             item = self._next(min(0.1, deadline - time.monotonic()))
             if isinstance(item, tuple) and item[0] == "gone":
                 self.alive.discard(item[1])

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import copy
 import json
+import re
 import subprocess
 import sys
 import threading
@@ -70,7 +71,7 @@ def test_a_transformation_reaches_its_new_setpoint_smoothly(tmp_path):
     ("3:0.9,pi/2", "would cross the abeam bearings"),
 ])
 def test_bad_setpoints_are_one_line_errors(text, message):
-    with pytest.raises(ValueError, match=message):
+    with pytest.raises(ValueError, match=re.escape(message)):
         parse_setpoints(text, paper_scenario().formation)
 
 

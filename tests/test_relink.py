@@ -1,0 +1,97 @@
+"""Re-linking (formation.on_loss: relink): a follower process SIGKILLed mid-run, the world
+re-links the cascade around it, the run reaches the goal, and the rest re-forms."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import threading
+
+import pytest
+from conftest import paper_scenario
+
+from flowform.conventions import wrap
+from flowform.kinematics import relative_state
+from flowform.scenario import scenario_from_dict
+from flowform_cli.cosim import free_port, run_cosim, service_commands
+from flowform_cli.replay import check_in_process
+from flowform_protocol import topics
+from flowform_protocol.recording import read_recording
+from flowform_protocol.tables import recording_metrics, true_relative_states
+
+
+def relinking_scenario(**top: object):
+    data = paper_scenario(**top).to_dict()
+    data["formation"]["on_loss"] = "relink"
+    return scenario_from_dict(data, "relink-test")
+
+
+def test_on_loss_is_checked():
+    data = paper_scenario().to_dict()
+    data["formation"]["on_loss"] = "ignore"
+    with pytest.raises(ValueError, match=r"formation\.on_loss: expected abort or relink"):
+        scenario_from_dict(data, "bad")
+
+
+def test_the_world_relinks_the_follower_of_a_lost_robot():
+    from flowform_protocol.nodes import WorldNode
+
+    scenario = relinking_scenario().with_overrides(followers=4)
+    node = WorldNode(scenario, "r")
+    node.start_tick()
+    node.lose(3, "liveliness lost")
+    out = node.finish_tick({i: {"v": 0.5, "omega": 0.0} for i in (1, 2, 4, 5)})
+    (event,) = [m for t, m in out if t == topics.EVENTS]
+    assert event["kind"] == "relink" and "robot 4 now follows robot 2" in event["message"]
+    bearings = {t: m for t, m in node.start_tick() if topics.kind_of(t) == "bearing"}
+    assert topics.bearing(3) not in bearings
+    assert bearings[topics.bearing(4)]["leader"] == 2 and "leader" not in bearings[topics.bearing(5)]
+    # robot 4's measurement is now of robot 2 (4 sigma of the noise), not of robot 3
+    poses = node.world.poses
+    to_2, to_3 = relative_state(poses[1], poses[3])[1], relative_state(poses[2], poses[3])[1]
+    assert abs(wrap(to_2 - to_3)) > 1.0
+    assert abs(wrap(bearings[topics.bearing(4)]["phi"] - to_2)) < 0.7
+
+
+@pytest.mark.slow
+def test_sigkill_of_the_middle_follower_relinks_and_the_cascade_reforms(tmp_path):
+    scenario = relinking_scenario().with_overrides(followers=4)  # 5 robots
+    path = tmp_path / "relink.json"
+    path.write_text(json.dumps(scenario.to_dict()))
+    run_id = f"relink-{os.getpid()}"
+    out = tmp_path / "relink.mcap"
+    cmds = service_commands(path, scenario, out, run_id, f"tcp/127.0.0.1:{free_port()}", None, None, False, 5.0)
+    reached = threading.Event()
+    holder: dict = {}
+
+    def progress(tick: int, _wall: float) -> None:
+        if tick >= 2000:
+            reached.set()
+
+    followers = frozenset(name for name in cmds if name.startswith("follower-"))
+    thread = threading.Thread(target=lambda: holder.update(r=run_cosim(cmds, progress=progress, expendable=followers)))
+    thread.start()
+    assert reached.wait(300), "the run did not get to t = 20 s"
+    found = subprocess.run(["pgrep", "-f", f"flowform_services.follower --index 3 .*--run-id {run_id}"],
+                           capture_output=True, text=True).stdout.split()
+    assert found, "no follower-3 process"
+    os.kill(int(found[0]), signal.SIGKILL)
+    thread.join(timeout=900)
+    assert not thread.is_alive()
+    result = holder["r"]
+    assert result.ok, result.errors
+    rec = read_recording(out)
+    relinks = [e for e in rec.messages[topics.EVENTS] if e["kind"] == "relink"]
+    assert len(relinks) == 1 and "robot 3 lost" in relinks[0]["message"]
+    assert "robot 4 now follows robot 2" in relinks[0]["message"]
+    metrics = recording_metrics(rec.scenario, rec.messages)
+    assert metrics["goal_reached"]
+    (relink,) = metrics["followers"]["4"]["relinks"]
+    assert relink["recovery_time"] is not None and relink["recovery_time"] < 60.0
+    # the rest of the cascade holds its distances at the end: R4 to R2, R5 to R4
+    for i in (4, 5):
+        assert abs(true_relative_states(rec.messages, i)[-1, 0] - 0.9) < 0.1
+    difference, _ = check_in_process(rec)  # the run replays, the re-link included
+    assert difference is None, difference
