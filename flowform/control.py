@@ -39,7 +39,13 @@ backs away: where the law asks v < 0 (the leader approaching sideways just after
 gets v = 0, and omega is computed for the v applied.  The bearing loop is unaffected (omega =
 cos(phi) v / rho - (C_2 - A_2 U_L) cancels the bearing dynamics for *any* v), and rho' =
 C_1 + (v - v_law) sin(phi) < C_1 = -k1 (rho - rho_d): the distance error shrinks at least as
-fast as the law's until rho reaches rho_d, where the clamp lets go.
+fast as the law's until rho reaches rho_d, where the clamp lets go.  And the direction of
+travel has hysteresis: the follower reverses only when the law asks for more than
+``reverse_speed`` backwards (and drives forward again only past +``reverse_speed``), standing
+in between, so that near-zero speeds with noise (a cascade starting from rest) do not flip the
+sign of v.  Inside the band the distance loop is open: with a leader at rest the distance can
+stay off by up to reverse_speed / k1 (1 m at the defaults, in practice a few cm); with the
+leader moving the law's v is far from the band and the loop is exactly Eq. 23 again.
 
 Commands then pass a C^1 saturation (:func:`smooth_saturation`: identity up to ``knee`` of
 the bound, a tanh knee above) and a slew limit (:func:`slew`: |dv/dt| <= a_max,
@@ -143,7 +149,8 @@ def slew(previous, target, max_step):
 class TransientParams:
     """The scenario's ``formation.transient`` (module docstring): hysteresis thresholds on
     sigma sin(phi_hat), the turn rate w_t (rad/s), the acceleration limits a_max (m/s^2) and
-    alpha_max (rad/s^2), and the saturation's knee (share of the bound)."""
+    alpha_max (rad/s^2), the saturation's knee (share of the bound), and the speed (m/s) the
+    law must ask for before the direction of travel changes."""
 
     enter_sine: float = 0.05
     exit_sine: float = 0.5
@@ -151,6 +158,7 @@ class TransientParams:
     max_acceleration: float = 2.0
     max_angular_acceleration: float = 6.0
     knee: float = 0.8
+    reverse_speed: float = 0.15
 
 
 TURN, TRACK = "turn", "track"
@@ -169,6 +177,7 @@ class SmoothFormationControl:
         self.steps = (params.max_acceleration * tc, params.max_angular_acceleration * tc)
         self.mode: str | None = None  # decided on the first command
         self.direction = 1.0
+        self.reversing = False  # the direction of travel (hysteresis on the sign of v)
 
     def command(self, state: tuple[float, float, float], leader_input: tuple[float, float],
                 desired: tuple[float, float], desired_rate: tuple[float, float],
@@ -187,12 +196,20 @@ class SmoothFormationControl:
             self.mode = TRACK
         if self.mode == TURN:
             v, omega = 0.0, self.direction * p.turn_rate
+            self.reversing = False
         else:
             v, omega = linearising_command(state, leader_input, desired, desired_rate, self.gains, side,
                                            self.min_bearing_sine)
+            rho = max(state[0], RHO_MIN)
             if side < 0.0 and state[0] >= desired[0] and v < 0.0:
                 # too far behind a leader ahead: never back away; omega for the applied v (below)
-                v, omega = 0.0, float(omega - math.cos(state[1]) * v / max(state[0], RHO_MIN))
+                v, omega = 0.0, float(omega - math.cos(state[1]) * v / rho)
+            # direction of travel with hysteresis: reverse only past -reverse_speed, forward
+            # again only past +reverse_speed; in between stand (omega for the v applied)
+            if (self.reversing and v > p.reverse_speed) or (not self.reversing and v < -p.reverse_speed):
+                self.reversing = not self.reversing
+            if (v < 0.0) != self.reversing and v != 0.0:
+                v, omega = 0.0, float(omega - math.cos(state[1]) * v / rho)
         v = smooth_saturation(v, self.bounds[0], p.knee)
         omega = smooth_saturation(omega, self.bounds[1], p.knee)
         return slew(previous[0], v, self.steps[0]), slew(previous[1], omega, self.steps[1])

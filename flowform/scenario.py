@@ -65,7 +65,8 @@ DEFAULTS: dict[str, Any] = {
         "followers": [],
         # The smooth transient near the singular set (control.py); enabled: false is the paper's law.
         "transient": {"enabled": True, "enter_sine": 0.05, "exit_sine": 0.5, "turn_rate": 2.5,
-                      "max_acceleration": 2.0, "max_angular_acceleration": 6.0, "knee": 0.8},
+                      "max_acceleration": 2.0, "max_angular_acceleration": 6.0, "knee": 0.8,
+                      "reverse_speed": 0.15},
         # The observability-aware bearing excitation (excitation.py).
         "excitation": {"enabled": False, "amplitude": 0.25, "period": 6.0, "window": 10.0,
                        "sigma_on": 0.06, "sigma_off": 0.03},
@@ -617,7 +618,8 @@ class _Validator:
         tr = self.mapping(path, form["transient"], DEFAULTS["formation"]["transient"], set())
         if not isinstance(tr["enabled"], bool):
             self.fail(f"{path}.enabled", f"expected true or false, got {_kind(tr['enabled'])}")
-        for key in ("enter_sine", "exit_sine", "turn_rate", "max_acceleration", "max_angular_acceleration", "knee"):
+        for key in ("enter_sine", "exit_sine", "turn_rate", "max_acceleration", "max_angular_acceleration", "knee",
+                    "reverse_speed"):
             tr[key] = self.number(f"{path}.{key}", tr[key], positive=True)
         if not tr["enter_sine"] < tr["exit_sine"] < 1.0:
             self.fail(f"{path}.exit_sine", f"need enter_sine < exit_sine < 1, got {tr['enter_sine']} and "

@@ -361,8 +361,7 @@ def _transformation_figure(rec: Recording, scenario: Scenario) -> Any:
             m = min(len(truth[i]), len(references[i]))
             t = np.arange(m) * tc
             j = 0 if which == "rho" else 1
-            value = truth[i][:m, j] if j == 0 else np.unwrap(truth[i][:m, j])
-            ref = references[i][:m, j] if j == 0 else np.unwrap(references[i][:m, j])
+            value, ref = truth[i][:m, j], references[i][:m, j]  # angles wrapped to [-pi, pi)
             ax.plot(t, value, color=colors[i - 1], lw=1.0, label=f"R{i}")
             ax.plot(t, ref, color=colors[i - 1], lw=1.0, ls="--")
         for m in rec.messages[topics.FORMATION]:

@@ -178,3 +178,21 @@ def test_relative_rates_hold_for_the_turn_in_place():
     s = np.array([2.0, 1.0, 0.3])
     rates = relative_rates(s, (1.0, 0.0), (0.0, 2.5))
     assert rates[1] == pytest.approx(-math.cos(1.0 - 0.3) / 2.0 - 2.5)
+
+
+def test_the_direction_of_travel_has_hysteresis():
+    """Near-zero speeds with noise (a cascade starting from rest) do not flip v; a real
+    reversal (the law asking for more than reverse_speed backwards) is followed."""
+    rng = np.random.default_rng(5)
+    law = SmoothFormationControl(GAINS, 2.0, 3.0, 0.1, TransientParams(), 0.01)
+    previous, vs = (0.0, 0.0), []
+    for k in range(600):
+        # leader at rest ahead; the estimated distance dithers around rho_d (law |v| ~ 0.03 m/s);
+        # then the follower is 2.95 m too close (law v = -k1 * 2.95 = -0.44 m/s)
+        rho = 0.9 + float(rng.normal(0, 0.2)) if k < 400 else -2.0
+        state = (max(rho, 0.05), -np.pi / 2, 0.0)
+        previous = law.command(state, (0.0, 0.0), (0.9 if k < 400 else 3.0, -np.pi / 2), (0.0, 0.0), previous)
+        vs.append(previous[0])
+    vs = np.array(vs)
+    assert v_sign_changes(vs[:400]) == 0 and np.max(np.abs(vs[:400])) <= 0.15 + 0.02
+    assert vs[-1] < -0.15  # the reversal is followed
