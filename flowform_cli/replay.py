@@ -145,11 +145,14 @@ def check_in_process(recording: Recording) -> tuple[Difference | None, int]:
             break
 
     # robots: each fed the input frames the world sent it, as recorded
+    lost_at = {robot: k for k, items in relinks.items() for robot, _ in items}
     for node in robot_nodes(scenario, run_id):
         for k in range(ticks):
             inputs = checker.input_frame(node.robot, k)
             if inputs is None:
                 break
+            if k >= lost_at.get(node.robot, ticks) and checker.recorded_one(topics.cmd(node.robot), k) is None:
+                break  # it died during this tick, before its output reached the world
             checker.compare(k, node.on_inputs(inputs), topics.expected_outputs(node.robot, k))
     return checker.first, checker.compared
 

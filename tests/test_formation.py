@@ -78,7 +78,7 @@ def test_bad_setpoints_are_one_line_errors(text, message):
 def test_setpoints_parse_radians_and_multiples_of_pi():
     changes = parse_setpoints("3:0.9,3pi/2; 2:1.2,-0.7", paper_scenario().formation)
     assert changes == [{"robot": 3, "distance": 0.9, "bearing": pytest.approx(-np.pi / 2)},
-                       {"robot": 2, "distance": 1.2, "bearing": -0.7}]
+                       {"robot": 2, "distance": 1.2, "bearing": pytest.approx(-0.7)}]
 
 
 @pytest.mark.parametrize(("entry", "message"), [
