@@ -61,6 +61,10 @@ def format_report(m: dict) -> str:
                          f" {f(fm.get('longest_at_bound'), ' s', 2):>29}")
     if m.get("min_robot_separation") is not None:
         lines.append(f"  min distance between two robots' discs {f(m['min_robot_separation'], ' m')}")
+    for i, fm in m["followers"].items():
+        for relink in fm.get("relinks", []):
+            lines.append(f"  R{i} re-linked at t = {relink['t']:.2f} s: back within 0.1 m of rho_d after "
+                         f"{f(relink['recovery_time'], ' s', 2)}")
     for change in m.get("formation_changes", []):
         robots = ", ".join(f"R{r}" for r in change["robots"])
         lines.append(f"  formation change at t = {change['t']:.2f} s: {robots}")

@@ -9,7 +9,8 @@ robot's output frame of tick k; integrate; publish the whole tick, in canonical 
 frame on /world/log (the logger's and viewers' stream); next tick.  At the end it waits until
 the logger confirms the last tick is written, then tells everyone to shut down.  A service
 that dies (its liveliness token disappears) or stalls (no output within --tick-timeout) ends
-the run with an error event naming the service and the tick; exit 1.  A scenario that does
+the run with an error event naming the service and the tick; exit 1 (unless the scenario says
+formation.on_loss: relink and it is a follower: then the cascade re-links around it).  A scenario that does
 not load, or whose leader's streamline cannot reach the goal (flowform.preflight), is refused
 with one line before the bus opens; exit 2.
 """
