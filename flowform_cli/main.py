@@ -59,6 +59,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, help="override the scenario's seed")
     p.add_argument("--duration", type=float, help="override the scenario's time limit, s")
     p.add_argument("--run-id", help="run id (default: <name>-<seed>)")
+    p.add_argument("--listen", metavar="ENDPOINT",
+                   help="zenoh bus: the world's endpoint (default: a free port on loopback); "
+                        "give it to reach the run with `flowform formation --connect`")
     p.add_argument("--quiet", action="store_true", help="no progress, no summary")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
 
@@ -251,7 +254,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     else:
         from flowform_cli.cosim import free_port, run_cosim, service_commands
 
-        commands = service_commands(args.scenario, scenario, out, run_id, f"tcp/127.0.0.1:{free_port()}",
+        endpoint = args.listen or f"tcp/127.0.0.1:{free_port()}"
+        commands = service_commands(args.scenario, scenario, out, run_id, endpoint,
                                     args.seed, args.followers, args.realtime, args.tick_timeout,
                                     duration=args.duration, view=_view_target(args))
         followers = frozenset(name for name in commands if name.startswith("follower-"))

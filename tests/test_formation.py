@@ -99,7 +99,7 @@ def test_a_live_command_over_the_bus_records_the_same_run_as_the_schedule(tmp_pa
     """Real processes, paced in real time; `flowform formation` sends the command mid-run.
     The world applies it at a tick boundary k; the same change written as a schedule entry at
     t = k tc gives the same messages on every topic, tick by tick."""
-    base = paper_scenario(duration=4.0)
+    base = paper_scenario(duration=30.0)  # paced: 30 s of wall time, for the command to arrive
     scenario_path = tmp_path / "live.json"
     scenario_path.write_text(json.dumps(base.to_dict()))
     endpoint = f"tcp/127.0.0.1:{free_port()}"
@@ -123,12 +123,12 @@ def test_a_live_command_over_the_bus_records_the_same_run_as_the_schedule(tmp_pa
     bad = subprocess.run([sys.executable, "-m", "flowform_cli.main", "formation", "--run-id", "live-test",
                           "--connect", endpoint, "--set", "3:1.3,pi/2"], capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and "would cross the abeam" in bad.stdout
-    runner.join(120.0)
+    runner.join(180.0)
     assert result["cosim"].ok, result["cosim"].errors
     live = read_recording(bus_out)
     (change,) = live.messages[topics.FORMATION]
     k = change["tick"]
-    assert 100 <= k < 400
+    assert 100 <= k < 3000
     data = copy.deepcopy(base.to_dict())
     data["formation"]["schedule"] = [{"t": k * base.tc, "followers": change["followers"]}]
     local_out = tmp_path / "local.mcap"
