@@ -99,7 +99,7 @@ def test_a_live_command_over_the_bus_records_the_same_run_as_the_schedule(tmp_pa
     """Real processes, paced in real time; `flowform formation` sends the command mid-run.
     The world applies it at a tick boundary k; the same change written as a schedule entry at
     t = k tc gives the same messages on every topic, tick by tick."""
-    base = paper_scenario(duration=30.0)  # paced: 30 s of wall time, for the command to arrive
+    base = paper_scenario(duration=40.0)  # paced: 40 s of wall time, for the commands to arrive
     scenario_path = tmp_path / "live.json"
     scenario_path.write_text(json.dumps(base.to_dict()))
     endpoint = f"tcp/127.0.0.1:{free_port()}"
@@ -115,20 +115,23 @@ def test_a_live_command_over_the_bus_records_the_same_run_as_the_schedule(tmp_pa
     runner = threading.Thread(target=lambda: result.setdefault("cosim", run_cosim(cmds, progress=progress)))
     runner.start()
     assert started.wait(60.0), "the run did not start"
-    answer = subprocess.run([sys.executable, "-m", "flowform_cli.main", "formation", "--run-id", "live-test",
-                             "--connect", endpoint, "--set", "3:1.3,3pi/2", "--set", "2:1.1,7pi/4"],
-                            capture_output=True, text=True, timeout=60)
+    def formation(*setpoints: str) -> subprocess.CompletedProcess:
+        args = [a for sp in setpoints for a in ("--set", sp)]
+        return subprocess.run([sys.executable, "-m", "flowform_cli.main", "formation", "--run-id", "live-test",
+                               "--connect", endpoint, "--timeout", "30", *args],
+                              capture_output=True, text=True, timeout=90)
+
+    bad = formation("3:1.3,pi/2")  # refused by the world, recorded nowhere
+    assert bad.returncode == 2 and "would cross the abeam" in bad.stdout, bad.stdout + bad.stderr
+    answer = formation("3:1.3,3pi/2", "2:1.1,7pi/4")
     assert answer.returncode == 0, answer.stdout + answer.stderr
     assert "R3: rho_d 1.3 m" in answer.stdout
-    bad = subprocess.run([sys.executable, "-m", "flowform_cli.main", "formation", "--run-id", "live-test",
-                          "--connect", endpoint, "--set", "3:1.3,pi/2"], capture_output=True, text=True, timeout=60)
-    assert bad.returncode == 2 and "would cross the abeam" in bad.stdout
     runner.join(180.0)
     assert result["cosim"].ok, result["cosim"].errors
     live = read_recording(bus_out)
     (change,) = live.messages[topics.FORMATION]
     k = change["tick"]
-    assert 100 <= k < 3000
+    assert 100 <= k < 4000
     data = copy.deepcopy(base.to_dict())
     data["formation"]["schedule"] = [{"t": k * base.tc, "followers": change["followers"]}]
     local_out = tmp_path / "local.mcap"
