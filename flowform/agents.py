@@ -12,11 +12,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from flowform.apf import ApfController, PotentialField, plan_path, potential_field
-from flowform.control import formation_command
+from flowform.control import SmoothFormationControl, formation_command
+from flowform.conventions import wrap
 from flowform.estimator import RelativeStateEstimator
+from flowform.excitation import BearingExcitation
 from flowform.kinematics import line_of_sight_rate
 from flowform.navigation import LeaderCommand, LeaderController, build_field, trace_streamline
 from flowform.panel import PanelField
+from flowform.reference import SetpointReference
 from flowform.safety import SafetyParams, safe_command
 from flowform.scenario import Scenario
 
@@ -97,6 +100,8 @@ class FollowerOutput:
     covariance: np.ndarray   # 3x3
     observability: float     # line-of-sight rate on the estimate, rad/s
     safety: bool = False     # the safety layer overrode the formation command
+    excitation: float | None = None  # the bearing excitation's offset, rad, while it runs
+    desired: tuple[float, float] | None = None  # the (rho_d, phi_d) tracked this tick
 
 
 class FollowerAgent:
@@ -112,19 +117,52 @@ class FollowerAgent:
         form = scenario.formation
         self.index = index
         self.tc = scenario.tc
-        self.desired = (spec.distance, spec.bearing)
+        self.reference = SetpointReference(spec.distance, spec.bearing, form["transition_time"])
         self.gains = tuple(form["gains"])
         self.limits = (form["max_speed"], form["max_turn_rate"], form["min_bearing_sine"])
+        transient = scenario.transient()
+        self.smooth = None if transient is None else SmoothFormationControl(self.gains, *self.limits, transient,
+                                                                             self.tc)
+        self.excitation = BearingExcitation(scenario.excitation(), self.tc, scenario.estimator["bearing_noise_var"])
         self.initial_distance = spec.initial_distance
         self.params = scenario.estimator
         self.filter: RelativeStateEstimator | None = None
         self.last_command = (0.0, 0.0)
+        self.observability = 0.0  # the line-of-sight rate of the last tick
+        self.tick = 0
         self.safety = scenario.safety("follower")
+
+    @property
+    def desired(self) -> tuple[float, float]:
+        """The (rho_d, phi_d) the follower tracks now."""
+        return self.reference.at(self.tick * self.tc)[:2]
+
+    def relink(self, tick: int) -> None:
+        """Follow another robot from tick ``tick`` on (the one before a lost robot): the filter
+        starts anew from that tick's measurement and the distance guess, as at tick 0 (the old
+        estimate is of another robot); the transient picks its mode again and the excitation's
+        window empties."""
+        self.filter = None
+        if self.smooth is not None:
+            self.smooth.mode = None
+        self.excitation = BearingExcitation(self.excitation.params, self.tc, self.params["bearing_noise_var"])
+        self.tick = tick
+
+    def set_setpoint(self, tick: int, distance: float, bearing: float) -> None:
+        """A formation transformation: from tick ``tick`` on, move to (distance, bearing)."""
+        self.reference.change(tick * self.tc, distance, bearing)
+
+    def step(self, measurement: tuple[float, float], leader_previous: tuple[float, float],
+             proximity: Proximity | None = None, tick: int | None = None) -> FollowerOutput:
+        """One tick: the filter (:meth:`estimate`), then the command (:meth:`command`)."""
+        x, covariance = self.estimate(measurement, leader_previous)
+        return self.command(x, covariance, leader_previous, proximity, tick)
 
     def estimate(self, measurement: tuple[float, float], leader_previous: tuple[float, float]
                  ) -> tuple[np.ndarray, np.ndarray]:
-        """The estimation half of ``step``: (x, P) of this tick from its own filter (filterpy).
-        A FollowerBatch does this half for many followers at once instead."""
+        """The estimation half: predict over the last tick and update with y_k; (x, P) of this
+        tick from its own filter (filterpy).  A FollowerBatch does this half for many followers
+        at once instead."""
         if self.filter is None:
             self.filter = RelativeStateEstimator(self.tc, measurement, self.initial_distance, self.params)
         else:
@@ -133,16 +171,23 @@ class FollowerAgent:
         return self.filter.x, self.filter.P
 
     def command(self, x: np.ndarray, covariance: np.ndarray, leader_previous: tuple[float, float],
-                proximity: Proximity | None = None) -> FollowerOutput:
-        """The command half of ``step``, from this tick's estimate (x, P)."""
+                proximity: Proximity | None = None, tick: int | None = None) -> FollowerOutput:
+        """The command half, from this tick's estimate (x, P): setpoint reference (+ excitation),
+        the formation law, the safety layer."""
+        if tick is not None:
+            self.tick = tick
+        t = self.tick * self.tc
         state = (float(x[0]), float(x[1]), float(x[2]))
-        v, omega = formation_command(state, leader_previous, self.desired, self.gains, *self.limits)
+        rho_d, phi_d, rho_rate, phi_rate = self.reference.at(t)
+        offset, offset_rate = self.excitation.offset(t, state[0], state[1], self.last_command[1])
+        if self.smooth is None:
+            v, omega = formation_command(state, leader_previous, (rho_d, phi_d + offset), self.gains, *self.limits)
+        else:
+            v, omega = self.smooth.command(state, leader_previous, (rho_d, wrap(phi_d + offset)),
+                                           (rho_rate, phi_rate + offset_rate), self.last_command)
         v, omega, overridden = _filtered(self.safety, v, omega, proximity)
-        observability = line_of_sight_rate(x, leader_previous, self.last_command)
+        self.observability = line_of_sight_rate(x, leader_previous, self.last_command)
         self.last_command = (v, omega)  # what was applied: the filter predicts with it
-        return FollowerOutput(v, omega, x.copy(), covariance.copy(), observability, overridden)
-
-    def step(self, measurement: tuple[float, float], leader_previous: tuple[float, float],
-             proximity: Proximity | None = None) -> FollowerOutput:
-        x, covariance = self.estimate(measurement, leader_previous)
-        return self.command(x, covariance, leader_previous, proximity)
+        self.tick += 1
+        return FollowerOutput(v, omega, x.copy(), covariance.copy(), self.observability, overridden,
+                              offset if self.excitation.active else None, (rho_d, phi_d))

@@ -62,20 +62,28 @@ class FollowerBatch:
         """Restart the filter of ``agents[slot]`` from its next measurement."""
         self.agents[slot].filter = None
 
-    def step(self, inputs: Sequence[FollowerInputs]) -> list[FollowerOutput]:
-        """Every agent's output of this tick, in the agents' order."""
+    def step(self, inputs: Sequence[FollowerInputs | None], tick: int | None = None) -> list[FollowerOutput | None]:
+        """Every agent's output of tick ``tick`` (None: each agent's next), in the agents' order.
+        An agent whose inputs are None (a lost robot, in replay) is left as it is, output None."""
+        present = [j for j, item in enumerate(inputs) if item is not None]
+        outputs: list[FollowerOutput | None] = [None] * len(self.agents)
         if self.filters is None:
-            return [agent.step(*item) for agent, item in zip(self.agents, inputs, strict=True)]
+            for j in present:
+                outputs[j] = self.agents[j].step(*inputs[j], tick=tick)
+            return outputs
         filters, running = self.filters, []
-        for slot, (agent, (measurement, _, _)) in enumerate(zip(self.agents, inputs, strict=True)):
+        for j in present:
+            agent, measurement = self.agents[j], inputs[j][0]
             if agent.filter is None:
-                filters.start(slot, measurement, agent.initial_distance)
-                agent.filter = _Slot(filters, slot)
+                filters.start(j, measurement, agent.initial_distance)
+                agent.filter = _Slot(filters, j)
             else:
-                running.append(slot)
+                running.append(j)
         if running:
             filters.step(np.array(running), [inputs[j][1] for j in running],
                          [self.agents[j].last_command for j in running], [inputs[j][0] for j in running])
         x, P = filters.x, filters.P
-        return [agent.command(x[j], P[j], leader, proximity)
-                for j, (agent, (_, leader, proximity)) in enumerate(zip(self.agents, inputs, strict=True))]
+        for j in present:
+            _, leader, proximity = inputs[j]
+            outputs[j] = self.agents[j].command(x[j], P[j], leader, proximity, tick)
+        return outputs

@@ -62,6 +62,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, help="override the scenario's seed")
     p.add_argument("--duration", type=float, help="override the scenario's time limit, s")
     p.add_argument("--run-id", help="run id (default: <name>-<seed>)")
+    p.add_argument("--listen", metavar="ENDPOINT",
+                   help="zenoh bus: the world's endpoint (default: a free port on loopback); "
+                        "give it to reach the run with `flowform formation --connect`")
     p.add_argument("--quiet", action="store_true", help="no progress, no summary")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
 
@@ -138,6 +141,16 @@ def _parser() -> argparse.ArgumentParser:
 
     add_sweep_arguments(p)
 
+    p = add("formation", "change desired formation setpoints of a running world (live)",
+            "flowform formation --run-id paper-7 --set 3:0.9,3pi/2\n"
+            "flowform formation --run-id paper-7 --set 2:1.2,7pi/4 --set 3:1.2,5pi/4 --connect tcp/127.0.0.1:7447")
+    p.add_argument("--set", action="append", required=True, metavar="ROBOT:DISTANCE,BEARING",
+                   help="new rho_d (m) and phi_d (rad, or like 3pi/2) of a follower; repeatable")
+    p.add_argument("--run-id", required=True, help="the run's id")
+    p.add_argument("--connect", default=os.environ.get("FLOWFORM_CONNECT", "tcp/127.0.0.1:7447"),
+                   help="endpoint of the world (env FLOWFORM_CONNECT)")
+    p.add_argument("--timeout", type=float, default=10.0, help="seconds to wait for the world's answer")
+
     p = add("bench", "benchmarks; print medians and ratios",
             "flowform bench panel\nflowform bench runner\nflowform bench bus --repeats 3\n"
             "flowform bench preflight\nflowform bench sweep --repeats 2\nflowform bench scale")
@@ -206,6 +219,10 @@ def _dispatch(args: argparse.Namespace) -> int:
         from flowform_cli.sweep import run as run_sweep
 
         return run_sweep(args)
+    if args.command == "formation":
+        from flowform_cli.formation import send_formation
+
+        return send_formation(args.run_id, args.connect, args.set, args.timeout)
     if args.command == "bench":
         from flowform_cli import bench
 
@@ -276,11 +293,14 @@ def _cmd_run(args: argparse.Namespace) -> int:
     else:
         from flowform_cli.cosim import free_port, run_cosim, service_commands
 
-        commands = service_commands(args.scenario, scenario, out, run_id, f"tcp/127.0.0.1:{free_port()}",
+        endpoint = args.listen or f"tcp/127.0.0.1:{free_port()}"
+        commands = service_commands(args.scenario, scenario, out, run_id, endpoint,
                                     args.seed, args.followers, args.realtime, args.tick_timeout,
                                     duration=args.duration, view=_view_target(args),
                                     groups=args.follower_groups)
-        cosim = run_cosim(commands, progress=progress.update)
+        followers = frozenset(name for name in commands if name.startswith(("follower-", "followers-")))
+        cosim = run_cosim(commands, progress=progress.update,
+                          expendable=followers if scenario.formation["on_loss"] == "relink" else frozenset())
         progress.close()
         if not cosim.ok:
             for line in cosim.errors[:1]:

@@ -59,10 +59,11 @@ def step_tick(world: WorldNode, robots: list[LeaderNode | FollowerGroupNode],
     hosted = []
     for node in robots:
         if isinstance(node, FollowerGroupNode):
-            frames = [input_frame(i, current, previous, world.moving) for i in node.robots]
+            frames = [input_frame(i, current, previous, world.moving, world.leader_of(i)) for i in node.robots]
             out = [m for part in node.on_frames(frames) for m in part]
         else:
-            out = node.on_inputs(input_frame(node.robot, current, previous, world.moving))
+            out = node.on_inputs(input_frame(node.robot, current, previous, world.moving,
+                                             world.leader_of(node.robot)))
         sent += out
         current.update(out)
         hosted += robots_of(node)

@@ -94,6 +94,7 @@ def send_bulk(logger: RerunLogger, recording: Recording, rec: rr.RecordingStream
                   rr.Scalars.columns(scalars=np.column_stack([sr, -sr]).ravel()).partition([2] * len(et)))
         cols.send(f"series/{i}/observability", et,
                   rr.Scalars.columns(scalars=[m["observability"] for m in est]))
+        cols.send(f"series/{i}/excitation", et, rr.Scalars.columns(scalars=[m.get("excitation", 0.0) for m in est]))
 
     # trails: at each decorated tick, the robot's last TRAIL_POINTS decorated positions (the
     # logger keeps the tail of each trail, for the next window of a live run)

@@ -101,11 +101,14 @@ class Proximity(_Message):
 
 @_typed("bearing")
 class Bearing(_Message):
+    """Follower i's measurement; ``leader`` only after a re-link (the robot it now follows)."""
+
     robot: int
     run_id: str
     tick: int
     phi: float
     alpha: float
+    leader: int | None = None
 
 
 @_typed("cmd")
@@ -133,6 +136,7 @@ class Estimate(_Message):
     alpha: float
     covariance: list[float]
     observability: float
+    excitation: float | None = None
 
 
 @_typed("plan")
@@ -155,6 +159,17 @@ class Event(_Message):
     message: str
 
 
+@_typed("formation")
+class Formation(_Message):
+    """A formation transformation; ``followers``: [{robot, distance, bearing}, ...]."""
+
+    run_id: str
+    tick: int
+    t: float
+    followers: list[dict[str, Any]]
+    transition: float
+
+
 #: The typed class of every message kind (spec.KINDS).
 BY_KIND: dict[str, type[_Message]] = {cls.KIND: cls for cls in (Clock, Pose, ObstaclePose, Proximity, Bearing, Command,
-                                                         Estimate, Plan, Event)}
+                                                         Estimate, Plan, Event, Formation)}

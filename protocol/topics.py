@@ -48,6 +48,7 @@ def estimate(i: int) -> str:
 
 
 CLOCK = topic("clock")
+FORMATION = topic("formation")
 PLAN = topic("plan")
 EVENTS = topic("event")
 
@@ -217,3 +218,12 @@ def group_service_name(robots: list[int]) -> str:
     """The service name of a process hosting followers ``robots`` (consecutive):
     ``follower-<i>`` for one, ``followers-<a>-<b>`` for a group."""
     return service_name(robots[0]) if len(robots) == 1 else f"followers-{robots[0]}-{robots[-1]}"
+
+
+def robot_of_service(name: str) -> int | None:
+    """The robot of a service name (:func:`service_name`), else None."""
+    if name == "leader":
+        return 1
+    if name.startswith("follower-") and name[9:].isdigit():
+        return int(name[9:])
+    return None

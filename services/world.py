@@ -9,7 +9,8 @@ robot's output frame of tick k; integrate; publish the whole tick, in canonical 
 frame on /world/log (the logger's and viewers' stream); next tick.  At the end it waits until
 the logger confirms the last tick is written, then tells everyone to shut down.  A service
 that dies (its liveliness token disappears) or stalls (no output within --tick-timeout) ends
-the run with an error event naming the service and the tick; exit 1.  A scenario that does
+the run with an error event naming the service and the tick; exit 1 (unless the scenario says
+formation.on_loss: relink and it is a follower: then the cascade re-links around it).  A scenario that does
 not load, or whose leader's streamline cannot reach the goal (flowform.preflight), is refused
 with one line before the bus opens; exit 2.
 """
@@ -22,9 +23,10 @@ import os
 import queue
 import sys
 import time
+from urllib.parse import unquote
 
 from flowform.preflight import require_reachable
-from flowform.scenario import ScenarioError, load_scenario
+from flowform.scenario import ScenarioError, load_scenario, parse_setpoints
 from flowform_protocol import codec, frames, topics
 from flowform_protocol.codec import MessageError
 from flowform_protocol.nodes import WorldNode, input_frame
@@ -92,6 +94,7 @@ class WorldService:
         self.scenario = scenario
         self.run_id = args.run_id
         self.node = WorldNode(scenario, self.run_id)
+        self.relinks = scenario.formation["on_loss"] == "relink"
         self.n = scenario.n_robots
         self.bus = Bus.open_router(SERVICE, self.run_id, args.listen)
         self.alive: set[str] = set()
@@ -142,11 +145,28 @@ class WorldService:
             hosts.setdefault(owner[i], []).append(i)
         return hosts
 
+    def needed(self) -> set[str]:
+        """The services the run needs now: the logger and every robot host but those whose
+        followers are all lost (formation.on_loss)."""
+        lost = self.node.world.lost
+        return {"logger"} | {host for host, robots in self.hosts.items() if not all(i in lost for i in robots)}
+
+    def _formation(self, params: str) -> bytes:
+        """A live formation command (``flowform formation --set``): checked here, applied by
+        the main loop at the next tick boundary (recorded on /formation)."""
+        try:
+            changes = parse_setpoints(unquote(params), self.scenario.formation)
+        except ValueError as exc:
+            return codec.encode({"error": str(exc)})
+        self.bus.inbox.put(("formation", json.dumps(changes)))
+        return codec.encode({"accepted": changes})
+
     def setup(self) -> None:
         bus = self.bus
         text = scenario_json(self.scenario.to_dict()).encode()
         bus.serve("scenario", lambda _params: text)
         bus.serve("claim", self._claim)
+        bus.serve("formation", self._formation)
         bus.subscribe(topics.robot_output("*"))
         bus.on_control("logged", lambda data: bus.inbox.put(("logged", data.decode())))
         bus.watch_liveliness()
@@ -181,10 +201,17 @@ class WorldService:
             self.alive.add(value)
         elif kind == "gone":
             self.alive.discard(value)
-            if value == "logger" or value in self.hosts:
+            if value in self.needed():
+                robots = self.hosts.get(value, [])
+                if self.relinks and robots and 1 not in robots and tick > 0:
+                    for robot in robots:
+                        self.node.lose(robot, "liveliness lost")
+                    return
                 raise ServiceError(f"world: service {value} disappeared (liveliness lost) at tick {tick}")
         elif kind == "logged":
             self.logged_tick = json.loads(value)["tick"]
+        elif kind == "formation":
+            self.node.command_formation(json.loads(value))
 
     def run_ticks(self) -> None:
         node, bus = self.node, self.bus
@@ -204,9 +231,13 @@ class WorldService:
             own = [(topic, codec.encode(payload)) for topic, payload in node.start_tick()]
             self.partial, self.partial_tick = list(own), k
             current = dict(own)
+            lost = node.world.lost
             for robots, stream in streams:  # a group's frame: its members' input frames one after another
-                bus.publish_frame(stream, [r for robot in robots
-                                           for r in input_frame(robot, current, previous, self.moving).items()])
+                if all(robot in lost for robot in robots):
+                    continue
+                bus.publish_frame(stream, [r for robot in robots if robot not in lost
+                                           for r in input_frame(robot, current, previous, self.moving,
+                                                                node.leader_of(robot)).items()])
             commands = self._collect_outputs(k)
             previous = dict(self.partial)
             events = [(topic, codec.encode(payload)) for topic, payload in node.finish_tick(commands)]
@@ -225,18 +256,25 @@ class WorldService:
         """Wait for the output frame of tick k of every robot; check and keep its records."""
         commands: dict[int, dict] = {}
         deadline = time.monotonic() + self.args.tick_timeout
-        while len(commands) < self.n:
+        lost = self.node.world.lost
+        while any(i not in commands and i not in lost for i in range(1, self.n + 1)):
             item = self._next(deadline - time.monotonic())
             if item is None:
-                missing = [topics.service_name(i) for i in range(1, self.n + 1) if i not in commands]
-                raise ServiceError(f"world: no command from {', '.join(missing)} for tick {k} within "
-                                   f"{self.args.tick_timeout:g} s (stalled)")
+                missing = [i for i in range(1, self.n + 1) if i not in commands and i not in lost]
+                if self.relinks and k > 0 and 1 not in missing:
+                    for i in missing:
+                        self.node.lose(i, f"no command within {self.args.tick_timeout:g} s")
+                    break
+                raise ServiceError(f"world: no command from {', '.join(topics.service_name(i) for i in missing)} "
+                                   f"for tick {k} within {self.args.tick_timeout:g} s (stalled)")
             if not isinstance(item, Inbound):
                 self._handle_control(item, k)
                 continue
             robots = topics.robots_of_stream(item.topic)
             if robots is None or robots not in self.hosts.values():
                 raise ServiceError(f"world: unexpected sample on {item.topic} at tick {k}")
+            if all(robot in lost for robot in robots):  # a stalled follower that woke up: out of the run
+                continue
             try:  # the content first: it names the field that is wrong
                 if len(robots) == 1:
                     records, command = check_output_frame(item.data, robots[0], k, self.outputs_of[robots[0]])
@@ -266,7 +304,7 @@ class WorldService:
         # Stay up until the others have left: a client that saw the world vanish before the
         # shutdown message would report a fault.
         deadline = time.monotonic() + 5.0
-        while self.alive & ({"logger"} | set(self.hosts)) and time.monotonic() < deadline:
+        while self.alive & self.needed() and time.monotonic() < deadline:
             item = self._next(min(0.1, deadline - time.monotonic()))
             if isinstance(item, tuple) and item[0] == "gone":
                 self.alive.discard(item[1])
