@@ -104,6 +104,7 @@ def default_blueprint(scenario_dict: dict[str, Any]) -> Any:
             series("Speed v [m/s]", ["cmd/v"], robots),
             series("Turn rate ω [rad/s]", ["cmd/omega"], robots),
             series("Observability (LOS rate) [rad/s]", ["observability"], followers),
+            series("Bearing excitation offset [rad]", ["excitation"], followers),
             series("Leader flow speed |V| [m/s]", ["flow_speed"], [1]),
             rrb.TextLogView(origin="/events", name="Events"),
             rrb.TextDocumentView(origin="/info", name="Run"),

@@ -196,7 +196,7 @@ class SceneLogger:
             for leaf, name in (("bearing_error", f"R{i}"), ("distance_error", f"R{i}"),
                                ("formation/rho", f"R{i} (ρ_d = {spec.distance:g} m)"),
                                ("formation/phi", f"R{i} (φ_d = {spec.bearing:.4f} rad)"),
-                               ("observability", f"R{i}")):
+                               ("observability", f"R{i}"), ("excitation", f"R{i}")):
                 self._series(f"series/{i}/{leaf}", [color], [name], [1.2])
             for leaf in ("bearing_2sigma", "distance_2sigma"):
                 self._series(f"series/{i}/{leaf}", [band, band], [f"R{i}", f"R{i}"], [0.8, 0.8])

@@ -328,7 +328,7 @@ def test_rrd_carries_the_default_blueprint(converted: Path) -> None:
                if v["ViewBlueprint:class_identifier"] == "2D"}
     assert set(spatial) == {"Map", FORMATION_TITLE}
     series = [v for v in views.values() if v["ViewBlueprint:class_identifier"] == "TimeSeries"]
-    assert len(series) == 8
+    assert len(series) == 9  # Figs. 5-6, two formation errors, v, omega, observability, excitation, flow speed
     for view in series:
         ranges = {r["timeline"]: r["range"] for r in view["VisibleTimeRanges:ranges"]}
         assert ranges == {"sim_time": {"start": None, "end": None}, "tick": {"start": None, "end": None}}
