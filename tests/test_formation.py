@@ -140,6 +140,7 @@ def test_a_live_command_over_the_bus_records_the_same_run_as_the_schedule(tmp_pa
     assert set(live.messages) == set(scheduled.messages)
     for topic in live.messages:
         assert live.messages[topic] == scheduled.messages[topic], topic
-    # the change shows in R3's true distance: it moves away after k
+    # the change shows in R3's true distance: it ends at the new rho_d (1.3 m), not the old 0.9 m
+    # (where R3 stands at tick k depends on when the command arrived: it may still be closing in)
     truth = true_relative_states(live.messages, 3)
-    assert truth[-1, 0] > truth[k, 0]
+    assert abs(truth[-1, 0] - 1.3) < 0.15 < abs(truth[-1, 0] - 0.9)
