@@ -40,6 +40,11 @@ DIRECT_PAIRS = 1 << 14
 Point = tuple[float, float]
 
 
+#: Up to this many panels the condition number is the exact 2-norm one (an SVD: about 10 ms
+#: here); above, LAPACK's 1-norm estimate.
+EXACT_CONDITION_PANELS = 256
+
+
 def _to_complex(points: np.ndarray) -> np.ndarray:
     pts = np.asarray(points, dtype=float)
     return pts[..., 0] + 1j * pts[..., 1]
@@ -106,8 +111,10 @@ class PanelField:
         vortex_points, collocation_points, normals: (N, 2) arrays in the same order.
         panel_slices: one slice per boundary into the (N,) arrays.
         boundaries: the node arrays as given.
-        condition_number: 2-norm condition number of the influence matrix (computed on
-            first use: it costs an SVD).
+        condition_number: condition number of the influence matrix, computed on first use:
+            the exact 2-norm one (an SVD) up to EXACT_CONDITION_PANELS panels, above that
+            :meth:`condition_estimate` (an SVD of N x N costs about 10 N^3 flops and is not
+            interruptible; the estimate is within a factor N of the 2-norm value).
 
     Every element is a pole of the complex velocity ``w = u - i v``:
 
@@ -231,8 +238,26 @@ class PanelField:
     @property
     def condition_number(self) -> float:
         if self._condition_number is None:
-            self._condition_number = float(np.linalg.cond(self.influence_matrix)) if self.n_panels else 1.0
+            if not self.n_panels:
+                self._condition_number = 1.0
+            elif self.n_panels <= EXACT_CONDITION_PANELS:
+                self._condition_number = float(np.linalg.cond(self.influence_matrix))
+            else:
+                self._condition_number = self.condition_estimate()
         return self._condition_number
+
+    def condition_estimate(self) -> float:
+        """LAPACK's estimate of the 1-norm condition number ||A||_1 ||A^-1||_1 from an LU
+        factorisation (dgetrf + dgecon: O(N^3 / 3), a third of one solve's work and far less
+        than an SVD); infinity for a singular matrix.  kappa_1 / N <= kappa_2 <= N kappa_1."""
+        a = self.influence_matrix
+        if not len(a):
+            return 1.0
+        lu, _, info = scipy.linalg.lapack.dgetrf(a)
+        if info > 0 or not np.all(np.isfinite(lu)):
+            return float("inf")
+        rcond, info = scipy.linalg.lapack.dgecon(lu, float(np.abs(a).sum(axis=0).max()), norm="1")
+        return 1.0 / rcond if info == 0 and rcond > 0 else float("inf")
 
     def circulations(self) -> np.ndarray:
         """Total clockwise circulation of each boundary (sum of its gamma_j)."""

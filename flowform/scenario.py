@@ -27,11 +27,13 @@ from typing import Any
 import numpy as np
 import yaml
 
+from flowform import limits, safe_yaml
 from flowform.conventions import BEARING_REFERENCE, wrap
 from flowform.fitting import FitError
 from flowform.geometry import inside_polygon
 from flowform.motion import Motion, build_motion
 from flowform.obstacles import DEFAULT_MODEL, MODELS, Obstacle, ObstacleSpec, Outline, build_bodies, build_obstacle
+from flowform.panel import PanelField
 from flowform.safety import SafetyParams
 
 
@@ -244,6 +246,9 @@ class Scenario:
             specs = data["formation"]["followers"]
             if followers < 0:
                 raise ScenarioError(f"{self.origin}: --followers: must be >= 0, got {followers}")
+            if followers > limits.MAX_FOLLOWERS:
+                raise ScenarioError(f"{self.origin}: --followers: at most {limits.MAX_FOLLOWERS}, "
+                                    f"got {_clip(followers)}")
             if followers > len(specs) and not specs:
                 raise ScenarioError(f"{self.origin}: formation.followers: no follower to repeat")
             starts = [np.array(data["leader"]["start"], dtype=float)]
@@ -278,21 +283,29 @@ def load_scenario(path: str | Path) -> Scenario:
     """Read and validate a scenario file; raises :class:`ScenarioError` (one line)."""
     path = Path(path)
     try:
-        text = path.read_text(encoding="utf-8")
+        text = safe_yaml.read_text(path)
     except OSError as exc:
         raise ScenarioError(f"{path}: cannot read: {exc.strerror or exc}") from None
+    except safe_yaml.InputError as exc:
+        raise ScenarioError(f"{path}: {exc}") from None
     try:
-        raw = yaml.safe_load(text)
+        raw = safe_yaml.load(text)  # bounded: depth, size, no duplicate keys (flowform/limits.py)
+    except safe_yaml.InputError as exc:
+        raise ScenarioError(f"{path}: {exc}") from None
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
-        problem = getattr(exc, "problem", None) or "invalid YAML"
+        problem = " ".join(str(getattr(exc, "problem", None) or "invalid YAML").split())
         raise ScenarioError(f"{path}: not valid YAML{where}: {problem}") from None
     return scenario_from_dict(raw, str(path))
 
 
 def scenario_from_dict(raw: Any, origin: str = "<scenario>") -> Scenario:
     """Validate a scenario given as a plain dict (as parsed from YAML or JSON)."""
+    try:
+        safe_yaml.check_size(raw)
+    except safe_yaml.InputError as exc:
+        raise ScenarioError(f"{origin}: {exc}") from None
     data = _Validator(origin).scenario(raw)
     scenario = Scenario(data=data, origin=origin)
     _check_geometry(scenario)
@@ -313,8 +326,8 @@ class _Validator:
         allowed = allowed if allowed is not None else set(defaults) | required
         for key in value:
             if key not in allowed:
-                hint = _closest(str(key), allowed)
-                self.fail(_join(path, str(key)), "unknown key" + (f" (did you mean '{hint}'?)" if hint else ""))
+                hint = _closest(_clip(key), allowed)
+                self.fail(_join(path, _clip(key)), "unknown key" + (f" (did you mean '{hint}'?)" if hint else ""))
         for key in sorted(required):
             if key not in value:
                 self.fail(_join(path, key), "missing required key")
@@ -327,14 +340,23 @@ class _Validator:
         return out
 
     def number(self, path: str, value: Any, *, positive: bool = False, nonneg: bool = False,
-               angle: bool = False, integer: bool = False) -> float:
+               angle: bool = False, integer: bool = False, limit: float = limits.MAX_MAGNITUDE,
+               minimum: float | None = None) -> float:
+        """A finite number with |value| <= limit (flowform/limits.py), >= minimum if given."""
         if angle and isinstance(value, str):
             text = value
-            value = _parse_pi(text, lambda: self.fail(path, f"cannot read angle '{text}' (radians, or like 7pi/4)"))
+            value = _parse_pi(text, lambda: self.fail(path, f"cannot read angle '{_clip(text)}' (radians, or like "
+                                                            "7pi/4)"))
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             self.fail(path, f"expected a number, got {_kind(value)}")
-        if not math.isfinite(value):
+        if isinstance(value, float) and not math.isfinite(value):
             self.fail(path, f"must be finite, got {value}")
+        if abs(value) > limit:  # before any float(): a huge int would overflow
+            bound = f"<= {limit:g}" if positive or nonneg else f"within +-{limit:g}"
+            self.fail(path, f"must be {bound.replace(f'{limits.MAX_SEED:g}', str(limits.MAX_SEED))}, "
+                      f"got {_kind(value)}")
+        if minimum is not None and value < minimum:
+            self.fail(path, f"must be >= {minimum:g}, got {value:g}")
         if angle:  # every angle the code holds is in [-pi, pi) (conventions.py)
             return float(wrap(float(value)))
         if integer and (not isinstance(value, int) and not float(value).is_integer()):
@@ -351,20 +373,38 @@ class _Validator:
         return [self.number(f"{path}[{k}]", v, angle=(kw.get("angle_last", False) and k == size - 1))
                 for k, v in enumerate(value)]
 
+    def sized(self, path: str, value: Any, most: int) -> None:
+        """A list of at most ``most`` items (flowform/limits.py)."""
+        if not isinstance(value, list):
+            self.fail(path, f"expected a list, got {_kind(value)}")
+        if len(value) > most:
+            self.fail(path, f"{len(value)} items: at most {most}")
+
+    def text(self, path: str, value: Any) -> str:
+        """One line of printable text, at most MAX_TEXT characters (it is printed in messages)."""
+        if not isinstance(value, str):
+            self.fail(path, f"expected a string, got {_kind(value)}")
+        if len(value) > limits.MAX_TEXT or not value.isprintable():
+            self.fail(path, f"must be one line of up to {limits.MAX_TEXT} printable characters")
+        return value
+
     def scenario(self, raw: Any) -> dict[str, Any]:
         if raw is None:
             self.fail("(top level)", "file is empty")
         top = self.mapping("", raw, DEFAULTS, {"flow", "leader", "obstacles"}, ALLOWED_TOP)
         top.pop("description", None)
-        if not isinstance(top["name"], str) or not re.fullmatch(r"[A-Za-z0-9_.-]+", top["name"]):
-            self.fail("name", "must be letters, digits, '_', '.' or '-'")
-        top["seed"] = self.number("seed", top["seed"], nonneg=True, integer=True)
-        top["tc"] = self.number("tc", top["tc"], positive=True)
+        if (not isinstance(top["name"], str) or len(top["name"]) > limits.MAX_TEXT
+                or not re.fullmatch(r"[A-Za-z0-9_.-]+", top["name"])):
+            self.fail("name", f"must be up to {limits.MAX_TEXT} letters, digits, '_', '.' or '-'")
+        top["seed"] = self.number("seed", top["seed"], nonneg=True, integer=True, limit=limits.MAX_SEED)
+        top["tc"] = self.number("tc", top["tc"], positive=True, minimum=limits.MIN_TC, limit=limits.MAX_TC)
         top["duration"] = self.number("duration", top["duration"], positive=True)
         if top["duration"] < top["tc"]:
             self.fail("duration", f"shorter than one tick ({top['tc']} s)")
+        if top["duration"] / top["tc"] > limits.MAX_TICKS:
+            self.fail("duration", f"{top['duration']:g} s at tc {top['tc']:g} s is more than {limits.MAX_TICKS} ticks")
         top["panels_per_obstacle"] = self.number("panels_per_obstacle", top["panels_per_obstacle"],
-                                                 positive=True, integer=True)
+                                                 positive=True, integer=True, limit=limits.MAX_PANELS_PER_BODY)
         if top["panels_per_obstacle"] < 3:  # 1 panel has zero length, 2 give a singular system
             self.fail("panels_per_obstacle", f"need at least 3 panels, got {top['panels_per_obstacle']}")
         robot = self.mapping("robot", top["robot"], DEFAULTS["robot"], set())
@@ -375,7 +415,7 @@ class _Validator:
         default_model = self.model("obstacle_model", top.pop("obstacle_model", DEFAULT_MODEL))
         if default_model != DEFAULT_MODEL:
             top["obstacle_model"] = default_model
-        top["obstacles"] = self.obstacles(top["obstacles"], default_model)
+        top["obstacles"] = self.obstacles(top["obstacles"], default_model, top["panels_per_obstacle"])
         top["leader"] = self.leader(top["leader"])
         top["formation"] = self.formation(top["formation"])
         for f in top["formation"]["followers"]:
@@ -441,9 +481,8 @@ class _Validator:
                       + f"; known: {', '.join(sorted(MODELS))}")
         return value
 
-    def obstacles(self, raw: Any, default_model: str) -> list[dict[str, Any]]:
-        if not isinstance(raw, list):
-            self.fail("obstacles", f"expected a list, got {_kind(raw)}")
+    def obstacles(self, raw: Any, default_model: str, top_panels: int) -> list[dict[str, Any]]:
+        self.sized("obstacles", raw, limits.MAX_OBSTACLES)
         out = []
         for k, item in enumerate(raw):
             path = f"obstacles[{k}]"
@@ -453,11 +492,13 @@ class _Validator:
                 self.fail(f"{path}.points", f"expected a list of [x, y] points, got {_kind(pts)}")
             if len(pts) < 3:
                 self.fail(f"{path}.points", f"need at least 3 points, got {len(pts)}")
+            self.sized(f"{path}.points", pts, limits.MAX_OUTLINE_POINTS)
             ob["points"] = [self.vector(f"{path}.points[{j}]", p, 2) for j, p in enumerate(pts)]
             if not isinstance(ob["closed"], bool):
                 self.fail(f"{path}.closed", f"expected true or false, got {_kind(ob['closed'])}")
             if ob["panels"] is not None:
-                ob["panels"] = self.number(f"{path}.panels", ob["panels"], positive=True, integer=True)
+                ob["panels"] = self.number(f"{path}.panels", ob["panels"], positive=True, integer=True,
+                                           limit=limits.MAX_PANELS_PER_BODY)
                 if ob["panels"] < 3:
                     self.fail(f"{path}.panels", f"need at least 3 panels, got {ob['panels']}")
             if ob.get("motion") is not None:
@@ -469,9 +510,16 @@ class _Validator:
                 ob["model"] = model
             if ob["name"] is None:
                 ob["name"] = f"obstacle{k + 1}"
-            elif not isinstance(ob["name"], str):
-                self.fail(f"{path}.name", f"expected a string, got {_kind(ob['name'])}")
+            else:
+                self.text(f"{path}.name", ob["name"])
+            for j, other in enumerate(out):  # the same outline twice: a singular panel system
+                if other["points"] == ob["points"]:
+                    self.fail(f"{path}.points", f"the same outline as obstacles[{j}]")
             out.append(ob)
+        panels = sum(o["panels"] or top_panels for o in out)
+        if panels > limits.MAX_PANELS:
+            self.fail("obstacles", f"{panels} panels in all: at most {limits.MAX_PANELS} (lower panels_per_obstacle "
+                      "or obstacles[].panels)")
         return out
 
     def motion(self, path: str, raw: Any) -> dict[str, Any]:
@@ -488,6 +536,7 @@ class _Validator:
         points = motion["points"]
         if not isinstance(points, list) or not points:
             self.fail(f"{path}.points", f"expected a non-empty list of [x, y] waypoints, got {_kind(points)}")
+        self.sized(f"{path}.points", points, limits.MAX_WAYPOINTS)
         motion["points"] = [self.vector(f"{path}.points[{j}]", p, 2) for j, p in enumerate(points)]
         for j in range(1, len(points)):
             if motion["points"][j] == motion["points"][j - 1]:
@@ -518,8 +567,7 @@ class _Validator:
         form["min_bearing_sine"] = self.number("formation.min_bearing_sine", form["min_bearing_sine"], positive=True)
         if form["min_bearing_sine"] >= 1.0:
             self.fail("formation.min_bearing_sine", "must be < 1")
-        if not isinstance(form["followers"], list):
-            self.fail("formation.followers", f"expected a list, got {_kind(form['followers'])}")
+        self.sized("formation.followers", form["followers"], limits.MAX_FOLLOWERS)
         followers = []
         for k, item in enumerate(form["followers"]):
             path = f"formation.followers[{k}]"
@@ -579,6 +627,7 @@ def _check_geometry(scenario: Scenario) -> None:
     except FitError as exc:
         k = _failing_obstacle(scenario)
         raise ScenarioError(f"{origin}: obstacles[{k}].points: {exc}") from None
+    _check_panel_system(scenario, obstacles)
     checks = [("leader.start", scenario.leader["start"][:2]), ("leader.goal", scenario.leader["goal"]),
               ("flow.source.position", scenario.flow["source"]["position"]),
               ("flow.sink.position", scenario.flow["sink"]["position"])]
@@ -600,6 +649,25 @@ def _check_geometry(scenario: Scenario) -> None:
     goal = np.array(scenario.leader["goal"])
     if np.hypot(*(poses[0, :2] - goal)) <= scenario.leader["capture_radius"]:
         raise ScenarioError(f"{origin}: leader.goal: the leader starts within capture_radius of the goal")
+
+
+def _check_panel_system(scenario: Scenario, obstacles: list[Obstacle]) -> None:
+    """The panel system of these boundaries must be solvable in double precision: refuse
+    boundaries that coincide or panels too short for it (estimated condition number above
+    limits.MAX_CONDITION), before any field is built from them."""
+    if not obstacles:
+        return
+    panels = sum(len(ob.boundary) - 1 for ob in obstacles)
+    if panels > limits.MAX_PANELS:  # merging or the outline model may add panels
+        raise ScenarioError(f"{scenario.origin}: obstacles: {panels} panels in all: at most {limits.MAX_PANELS}")
+    try:
+        condition = PanelField([ob.boundary for ob in obstacles]).condition_estimate()
+    except (ValueError, np.linalg.LinAlgError) as exc:
+        raise ScenarioError(f"{scenario.origin}: obstacles: no panel system: {exc}") from None
+    if not condition <= limits.MAX_CONDITION:
+        raise ScenarioError(f"{scenario.origin}: obstacles: the panel system is singular (condition number "
+                            f"{condition:.3g} > {limits.MAX_CONDITION:g}): boundaries on top of each other, or "
+                            "panels too small")
 
 
 def _failing_obstacle(scenario: Scenario) -> int:
@@ -639,14 +707,23 @@ def _kind(value: Any) -> str:
     if isinstance(value, bool):
         return f"boolean {value}"
     if isinstance(value, (int, float)):
-        return f"number {value}"
+        return f"number {_clip(value)}"
     if isinstance(value, str):
-        return f"text '{value}'"
+        return f"text '{_clip(value)}'"
     if isinstance(value, list):
         return f"a list of {len(value)}"
     if isinstance(value, dict):
         return "a mapping"
     return type(value).__name__
+
+
+def _clip(value: Any, most: int = 40) -> str:
+    """A value as one short line for a message (a huge integer is not even turned into digits)."""
+    if isinstance(value, int) and value.bit_length() > 128:
+        return f"{'-' if value < 0 else ''}an integer of {value.bit_length()} bits"
+    text = repr(value)[1:-1] if isinstance(value, str) else str(value)
+    text = text.replace("\n", " ")
+    return text if len(text) <= most else text[:most - 3] + "..."
 
 
 def _closest(key: str, allowed: set[str]) -> str | None:
