@@ -12,7 +12,8 @@ Layout (deterministic: the same messages give the same bytes)
                 last whole second.
 
 Reading uses the sequential stream reader, so a truncated file (no summary) yields every
-complete chunk and is flagged ``truncated``.
+complete chunk and is flagged ``truncated``; it checks every CRC (chunks, and the data
+section of a complete file), so changed bytes are refused rather than read.
 """
 
 from __future__ import annotations
@@ -24,11 +25,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, BinaryIO
 
-from mcap.exceptions import McapError
+from mcap.exceptions import EndOfFile, McapError
 from mcap.records import Attachment, Channel, DataEnd, Footer, Message, Metadata
-from mcap.stream_reader import StreamReader
+from mcap.stream_reader import CRCValidationError, StreamReader
 from mcap.writer import CompressionType, Writer
+from zstandard import ZstdError
 
+from flowform import limits
+from flowform.scenario import ScenarioError, scenario_from_dict
 from flowform_protocol import codec, topics
 
 LIBRARY = "flowform"
@@ -52,7 +56,9 @@ class RecordingWriter:
         moving = topics.moving_obstacles(scenario_dict)
         self.rank = topics.topic_rank(self.n, moving)
         self._file: BinaryIO = open(self.path, "wb")  # noqa: SIM115 - closed in close()
-        self._writer = Writer(self._file, chunk_size=CHUNK_SIZE, compression=CompressionType.ZSTD)
+        # enable_data_crcs: the data section's CRC covers the metadata too, which no chunk CRC does
+        self._writer = Writer(self._file, chunk_size=CHUNK_SIZE, compression=CompressionType.ZSTD,
+                              enable_data_crcs=True)
         self._writer.start(profile="", library=LIBRARY)
         channels = topics.channel_topics(self.n, moving)
         used = {kind for _, kind in channels}  # a schema per kind this run has channels of
@@ -131,37 +137,104 @@ class Recording:
 
 
 def read_recording(path: str | Path) -> Recording:
-    """Read a recording, complete or truncated; :class:`RecordingError` if it is not one."""
+    """Read a recording, complete or truncated; :class:`RecordingError` (one line) if it is
+    not one, or if it is corrupt.
+
+    Truncated (the file ends early: a killed run) is not corrupt: every complete chunk is
+    kept and the recording is flagged ``truncated``.  Corrupt is refused: a chunk or data
+    section whose CRC does not match (message bytes changed), a chunk that does not
+    decompress, a record that cannot be parsed, metadata that disagrees with the attachment
+    or with itself, an embedded scenario that does not validate, a message that is not a
+    JSON object of its channel's schema or nests deeper than flowform.limits.MAX_NESTING.
+    """
     path = Path(path)
     try:
         stream = open(path, "rb")  # noqa: SIM115 - closed below
     except OSError as exc:
         raise RecordingError(f"{path}: cannot read: {exc.strerror or exc}") from None
-    channels: dict[int, str] = {}
+    channels: dict[int, tuple[str, str]] = {}
     metadata: dict[str, dict[str, str]] = {}
-    messages: dict[str, list[dict[str, Any]]] = defaultdict(list)
+    attachment: bytes | None = None
+    raw: dict[str, list[bytes]] = defaultdict(list)
     finished, reason = False, ""
     with stream:
+        reader = StreamReader(stream, record_size_limit=limits.MAX_RECORD_BYTES, validate_crcs=True)
         try:
-            for record in StreamReader(stream, record_size_limit=1 << 30).records:
+            for record in reader.records:
                 if isinstance(record, Message):
-                    messages[channels[record.channel_id]].append(codec.decode(record.data))
+                    if record.channel_id not in channels:
+                        raise RecordingError(f"{path}: corrupt: a message on channel {record.channel_id}, "
+                                             "which no channel record declares")
+                    raw[channels[record.channel_id][0]].append(record.data)
                 elif isinstance(record, Channel):
-                    channels[record.id] = record.topic
+                    try:
+                        channels[record.id] = (record.topic, topics.kind_of(record.topic))
+                    except ValueError as exc:
+                        raise RecordingError(f"{path}: corrupt: {_clip(str(exc))}") from None
                 elif isinstance(record, Metadata):
                     metadata[record.name] = dict(record.metadata)
+                elif isinstance(record, Attachment) and record.name == "scenario.json":
+                    attachment = bytes(record.data)
                 elif isinstance(record, (DataEnd, Footer)):
                     finished = True
-                elif isinstance(record, Attachment):
-                    pass
-        except (McapError, struct.error, EOFError, ValueError, KeyError) as exc:
+        except (EndOfFile, struct.error, EOFError) as exc:  # the file ends inside a record: truncated
             reason = str(exc) or type(exc).__name__
             if not metadata:
-                raise RecordingError(f"{path}: not an MCAP recording ({reason})") from None
+                raise RecordingError(f"{path}: not an MCAP recording ({reason or 'too short'})") from None
+        except RecordingError:
+            raise
+        except (CRCValidationError, McapError, ValueError, KeyError, LookupError, ZstdError, MemoryError,
+                RuntimeError, OverflowError) as exc:
+            where = "not an MCAP recording" if not metadata else "corrupt"
+            raise RecordingError(f"{path}: {where}: {_clip(str(exc) or type(exc).__name__)}") from None
     if "scenario" not in metadata or "run" not in metadata:
         raise RecordingError(f"{path}: MCAP file without flowform scenario/run metadata")
+    scenario, run = _check_metadata(path, metadata, attachment)
+    messages: dict[str, list[dict[str, Any]]] = defaultdict(list)
+    kinds = dict(channels.values())
+    for topic, datas in raw.items():
+        for k, data in enumerate(datas):
+            try:
+                messages[topic].append(codec.check(kinds[topic], codec.decode(data)))
+            except codec.MessageError as exc:
+                raise RecordingError(f"{path}: corrupt: {topic} message {k}: {_clip(str(exc))}") from None
     truncated = not finished
     if truncated and not reason:
         reason = "file ends before the MCAP footer"
-    return Recording(path, json.loads(metadata["scenario"]["json"]), metadata["run"], messages,
-                     truncated, reason if truncated else "")
+    return Recording(path, scenario, run, messages, truncated, reason if truncated else "")
+
+
+def _check_metadata(path: Path, metadata: dict[str, dict[str, str]],
+                    attachment: bytes | None) -> tuple[dict[str, Any], dict[str, str]]:
+    """The scenario and run metadata, checked: the metadata record is covered by no chunk
+    CRC, so its scenario must equal the attachment (which a truncated file may lack), parse,
+    validate, and agree with the run's robot count and tick."""
+    text = metadata["scenario"].get("json", "")
+    if attachment is not None and attachment != text.encode():
+        raise RecordingError(f"{path}: corrupt: the scenario metadata and the scenario.json attachment differ")
+    try:
+        scenario = json.loads(text, parse_constant=_no_constant)
+    except (ValueError, RecursionError) as exc:
+        raise RecordingError(f"{path}: corrupt scenario metadata: {_clip(str(exc))}") from None
+    try:
+        checked = scenario_from_dict(scenario, "embedded scenario")
+    except ScenarioError as exc:
+        raise RecordingError(f"{path}: {_clip(str(exc), 300)}") from None
+    run = metadata["run"]
+    missing = {"run_id", "n_robots", "tc"} - run.keys()
+    if missing:
+        raise RecordingError(f"{path}: run metadata without {', '.join(sorted(missing))}")
+    if run["n_robots"] != str(checked.n_robots) or run["tc"] != repr(checked.tc):
+        raise RecordingError(f"{path}: corrupt: run metadata (n_robots {_clip(run['n_robots'])}, tc "
+                             f"{_clip(run['tc'])}) disagrees with the scenario ({checked.n_robots} robots, tc "
+                             f"{checked.tc!r})")
+    return scenario, run
+
+
+def _no_constant(name: str) -> float:
+    raise ValueError(f"{name} is not a JSON number")
+
+
+def _clip(text: str, most: int = 160) -> str:
+    text = " ".join(text.split())
+    return text if len(text) <= most else text[:most - 3] + "..."

@@ -9,7 +9,7 @@ run() {
   code=$?
   if [ "$code" -gt 1 ]; then echo "regenerate: 'flowform run $*' failed ($code)" >&2; exit "$code"; fi
 }
-run scenarios/paper.yaml --duration 5 --out recordings/paper-5s.mcap
-run scenarios/paper.yaml --duration 2 --followers 9 --out recordings/cascade10-2s.mcap
-run scenarios/walls.yaml --duration 5 --out recordings/walls-5s.mcap
+run scenarios/paper.yaml --duration 5 --out recordings/paper-5s.mcap --force
+run scenarios/paper.yaml --duration 2 --followers 9 --out recordings/cascade10-2s.mcap --force
+run scenarios/walls.yaml --duration 5 --out recordings/walls-5s.mcap --force
 ls -l recordings/*.mcap
