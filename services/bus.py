@@ -37,7 +37,7 @@ import zenoh
 
 from flowform_protocol import codec, frames
 from flowform_protocol.topics import key_expr
-from flowform_services.args import fail
+from flowform_services.args import fail, seconds
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 DEFAULT_RUN_ID = "default"
@@ -60,10 +60,10 @@ def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
                         help="run id: the key prefix flowform/<run_id>/ (env FLOWFORM_RUN_ID)")
     parser.add_argument("--connect", default=os.environ.get("FLOWFORM_CONNECT", DEFAULT_ENDPOINT),
                         help="endpoint(s) of the world, comma-separated (env FLOWFORM_CONNECT)")
-    parser.add_argument("--startup-timeout", type=float,
-                        default=float(os.environ.get("FLOWFORM_STARTUP_TIMEOUT", "20")),
+    # string defaults go through the type too: a bad environment value is a one-line error
+    parser.add_argument("--startup-timeout", type=seconds, default=os.environ.get("FLOWFORM_STARTUP_TIMEOUT", "20"),
                         help="seconds to wait for the peers at start-up")
-    parser.add_argument("--tick-timeout", type=float, default=float(os.environ.get("FLOWFORM_TICK_TIMEOUT", "10")),
+    parser.add_argument("--tick-timeout", type=seconds, default=os.environ.get("FLOWFORM_TICK_TIMEOUT", "10"),
                         help="seconds without progress before the run is declared stalled")
 
 

@@ -34,7 +34,9 @@ def main(argv: list[str] | None = None) -> int:
         if index is None:
             index = codec.decode(bus.query("claim", args.startup_timeout))["index"]
             if index is None:
-                raise ServiceError(f"follower: the world has no free follower index (all 2..{scenario.n_robots} taken)")
+                raise ServiceError(f"follower: the world has no free follower index (all 2..{scenario.n_robots} "
+                                   "taken): more follower replicas than the world's --followers (set "
+                                   "FLOWFORM_FOLLOWERS to the follower scale)")
             bus.service = topics.service_name(index)
         if not 2 <= index <= scenario.n_robots:
             raise ServiceError(f"follower: --index {index} outside 2..{scenario.n_robots} for this scenario")

@@ -21,7 +21,7 @@ from flowform_protocol import frames, topics
 from flowform_protocol.codec import MessageError
 from flowform_protocol.recording import RecordingWriter
 from flowform_services.agent_loop import Stop, next_message
-from flowform_services.args import OneLineParser
+from flowform_services.args import OneLineParser, fail
 from flowform_services.bus import Bus, ServiceError, add_bus_arguments, fetch_scenario, run_client
 
 if TYPE_CHECKING:
@@ -69,18 +69,28 @@ def main(argv: list[str] | None = None) -> int:
                         help="recording to write (env FLOWFORM_OUT; a folder means <folder>/<run_id>.mcap)")
     parser.add_argument("--view", metavar="spawn|FILE.rrd",
                         help="also stream every written tick to Rerun: a spawned viewer, or an .rrd file")
+    parser.add_argument("--force", action="store_true", default=os.environ.get("FLOWFORM_FORCE", "") not in ("", "0"),
+                        help="overwrite an existing recording (env FLOWFORM_FORCE=1); without it one is refused")
     add_bus_arguments(parser)
     args = parser.parse_args(argv)
+    out = _out_path(args)
+    if out.exists() and not args.force:  # refused before the bus opens: a recording is never lost
+        return fail(f"logger: {out} exists: give --force (FLOWFORM_FORCE=1) to overwrite it, or another --run-id",
+                    code=2)
     # No lower CPU priority for the logger: with BLOCK congestion control a subscriber that
     # falls behind makes its publishers wait, so a starved logger would stall the run.
     return run_client(SERVICE, args, lambda bus: record(bus, args))
+
+
+def _out_path(args: argparse.Namespace) -> Path:
+    return args.out / f"{args.run_id}.mcap" if args.out.is_dir() else args.out
 
 
 def record(bus: Bus, args: argparse.Namespace) -> int:
     """Write the run to ``args.out``; whatever happens, the file is closed and readable."""
     bus.watch_liveliness()
     scenario = fetch_scenario(bus, args.startup_timeout)
-    out = args.out / f"{args.run_id}.mcap" if args.out.is_dir() else args.out
+    out = _out_path(args)
     out.parent.mkdir(parents=True, exist_ok=True)
     view = None
     if args.view:

@@ -62,6 +62,11 @@ def check_output_frame(frame: bytes, robot: int, tick: int, allowed: set[str]) -
     return [(topic, data) for topic, data, _ in checked], command
 
 
+#: Seconds the world waits, once every seat is taken by a replica that claimed it, for a
+#: further replica (a compose scale larger than --followers) before tick 0.
+CLAIM_SETTLE = 3.0
+
+
 class WorldService:
     def __init__(self, args: argparse.Namespace) -> None:
         self.args = args
@@ -78,6 +83,7 @@ class WorldService:
         self.bus = Bus.open_router(SERVICE, self.run_id, args.listen)
         self.alive: set[str] = set()
         self.claimed: set[int] = set()
+        self.refused_claims = 0  # replicas that found no free index: a compose scale above --followers
         self.logged_tick = -1
         self.lateness: list[float] = []
         self.moving = topics.moving_obstacles(scenario.data)
@@ -91,6 +97,7 @@ class WorldService:
         """A free follower index for a replica that was not given one (compose --scale)."""
         free = [i for i in range(2, self.n + 1) if i not in self.claimed and topics.service_name(i) not in self.alive]
         if not free:
+            self.refused_claims += 1
             return codec.encode({"index": None})
         self.claimed.add(free[0])
         return codec.encode({"index": free[0]})
@@ -114,8 +121,18 @@ class WorldService:
             item = self._next(deadline - time.monotonic())
             if item is None:
                 missing = ", ".join(sorted(needed - self.alive))
-                raise ServiceError(f"world: services not up within {self.args.startup_timeout:g} s: {missing}")
+                hint = (f" (fewer follower replicas than --followers {self.n - 1}? set FLOWFORM_FOLLOWERS to the "
+                        "follower scale)" if self.claimed else "")
+                raise ServiceError(f"world: services not up within {self.args.startup_timeout:g} s: {missing}{hint}")
             self._handle_control(item, tick=0)
+        if self.claimed:  # scaled replicas claim their index: wait for late ones before tick 0
+            settle = time.monotonic() + CLAIM_SETTLE
+            while self.refused_claims == 0 and (item := self._next(settle - time.monotonic())) is not None:
+                self._handle_control(item, tick=0)
+        if self.refused_claims:
+            raise ServiceError(f"world: {self.n - 1 + self.refused_claims} follower replicas claimed a robot index "
+                               f"but the world runs with --followers {self.n - 1}: set FLOWFORM_FOLLOWERS to the "
+                               "follower scale (refused before tick 0)")
 
     def _next(self, timeout: float) -> Inbound | tuple[str, str] | None:
         try:
