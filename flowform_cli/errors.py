@@ -12,3 +12,10 @@ EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
 
 class UsageError(Exception):
     """Bad command-line input (exit 2)."""
+
+
+def one_line(message: object, most: int = 500) -> str:
+    """An error message as one line of at most ``most`` characters (values quoted in it may
+    hold newlines or be huge)."""
+    text = " ".join(str(message).split())
+    return text if len(text) <= most else text[:most - 3] + "..."

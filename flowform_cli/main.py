@@ -14,12 +14,13 @@ import sys
 import textwrap
 from pathlib import Path
 
+from flowform import limits
 from flowform.scenario import ScenarioError, load_scenario
-from flowform_cli.errors import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_OK, UsageError
+from flowform_cli.errors import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_OK, UsageError, one_line
 from flowform_protocol.codec import MessageError
 from flowform_protocol.recording import RecordingError
 from flowform_rerun import ViewerError
-from flowform_services.args import OneLineParser
+from flowform_services.args import OneLineParser, count, positive, seconds
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -53,11 +54,14 @@ def _parser() -> argparse.ArgumentParser:
                       help="zenoh bus: stream the run live into a spawned Rerun viewer (needs flowform[viewer])")
     view.add_argument("--view-save", type=Path, metavar="FILE.rrd",
                       help="zenoh bus: stream the run live into an .rrd file (no display needed)")
-    p.add_argument("--tick-timeout", type=float, default=10.0,
-                   help="zenoh bus: seconds without progress before the run is declared stalled")
-    p.add_argument("--followers", type=int, help="number of followers (repeats the last follower spec)")
-    p.add_argument("--seed", type=int, help="override the scenario's seed")
-    p.add_argument("--duration", type=float, help="override the scenario's time limit, s")
+    p.add_argument("--tick-timeout", type=seconds, default=10.0,
+                   help="zenoh bus: seconds without progress before the run is declared stalled "
+                        f"(<= {limits.MAX_TICK_TIMEOUT:g})")
+    p.add_argument("--followers", type=count(0, limits.MAX_FOLLOWERS),
+                   help=f"number of followers, <= {limits.MAX_FOLLOWERS} (repeats the last follower spec)")
+    p.add_argument("--seed", type=count(0, limits.MAX_SEED), help="override the scenario's seed")
+    p.add_argument("--duration", type=positive, help="override the scenario's time limit, s")
+    p.add_argument("--force", action="store_true", help="overwrite the recording if it exists (else refused)")
     p.add_argument("--run-id", help="run id (default: <name>-<seed>)")
     p.add_argument("--quiet", action="store_true", help="no progress, no summary")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
@@ -73,6 +77,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path,
                    help="host folder for the recordings (default: the compose file's bind mount, ./out)")
     p.add_argument("--dry-run", action="store_true", help="print the local commands, run nothing")
+    p.add_argument("--force", action="store_true", help="overwrite the recording if it exists (else refused)")
     p.add_argument("--quiet", action="store_true", help="no progress, no summary")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
 
@@ -84,7 +89,7 @@ def _parser() -> argparse.ArgumentParser:
                    help="compare every replayed output with the recorded one (exit 1 on a difference)")
     p.add_argument("--service", choices=["leader", "follower"],
                    help="replay one real service process over Zenoh instead of all nodes in process")
-    p.add_argument("--index", type=int, help="follower index for --service follower")
+    p.add_argument("--index", type=count(2, limits.MAX_FOLLOWERS + 1), help="follower index for --service follower")
 
     def add_with_json(name: str, help_: str, examples: str, operand: str) -> None:
         p = add(name, help_, examples)
@@ -116,13 +121,13 @@ def _parser() -> argparse.ArgumentParser:
                       help="write the converted recording and its layout to an .rrd file instead of viewing it")
     mode.add_argument("--serve", action="store_true",
                       help="host a gRPC server for a remote viewer, print its URL, run until Ctrl-C")
-    p.add_argument("--port", type=int, help="viewer (spawn) or gRPC server (--serve) port (default 9876)")
+    p.add_argument("--port", type=count(1, 65535), help="viewer (spawn) or gRPC server (--serve) port (default 9876)")
 
     p = add("bench", "benchmarks; print medians and ratios",
             "flowform bench panel\nflowform bench runner\nflowform bench bus --repeats 3\n"
             "flowform bench preflight")
     p.add_argument("what", choices=["panel", "runner", "bus", "preflight"])
-    p.add_argument("--repeats", type=int, default=5)
+    p.add_argument("--repeats", type=count(1, limits.MAX_REPEATS), default=5)
     return parser
 
 
@@ -142,7 +147,11 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return _dispatch(args)
     except (ScenarioError, RecordingError, MessageError, UsageError, ViewerError) as exc:
-        print(f"flowform {args.command}: error: {exc}", file=sys.stderr)
+        print(f"flowform {args.command}: error: {one_line(exc)}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except (RecursionError, MemoryError) as exc:  # input nested or sized past what a check caught
+        print(f"flowform {args.command}: error: input too large or nested too deeply ({type(exc).__name__})",
+              file=sys.stderr)
         return EXIT_BAD_INPUT
     except KeyboardInterrupt:
         print(f"flowform {args.command}: interrupted", file=sys.stderr)
@@ -151,9 +160,15 @@ def main(argv: list[str] | None = None) -> int:
         sys.stdout = open(os.devnull, "w")  # noqa: SIM115 - silence the interpreter's flush at exit
         return EXIT_OK
     except OSError as exc:
-        print(f"flowform {args.command}: error: {exc.strerror or exc}: {exc.filename or ''}".rstrip(": "),
+        print(one_line(f"flowform {args.command}: error: {exc.strerror or exc}: {exc.filename or ''}".rstrip(": ")),
               file=sys.stderr)
         return EXIT_BAD_INPUT
+    except Exception as exc:  # a bug, not bad input: still one line (FLOWFORM_DEBUG=1 re-raises)
+        if os.environ.get("FLOWFORM_DEBUG"):
+            raise
+        print(f"flowform {args.command}: internal error: {type(exc).__name__}: {one_line(exc)} "
+              "(FLOWFORM_DEBUG=1 shows the traceback)", file=sys.stderr)
+        return EXIT_FAILED
 
 
 def _dispatch(args: argparse.Namespace) -> int:
@@ -163,7 +178,7 @@ def _dispatch(args: argparse.Namespace) -> int:
         from flowform_cli.up import run_up
 
         return run_up(args.files, args.scale, args.out, quiet=args.quiet, as_json=args.json,
-                      dry_run=args.dry_run)
+                      dry_run=args.dry_run, force=args.force)
     if args.command == "report":
         return _cmd_report(args)
     if args.command == "replay":
@@ -210,12 +225,6 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from flowform_cli.progress import Progress
     from flowform_cli.runner import default_run_id, run_in_process
 
-    if args.followers is not None and args.followers < 0:
-        raise UsageError(f"--followers must be >= 0, got {args.followers}")
-    if args.seed is not None and args.seed < 0:
-        raise UsageError(f"--seed must be >= 0, got {args.seed}")
-    if args.duration is not None and not args.duration > 0:
-        raise UsageError(f"--duration must be > 0, got {args.duration}")
     scenario = load_scenario(args.scenario).with_overrides(seed=args.seed, followers=args.followers,
                                                            duration=args.duration)
     # Refused before any process starts (PreflightError is a ScenarioError: one line, exit 2).
@@ -226,6 +235,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
     if not all(c.isalnum() or c in "_.-" for c in run_id):
         raise UsageError(f"--run-id may hold letters, digits, '_', '.', '-' only, got '{run_id}'")
     out = args.out or Path("out") / f"{run_id}.mcap"
+    if out.exists() and not args.force:  # a recording is never lost
+        raise UsageError(f"{out} exists: give --force to overwrite it, or --out / --run-id for another file")
+    if args.bus != "none" and scenario.n_robots - 1 > limits.MAX_FOLLOWER_PROCESSES:
+        raise UsageError(f"--bus zenoh runs one process per follower: at most {limits.MAX_FOLLOWER_PROCESSES}, "
+                         f"got {scenario.n_robots - 1} (use --bus none)")
     out.parent.mkdir(parents=True, exist_ok=True)
     progress = Progress(scenario.tc, scenario.max_ticks, enabled=not args.quiet)
     if args.bus == "none":
@@ -240,6 +254,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         commands = service_commands(args.scenario, scenario, out, run_id, f"tcp/127.0.0.1:{free_port()}",
                                     args.seed, args.followers, args.realtime, args.tick_timeout,
                                     duration=args.duration, view=_view_target(args))
+        commands["logger"].append("--force")  # checked above, before any process started
         cosim = run_cosim(commands, progress=progress.update)
         progress.close()
         if not cosim.ok:
@@ -295,6 +310,8 @@ def _cmd_replay(args: argparse.Namespace) -> int:
             print(f"flowform replay: error: {exc}", file=sys.stderr)
             return EXIT_FAILED
         where = f"service {args.service}" + (f" {args.index}" if args.index else "")
+    if not compared:  # nothing compared is no evidence of a match
+        raise RecordingError(f"{args.recording}: no ticks to replay ({rec.ticks} ticks, 0 topic-ticks compared)")
     note = " (truncated recording: checked the ticks it holds)" if rec.truncated else ""
     if diff is not None:
         print(f"flowform replay: {args.recording}: {diff}", file=sys.stderr)
@@ -327,8 +344,8 @@ def _cmd_info(args: argparse.Namespace) -> int:
           f"{info['n_robots']} robots, tc {info['tc']} s")
     print(f"  {info['ticks']} ticks ({info['ticks'] * info['tc']:.2f} s of sim time)"
           + (f", TRUNCATED: {info['truncation_reason']}" if rec.truncated else ", complete"))
-    for topic, count in info["topics"].items():
-        print(f"  {topic:<24} {count:>8} messages")
+    for topic, messages in info["topics"].items():
+        print(f"  {topic:<24} {messages:>8} messages")
     return EXIT_OK
 
 

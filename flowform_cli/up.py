@@ -34,6 +34,7 @@ from typing import Any
 
 import yaml
 
+from flowform import limits, safe_yaml
 from flowform_cli.errors import EXIT_FAILED, EXIT_OK, UsageError
 
 DEFAULT_FILES = ("compose.yaml", "compose.yml", "docker-compose.yaml", "docker-compose.yml")
@@ -108,11 +109,15 @@ def load_compose(files: list[Path]) -> dict:
     merged: dict = {}
     for path in files:
         try:
-            doc = yaml.safe_load(path.read_text())
+            doc = safe_yaml.load(safe_yaml.read_text(path))  # bounded; duplicate keys refused
         except FileNotFoundError:
             raise UsageError(f"{path}: no such compose file") from None
+        except OSError as exc:
+            raise UsageError(f"{path}: cannot read: {exc.strerror or exc}") from None
+        except safe_yaml.InputError as exc:
+            raise UsageError(f"{path}: {exc}") from None
         except yaml.YAMLError as exc:
-            raise UsageError(f"{path}: not valid YAML: {str(exc).splitlines()[0]}") from None
+            raise UsageError(f"{path}: not valid YAML: {' '.join(str(exc).split())[:300]}") from None
         if not isinstance(doc, dict) or not isinstance(doc.get("services"), dict):
             raise UsageError(f"{path}: not a compose file (no 'services' mapping)")
         for name, service in doc["services"].items():
@@ -138,8 +143,10 @@ def parse_scale(items: list[str], services: dict) -> dict[str, int]:
     scale: dict[str, int] = {}
     for item in items:
         name, sep, count = item.partition("=")
-        if not sep or not name or not count.isdigit():
-            raise UsageError(f"--scale: expected SERVICE=N (N >= 0), got '{item}'")
+        if not sep or not name or not count.isascii() or not count.isdigit():
+            raise UsageError(f"--scale: expected SERVICE=N (N >= 0), got '{item[:60]}'")
+        if int(count) > limits.MAX_SCALE:
+            raise UsageError(f"--scale: at most {limits.MAX_SCALE} replicas, got {count[:40]}")
         if name not in services:
             raise UsageError(f"--scale: no such service '{name}' (services: {', '.join(services)})")
         if name == WORLD and int(count) != 1:
@@ -356,42 +363,55 @@ def find_compose_files(files: list[Path] | None) -> list[Path]:
 
 
 @contextmanager
+def _shape_errors(files: list[Path]) -> Iterator[None]:
+    """A compose file is arbitrary YAML: a value of the wrong type anywhere is bad input."""
+    try:
+        yield
+    except (AttributeError, TypeError, KeyError, ValueError, IndexError) as exc:
+        name = ", ".join(str(f) for f in files)
+        raise UsageError(f"{name}: not a compose file that flowform up understands "
+                         f"({type(exc).__name__}: {' '.join(str(exc).split())[:200]})") from None
+
+
+@contextmanager
 def launch_plan(files: list[Path] | None, scale_items: list[str], out: Path | None = None,
                 progress: bool = True) -> Iterator[LaunchPlan]:
     """Read, interpolate and translate; yields the commands (named volumes live meanwhile)."""
     files = find_compose_files(files)
     project = files[0].resolve().parent
-    raw = load_compose(files)
-    scale = parse_scale(scale_items, raw["services"])
-    env = {**read_dotenv(project / ".env"), **os.environ}
-    for name, count in scale.items():  # deploy.replicas: ${VAR...} -> VAR=N, so its users agree
-        replicas = (raw["services"][name].get("deploy") or {}).get("replicas")
-        m = _VAR.fullmatch(replicas.strip()) if isinstance(replicas, str) else None
-        if m and (m["braced"] or m["named"]):
-            env[m["braced"] or m["named"]] = str(count)
-    doc = interpolate(raw, env)
-    if WORLD not in doc["services"]:
-        raise UsageError(f"{files[0]}: no service '{WORLD}' (the router and clock of the run)")
+    with _shape_errors(files):
+        raw = load_compose(files)
+        scale = parse_scale(scale_items, raw["services"])
+        env = {**read_dotenv(project / ".env"), **os.environ}
+        for name, count in scale.items():  # deploy.replicas: ${VAR...} -> VAR=N, so its users agree
+            replicas = (raw["services"][name].get("deploy") or {}).get("replicas")
+            m = _VAR.fullmatch(replicas.strip()) if isinstance(replicas, str) else None
+            if m and (m["braced"] or m["named"]):
+                env[m["braced"] or m["named"]] = str(count)
+        doc = interpolate(raw, env)
+        if WORLD not in doc["services"]:
+            raise UsageError(f"{files[0]}: no service '{WORLD}' (the router and clock of the run)")
     shell_env = shutil.which("env")
     if shell_env is None:
         raise UsageError("the 'env' program is not on PATH (needed to give each process its environment)")
     with tempfile.TemporaryDirectory(prefix="flowform-up-") as volumes:
-        services = translate(doc, project, scale, Path(volumes), out)
-        _check_followers(services)
-        commands: dict[str, list[str]] = {}
-        recording = scenario = None
-        for svc in services:
-            argv = list(svc.argv)
-            if "flowform_services.world" in argv:
-                scenario = _resolve(_option(argv, "--scenario"), svc.cwd)
-                if progress and "--progress" not in argv:
-                    argv.append("--progress")
-            if "flowform_services.logger" in argv:
-                recording = _recording_path(svc)
-            assignments = [f"{key}={value}" for key, value in svc.env.items()]
-            for k in range(1, svc.replicas + 1):
-                name = svc.name if svc.replicas == 1 else f"{svc.name}_{k}"
-                commands[name] = [shell_env, "-C", str(svc.cwd), *assignments, *argv]
+        with _shape_errors(files):
+            services = translate(doc, project, scale, Path(volumes), out)
+            _check_followers(services)
+            commands: dict[str, list[str]] = {}
+            recording = scenario = None
+            for svc in services:
+                argv = list(svc.argv)
+                if "flowform_services.world" in argv:
+                    scenario = _resolve(_option(argv, "--scenario"), svc.cwd)
+                    if progress and "--progress" not in argv:
+                        argv.append("--progress")
+                if "flowform_services.logger" in argv:
+                    recording = _recording_path(svc)
+                assignments = [f"{key}={value}" for key, value in svc.env.items()]
+                for k in range(1, svc.replicas + 1):
+                    name = svc.name if svc.replicas == 1 else f"{svc.name}_{k}"
+                    commands[name] = [shell_env, "-C", str(svc.cwd), *assignments, *argv]
         yield LaunchPlan(services, commands, recording, scenario)
 
 
@@ -424,7 +444,7 @@ def _check_followers(services: list[LocalService]) -> None:
 
 
 def run_up(files: list[Path] | None, scale_items: list[str], out: Path | None = None,
-           quiet: bool = False, as_json: bool = False, dry_run: bool = False) -> int:
+           quiet: bool = False, as_json: bool = False, dry_run: bool = False, force: bool = False) -> int:
     """``flowform up``: exit 0 when the leader arrived, 1 when the run failed, 2 on bad input."""
     from flowform.scenario import load_scenario
     from flowform_cli.cosim import run_cosim
@@ -432,6 +452,13 @@ def run_up(files: list[Path] | None, scale_items: list[str], out: Path | None = 
     from flowform_cli.report import print_report
 
     with launch_plan(files, scale_items, out, progress=not quiet) as p:
+        if p.recording is not None and not dry_run:  # a recording is never lost
+            if p.recording.exists() and not force:
+                raise UsageError(f"{p.recording} exists: give --force to overwrite it, or set FLOWFORM_RUN_ID "
+                                 "for another file")
+            for name, cmd in p.commands.items():
+                if "flowform_services.logger" in cmd:
+                    p.commands[name] = [*cmd, "--force"]
         if dry_run:
             for name, cmd in p.commands.items():
                 print(f"{name}: {shlex.join(cmd)}")
