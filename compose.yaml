@@ -1,13 +1,14 @@
 # flowform co-simulation, one container per service, on a Zenoh bus routed by the world.
 #
 #   bash .ci/containers.sh                      # as root: podman, base image, flowform:latest
-#   podman-compose up --abort-on-container-failure && podman-compose down
-#   FLOWFORM_FOLLOWERS=4 FLOWFORM_RUN_ID=four podman-compose up    # 5 robots -> out/four.mcap
+#   .venv/bin/podman-compose up --abort-on-container-failure; .venv/bin/podman-compose down
+#   FLOWFORM_FOLLOWERS=4 FLOWFORM_RUN_ID=four .venv/bin/podman-compose up   # 5 robots -> out/four.mcap
 #   flowform up [--scale follower=N]            # the same services as local processes
 # (`down` after each run: podman-compose cannot replace containers of a different scale.)
 #
 # Variables: FLOWFORM_SCENARIO (a path inside the image, relative to /app),
-# FLOWFORM_FOLLOWERS (follower replicas = the world's --followers), FLOWFORM_RUN_ID.
+# FLOWFORM_FOLLOWERS (follower replicas = the world's --followers), FLOWFORM_RUN_ID,
+# FLOWFORM_FORCE=1 (overwrite an existing recording; without it the logger refuses).
 # Recordings: ./out/<run id>.mcap.
 name: flowform
 
@@ -23,6 +24,7 @@ x-service: &service
     FLOWFORM_RUN_ID: ${FLOWFORM_RUN_ID:-compose}
     FLOWFORM_CONNECT: tcp/world:7447     # clients reach the world by its service name
     FLOWFORM_STARTUP_TIMEOUT: "60"       # containers start one after another
+    FLOWFORM_FORCE: ${FLOWFORM_FORCE:-0}  # 1: the logger may overwrite out/<run id>.mcap
 
 services:
   world:                 # router and clock master; waits for all the others, then runs

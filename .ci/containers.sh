@@ -28,7 +28,8 @@ SCRATCH=""
 trap '[[ -z $SCRATCH ]] || rm -rf "$SCRATCH" "$SCRATCH.log"' EXIT
 
 install_packages() {
-    local wanted=(podman runc debootstrap netavark aardvark-dns) missing=()
+    # iptables: netavark, podman's default network backend, sets up every compose network with it
+    local wanted=(podman runc debootstrap netavark aardvark-dns iptables) missing=()
     for pkg in "${wanted[@]}"; do
         dpkg-query -W -f='${Status}' "$pkg" 2>/dev/null | grep -q "install ok installed" || missing+=("$pkg")
     done

@@ -662,7 +662,9 @@ def _check_panel_system(scenario: Scenario, obstacles: list[Obstacle]) -> None:
         raise ScenarioError(f"{scenario.origin}: obstacles: {panels} panels in all: at most {limits.MAX_PANELS}")
     try:
         condition = PanelField([ob.boundary for ob in obstacles]).condition_estimate()
-    except (ValueError, np.linalg.LinAlgError) as exc:
+    except np.linalg.LinAlgError:  # exactly singular: the solve itself failed
+        condition = math.inf
+    except ValueError as exc:
         raise ScenarioError(f"{scenario.origin}: obstacles: no panel system: {exc}") from None
     if not condition <= limits.MAX_CONDITION:
         raise ScenarioError(f"{scenario.origin}: obstacles: the panel system is singular (condition number "

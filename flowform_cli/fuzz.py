@@ -486,7 +486,8 @@ class Tally:
     def line(self) -> str:
         bad = {k: v for k, v in self.verdicts.items() if k != "ok"}
         return (f"{self.name}: {self.cases} cases in {self.seconds:.0f} s; tracebacks {bad.get('traceback', 0)}, "
-                f"hangs {bad.get('hang', 0)}, internal errors {bad.get('internal', 0)}, multi-line errors {bad.get('multi-line', 0)}, "
+                f"hangs {bad.get('hang', 0)}, internal errors {bad.get('internal', 0)}, "
+                f"multi-line errors {bad.get('multi-line', 0)}, "
                 f"warnings {bad.get('warning', 0)}, changed recordings accepted {self.accepted_changed}; "
                 f"exit codes {dict(sorted(self.codes.items(), key=lambda kv: str(kv[0])))}")
 

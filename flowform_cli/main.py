@@ -227,19 +227,20 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
     scenario = load_scenario(args.scenario).with_overrides(seed=args.seed, followers=args.followers,
                                                            duration=args.duration)
-    # Refused before any process starts (PreflightError is a ScenarioError: one line, exit 2).
-    check = require_reachable(scenario)
-    if not check.ok and not args.quiet:  # too slow for `duration`: it will end by time-out
-        print(f"flowform run: warning: {check.message}", file=sys.stderr)
     run_id = args.run_id or default_run_id(scenario)
-    if not all(c.isalnum() or c in "_.-" for c in run_id):
-        raise UsageError(f"--run-id may hold letters, digits, '_', '.', '-' only, got '{run_id}'")
+    if not all(c.isalnum() or c in "_.-" for c in run_id) or len(run_id) > limits.MAX_TEXT:
+        raise UsageError(f"--run-id may hold up to {limits.MAX_TEXT} letters, digits, '_', '.', '-' only, "
+                         f"got '{run_id[:40]}'")
     out = args.out or Path("out") / f"{run_id}.mcap"
     if out.exists() and not args.force:  # a recording is never lost
         raise UsageError(f"{out} exists: give --force to overwrite it, or --out / --run-id for another file")
     if args.bus != "none" and scenario.n_robots - 1 > limits.MAX_FOLLOWER_PROCESSES:
         raise UsageError(f"--bus zenoh runs one process per follower: at most {limits.MAX_FOLLOWER_PROCESSES}, "
                          f"got {scenario.n_robots - 1} (use --bus none)")
+    # Refused before any process starts (PreflightError is a ScenarioError: one line, exit 2).
+    check = require_reachable(scenario)
+    if not check.ok and not args.quiet:  # too slow for `duration`: it will end by time-out
+        print(f"flowform run: warning: {check.message}", file=sys.stderr)
     out.parent.mkdir(parents=True, exist_ok=True)
     progress = Progress(scenario.tc, scenario.max_ticks, enabled=not args.quiet)
     if args.bus == "none":

@@ -17,7 +17,6 @@ import pytest
 import yaml
 
 from flowform.scenario import load_scenario
-from flowform_cli.cosim import free_port
 from flowform_cli.main import main
 from flowform_cli.runner import run_in_process
 from flowform_cli.up import interpolate
@@ -181,13 +180,12 @@ def require_podman() -> None:
         pytest.skip("the compose run uses rootful podman (set up by .ci/containers.sh as root)")
 
 
-def host_network_override(path: Path, port: int, scenario: Path, recordings: Path) -> Path:
-    """Host networking on loopback, a free port, the short scenario and a recordings folder."""
-    connect = {"network_mode": "host", "environment": {"FLOWFORM_CONNECT": f"tcp/127.0.0.1:{port}"}}
-    services = {name: json.loads(json.dumps(connect)) for name in SERVICES}
-    services["world"]["environment"]["FLOWFORM_LISTEN"] = f"tcp/127.0.0.1:{port}"
-    services["world"]["volumes"] = [f"{scenario.parent}:/scenario:ro"]
-    services["logger"]["volumes"] = [f"{recordings}:/recordings"]
+def mounts_override(path: Path, scenario: Path, recordings: Path) -> Path:
+    """Only the short scenario and a recordings folder: the services keep the compose file's
+    own network (the project's bridge network, the world reached by its service name), so the
+    run needs everything podman's default network needs (netavark, iptables, aardvark-dns)."""
+    services = {"world": {"volumes": [f"{scenario.parent}:/scenario:ro"]},
+                "logger": {"volumes": [f"{recordings}:/recordings"]}}
     path.write_text(yaml.safe_dump({"services": services}))
     return path
 
@@ -218,7 +216,7 @@ def test_podman_compose_runs_the_containers_and_records_like_in_process(tmp_path
     scenario = short_scenario(tmp_path / "scenario")
     recordings = tmp_path / "recordings"
     recordings.mkdir()
-    override = host_network_override(tmp_path / "override.yaml", free_port(), scenario, recordings)
+    override = mounts_override(tmp_path / "override.yaml", scenario, recordings)
     project = f"flowform-test-{uuid.uuid4().hex[:8]}"
     podman_compose = Path(sys.executable).parent / "podman-compose"
     base = [str(podman_compose), "-p", project, "-f", str(COMPOSE), "-f", str(override)]
@@ -228,11 +226,13 @@ def test_podman_compose_runs_the_containers_and_records_like_in_process(tmp_path
         run = subprocess.run([*base, "up", "--abort-on-container-failure"], capture_output=True, text=True,
                              timeout=300, env=env)
         exits = project_containers(project, "{{.Names}} {{.ExitCode}}")
+        networks = set(project_containers(project, "{{.Networks}}"))
     finally:
         subprocess.run([*base, "down"], capture_output=True, timeout=120, env=env)
         remove_project(project)
     assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-3000:]
     codes = dict(line.rsplit(" ", 1) for line in exits)
     assert len(codes) == 3 + FOLLOWERS and set(codes.values()) == {"0"}, exits
+    assert networks == {f"{project}_default"}, networks  # the compose file's own network, not the host's
     assert '"done": "timeout", "ticks": 201' in run.stdout
     assert_equals_in_process(recordings / "podman-test.mcap", scenario, "podman-test", tmp_path)
