@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import json
 import struct
+import zlib
 from collections import defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -28,6 +29,7 @@ from typing import Any, BinaryIO
 from mcap.exceptions import EndOfFile, McapError
 from mcap.records import Attachment, Channel, DataEnd, Footer, Message, Metadata
 from mcap.stream_reader import CRCValidationError, StreamReader
+from mcap.writer import MCAP0_MAGIC as MCAP_MAGIC
 from mcap.writer import CompressionType, Writer
 from zstandard import ZstdError
 
@@ -157,6 +159,7 @@ def read_recording(path: str | Path) -> Recording:
     attachment: bytes | None = None
     raw: dict[str, list[bytes]] = defaultdict(list)
     finished, reason = False, ""
+    footer: Footer | None = None
     with stream:
         reader = StreamReader(stream, record_size_limit=limits.MAX_RECORD_BYTES, validate_crcs=True)
         try:
@@ -177,6 +180,7 @@ def read_recording(path: str | Path) -> Recording:
                     attachment = bytes(record.data)
                 elif isinstance(record, (DataEnd, Footer)):
                     finished = True
+                    footer = record if isinstance(record, Footer) else footer
         except (EndOfFile, struct.error, EOFError) as exc:  # the file ends inside a record: truncated
             reason = str(exc) or type(exc).__name__
             if not metadata:
@@ -187,6 +191,8 @@ def read_recording(path: str | Path) -> Recording:
                 RuntimeError, OverflowError) as exc:
             where = "not an MCAP recording" if not metadata else "corrupt"
             raise RecordingError(f"{path}: {where}: {_clip(str(exc) or type(exc).__name__)}") from None
+        if footer is not None and footer.summary_start and footer.summary_crc:
+            _check_summary(path, stream, footer)
     if "scenario" not in metadata or "run" not in metadata:
         raise RecordingError(f"{path}: MCAP file without flowform scenario/run metadata")
     scenario, run = _check_metadata(path, metadata, attachment)
@@ -202,6 +208,17 @@ def read_recording(path: str | Path) -> Recording:
     if truncated and not reason:
         reason = "file ends before the MCAP footer"
     return Recording(path, scenario, run, messages, truncated, reason if truncated else "")
+
+
+def _check_summary(path: Path, stream: BinaryIO, footer: Footer) -> None:
+    """The summary section's CRC (the footer's summary_crc: every byte from the summary's
+    start through the footer's summary_offset_start field), which the stream reader skips."""
+    end = stream.seek(0, 2) - len(MCAP_MAGIC) - 4  # the footer's CRC field, then the magic
+    if not 0 < footer.summary_start <= end or end - footer.summary_start > limits.MAX_RECORD_BYTES:
+        raise RecordingError(f"{path}: corrupt: the footer's summary offset {footer.summary_start} is outside the file")
+    stream.seek(footer.summary_start)
+    if zlib.crc32(stream.read(end - footer.summary_start)) != footer.summary_crc:
+        raise RecordingError(f"{path}: corrupt: crc validation failed in the summary section")
 
 
 def _check_metadata(path: Path, metadata: dict[str, dict[str, str]],
