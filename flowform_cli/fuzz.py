@@ -535,15 +535,22 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--timeout", type=float, default=60.0, help="seconds before a case counts as a hang")
     parser.add_argument("-v", "--verbose", action="store_true", help="print every case that is not fine")
+    parser.add_argument("--only", choices=["scenarios", "recordings", "flags", "subprocess"], action="append",
+                        help="run only these families (repeatable)")
+    parser.add_argument("--progress", type=int, default=0, metavar="N", help="print the counts every N cases")
     args = parser.parse_args(argv)
     work = Path(tempfile.mkdtemp(prefix="flowform-fuzz-"))
     try:
         families = [("scenario files", fuzz_scenarios, args.scenarios), ("recordings", fuzz_recordings,
                                                                         args.recordings),
                     ("flags", fuzz_flags, args.flags)]
+        only = set(args.only or ["scenarios", "recordings", "flags", "subprocess"])
+        families = [f for f, key in zip(families, ["scenarios", "recordings", "flags"], strict=True) if key in only]
         for name, gen, count in families:
             tally = Tally(name)
             for outcome, note in gen(count, args.seed, work, args.timeout):
+                if args.progress and tally.cases and tally.cases % args.progress == 0:
+                    print(f"  ... {tally.line()}", flush=True)
                 verdict = tally.add(outcome, note)
                 if note == "changed-accepted":
                     tally.accepted_changed += 1
@@ -557,7 +564,7 @@ def main(argv: list[str] | None = None) -> int:
         # the same generators through real processes
         tally = Tally("real processes")
         rng = random.Random(args.seed + 1)
-        for k in range(args.subprocess):
+        for k in range(args.subprocess if "subprocess" in only else 0):
             path = work / f"sub-{k}.yaml"
             path.write_bytes(scenario_case(rng))
             tally.add(run_subprocess(scenario_argv(rng, path, work / "run.mcap"), args.timeout), "scenario")
