@@ -98,18 +98,22 @@ class _Hang(BaseException):
 
 
 def run_in_process(argv: list[str], timeout: float = 60.0) -> Outcome:
-    """Run ``flowform ARGV`` through its real entry point in this process."""
+    """Run ``flowform ARGV`` through its real entry point in this process.  A hang is
+    ``timeout`` seconds of this process's CPU time (ITIMER_PROF: a machine shared with other
+    work does not make a slow case a hang), or ten times that of wall time."""
     from flowform_cli.main import main
 
     out = Outcome(list(argv))
     stderr, stdout = io.StringIO(), io.StringIO()
-    handlers = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGALRM)}
+    handlers = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGALRM, signal.SIGPROF)}
 
     def alarm(*_: object) -> None:
         raise _Hang
 
     signal.signal(signal.SIGALRM, alarm)
-    signal.setitimer(signal.ITIMER_REAL, timeout)
+    signal.signal(signal.SIGPROF, alarm)
+    signal.setitimer(signal.ITIMER_PROF, timeout)
+    signal.setitimer(signal.ITIMER_REAL, 10 * timeout)
     start = time.perf_counter()
     try:
         with warnings.catch_warnings(record=True) as caught, contextlib.redirect_stderr(stderr), \
@@ -128,6 +132,7 @@ def run_in_process(argv: list[str], timeout: float = 60.0) -> Outcome:
         out.warned = [f"{w.category.__name__}: {w.message}" for w in caught]
     finally:
         signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.setitimer(signal.ITIMER_PROF, 0)
         for sig, handler in handlers.items():
             signal.signal(sig, handler)
     out.seconds = time.perf_counter() - start
@@ -533,7 +538,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--flags", type=int, default=300)
     parser.add_argument("--subprocess", type=int, default=20, help="cases of each family run as real processes")
     parser.add_argument("--seed", type=int, default=1)
-    parser.add_argument("--timeout", type=float, default=60.0, help="seconds before a case counts as a hang")
+    parser.add_argument("--timeout", type=float, default=60.0,
+                        help="CPU seconds (in process; wall seconds for real processes) before a case is a hang")
     parser.add_argument("-v", "--verbose", action="store_true", help="print every case that is not fine")
     parser.add_argument("--only", choices=["scenarios", "recordings", "flags", "subprocess"], action="append",
                         help="run only these families (repeatable)")
