@@ -14,12 +14,13 @@ import sys
 import textwrap
 from pathlib import Path
 
+from flowform import limits
 from flowform.scenario import ScenarioError, load_scenario
-from flowform_cli.errors import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_OK, UsageError
+from flowform_cli.errors import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_OK, UsageError, one_line
 from flowform_protocol.codec import MessageError
 from flowform_protocol.recording import RecordingError
 from flowform_rerun import ViewerError
-from flowform_services.args import OneLineParser
+from flowform_services.args import OneLineParser, count, positive, seconds
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -54,13 +55,16 @@ def _parser() -> argparse.ArgumentParser:
                       help="zenoh bus: stream the run live into a spawned Rerun viewer (needs flowform[viewer])")
     view.add_argument("--view-save", type=Path, metavar="FILE.rrd",
                       help="zenoh bus: stream the run live into an .rrd file (no display needed)")
-    p.add_argument("--tick-timeout", type=float, default=10.0,
-                   help="zenoh bus: seconds without progress before the run is declared stalled")
-    p.add_argument("--followers", type=int, help="number of followers (repeats the last follower spec)")
-    p.add_argument("--follower-groups", type=int, metavar="G",
+    p.add_argument("--tick-timeout", type=seconds, default=10.0,
+                   help="zenoh bus: seconds without progress before the run is declared stalled "
+                        f"(<= {limits.MAX_TICK_TIMEOUT:g})")
+    p.add_argument("--followers", type=count(0, limits.MAX_FOLLOWERS),
+                   help=f"number of followers, <= {limits.MAX_FOLLOWERS} (repeats the last follower spec)")
+    p.add_argument("--follower-groups", type=count(1, limits.MAX_FOLLOWERS), metavar="G",
                    help="zenoh bus: host the followers in G processes (consecutive ranges) instead of one each")
-    p.add_argument("--seed", type=int, help="override the scenario's seed")
-    p.add_argument("--duration", type=float, help="override the scenario's time limit, s")
+    p.add_argument("--seed", type=count(0, limits.MAX_SEED), help="override the scenario's seed")
+    p.add_argument("--duration", type=positive, help="override the scenario's time limit, s")
+    p.add_argument("--force", action="store_true", help="overwrite the recording if it exists (else refused)")
     p.add_argument("--run-id", help="run id (default: <name>-<seed>)")
     p.add_argument("--listen", metavar="ENDPOINT",
                    help="zenoh bus: the world's endpoint (default: a free port on loopback); "
@@ -79,6 +83,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path,
                    help="host folder for the recordings (default: the compose file's bind mount, ./out)")
     p.add_argument("--dry-run", action="store_true", help="print the local commands, run nothing")
+    p.add_argument("--force", action="store_true", help="overwrite the recording if it exists (else refused)")
     p.add_argument("--quiet", action="store_true", help="no progress, no summary")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
 
@@ -90,7 +95,7 @@ def _parser() -> argparse.ArgumentParser:
                    help="compare every replayed output with the recorded one (exit 1 on a difference)")
     p.add_argument("--service", choices=["leader", "follower"],
                    help="replay one real service process over Zenoh instead of all nodes in process")
-    p.add_argument("--index", type=int, help="follower index for --service follower")
+    p.add_argument("--index", type=count(2, limits.MAX_FOLLOWERS + 1), help="follower index for --service follower")
 
     def add_with_json(name: str, help_: str, examples: str, operand: str) -> None:
         p = add(name, help_, examples)
@@ -130,7 +135,7 @@ def _parser() -> argparse.ArgumentParser:
                    help="--screenshot: the time cursor, s of sim time (default: the end of the recording)")
     p.add_argument("--window-size", metavar="WxH", default="1600x1000",
                    help="--screenshot: the viewer's size in points (default 1600x1000)")
-    p.add_argument("--port", type=int, help="viewer (spawn) or gRPC server (--serve) port (default 9876)")
+    p.add_argument("--port", type=count(1, 65535), help="viewer (spawn) or gRPC server (--serve) port (default 9876)")
 
     p = add("sweep", "a campaign of runs on Dask, one table row per run; `sweep report DIR` summarises it",
             "flowform sweep campaigns/panel-vs-apf.yaml --out out/panel-vs-apf\n"
@@ -155,7 +160,7 @@ def _parser() -> argparse.ArgumentParser:
             "flowform bench panel\nflowform bench runner\nflowform bench bus --repeats 3\n"
             "flowform bench preflight\nflowform bench sweep --repeats 2\nflowform bench scale")
     p.add_argument("what", choices=["panel", "runner", "bus", "preflight", "sweep", "scale"])
-    p.add_argument("--repeats", type=int, default=5)
+    p.add_argument("--repeats", type=count(1, limits.MAX_REPEATS), default=5)
     return parser
 
 
@@ -175,7 +180,11 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return _dispatch(args)
     except (ScenarioError, RecordingError, MessageError, UsageError, ViewerError) as exc:
-        print(f"flowform {args.command}: error: {exc}", file=sys.stderr)
+        print(f"flowform {args.command}: error: {one_line(exc)}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except (RecursionError, MemoryError) as exc:  # input nested or sized past what a check caught
+        print(f"flowform {args.command}: error: input too large or nested too deeply ({type(exc).__name__})",
+              file=sys.stderr)
         return EXIT_BAD_INPUT
     except KeyboardInterrupt:
         print(f"flowform {args.command}: interrupted", file=sys.stderr)
@@ -184,9 +193,15 @@ def main(argv: list[str] | None = None) -> int:
         sys.stdout = open(os.devnull, "w")  # noqa: SIM115 - silence the interpreter's flush at exit
         return EXIT_OK
     except OSError as exc:
-        print(f"flowform {args.command}: error: {exc.strerror or exc}: {exc.filename or ''}".rstrip(": "),
+        print(one_line(f"flowform {args.command}: error: {exc.strerror or exc}: {exc.filename or ''}".rstrip(": ")),
               file=sys.stderr)
         return EXIT_BAD_INPUT
+    except Exception as exc:  # a bug, not bad input: still one line (FLOWFORM_DEBUG=1 re-raises)
+        if os.environ.get("FLOWFORM_DEBUG"):
+            raise
+        print(f"flowform {args.command}: internal error: {type(exc).__name__}: {one_line(exc)} "
+              "(FLOWFORM_DEBUG=1 shows the traceback)", file=sys.stderr)
+        return EXIT_FAILED
 
 
 def _dispatch(args: argparse.Namespace) -> int:
@@ -196,7 +211,7 @@ def _dispatch(args: argparse.Namespace) -> int:
         from flowform_cli.up import run_up
 
         return run_up(args.files, args.scale, args.out, quiet=args.quiet, as_json=args.json,
-                      dry_run=args.dry_run)
+                      dry_run=args.dry_run, force=args.force)
     if args.command == "report":
         return _cmd_report(args)
     if args.command == "replay":
@@ -263,25 +278,25 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from flowform_cli.progress import Progress
     from flowform_cli.runner import default_run_id, run_in_process
 
-    if args.followers is not None and args.followers < 0:
-        raise UsageError(f"--followers must be >= 0, got {args.followers}")
-    if args.seed is not None and args.seed < 0:
-        raise UsageError(f"--seed must be >= 0, got {args.seed}")
-    if args.duration is not None and not args.duration > 0:
-        raise UsageError(f"--duration must be > 0, got {args.duration}")
     scenario = load_scenario(args.scenario).with_overrides(seed=args.seed, followers=args.followers,
                                                            duration=args.duration)
     if args.follower_groups is not None and not 1 <= args.follower_groups <= max(1, scenario.n_robots - 1):
         raise UsageError(f"--follower-groups must be in 1..{max(1, scenario.n_robots - 1)} (the number of "
                          f"followers), got {args.follower_groups}")
+    run_id = args.run_id or default_run_id(scenario)
+    if not all(c.isalnum() or c in "_.-" for c in run_id) or len(run_id) > limits.MAX_TEXT:
+        raise UsageError(f"--run-id may hold up to {limits.MAX_TEXT} letters, digits, '_', '.', '-' only, "
+                         f"got '{run_id[:40]}'")
+    out = args.out or Path("out") / f"{run_id}.mcap"
+    if out.exists() and not args.force:  # a recording is never lost
+        raise UsageError(f"{out} exists: give --force to overwrite it, or --out / --run-id for another file")
+    if args.bus != "none" and scenario.n_robots - 1 > limits.MAX_FOLLOWER_PROCESSES:
+        raise UsageError(f"--bus zenoh runs one process per follower: at most {limits.MAX_FOLLOWER_PROCESSES}, "
+                         f"got {scenario.n_robots - 1} (use --bus none)")
     # Refused before any process starts (PreflightError is a ScenarioError: one line, exit 2).
     check = require_reachable(scenario)
     if not check.ok and not args.quiet:  # too slow for `duration`: it will end by time-out
         print(f"flowform run: warning: {check.message}", file=sys.stderr)
-    run_id = args.run_id or default_run_id(scenario)
-    if not all(c.isalnum() or c in "_.-" for c in run_id):
-        raise UsageError(f"--run-id may hold letters, digits, '_', '.', '-' only, got '{run_id}'")
-    out = args.out or Path("out") / f"{run_id}.mcap"
     out.parent.mkdir(parents=True, exist_ok=True)
     progress = Progress(scenario.tc, scenario.max_ticks, enabled=not args.quiet)
     if args.bus == "none":
@@ -298,6 +313,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
                                     args.seed, args.followers, args.realtime, args.tick_timeout,
                                     duration=args.duration, view=_view_target(args),
                                     groups=args.follower_groups)
+        commands["logger"].append("--force")  # checked above, before any process started
         followers = frozenset(name for name in commands if name.startswith(("follower-", "followers-")))
         cosim = run_cosim(commands, progress=progress.update,
                           expendable=followers if scenario.formation["on_loss"] == "relink" else frozenset())
@@ -355,6 +371,8 @@ def _cmd_replay(args: argparse.Namespace) -> int:
             print(f"flowform replay: error: {exc}", file=sys.stderr)
             return EXIT_FAILED
         where = f"service {args.service}" + (f" {args.index}" if args.index else "")
+    if not compared:  # nothing compared is no evidence of a match
+        raise RecordingError(f"{args.recording}: no ticks to replay ({rec.ticks} ticks, 0 topic-ticks compared)")
     note = " (truncated recording: checked the ticks it holds)" if rec.truncated else ""
     if diff is not None:
         print(f"flowform replay: {args.recording}: {diff}", file=sys.stderr)
@@ -388,8 +406,8 @@ def _cmd_info(args: argparse.Namespace) -> int:
           f"{info['n_robots']} robots, tc {info['tc']} s")
     print(f"  {info['ticks']} ticks ({info['ticks'] * info['tc']:.2f} s of sim time), "
           + ("complete" if rec.complete else f"INCOMPLETE: {rec.incomplete_reason}"))
-    for topic, count in info["topics"].items():
-        print(f"  {topic:<24} {count:>8} {'message' if count == 1 else 'messages'}")
+    for topic, messages in info["topics"].items():
+        print(f"  {topic:<24} {messages:>8} {'message' if messages == 1 else 'messages'}")
     return EXIT_OK
 
 

@@ -43,7 +43,9 @@ def main(argv: list[str] | None = None) -> int:
         if robots is None:
             reply = codec.decode(bus.query("claim", args.startup_timeout, f"count={args.group_size}"))
             if reply["index"] is None:
-                raise ServiceError(f"follower: the world has no free follower index (all 2..{scenario.n_robots} taken)")
+                raise ServiceError(f"follower: the world has no free follower index (all 2..{scenario.n_robots} "
+                                   "taken): more follower replicas than the world's --followers (set "
+                                   "FLOWFORM_FOLLOWERS to the follower scale)")
             robots = list(range(reply["index"], reply["index"] + reply.get("count", 1)))
             bus.service = topics.group_service_name(robots)
         if not 2 <= robots[0] <= robots[-1] <= scenario.n_robots:

@@ -82,6 +82,11 @@ def _check_records(checked: list[frames.Checked], robot: int, tick: int, allowed
     return [(topic, data) for topic, data, _ in checked], command
 
 
+#: Seconds the world waits, once every seat is taken by a replica that claimed it, for a
+#: further replica (a compose scale larger than --followers) before tick 0.
+CLAIM_SETTLE = 3.0
+
+
 class WorldService:
     def __init__(self, args: argparse.Namespace) -> None:
         self.args = args
@@ -100,6 +105,7 @@ class WorldService:
         self.alive: set[str] = set()
         self.claimed: set[int] = set()
         self.hosts: dict[str, list[int]] = {}  # robot service -> its robots, fixed at start-up
+        self.refused_claims = 0  # replicas that found no free index: a compose scale above --followers
         self.logged_tick = -1
         self.lateness: list[float] = []
         self.moving = topics.moving_obstacles(scenario.data)
@@ -119,6 +125,7 @@ class WorldService:
             taken.update(topics.robots_of_service(service) or [])
         free = [i for i in range(2, self.n + 1) if i not in taken]
         if not free:
+            self.refused_claims += 1
             return codec.encode({"index": None})
         robots = [free[0]]
         while len(robots) < count and robots[-1] + 1 in free:
@@ -183,8 +190,18 @@ class WorldService:
                 hosted = {i for s in self.alive for i in topics.robots_of_service(s) or []}
                 missing = ", ".join(sorted((needed - self.alive) | {topics.service_name(i)
                                                                     for i in range(1, self.n + 1) if i not in hosted}))
-                raise ServiceError(f"world: services not up within {self.args.startup_timeout:g} s: {missing}")
+                hint = (f" (fewer follower replicas than --followers {self.n - 1}? set FLOWFORM_FOLLOWERS to the "
+                        "follower scale)" if self.claimed else "")
+                raise ServiceError(f"world: services not up within {self.args.startup_timeout:g} s: {missing}{hint}")
             self._handle_control(item, tick=0)
+        if self.claimed:  # scaled replicas claim their index: wait for late ones before tick 0
+            settle = time.monotonic() + CLAIM_SETTLE
+            while self.refused_claims == 0 and (item := self._next(settle - time.monotonic())) is not None:
+                self._handle_control(item, tick=0)
+        if self.refused_claims:
+            raise ServiceError(f"world: {self.refused_claims} follower replica(s) found no free robot index: the "
+                               f"world runs with --followers {self.n - 1}; set FLOWFORM_FOLLOWERS to the follower "
+                               "scale (refused before tick 0)")
         self.hosts = hosts
 
     def _next(self, timeout: float) -> Inbound | tuple[str, str] | None:
