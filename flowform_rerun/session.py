@@ -203,6 +203,24 @@ def screenshot(recording: Recording, png_path: Path, at: float | None = None,
     return counts
 
 
+def _stop_group(proc: Any) -> None:
+    """End the viewer and its children: the ``rerun`` next to the interpreter is a launcher
+    that runs the real binary as a child, so the whole process group (its own session) goes."""
+    import contextlib
+    import os
+    import signal
+    import subprocess
+
+    with contextlib.suppress(ProcessLookupError):
+        os.killpg(proc.pid, signal.SIGTERM)
+    with contextlib.suppress(subprocess.TimeoutExpired):
+        proc.wait(timeout=10)
+    time.sleep(0.5)
+    with contextlib.suppress(ProcessLookupError):   # whatever of the group did not stop
+        os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+
+
 def _render(recording: Recording, png_path: Path, t: float, size: tuple[int, int], report: str | None,
             ViewerClient: Any) -> dict[str, Any]:
     import socket
@@ -220,7 +238,7 @@ def _render(recording: Recording, png_path: Path, t: float, size: tuple[int, int
         started = time.monotonic()
         viewer = subprocess.Popen([executable, "--headless", "--port", str(port), "--hide-welcome-screen",
                                    "--window-size", f"{size[0]}x{size[1]}", "--memory-limit", "25%"],
-                                  stdout=log, stderr=subprocess.STDOUT)
+                                  stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
         try:
             client = None
             while client is None:
@@ -256,12 +274,7 @@ def _render(recording: Recording, png_path: Path, t: float, size: tuple[int, int
             except Exception as exc:   # the SDK's errors are plain RuntimeErrors and the like
                 raise ViewerError(f"the headless Rerun viewer failed: {str(exc).splitlines()[0]}") from None
         finally:
-            viewer.terminate()
-            try:
-                viewer.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                viewer.kill()
-                viewer.wait()
+            _stop_group(viewer)
             log.close()
     if not png_path.stat().st_size:
         raise ViewerError("the headless Rerun viewer wrote no screenshot")

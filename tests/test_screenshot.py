@@ -47,14 +47,29 @@ def need_renderer() -> None:
         pytest.skip(f"cannot render the viewer here: {problem}")
 
 
+def _headless_viewers() -> set[int]:
+    """Pids of headless Rerun viewers running from this interpreter's environment."""
+    pids = set()
+    for proc in Path("/proc").glob("[0-9]*"):
+        try:
+            cmd = (proc / "cmdline").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        if b"--headless" in cmd and any(sys.prefix.encode() in part and part.endswith(b"rerun") for part in cmd):
+            pids.add(int(proc.name))
+    return pids
+
+
 def _shot(tmp_path: Path, at: float) -> np.ndarray:
     from PIL import Image
 
+    before = _headless_viewers()
     out = tmp_path / f"view-{at:g}.png"
     proc = subprocess.run([sys.executable, "-m", "flowform_cli.main", "view", str(GOLDEN), "--screenshot", str(out),
                            "--time", str(at)], cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert proc.stdout.strip() == f"{out}: the viewer at t = {at:.2f} s of sim time, 1600x1000, 501 ticks"
+    assert _headless_viewers() <= before, "the headless viewer (or its child) was left running"
     return np.asarray(Image.open(out).convert("RGB")).astype(int)
 
 
