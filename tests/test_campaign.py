@@ -76,7 +76,7 @@ def test_axes_over_field_parameters_any_scenario_key_and_a_base_scenario(tmp_pat
     ({"axes": {"leader.planner": []}}, r"axes.leader.planner: expected a non-empty list"),
     ({"axes": {"seed": [1, 2]}}, r"seed: is set by the campaign"),
     ({"sed": 3}, r"sed: unknown key"),
-    ({"set": {"tc": -1}}, r"tc: must be > 0"),
+    ({"set": {"tc": -1}}, r"tc: must be >= 0.0001, got -1"),
 ])
 def test_a_bad_campaign_is_one_line_naming_the_key(tmp_path, change, message):
     data = {**TINY, **change}
