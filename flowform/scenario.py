@@ -524,7 +524,7 @@ class _Validator:
 
     def motion(self, path: str, raw: Any) -> dict[str, Any]:
         """``obstacles[].motion`` (flowform/motion.py): constant velocity, or waypoints."""
-        if not isinstance(raw, dict) or raw.get("type") not in MOTION_KEYS:
+        if not isinstance(raw, dict) or not isinstance(raw.get("type"), str) or raw["type"] not in MOTION_KEYS:
             self.fail(f"{path}.type", f"expected one of {', '.join(MOTION_KEYS)}, got "
                       f"{_kind(raw.get('type') if isinstance(raw, dict) else raw)}")
         kind = raw["type"]

@@ -89,6 +89,7 @@ def test_duplicate_keys_are_refused_naming_the_key(tmp_path):
      ["obstacles: 2997 panels in all: at most 2000"]),
     (lambda d: d["formation"].update(followers=d["formation"]["followers"] * 300), ["formation.followers: 600 items"]),
     (lambda d: d.update({"x" * 10000: 1}), ["unknown key"]),
+    (lambda d: d["obstacles"][0].update(motion={"type": [1, 2]}), ["obstacles[0].motion.type: expected one of"]),
 ])
 def test_every_number_and_count_is_bounded(tmp_path, edit, needles):
     data = _paper()
