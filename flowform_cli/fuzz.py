@@ -365,9 +365,10 @@ def recording_case(rng: random.Random, out: Path) -> str:
         start = rng.randrange(len(data))
         length = rng.choice([1, 16, 256, 4096, 65536])
         end = min(len(data), start + length)
-        if all(b == 0 for b in data[start:end]):
-            data[start] ^= 0xFF
+        already_zero = all(b == 0 for b in data[start:end])
         data[start:end] = bytes(end - start)
+        if already_zero:  # zeroing would change nothing: change one byte instead
+            data[start] = 0xFF
         out.write_bytes(data)
         return "zeroed"
     _crafted(rng, base, out)
