@@ -54,8 +54,3 @@ MAX_SCALE = MAX_FOLLOWER_PROCESSES
 #: Bytes of one MCAP record of a recording (a run's chunks are 4 MiB).
 MAX_RECORD_BYTES = 64 * 1024 * 1024
 
-
-def describe() -> list[tuple[str, str]]:
-    """(name, value) of every limit, for the README and ``--help``."""
-    return [(name, f"{value:g}" if isinstance(value, float) else str(value))
-            for name, value in globals().items() if name.isupper() and isinstance(value, (int, float))]
