@@ -306,6 +306,19 @@ def _tick_loop_cpu(scenario: Scenario) -> tuple[float, float]:
     return (time.perf_counter() - start) / ticks, (time.process_time() - cpu) / ticks
 
 
+def _scale_commands(tmp: Path, name: str, scenario: Scenario, realtime: bool = False,
+                    groups: int | None = None) -> dict[str, list[str]]:
+    """The services of a bus run ``scale-<name>`` of ``scenario``, recording to tmp/<name>.mcap."""
+    import json
+
+    from flowform_cli.cosim import free_port, service_commands
+
+    path = tmp / f"{name}.json"
+    path.write_text(json.dumps(scenario.to_dict()))
+    return service_commands(path, scenario, tmp / f"{name}.mcap", f"scale-{name}", f"tcp/127.0.0.1:{free_port()}",
+                            None, None, realtime, 60.0, groups=groups)
+
+
 def _rss_sampler(run_id: str, service: str, samples: list[tuple[float, float]]):
     """A thread recording (wall s, resident MB) of the process of ``service`` in run ``run_id``."""
     import threading
@@ -402,12 +415,8 @@ def bench_scale(repeats: int, seconds: float = 1.0, plot: Path | None = Path("ou
 
         # realtime over the bus, n = 100 in 4 groups, against the bare pacing loop, one run
         rt_seconds = 10.0
-        scenario = _scaled(100, rt_seconds, "batched")
-        path = Path(tmp) / "rt.json"
-        path.write_text(json.dumps(scenario.to_dict()))
         late = sorted(pacing_lateness(tc, round(rt_seconds / tc) + 1))
-        cmds = service_commands(path, scenario, Path(tmp) / "rt.mcap", "scale-rt", f"tcp/127.0.0.1:{free_port()}",
-                                None, None, True, 60.0, groups=4)
+        cmds = _scale_commands(Path(tmp), "rt", _scaled(100, rt_seconds, "batched"), realtime=True, groups=4)
         result = run_cosim(cmds)
         print(f"realtime (--realtime, tc = {tc * 1e3:g} ms), {rt_seconds:g} s, n = 100 in 4 follower groups:")
         print("                 ticks  median lateness ms  worst ms  ticks > 2 ms late")
@@ -443,12 +452,8 @@ def bench_scale(repeats: int, seconds: float = 1.0, plot: Path | None = Path("ou
               f"{compared} comparisons; the run took {run.wall_time:.2f} s ({run.wall_time / replay:.1f}x)")
 
         # replay --check of the paper run against the co-simulation over the bus that made it
-        paper = load_scenario(PAPER)
-        path = Path(tmp) / "paper.json"
-        path.write_text(json.dumps(paper.to_dict()))
         out = Path(tmp) / "paper.mcap"
-        cmds = service_commands(path, paper, out, "scale-paper", f"tcp/127.0.0.1:{free_port()}",
-                                None, None, False, 60.0)
+        cmds = _scale_commands(Path(tmp), "paper", load_scenario(PAPER))
         before = children_cpu()
         result = run_cosim(cmds)
         cosim_cpu = children_cpu() - before
@@ -463,12 +468,8 @@ def bench_scale(repeats: int, seconds: float = 1.0, plot: Path | None = Path("ou
 
         # the logger's resident memory over a bus run at n = 100 (as fast as possible)
         mem_seconds = 30.0
-        scenario = _scaled(100, mem_seconds, "batched")
-        path = Path(tmp) / "mem.json"
-        path.write_text(json.dumps(scenario.to_dict()))
         samples: list[tuple[float, float]] = []
-        cmds = service_commands(path, scenario, Path(tmp) / "mem.mcap", "scale-mem", f"tcp/127.0.0.1:{free_port()}",
-                                None, None, False, 60.0, groups=4)
+        cmds = _scale_commands(Path(tmp), "mem", _scaled(100, mem_seconds, "batched"), groups=4)
         stop = _rss_sampler("scale-mem", "logger", samples)
         result = run_cosim(cmds)
         stop.set()
