@@ -15,10 +15,12 @@ from flowform_protocol import codec, topics
 from flowform_protocol.recording import read_recording
 from flowform_protocol.tables import recording_metrics, true_relative_states
 
-# Bounds we reach on the paper scenario (README "Results"): formation errors of the true
-# state after the 20 s transient.
+# Bounds we reach on the paper scenario as shipped (README "Results"): formation errors of the
+# true state after the 20 s transient.  The bearing excitation (on in paper.yaml) weaves phi_d
+# by up to 0.25 rad on purpose, which costs 0.12-0.14 rad rms on seeds 1-7; without it the
+# paper's method holds 0.012-0.022 rad.
 RMS_DISTANCE_BOUND = 0.2  # m   (desired distance 0.9 m)
-RMS_BEARING_BOUND = 0.1  # rad
+RMS_BEARING_BOUND = 0.18  # rad
 
 
 @pytest.mark.slow
