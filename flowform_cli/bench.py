@@ -319,6 +319,17 @@ def _scale_commands(tmp: Path, name: str, scenario: Scenario, realtime: bool = F
                             None, None, realtime, 60.0, groups=groups)
 
 
+def _timed_replay(path: Path) -> tuple[object, int, float, float]:
+    """``replay --check`` of the recording at ``path`` in process: (first difference or None,
+    comparisons, wall s, CPU s)."""
+    from flowform_cli.replay import check_in_process
+    from flowform_protocol.recording import read_recording
+
+    start, cpu = time.perf_counter(), time.process_time()
+    diff, compared = check_in_process(read_recording(path))
+    return diff, compared, time.perf_counter() - start, time.process_time() - cpu
+
+
 def _rss_sampler(run_id: str, service: str, samples: list[tuple[float, float]]):
     """A thread recording (wall s, resident MB) of the process of ``service`` in run ``run_id``."""
     import threading
@@ -363,9 +374,7 @@ def bench_scale(repeats: int, seconds: float = 1.0, plot: Path | None = Path("ou
     import tempfile
 
     from flowform_cli.cosim import free_port, run_cosim, service_commands
-    from flowform_cli.replay import check_in_process
     from flowform_cli.runner import run_in_process
-    from flowform_protocol.recording import read_recording
 
     def children_cpu() -> float:
         usage = resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -439,9 +448,7 @@ def bench_scale(repeats: int, seconds: float = 1.0, plot: Path | None = Path("ou
         loop_wall, loop_cpu = _tick_loop_cpu(scenario)
         loop = loop_wall * run.ticks
         size = out.stat().st_size
-        start, cpu = time.perf_counter(), time.process_time()
-        diff, compared = check_in_process(read_recording(out))
-        replay, replay_cpu = time.perf_counter() - start, time.process_time() - cpu
+        diff, compared, replay, replay_cpu = _timed_replay(out)
         print(f"recording, n = 100, {rec_seconds:g} s: {size / 1e6:.1f} MB = {size / rec_seconds / 1e6:.2f} MB per sim "
               f"second ({size / rec_seconds * 120 / 1e6:.0f} MB for 120 s); run {run.wall_time:.2f} s of which "
               f"recording {max(0.0, run.wall_time - loop):.2f} s "
@@ -458,9 +465,7 @@ def bench_scale(repeats: int, seconds: float = 1.0, plot: Path | None = Path("ou
         result = run_cosim(cmds)
         cosim_cpu = children_cpu() - before
         if result.ok:
-            start, cpu = time.perf_counter(), time.process_time()
-            diff, _ = check_in_process(read_recording(out))
-            replay, replay_cpu = time.perf_counter() - start, time.process_time() - cpu
+            diff, _, replay, replay_cpu = _timed_replay(out)
             print(f"replay --check of the paper run ({result.summary['ticks']} ticks, 3 robots): {replay:.2f} s "
                   f"({replay_cpu:.2f} s CPU), {'ok' if diff is None else diff}; the co-simulation took "
                   f"{result.wall_time:.2f} s ({cosim_cpu:.2f} s CPU in its processes): "
