@@ -52,8 +52,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from flowform.conventions import wrap
-from flowform.navigation import LeaderCommand, Status
+from flowform.navigation import LeaderCommand, Status, track
 
 if TYPE_CHECKING:
     from flowform.scenario import Scenario
@@ -224,10 +223,8 @@ class ApfController:
         self.history.append((float(x), float(y)))
         if self._stalled(here, x, y):
             return LeaderCommand(0.0, 0.0, Status.LOCAL_MINIMUM, speed)
-        error = wrap(np.arctan2(w, u) - theta)
-        omega = float(np.clip(self.heading_gain * error, -self.max_turn_rate, self.max_turn_rate))
-        v = min(speed, self.max_speed) * max(np.cos(error), 0.0)
-        return LeaderCommand(float(v), omega, Status.RUNNING, speed)
+        v, omega = track(u, w, speed, theta, self.heading_gain, self.max_turn_rate, self.max_speed)
+        return LeaderCommand(v, omega, Status.RUNNING, speed)
 
     def _stalled(self, field: PotentialField, x: float, y: float) -> bool:
         """Moved less than stall_distance over the window, and a descent from here confirms a

@@ -86,10 +86,18 @@ class LeaderController:
         speed = float(np.hypot(u, w))
         if speed < self.stagnation_speed:
             return LeaderCommand(0.0, 0.0, Status.STAGNATION, speed)
-        error = wrap(np.arctan2(w, u) - theta)
-        omega = float(np.clip(self.heading_gain * error, -self.max_turn_rate, self.max_turn_rate))
-        v = min(speed, self.max_speed) * max(np.cos(error), 0.0)
-        return LeaderCommand(float(v), omega, Status.RUNNING, speed)
+        v, omega = track(u, w, speed, theta, self.heading_gain, self.max_turn_rate, self.max_speed)
+        return LeaderCommand(v, omega, Status.RUNNING, speed)
+
+
+def track(u: float, w: float, speed: float, theta: float, heading_gain: float, max_turn_rate: float,
+          max_speed: float) -> tuple[float, float]:
+    """The tracking law of the module docstring on one field sample V = (u, w), |V| = ``speed``,
+    for heading ``theta``: (v, omega).  The panel leader and the APF baseline (apf.py) share it."""
+    error = wrap(np.arctan2(w, u) - theta)
+    omega = float(np.clip(heading_gain * error, -max_turn_rate, max_turn_rate))
+    v = min(speed, max_speed) * max(np.cos(error), 0.0)
+    return float(v), omega
 
 
 class StreamlineEnd(enum.StrEnum):
