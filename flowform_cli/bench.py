@@ -286,11 +286,6 @@ def _scaled(n: int, seconds: float, implementation: str) -> Scenario:
     return scenario_from_dict(data, f"bench n={n} {implementation}")
 
 
-def _tick_loop(scenario: Scenario) -> float:
-    """Seconds per tick of the in-process runner's tick loop (node set-up and recording excluded)."""
-    return _tick_loop_cpu(scenario)[0]
-
-
 def _tick_loop_cpu(scenario: Scenario) -> tuple[float, float]:
     """(wall, CPU) seconds per tick of the in-process runner's tick loop.  On a shared machine
     the CPU time is the steadier figure: it leaves out the time other work takes the core."""

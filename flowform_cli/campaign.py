@@ -169,7 +169,7 @@ def expand(raw: Any, path: Path) -> Campaign:
             chosen = {**settings, **dict(zip(names, combo, strict=True))}
             for repeat in range(repeats):
                 run_seed = derive_seed(seed, "campaign-run", f, repeat)
-                where = ", ".join(f"{k}={_show(v)}" for k, v in zip(names, combo, strict=True))
+                where = ", ".join(f"{k}={show(v)}" for k, v in zip(names, combo, strict=True))
                 origin = f"{path}: run {len(runs)} (field {f}" + (f", {where}" if where else "") + ")"
                 scenario = _scenario(base, field_seed, field_params, chosen, run_seed, origin)
                 params: dict[str, Any] = {"field": f if fields is not None else None, "field_seed": field_seed,
@@ -263,7 +263,8 @@ def _run_id(scenario: dict[str, Any], params: dict[str, Any]) -> str:
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
-def _show(value: Any) -> str:
+def show(value: Any) -> str:
+    """An axis value as text: strings as they are, anything else as JSON."""
     return json.dumps(value) if not isinstance(value, str) else value
 
 
@@ -311,9 +312,14 @@ def execute_run(spec: RunSpec, keep_recording: bool = False) -> dict[str, Any]:
         step = max(1, round(PATH_SAMPLE / scenario.tc))
         extra["leader_path"] = np.round(np.vstack([xy[::step], xy[-1:]]), 3).tolist()
     except Exception as exc:  # a crashed run is a row, never the end of the sweep
-        row = {"status": "crashed", "outcome": "crashed", "error": f"{type(exc).__name__}: {exc}".splitlines()[0]}
+        row = crashed_row(exc)
     return {"run_id": spec.run_id, "row": row, "extra": extra, "wall_time": time.perf_counter() - start,
             "mcap": mcap}
+
+
+def crashed_row(exc: BaseException) -> dict[str, Any]:
+    """The table row of a run that raised ``exc``: its status and the error's first line."""
+    return {"status": "crashed", "outcome": "crashed", "error": f"{type(exc).__name__}: {exc}".splitlines()[0]}
 
 
 def flatten(metrics: dict[str, Any], prefix: str = "") -> dict[str, Any]:

@@ -9,10 +9,9 @@ from __future__ import annotations
 
 from urllib.parse import quote
 
+from flowform_cli.errors import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_OK
 from flowform_protocol import codec
 from flowform_services.bus import Bus, ServiceError
-
-EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
 
 
 def send_formation(run_id: str, connect: str, setpoints: list[str], timeout: float) -> int:

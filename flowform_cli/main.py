@@ -248,8 +248,6 @@ def _dispatch(args: argparse.Namespace) -> int:
 def _cmd_view(args: argparse.Namespace) -> int:
     from flowform_cli import view
 
-    if args.port is not None and not 0 < args.port < 65536:
-        raise UsageError(f"--port must be in 1..65535, got {args.port}")
     if args.screenshot is None and (args.time is not None or args.window_size != "1600x1000"):
         raise UsageError("--time and --window-size need --screenshot")
     if args.screenshot is not None:

@@ -34,7 +34,7 @@ import warnings
 from pathlib import Path
 from typing import Any
 
-from flowform_cli.campaign import Campaign, RunSpec, execute_run, load_campaign
+from flowform_cli.campaign import Campaign, RunSpec, crashed_row, execute_run, load_campaign
 from flowform_cli.errors import EXIT_FAILED, EXIT_OK, UsageError
 from flowform_cli.sweep_rows import TABLE, write_atomic, write_row, write_table
 
@@ -160,12 +160,11 @@ def _execute(client: Any, todo: list[RunSpec], out: Path, keep: bool, progress: 
             result = future.result()
         except Exception as exc:  # the task itself failed on the cluster (e.g. its workers kept dying)
             result = {"run_id": spec.run_id, "wall_time": None, "mcap": None, "extra": {"scenario": spec.scenario},
-                      "row": {"status": "crashed", "outcome": "crashed",
-                              "error": f"{type(exc).__name__}: {exc}".splitlines()[0]}}
+                      "row": crashed_row(exc)}
         future.release()
         crashed += result["row"]["status"] == "crashed"
         write_row(out, spec, result)
-        progress.advance(result["row"]["status"], result.get("wall_time"))
+        progress.advance(result["row"]["status"])
     return crashed
 
 
@@ -185,8 +184,7 @@ class SweepProgress:
         self._shown = False
         self.workers = 0
 
-    def advance(self, status: str, wall_time: float | None) -> None:
-        del wall_time
+    def advance(self, status: str) -> None:
         self.done += 1
         self.failed += status == "failed"
         self.crashed += status == "crashed"

@@ -26,6 +26,7 @@ from pathlib import Path
 from typing import Any
 
 from flowform.scenario import ScenarioError, scenario_from_dict
+from flowform_cli.campaign import show
 from flowform_cli.errors import EXIT_OK, UsageError
 from flowform_cli.sweep_rows import read_rows
 
@@ -126,7 +127,7 @@ def markdown(summary: dict[str, Any]) -> str:
              "| max distance est. err., m |",
              "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for g in summary["groups"]:
-        name = ", ".join(f"{k}={_text(v)}" if k != "planner" else str(v) for k, v in g["key"].items())
+        name = ", ".join(f"{k}={show(v)}" if k != "planner" else str(v) for k, v in g["key"].items())
         o = g["outcomes"]
         lines.append(
             f"| {name} | {g['runs']} | {100 * g['success_rate']:.1f} % ({100 * g['ci95'][0]:.1f}-"
@@ -140,10 +141,6 @@ def markdown(summary: dict[str, Any]) -> str:
         lines.append(f"Paired ({p['pairs']} runs that differ only in the planner): both reach {p['both']}, "
                      f"only {a} {p[f'only_{a}']}, only {b} {p[f'only_{b}']}, neither {p['neither']}.")
     return "\n".join(lines)
-
-
-def _text(value: Any) -> str:
-    return value if isinstance(value, str) else json.dumps(value)
 
 
 def write_report(out: Path) -> int:
@@ -179,7 +176,7 @@ def write_figures(report: Path, summary: dict[str, Any], records: list[dict[str,
     # success rate per planner (and per axis value), with the Wilson interval
     groups = summary["groups"]
     fig, ax = plt.subplots(figsize=(max(4.0, 0.9 * len(groups) + 1.5), 3.6))
-    labels = ["\n".join(_text(v) for v in g["key"].values()) for g in groups]
+    labels = ["\n".join(show(v) for v in g["key"].values()) for g in groups]
     rates = [100 * g["success_rate"] for g in groups]
     err = [[100 * (g["success_rate"] - g["ci95"][0]) for g in groups],
            [100 * (g["ci95"][1] - g["success_rate"]) for g in groups]]

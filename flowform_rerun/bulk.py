@@ -152,14 +152,12 @@ def convert(recording: Recording, rec: rr.RecordingStream, *, bulk: bool = True,
     rows: dict[str, int] = {}
     if bulk:
         rows.update(send_bulk(logger, recording, rec))
-        for i in range(1, logger.n + 1):
-            logger.log_path(i, pose_table(recording.messages, i)[1][:, :2])
     else:
         ticks = _messages_by_tick(recording)
         for tick in sorted(ticks):
             logger.log_tick(tick, ticks[tick])
-        for i in range(1, logger.n + 1):
-            logger.log_path(i, pose_table(recording.messages, i)[1][:, :2])
+    for i in range(1, logger.n + 1):
+        logger.log_path(i, pose_table(recording.messages, i)[1][:, :2])
     for path, count in logger.rows.items():
         rows[path] = rows.get(path, 0) + count
     return {

@@ -86,7 +86,7 @@ class RerunLogger(SceneLogger):
             elif kind == "event":
                 events.append(payload)
             elif kind == "plan":
-                self._log_plan(np.array(payload["streamline"], dtype=float).reshape(-1, 2))
+                self.log_plan(payload)
         if self.bulk:
             return
         self._set_time(tick)

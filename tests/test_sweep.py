@@ -211,7 +211,7 @@ def test_progress_bar_on_a_terminal_and_plain_lines_otherwise():
         bar = SweepProgress(40, 10, stream=stream)
         bar.tty = tty
         for k in range(30):
-            bar.advance("failed" if k % 10 == 0 else "ok", 1.0)
+            bar.advance("failed" if k % 10 == 0 else "ok")
         bar.close()
         assert "40/40 runs  3 failed  0 crashed" in stream.text and "ETA" in stream.text
         if tty:
