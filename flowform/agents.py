@@ -42,12 +42,13 @@ class LeaderAgent:
         one), so that a run traces the streamline once."""
         lead = scenario.leader
         apf = lead.get("planner", "panel") == "apf"
+        bodies = scenario.obstacles()  # fitting, offsets and merging: built once
         if plan is None and apf:
-            potential = potential_field(scenario)
+            potential = potential_field(scenario, bodies)
             plan = NavigationPlan(potential, plan_path(potential, np.array(lead["start"][:2]), lead["capture_radius"],
                                                        lead["max_speed"]))
         elif plan is None:
-            field = build_field(scenario)
+            field = build_field(scenario, bodies)
             streamline = trace_streamline(field, np.array(lead["start"][:2]), np.array(lead["goal"]),
                                           lead["capture_radius"])
             plan = NavigationPlan(field, streamline.points)
@@ -56,7 +57,6 @@ class LeaderAgent:
                            else LeaderController(scenario, plan.field))
         # moving obstacle k -> the point whose pose the world reports (motion.reference_point)
         self.references = {k: m.origin for k, m in scenario.motions().items()}
-        bodies = scenario.obstacles()
         self.body_of = {k: b for b, body in enumerate(bodies) for k in body.members}  # a moving one is alone
         self.n_bodies = len(bodies)
         self.safety = scenario.safety("leader")

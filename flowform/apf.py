@@ -52,9 +52,11 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from flowform.geometry import inside_polygon
 from flowform.navigation import LeaderCommand, Status, track
 
 if TYPE_CHECKING:
+    from flowform.obstacles import Obstacle
     from flowform.scenario import Scenario
 
 #: Distance floor (m) inside a body, where rho would be <= 0.
@@ -138,10 +140,12 @@ class PotentialField:
         return force[0] if single else force
 
 
-def potential_field(scenario: Scenario) -> PotentialField:
-    """The scenario leader's potential: its goal, ``leader.apf`` and the inflated bodies."""
+def potential_field(scenario: Scenario, obstacles: list[Obstacle] | None = None) -> PotentialField:
+    """The scenario leader's potential: its goal, ``leader.apf`` and the inflated bodies
+    (``obstacles``: the scenario's own, already built)."""
     lead = scenario.leader
-    return PotentialField(lead["goal"], [b.boundary for b in scenario.obstacles()], ApfParams(**lead["apf"]))
+    bodies = scenario.obstacles() if obstacles is None else obstacles
+    return PotentialField(lead["goal"], [b.boundary for b in bodies], ApfParams(**lead["apf"]))
 
 
 def _distance_and_normal(p: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -156,13 +160,7 @@ def _distance_and_normal(p: np.ndarray, starts: np.ndarray, ends: np.ndarray) ->
     k = np.argmin(dist, axis=1)
     rows = np.arange(len(p))
     rho, vec = dist[rows, k], gap[rows, k]
-    # crossing rule for inside (as geometry.inside_polygon)
-    a, b = starts, ends
-    x, y = p[:, :1], p[:, 1:]
-    straddles = (a[:, 1] > y) != (b[:, 1] > y)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        x_cross = a[:, 0] + (y - a[:, 1]) * (b[:, 0] - a[:, 0]) / (b[:, 1] - a[:, 1])
-    inside = np.sum(straddles & (x < x_cross), axis=1) % 2 == 1
+    inside = inside_polygon(p, starts)
     unit = vec / np.maximum(rho, 1e-12)[:, None]
     return np.where(inside, -rho, rho), np.where(inside[:, None], -unit, unit)
 

@@ -35,11 +35,6 @@ N_STATE = 3
 N_SIGMA = 2 * N_STATE + 1
 
 
-def _wrap(a: np.ndarray) -> np.ndarray:
-    """Element-wise wrap to [-pi, pi), the same arithmetic as conventions.wrap on arrays."""
-    return np.mod(a + np.pi, 2.0 * np.pi) - np.pi
-
-
 def cholesky3(m: np.ndarray) -> np.ndarray:
     """Lower-triangular L with L L^T = m for stacked (..., 3, 3) symmetric positive-definite m
     (LAPACK, one matrix at a time: each factor is the same whatever else the stack holds).
@@ -109,7 +104,7 @@ class BatchedEstimator:
         sigmas[:, 0] = x
         sigmas[:, 1:1 + N_STATE] = x[:, None, :] + rows
         sigmas[:, 1 + N_STATE:] = x[:, None, :] - rows
-        sigmas[:, 1:, 1:] = _wrap(sigmas[:, 1:, 1:])
+        sigmas[:, 1:, 1:] = wrap(sigmas[:, 1:, 1:])
         return sigmas
 
     def _state_transform(self, sigmas: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -117,7 +112,7 @@ class BatchedEstimator:
         x[:, 0] = _weighted_sum(self.Wm, sigmas[:, :, 0])
         x[:, 1:] = _circular_mean(self.Wm, sigmas[:, :, 1:])
         r = sigmas - x[:, None, :]
-        r[:, :, 1:] = _wrap(r[:, :, 1:])
+        r[:, :, 1:] = wrap(r[:, :, 1:])
         return x, r
 
     def step(self, rows: np.ndarray, leader_inputs: np.ndarray, follower_inputs: np.ndarray,
@@ -142,10 +137,10 @@ class BatchedEstimator:
         # update, from points drawn again around the prior (filterpy's order)
         chi = self.sigma_points(x, P)
         r = chi - x[:, None, :]
-        r[:, :, 1:] = _wrap(r[:, :, 1:])
+        r[:, :, 1:] = wrap(r[:, :, 1:])
         z_sig = chi[:, :, 1:]
         z = _circular_mean(self.Wm, z_sig)
-        e = _wrap(z_sig - z[:, None, :])
+        e = wrap(z_sig - z[:, None, :])
         S = _weighted_outer(self.Wc, e, e)
         S = 0.5 * (S + np.swapaxes(S, 1, 2)) + self.R
         det = S[:, 0, 0] * S[:, 1, 1] - S[:, 0, 1] * S[:, 1, 0]
@@ -154,10 +149,10 @@ class BatchedEstimator:
         SI[:, 0, 1], SI[:, 1, 0] = -S[:, 0, 1] / det, -S[:, 1, 0] / det
         Pxz = _weighted_outer(self.Wc, r, e)
         K = _matmul(Pxz, SI)
-        innovation = _wrap(np.asarray(measurements, dtype=float) - z)
+        innovation = wrap(np.asarray(measurements, dtype=float) - z)
         x = x + K[:, :, 0] * innovation[:, 0, None] + K[:, :, 1] * innovation[:, 1, None]
         P = P - _matmul(K, _matmul(S, np.swapaxes(K, 1, 2)))
-        x[:, 1:] = _wrap(x[:, 1:])
+        x[:, 1:] = wrap(x[:, 1:])
         x[:, 0] = np.maximum(x[:, 0], RHO_MIN)
         self.x[rows] = x
         self.P[rows] = P

@@ -33,7 +33,7 @@ def encode(payload: dict[str, Any]) -> bytes:
 
 def decode(data: bytes) -> dict[str, Any]:
     try:
-        value = json.loads(data, parse_constant=_no_constant)
+        value = json.loads(data, parse_constant=no_constant)
     except (UnicodeDecodeError, ValueError) as exc:  # JSONDecodeError, NaN or Infinity
         raise MessageError(f"not valid JSON: {exc}") from None
     except RecursionError:
@@ -43,7 +43,8 @@ def decode(data: bytes) -> dict[str, Any]:
     return value
 
 
-def _no_constant(name: str) -> float:
+def no_constant(name: str) -> float:
+    """json.loads's ``parse_constant``: NaN and Infinity are not numbers on the wire."""
     raise ValueError(f"{name} is not a JSON number")
 
 

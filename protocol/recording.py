@@ -262,7 +262,7 @@ def _check_metadata(path: Path, metadata: dict[str, dict[str, str]],
     if attachment is not None and attachment != text.encode():
         raise RecordingError(f"{path}: corrupt: the scenario metadata and the scenario.json attachment differ")
     try:
-        scenario = json.loads(text, parse_constant=_no_constant)
+        scenario = json.loads(text, parse_constant=codec.no_constant)
     except (ValueError, RecursionError) as exc:
         raise RecordingError(f"{path}: corrupt scenario metadata: {_clip(str(exc))}") from None
     try:
@@ -278,10 +278,6 @@ def _check_metadata(path: Path, metadata: dict[str, dict[str, str]],
                              f"{_clip(run['tc'])}) disagrees with the scenario ({checked.n_robots} robots, tc "
                              f"{checked.tc!r})")
     return scenario, run
-
-
-def _no_constant(name: str) -> float:
-    raise ValueError(f"{name} is not a JSON number")
 
 
 def _clip(text: str, most: int = 160) -> str:

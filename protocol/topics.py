@@ -219,11 +219,3 @@ def group_service_name(robots: list[int]) -> str:
     ``follower-<i>`` for one, ``followers-<a>-<b>`` for a group."""
     return service_name(robots[0]) if len(robots) == 1 else f"followers-{robots[0]}-{robots[-1]}"
 
-
-def robot_of_service(name: str) -> int | None:
-    """The robot of a service name (:func:`service_name`), else None."""
-    if name == "leader":
-        return 1
-    if name.startswith("follower-") and name[9:].isdigit():
-        return int(name[9:])
-    return None
