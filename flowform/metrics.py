@@ -25,6 +25,10 @@ Definitions (robots i = 1..n, followers i >= 2, truth from the recorded true pos
 * per follower, ``relinks``: each re-link it made (formation.on_loss: relink), with its t and
   ``recovery_time``, s until |rho - rho_d| < ``RELINKED`` m to the robot it follows now
   (formation errors are against that robot from then on).
+* per follower, ``join``: for a late joiner (formation.late_join) that entered after tick 0,
+  its ``t``, the ``leader`` it followed and ``recovery_time``, s from its join until
+  |rho - rho_d| < ``RELINKED`` m (else None).  A joiner's estimation and formation errors
+  count from its join (the warm-ups above are after its join), its re-links likewise.
 * ``min_robot_separation``: the smallest distance between any two robots' discs over the run,
   m (negative = they overlapped); ``formation_changes``: the (t, robots) of every change.
 * per robot (``robots["i"]``): ``min_clearance`` of its disc, and ``override_fraction``, the
@@ -71,6 +75,8 @@ class RunRecord:
         formation_changes: (tick, [{robot, distance, bearing}, ...]) of every /formation message.
         leaders: per follower i, the (K,) robot it followed tick by tick (i-1 until a re-link).
         relinks: (tick, message) of every re-link event.
+        joins: per late joiner, (join tick, the robot it followed): its bearings, estimates and
+            commands start at that tick.
     """
 
     run_id: str | None
@@ -85,6 +91,7 @@ class RunRecord:
     formation_changes: list[tuple[int, list[dict[str, Any]]]] = field(default_factory=list)
     leaders: dict[int, np.ndarray] = field(default_factory=dict)
     relinks: list[tuple[int, str]] = field(default_factory=list)
+    joins: dict[int, tuple[int, int]] = field(default_factory=dict)
 
 
 def relative_states(leader_poses: np.ndarray, follower_poses: np.ndarray) -> np.ndarray:
@@ -93,11 +100,11 @@ def relative_states(leader_poses: np.ndarray, follower_poses: np.ndarray) -> np.
     return np.column_stack(relative_state(leader_poses[:count], follower_poses[:count])).reshape(-1, 3)
 
 
-def relative_states_to(leaders: np.ndarray, poses: list[np.ndarray], i: int) -> np.ndarray:
-    """(K, 3) true (rho, phi, alpha) of follower i to ``leaders[k]`` at each tick k."""
-    count = min(len(leaders), len(poses[i - 1]), *(len(poses[j - 1]) for j in set(leaders.tolist())))
-    lead = np.array([poses[j - 1][k] for k, j in enumerate(leaders[:count])]).reshape(-1, 3)
-    return np.column_stack(relative_state(lead, poses[i - 1][:count])).reshape(-1, 3)
+def relative_states_to(leaders: np.ndarray, poses: list[np.ndarray], i: int, start: int = 0) -> np.ndarray:
+    """(K, 3) true (rho, phi, alpha) of follower i to ``leaders[k]`` at each tick start + k."""
+    count = max(0, min(len(leaders), *(len(poses[j - 1]) - start for j in {i, *leaders.tolist()})))
+    lead = np.array([poses[j - 1][start + k] for k, j in enumerate(leaders[:count])]).reshape(-1, 3)
+    return np.column_stack(relative_state(lead, poses[i - 1][start:start + count])).reshape(-1, 3)
 
 
 def recovery_times(run: RunRecord, truth: dict[int, np.ndarray], desired: dict[int, np.ndarray], tc: float
@@ -107,7 +114,8 @@ def recovery_times(run: RunRecord, truth: dict[int, np.ndarray], desired: dict[i
     out: dict[int, list[dict[str, Any]]] = {}
     for tick, message in run.relinks:
         for j in (int(x) for x in re.findall(r"robot (\d+) now follows", message)):
-            err = np.abs(truth[j][tick:, 0] - desired[j][tick:len(truth[j]), 0])
+            start = run.joins.get(j, (0, 0))[0]  # truth[j] begins at its join
+            err = np.abs(truth[j][tick - start:, 0] - desired[j][tick:start + len(truth[j]), 0])
             hit = np.flatnonzero(err < RELINKED)
             out.setdefault(j, []).append({"t": tick * tc, "recovery_time": float(hit[0] * tc) if len(hit) else None})
     return out
@@ -148,7 +156,9 @@ def compute_metrics(scenario: Scenario, run: RunRecord) -> dict[str, Any]:
     for spec in scenario.followers:
         i = spec.index
         leaders = run.leaders.get(i)
-        if leaders is not None and len(leaders) and np.any(leaders != i - 1):
+        if i in run.joins:
+            truths[i] = relative_states_to(leaders, run.poses, i, run.joins[i][0])
+        elif leaders is not None and len(leaders) and np.any(leaders != i - 1):
             truths[i] = relative_states_to(leaders, run.poses, i)
         else:
             truths[i] = relative_states(run.poses[i - 2], run.poses[i - 1])
@@ -159,10 +169,14 @@ def compute_metrics(scenario: Scenario, run: RunRecord) -> dict[str, Any]:
         est, obs = run.estimates.get(i, np.zeros((0, 3))), run.observability.get(i, np.zeros(0))
         count = min(len(truth), len(est))
         truth, est, obs = truth[:count], est[:count], obs[:count]
-        t = np.arange(count) * tc
+        start, lead = run.joins.get(i, (0, i - 1))  # a late joiner's messages begin at its join
+        t = np.arange(count) * tc  # since it started
         warm = t >= ESTIMATION_WARMUP
         settled = t >= FORMATION_WARMUP
-        desired = references[i][:count]
+        desired = references[i][start:start + count]
+        rho_near = np.flatnonzero(np.abs(truth[:, 0] - desired[:, 0]) < RELINKED)
+        joined = None if i not in run.joins else {"t": start * tc, "leader": lead,
+                                                  "recovery_time": float(rho_near[0] * tc) if len(rho_near) else None}
         rho_error, phi_error = truth[:, 0] - desired[:, 0], wrap(truth[:, 1] - desired[:, 1])
         followers[str(i)] = {
             "max_bearing_estimation_error": _max(np.abs(wrap(est[warm, 1] - truth[warm, 1]))),
@@ -173,9 +187,10 @@ def compute_metrics(scenario: Scenario, run: RunRecord) -> dict[str, Any]:
             "final_bearing_error": float(phi_error[-1]) if count else None,
             "unobservable_fraction": float(np.mean(obs < threshold)) if count else None,
             "rms_distance_error_after_override": None if last_override is None else
-            _rms(rho_error[t >= (last_override * tc + REFORM_TIME)]),
+            _rms(rho_error[t + start * tc >= (last_override * tc + REFORM_TIME)]),
             **command_smoothness(run.commands.get(i, np.zeros((0, 2))), scenario.formation, tc),
             "relinks": recovered.get(i, []),
+            "join": joined,
         }
     end = run.end
     return {

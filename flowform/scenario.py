@@ -266,8 +266,8 @@ class Scenario:
         return copy.deepcopy(self.data)
 
     def with_overrides(self, seed: int | None = None, followers: int | None = None,
-                       duration: float | None = None) -> Scenario:
-        """A copy with another seed, duration and/or formation size.
+                       duration: float | None = None, late_join: int | None = None) -> Scenario:
+        """A copy with another seed, duration, formation size and/or number of late-join slots.
 
         Extra followers repeat the last follower spec; follower i starts at its desired slot
         (distance, bearing) behind robot i-1's start, at twice the desired distance, with
@@ -303,6 +303,8 @@ class Scenario:
                 specs.append(nxt)
                 starts.append(start)
             del specs[followers:]
+        if late_join is not None:
+            data["formation"]["late_join"] = late_join
         return scenario_from_dict(data, self.origin)
 
 
@@ -666,7 +668,7 @@ class _Validator:
         lead["planner"], lead["apf"] = planner, apf
 
     def formation(self, raw: Any) -> dict[str, Any]:
-        form = self.mapping("formation", raw, DEFAULTS["formation"], set())
+        form = self.mapping("formation", raw, DEFAULTS["formation"], set(), set(DEFAULTS["formation"]) | {"late_join"})
         gains = self.vector("formation.gains", form["gains"], 2)
         for k, g in enumerate(gains):
             if g <= 0:
@@ -698,6 +700,12 @@ class _Validator:
         self.transient(form)
         self.excitation(form)
         self.schedule(form)
+        # kept only when > 0, so a scenario without late joiners normalises as before the key
+        late = int(self.number("formation.late_join", form.pop("late_join", 0), integer=True, nonneg=True))
+        if late > len(followers):
+            self.fail("formation.late_join", f"{late} late-join slots, but only {len(followers)} followers")
+        if late:
+            form["late_join"] = late
         return form
 
     def transient(self, form: dict[str, Any]) -> None:

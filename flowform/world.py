@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from flowform.conventions import wrap
+from flowform.conventions import BEARING_REFERENCE, wrap
 from flowform.geometry import signed_distance
 from flowform.kinematics import relative_state
 from flowform.navigation import Status
@@ -61,6 +61,9 @@ class World:
         # follower i -> the robot it follows (i-1 until a re-link); robots lost during the run
         self.leader_of = {i: i - 1 for i in range(2, self.n + 1)}
         self.lost: set[int] = set()
+        # the late-join slots (formation.late_join) not joined yet: parked at their start pose
+        late = scenario.formation.get("late_join", 0)
+        self.waiting: set[int] = set(range(self.n - late + 1, self.n + 1))
         self.safety = scenario.safety("leader")  # the sensor's range and reference point are shared
         # Bounding circle of each outline: robots far outside it skip the exact distance.
         self._bounds = [(pts.mean(axis=0), float(np.max(np.linalg.norm(pts - pts.mean(axis=0), axis=1))))
@@ -71,7 +74,8 @@ class World:
         return relative_state(self.poses[self.leader_of[index] - 1], self.poses[index - 1])
 
     def measure(self) -> list[tuple[int, float, float]]:
-        """Noisy (i, phi, alpha) for the followers 2..n not lost, in that order (step 1)."""
+        """Noisy (i, phi, alpha) for the followers 2..n in the run (not lost, not waiting to
+        join), in that order (step 1)."""
         if self.n < 2:
             return []
         # every follower's true state to its current leader at once (relative_state on arrays),
@@ -80,20 +84,59 @@ class World:
         _, phis, alphas = relative_state(self.poses[leaders], self.poses[1:])
         out = []
         for k, (phi, alpha, rng) in enumerate(zip(phis.tolist(), alphas.tolist(), self._rngs, strict=True)):
-            if k + 2 in self.lost:
+            if k + 2 in self.lost or k + 2 in self.waiting:
                 continue
             noise = rng.standard_normal(2) * self._noise_std
             out.append((k + 2, wrap(phi + float(noise[0])), wrap(alpha + float(noise[1]))))
         return out
 
-    def lose(self, robot: int) -> list[int]:
-        """Follower ``robot`` is lost (its process died or stalled): it stops where it is, and
-        whoever followed it follows its leader from now on.  Returns those re-linked."""
-        self.lost.add(robot)
-        relinked = [i for i, lead in self.leader_of.items() if lead == robot and i not in self.lost]
-        for i in relinked:
-            self.leader_of[i] = self.leader_of[robot]
+    def lose(self, robots: list[int]) -> dict[int, int]:
+        """Followers ``robots`` are lost (their process died or stalled): they stop where they
+        are, and whoever followed one of them follows the last robot in the run before it.
+        Returns those re-linked, with their new leader."""
+        self.lost.update(robots)
+        relinked = {}
+        for i, lead in sorted(self.leader_of.items()):
+            if lead in self.lost and i not in self.lost and i not in self.waiting:
+                self.leader_of[i] = relinked[i] = self.tail_before(i)
         return relinked
+
+    def tail_before(self, robot: int) -> int:
+        """The last robot before ``robot`` that is in the run (robot 1 always is)."""
+        return max(j for j in range(1, robot) if j not in self.lost and j not in self.waiting)
+
+    def spawn_pose(self, robot: int) -> np.ndarray:
+        """Where late joiner ``robot`` enters (the rule ``--followers`` uses at tick 0): at its
+        desired slot behind the robot it will follow, at twice the desired distance, with that
+        robot's heading."""
+        spec = self.scenario.followers[robot - 2]
+        x, y, th = self.poses[self.tail_before(robot) - 1]
+        sight = th + BEARING_REFERENCE + spec.bearing  # the line of sight at bearing phi_d
+        gap = 2.0 * spec.distance
+        return np.array([x - gap * np.cos(sight), y - gap * np.sin(sight), th])
+
+    def spawn_blocked(self, robot: int, pose: np.ndarray) -> str | None:
+        """Why ``robot`` cannot enter at ``pose`` now (None if it can): its disc would be less
+        than the safety margin from an obstacle, or less than a robot radius from another
+        robot's disc."""
+        margin = self.safety.margin if self.safety is not None else 0.0
+        for (outline, closed, name), shift in zip(self._outlines, self._offsets(), strict=True):
+            gap = float(signed_distance(pose[None, :2] - shift, outline, closed)[0]) - self.radius
+            if gap < margin:
+                return f"{gap:.2f} m from obstacle '{name}'"
+        others = np.delete(self.poses[:, :2], robot - 1, axis=0)
+        gaps = np.hypot(*(others - pose[:2]).T) - 2.0 * self.radius
+        if len(gaps) and gaps.min() < self.radius:
+            return f"{gaps.min():.2f} m from another robot"
+        return None
+
+    def join(self, robot: int, pose: np.ndarray) -> int:
+        """Late joiner ``robot`` enters the run at ``pose``: it follows the last robot in the
+        run before it (the tail).  Returns that robot."""
+        self.waiting.discard(robot)
+        self.poses[robot - 1] = pose
+        self.leader_of[robot] = self.tail_before(robot)
+        return self.leader_of[robot]
 
     def obstacle_states(self) -> dict[int, tuple[float, float, float, float]]:
         """Moving obstacle k -> (x, y, u, v) of its reference point at this tick (motion.py)."""

@@ -63,8 +63,8 @@ def _describe(recorded: dict | None, replayed: dict | None) -> str:
     return "messages differ"
 
 
-#: The message of a re-link event (WorldNode.lose): the robot lost and why.
-LOST = re.compile(r"robot (\d+) lost \((.*)\) at tick \d+:")
+#: The message of a re-link event (WorldNode.lose): the robot(s) lost and why.
+LOST = re.compile(r"robots? ([\d, ]+) lost \((.*)\) at tick \d+:")
 
 
 class Checker:
@@ -136,17 +136,23 @@ def check_in_process(recording: Recording) -> tuple[Difference | None, int]:
 
     # world: commands in, observations and events out
     world = WorldNode(scenario, run_id)
-    relinks: dict[int, list[tuple[int, str]]] = defaultdict(list)
+    relinks: dict[int, list[tuple[list[int], str]]] = defaultdict(list)
+    joins: dict[int, list[int]] = defaultdict(list)
     for event in recording.messages.get(topics.EVENTS, []):
         match = LOST.match(event["message"]) if event["kind"] == "relink" else None
         if match:
-            relinks[event["tick"]].append((int(match.group(1)), match.group(2)))
+            relinks[event["tick"]].append(([int(x) for x in match.group(1).split(",")], match.group(2)))
+        if event["kind"] == "join" and "follower" in event:
+            joins[event["tick"]].append(event["follower"])
     for k in range(ticks):
+        for robot in joins.get(k, []):  # late joiners that entered at this tick boundary
+            world.join(robot)
         produced = world.start_tick()
-        for robot, cause in relinks.get(k, []):  # followers the world lost during this tick
-            world.lose(robot, cause)
+        for robots, cause in relinks.get(k, []):  # followers the world lost during this tick
+            world.lose(robots, cause)
         commands = {i: checker.recorded_one(topics.cmd(i), k) for i in range(1, n + 1)}
-        commands = {i: c for i, c in commands.items() if not (c is None and i in world.world.lost)}
+        absent = world.world.lost | world.world.waiting
+        commands = {i: c for i, c in commands.items() if not (c is None and i in absent)}
         if any(c is None for c in commands.values()):
             checker.compare(k, produced, [t for t, _ in produced])
             break  # a truncated last tick: nothing to integrate
@@ -158,7 +164,7 @@ def check_in_process(recording: Recording) -> tuple[Difference | None, int]:
     # robots: each fed the input frames the world sent it, as recorded; the followers as one
     # group (their filters in one batch, as the runner steps them); a lost follower stops where
     # it died (during tick k: its output never reached the world)
-    lost_at = {robot: k for k, items in relinks.items() for robot, _ in items}
+    lost_at = {robot: k for k, items in relinks.items() for robots, _ in items for robot in robots}
 
     def dead(robot: int, k: int) -> bool:
         return k >= lost_at.get(robot, ticks) and checker.recorded_one(topics.cmd(robot), k) is None

@@ -56,7 +56,7 @@ def format_report(m: dict) -> str:
                          f" {f(fm['max_distance_estimation_error']):>13}"
                          f" {f(fm['rms_distance_error']):>16} {f(fm['rms_bearing_error']):>18}"
                          f" {f(None if unobservable is None else unobservable * 100, '%', 1):>12}")
-        lines.append("  (estimation errors after 10 s, formation errors after 20 s)")
+        lines.append("  (estimation errors after 10 s, formation errors after 20 s; a late joiner's after its join)")
         lines.append("  follower  v sign changes  TV(omega) rad/s  longest at a bound after 5 s")
         for i, fm in m["followers"].items():
             changes = fm.get("v_sign_changes")
@@ -66,6 +66,10 @@ def format_report(m: dict) -> str:
     if m.get("min_robot_separation") is not None:
         lines.append(f"  min distance between two robots' discs {f(m['min_robot_separation'], ' m')}")
     for i, fm in m["followers"].items():
+        if fm.get("join"):
+            join = fm["join"]
+            lines.append(f"  R{i} joined late at t = {join['t']:.2f} s behind R{join['leader']}: within 0.1 m of "
+                         f"rho_d after {f(join['recovery_time'], ' s', 2)}")
         for relink in fm.get("relinks", []):
             lines.append(f"  R{i} re-linked at t = {relink['t']:.2f} s: back within 0.1 m of rho_d after "
                          f"{f(relink['recovery_time'], ' s', 2)}")

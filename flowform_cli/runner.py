@@ -57,34 +57,41 @@ def step_tick(world: WorldNode, robots: list[LeaderNode | FollowerGroupNode],
     sent = world.start_tick()
     current = dict(sent)
     hosted = []
+    active = set(world.active)
     for node in robots:
         if isinstance(node, FollowerGroupNode):
-            frames = [input_frame(i, current, previous, world.moving, world.leader_of(i)) for i in node.robots]
-            out = [m for part in node.on_frames(frames) for m in part]
+            frames = [input_frame(i, current, previous, world.moving, world.leader_of(i)) if i in active else None
+                      for i in node.robots]
+            out = [m for part in node.on_frames(frames) if part is not None for m in part]
         else:
             out = node.on_inputs(input_frame(node.robot, current, previous, world.moving,
                                              world.leader_of(node.robot)))
         sent += out
         current.update(out)
-        hosted += robots_of(node)
+        hosted += [i for i in robots_of(node) if i in active]
     sent += world.finish_tick({i: current[topics.cmd(i)] for i in hosted})
     return sent, current
 
 
 def run_in_process(scenario: Scenario, out: str | Path, run_id: str | None = None,
                    progress: Callable[[int, float], None] | None = None,
-                   plan: NavigationPlan | None = None) -> RunResult:
+                   plan: NavigationPlan | None = None, joins: dict[int, int] | None = None) -> RunResult:
     """Run the scenario to its end and record it to ``out``.  ``plan``: the leader's plan if
-    already made (the pre-flight check's), so the streamline is traced once."""
+    already made (the pre-flight check's), so the streamline is traced once.  ``joins``: the
+    tick at which each formation.late_join slot's follower turns up (as a process started
+    late would); by default every slot is hosted from tick 0."""
     run_id = run_id or default_run_id(scenario)
     start = time.perf_counter()
     world = WorldNode(scenario, run_id)
+    arrivals = {robot: 0 for robot in world.waiting} if joins is None else dict(joins)
     robots = robot_nodes(scenario, run_id, plan)
     writer = RecordingWriter(out, scenario.to_dict(), run_id)
     previous: dict[str, dict] = {}
     try:
         while not world.done:
             tick = world.tick
+            for robot in sorted(r for r, at in arrivals.items() if at == tick):
+                world.join(robot)
             sent, previous = step_tick(world, robots, previous)
             writer.write_tick(tick, sent)
             if progress is not None:

@@ -150,6 +150,9 @@ class Plan(_Message):
 
 @_typed("event")
 class Event(_Message):
+    """Something that happened; ``follower`` and ``leader`` only on a ``join`` event (the robot
+    that joined and the robot it follows)."""
+
     run_id: str
     tick: int
     t: float
@@ -157,6 +160,8 @@ class Event(_Message):
     kind: str
     source: str
     message: str
+    follower: int | None = None
+    leader: int | None = None
 
 
 @_typed("formation")

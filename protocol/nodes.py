@@ -56,21 +56,55 @@ class WorldNode:
         self.transition = form["transition_time"]
         self.pending: list[dict[str, Any]] = []  # live formation commands for the next tick
         self.loss_events: list[Message] = []  # re-link events of the tick in progress
+        self.joining: list[int] = []  # late joiners hosted, not in the run yet (join)
 
-    def lose(self, robot: int, cause: str) -> None:
-        """Follower ``robot`` was lost during this tick (``cause``: how the world knows); from
-        the next tick on it is left out and whoever followed it follows its leader
-        (formation.on_loss: relink).  The event goes into this tick's log."""
-        relinked = self.world.lose(robot)
-        lead = self.world.leader_of.get(robot, robot - 1)
-        text = ", ".join(f"robot {i} now follows robot {lead}" for i in relinked) or "no robot followed it"
-        self.loss_events.append(self.event("warning", "relink", f"robot {robot} lost ({cause}) at tick {self.tick}: "
-                                           f"{text}"))
+    def lose(self, robots: int | list[int], cause: str) -> None:
+        """Followers ``robots`` (one, or a group's) were lost during this tick (``cause``: how
+        the world knows); from the next tick on they are left out and whoever followed one of
+        them follows the last robot before it still in the run (formation.on_loss: relink).
+        The event goes into this tick's log."""
+        robots = [robots] if isinstance(robots, int) else sorted(robots)
+        relinked = self.world.lose(robots)
+        text = (", ".join(f"robot {i} now follows robot {lead}" for i, lead in relinked.items())
+                or "no robot followed it")
+        who = f"robot {robots[0]}" if len(robots) == 1 else "robots " + ", ".join(map(str, robots))
+        self.loss_events.append(self.event("warning", "relink", f"{who} lost ({cause}) at tick {self.tick}: {text}"))
+
+    def join(self, robot: int) -> None:
+        """Late joiner ``robot`` (a formation.late_join slot) is hosted now: it enters the run
+        at the next tick boundary it can spawn at (World.spawn_pose, clear of obstacles and
+        robots), in the order of the slots."""
+        if robot not in self.joining:
+            self.joining.append(robot)
+            self.joining.sort()
+
+    def _joins(self) -> list[Message]:
+        """The join events of this tick: each joiner in turn whose turn it is (every slot
+        before it is in the run) and whose spawn is clear."""
+        out = []
+        world = self.world
+        while self.joining and self.joining[0] == min(world.waiting):
+            robot = self.joining[0]
+            # hosted at tick 0: at its own start (checked when the scenario loaded)
+            pose = world.poses[robot - 1].copy() if self.tick == 0 else world.spawn_pose(robot)
+            if self.tick > 0 and world.spawn_blocked(robot, pose) is not None:
+                break  # the tail moves on: try again at the next tick
+            self.joining.pop(0)
+            lead = world.join(robot, pose)
+            out.append(Event(self.run_id, self.tick, self.tick * self.tc, "info", "join", "world",
+                             f"robot {robot} joined at tick {self.tick}: it follows robot {lead} (the tail), from "
+                             f"({pose[0]:.2f}, {pose[1]:.2f})", robot, lead).record())
+        return out
 
     @property
     def active(self) -> list[int]:
-        """The robots still in the run (1..n less the lost), in order."""
-        return [i for i in range(1, self.n + 1) if i not in self.world.lost]
+        """The robots in the run (1..n less the lost and those waiting to join), in order."""
+        return [i for i in range(1, self.n + 1) if i not in self.world.lost and i not in self.world.waiting]
+
+    @property
+    def waiting(self) -> set[int]:
+        """The late-join slots not in the run yet."""
+        return self.world.waiting
 
     def leader_of(self, robot: int) -> int | None:
         """The robot ``robot`` follows now (None for the leader)."""
@@ -99,6 +133,7 @@ class WorldNode:
             text = ", ".join(f"R{c['robot']} to rho_d {c['distance']:g} m, phi_d {c['bearing']:.4f} rad"
                              for c in changes)
             out.append(self.event("info", "formation", f"formation change: {text} over {self.transition:g} s"))
+        joins = self._joins() if self.joining else []
         for i, (x, y, th) in enumerate(self.world.poses, start=1):
             out.append(Pose(i, rid, k, t, float(x), float(y), float(th)).record())
         for j, (x, y, u, v) in self.world.obstacle_states().items():
@@ -110,14 +145,15 @@ class WorldNode:
             out.append(Bearing(i, rid, k, float(phi), float(alpha), None if lead == i - 1 else lead).record())
         if k == 0:
             out.append(self.event("info", "start", f"{self.n} robots, tc={self.tc:g} s"))
-        return out
+        return out + joins
 
     def finish_tick(self, commands: dict[int, dict[str, Any]]) -> list[Message]:
         """Step 3 of tick k, given every robot's command payload: end or integrate (with an
         event when a robot's safety layer starts to override its command)."""
         out, self.loss_events = self.loss_events, []
-        stopped = {"v": 0.0, "omega": 0.0}  # a lost robot stands where it is
-        commands = {i: commands.get(i, stopped) if i not in self.world.lost else stopped for i in range(1, self.n + 1)}
+        stopped = {"v": 0.0, "omega": 0.0}  # a lost or waiting robot stands where it is
+        absent = self.world.lost | self.world.waiting
+        commands = {i: commands.get(i, stopped) if i not in absent else stopped for i in range(1, self.n + 1)}
         for i in range(1, self.n + 1):
             if commands[i].get("safety") and i not in self.overridden:
                 clear = float(self.world.clearances()[i - 1])
@@ -213,6 +249,7 @@ class FollowerNode:
         self.leader = index - 1
         self._bearing, self._lead = topics.bearing(index), topics.cmd(index - 1)
         self._near = topics.topic("proximity", index)
+        self.started = False  # has it had an input frame yet (a late joiner's first is at k > 0)
 
     def on_inputs(self, messages: dict[str, dict[str, Any]]) -> list[Message]:
         """The output frame for one input frame: bearing(k) and robot i-1's cmd(k-1), none at
@@ -231,8 +268,10 @@ class FollowerNode:
         if relinked:  # re-linked: the bearing is of another robot now, and so is the command
             self.leader, self._lead = leader, topics.cmd(leader)
         lead = messages.get(self._lead)
-        if (lead is None) != (k == 0) or (lead is not None and lead["tick"] != k - 1):
+        # none at k = 0; none either in a late joiner's first frame if its leader joined with it
+        if (lead is None and k > 0 and self.started) or (lead is not None and (k == 0 or lead["tick"] != k - 1)):
             raise MessageError(f"tick {k} needs {self._lead} of tick {k - 1}")
+        self.started = True
         u_lead = (0.0, 0.0) if lead is None else (lead["v"], lead["omega"])
         for change in messages.get(topics.FORMATION, {}).get("followers", ()):
             if change["robot"] == self.robot:
@@ -276,5 +315,7 @@ class FollowerGroupNode:
         return [None if out is None else node.outputs(k, out) for node, out in zip(self.nodes, results, strict=True)]
 
     def on_inputs(self, messages: dict[str, dict[str, Any]]) -> list[Message]:
-        """The group's output frame (every follower's records, robot order) for its input frame."""
-        return [m for out in self.on_frames([messages] * len(self.nodes)) for m in out]
+        """The group's output frame (every follower's records, robot order) for its input frame;
+        a member without a bearing in it (not in the run yet) is not stepped."""
+        frames = [messages if node._bearing in messages else None for node in self.nodes]
+        return [m for out in self.on_frames(frames) if out is not None for m in out]

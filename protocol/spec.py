@@ -85,7 +85,8 @@ TABLE: tuple[MessageSpec, ...] = (
                 "UKF estimate of follower i's relative state, covariance, observability"),
     MessageSpec("plan", "/leader/plan", "leader", "robot", (), "first",
                 "the leader's vortex strengths and planned streamline"),
-    MessageSpec("event", "/events", None, "world", (), "some", "start, end of the run, faults"),
+    MessageSpec("event", "/events", None, "world", (), "some",
+                "start, end of the run, faults, re-links, late joins (with follower and leader)"),
 )
 
 #: Message kinds, in table order.

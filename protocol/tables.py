@@ -63,7 +63,9 @@ def run_record(messages: Messages, scenario_dict: dict[str, Any]) -> RunRecord:
                      leaders={i: np.array([m.get("leader", i - 1) for m in messages.get(topics.bearing(i), [])],
                                           dtype=np.int64) for i in range(2, n_robots + 1)},
                      relinks=[(e["tick"], e["message"]) for e in messages.get(topics.EVENTS, [])
-                              if e["kind"] == "relink"])
+                              if e["kind"] == "relink"],
+                     joins={e["follower"]: (e["tick"], e["leader"]) for e in messages.get(topics.EVENTS, [])
+                            if e["kind"] == "join" and e["tick"] > 0 and "follower" in e})
 
 
 def _commands(messages: Messages, i: int) -> np.ndarray:

@@ -4,7 +4,9 @@
         [--connect tcp/127.0.0.1:7447] [--run-id ID]
 
 Without --index (a scaled compose replica) it claims a free index from the world, or, with
---group-size K (env FLOWFORM_GROUP_SIZE), up to K consecutive free indices.  The input frame
+--group-size K (env FLOWFORM_GROUP_SIZE), up to K consecutive free indices.  Started after
+tick 0 it claims the next free late-join slot (formation.late_join, the tail of the cascade)
+and joins the run; with none free the claim is refused in one line.  The input frame
 of tick k holds /robot/<i>/bearing of tick k and /robot/<i-1>/cmd of tick k-1 (none at k=0);
 the output frame /robot/<i>/cmd and /robot/<i>/estimate.  A group A-B (service
 followers-A-B) gets one frame on /world/to/A-B holding every member's input records and sends
@@ -42,6 +44,8 @@ def main(argv: list[str] | None = None) -> int:
         robots = args.index
         if robots is None:
             reply = codec.decode(bus.query("claim", args.startup_timeout, f"count={args.group_size}"))
+            if reply["index"] is None and reply.get("reason"):
+                raise ServiceError(f"follower: the world refused the claim: {reply['reason']}")
             if reply["index"] is None:
                 raise ServiceError(f"follower: the world has no free follower index (all 2..{scenario.n_robots} "
                                    "taken): more follower replicas than the world's --followers (set "

@@ -91,7 +91,7 @@ class WorldService:
     def __init__(self, args: argparse.Namespace) -> None:
         self.args = args
         scenario = load_scenario(args.scenario).with_overrides(seed=args.seed, followers=args.followers,
-                                                               duration=args.duration)
+                                                               duration=args.duration, late_join=args.late_join)
         # before the bus opens: a leader that cannot reach the goal is refused in seconds
         check = require_reachable(scenario)
         if not check.ok:
@@ -101,6 +101,8 @@ class WorldService:
         self.node = WorldNode(scenario, self.run_id)
         self.relinks = scenario.formation["on_loss"] == "relink"
         self.n = scenario.n_robots
+        self.required = self.n - scenario.formation.get("late_join", 0)  # robots 1..required host at tick 0
+        self.started = False
         self.bus = Bus.open_router(SERVICE, self.run_id, args.listen)
         self.alive: set[str] = set()
         self.claimed: set[int] = set()
@@ -123,7 +125,15 @@ class WorldService:
         taken = set(self.claimed)
         for service in list(self.alive):
             taken.update(topics.robots_of_service(service) or [])
-        free = [i for i in range(2, self.n + 1) if i not in taken]
+        if self.started:  # under way: only a late-join slot (the tail of the cascade), in order
+            free = [i for i in sorted(self.node.waiting) if i not in taken]
+            if not free:
+                late = self.n - self.required
+                slots = f"slots {self.required + 1}..{self.n} all taken" if late else "formation.late_join is 0"
+                return codec.encode({"index": None, "reason": f"the run is under way (tick {self.node.tick}) and "
+                                     f"has no free late-join slot ({slots})"})
+        else:
+            free = [i for i in range(2, self.n + 1) if i not in taken]
         if not free:
             self.refused_claims += 1
             return codec.encode({"index": None})
@@ -134,8 +144,9 @@ class WorldService:
         return codec.encode({"index": robots[0], "count": len(robots)})
 
     def _covered(self) -> dict[str, list[int]] | None:
-        """The live robot services by name and their robots if they host every robot exactly
-        once (a follower may run alone or in a group), else None; ServiceError on an overlap."""
+        """The live robot services by name and their robots if they host every robot the run
+        needs at tick 0 (1..n less the formation.late_join slots) exactly once (a follower may
+        run alone or in a group), else None; ServiceError on an overlap."""
         owner: dict[int, str] = {}
         for service in sorted(self.alive):
             robots = topics.robots_of_service(service)
@@ -145,10 +156,10 @@ class WorldService:
                 if not 1 <= i <= self.n:
                     raise ServiceError(f"world: {service} hosts robot {i}, outside 1..{self.n}")
                 owner[i] = service
-        if len(owner) < self.n:
+        if any(i not in owner for i in range(1, self.required + 1)):
             return None
         hosts: dict[str, list[int]] = {}
-        for i in range(1, self.n + 1):
+        for i in sorted(owner):
             hosts.setdefault(owner[i], []).append(i)
         return hosts
 
@@ -189,7 +200,8 @@ class WorldService:
             if item is None:
                 hosted = {i for s in self.alive for i in topics.robots_of_service(s) or []}
                 missing = ", ".join(sorted((needed - self.alive) | {topics.service_name(i)
-                                                                    for i in range(1, self.n + 1) if i not in hosted}))
+                                                                    for i in range(1, self.required + 1)
+                                                                    if i not in hosted}))
                 hint = (f" (fewer follower replicas than --followers {self.n - 1}? set FLOWFORM_FOLLOWERS to the "
                         "follower scale)" if self.claimed else "")
                 raise ServiceError(f"world: services not up within {self.args.startup_timeout:g} s: {missing}{hint}")
@@ -203,6 +215,11 @@ class WorldService:
                                f"world runs with --followers {self.n - 1}; set FLOWFORM_FOLLOWERS to the follower "
                                "scale (refused before tick 0)")
         self.hosts = hosts
+        for robots in hosts.values():  # late-join slots already hosted: in the run from tick 0
+            for robot in robots:
+                if robot in self.node.waiting:
+                    self.node.join(robot)
+        self.started = True
 
     def _next(self, timeout: float) -> Inbound | tuple[str, str] | None:
         try:
@@ -216,13 +233,23 @@ class WorldService:
         kind, value = item
         if kind == "alive":
             self.alive.add(value)
+            robots = topics.robots_of_service(value) or []
+            if self.started and robots and all(r in self.node.waiting for r in robots) and value not in self.hosts:
+                self.hosts[value] = robots  # a late joiner: in the run from the next tick it can spawn at
+                for robot in robots:
+                    self.node.join(robot)
         elif kind == "gone":
             self.alive.discard(value)
+            robots = self.hosts.get(value, [])
+            if robots and all(r in self.node.waiting for r in robots):  # left before it joined: free the slots
+                del self.hosts[value]
+                self.claimed.difference_update(robots)
+                self.node.joining = [r for r in self.node.joining if r not in robots]
+                return
             if value in self.needed():
                 robots = self.hosts.get(value, [])
                 if self.relinks and robots and 1 not in robots and tick > 0:
-                    for robot in robots:
-                        self.node.lose(robot, "liveliness lost")
+                    self.node.lose([r for r in robots if r not in self.node.world.lost], "liveliness lost")
                     return
                 raise ServiceError(f"world: service {value} disappeared (liveliness lost) at tick {tick}")
         elif kind == "logged":
@@ -233,7 +260,6 @@ class WorldService:
     def run_ticks(self) -> None:
         node, bus = self.node, self.bus
         tc = self.scenario.tc
-        streams = [(robots, topics.robot_input(topics.group_stream(robots))) for robots in self.hosts.values()]
         start = time.perf_counter()
         last_progress = 0.0
         previous: dict[str, bytes] = {}  # every record of the last tick, as sent
@@ -248,11 +274,12 @@ class WorldService:
             own = [(topic, codec.encode(payload)) for topic, payload in node.start_tick()]
             self.partial, self.partial_tick = list(own), k
             current = dict(own)
-            lost = node.world.lost
-            for robots, stream in streams:  # a group's frame: its members' input frames one after another
-                if all(robot in lost for robot in robots):
+            absent = node.world.lost | node.world.waiting
+            for robots in list(self.hosts.values()):  # a group's frame: its members' input frames one after another
+                if all(robot in absent for robot in robots):
                     continue
-                bus.publish_frame(stream, [r for robot in robots if robot not in lost
+                bus.publish_frame(topics.robot_input(topics.group_stream(robots)),
+                                  [r for robot in robots if robot not in absent
                                            for r in input_frame(robot, current, previous, self.moving,
                                                                 node.leader_of(robot)).items()])
             commands = self._collect_outputs(k)
@@ -273,14 +300,14 @@ class WorldService:
         """Wait for the output frame of tick k of every robot; check and keep its records."""
         commands: dict[int, dict] = {}
         deadline = time.monotonic() + self.args.tick_timeout
-        lost = self.node.world.lost
-        while any(i not in commands and i not in lost for i in range(1, self.n + 1)):
+        lost = self.node.world.lost  # grows when a follower is lost meanwhile
+        due = [i for i in range(1, self.n + 1) if i not in self.node.world.waiting]  # joins wait for a tick boundary
+        while any(i not in commands and i not in lost for i in due):
             item = self._next(deadline - time.monotonic())
             if item is None:
-                missing = [i for i in range(1, self.n + 1) if i not in commands and i not in lost]
+                missing = [i for i in due if i not in commands and i not in lost]
                 if self.relinks and k > 0 and 1 not in missing:
-                    for i in missing:
-                        self.node.lose(i, f"no command within {self.args.tick_timeout:g} s")
+                    self.node.lose(missing, f"no command within {self.args.tick_timeout:g} s")
                     break
                 raise ServiceError(f"world: no command from {', '.join(topics.service_name(i) for i in missing)} "
                                    f"for tick {k} within {self.args.tick_timeout:g} s (stalled)")
@@ -296,8 +323,8 @@ class WorldService:
                 if len(robots) == 1:
                     records, command = check_output_frame(item.data, robots[0], k, self.outputs_of[robots[0]])
                     got = {robots[0]: command}
-                else:
-                    records, got = check_group_frame(item.data, robots, k, self.outputs_of)
+                else:  # its members in the run (one may still wait for a clear spawn)
+                    records, got = check_group_frame(item.data, [r for r in robots if r in due], k, self.outputs_of)
                 if robots[0] in commands:
                     raise MessageError(f"a second output frame from {item.topic}")
             except MessageError as exc:
@@ -347,6 +374,10 @@ def main(argv: list[str] | None = None) -> int:
                         help="endpoint(s) to listen on (env FLOWFORM_LISTEN)")
     parser.add_argument("--seed", type=int)
     parser.add_argument("--followers", type=int)
+    parser.add_argument("--late-join", type=int, default=os.environ.get("FLOWFORM_LATE_JOIN") or None,
+                        metavar="K", help="the last K followers may join after tick 0: the world starts without "
+                        "them, a follower started later claims the next free slot (formation.late_join; env "
+                        "FLOWFORM_LATE_JOIN)")
     parser.add_argument("--duration", type=float, help="override the scenario's time limit, s")
     parser.add_argument("--realtime", action="store_true", help="one tick per tc of wall time")
     parser.add_argument("--progress", action="store_true", help="JSON progress lines on stdout")
