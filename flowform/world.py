@@ -31,6 +31,8 @@ from flowform.scenario import Scenario
 
 #: Clearance (m) below which the world computes exact distances to an outline.
 BROAD_PHASE = 1.0
+#: Sides of the polygon a standing robot's disc is to the others' range sensors.
+STANDING_SIDES = 16
 
 
 @dataclass
@@ -157,7 +159,8 @@ class World:
     def proximity(self) -> dict[int, tuple[np.ndarray, np.ndarray]]:
         """Robot i -> its range sensor's reading (body-frame points and velocities, one point
         per outline edge within the sensing range of its look-ahead point; safety.py), for the
-        robots that see something."""
+        robots that see something.  A robot that stands (lost, or waiting to join) is an
+        obstacle to the others' sensors: the outline of its disc (``standing_outline``)."""
         if self.safety is None:
             return {}
         reach = self.safety.sensing_range + self.safety.offset
@@ -168,17 +171,36 @@ class World:
         # broad phase for all robots at once: outlines whose bounding circle is within reach
         gaps = np.hypot(self.poses[:, None, 0] - centers[None, :, 0], self.poses[:, None, 1] - centers[None, :, 1])
         near_any = gaps - radii <= reach
+        standing = sorted(self.lost | self.waiting)
+        near_standing = {}
+        for j in standing:
+            close = np.hypot(*(self.poses[:, :2] - self.poses[j - 1, :2]).T) - self.radius <= reach
+            close[j - 1] = False
+            near_standing[j] = close
         out = {}
-        for i in np.flatnonzero(near_any.any(axis=1)):
+        for i in range(self.n):
             ks = np.flatnonzero(near_any[i])
-            velocities = np.array([self.motions[k].velocity_at(t) if k in self.motions else (0.0, 0.0) for k in ks])
-            points, vel = measure_obstacles(self.poses[i], [self._outlines[k][0] + shifts[k] for k in ks],
-                                            self.safety.sensing_range, closed=[self._outlines[k][1] for k in ks],
+            bodies = [j for j in standing if near_standing[j][i]]
+            if not len(ks) and not bodies:
+                continue
+            velocities = np.array([self.motions[k].velocity_at(t) if k in self.motions else (0.0, 0.0) for k in ks]
+                                  + [(0.0, 0.0)] * len(bodies)).reshape(-1, 2)
+            outlines = [self._outlines[k][0] + shifts[k] for k in ks] + [self.standing_outline(j) for j in bodies]
+            points, vel = measure_obstacles(self.poses[i], outlines,
+                                            self.safety.sensing_range,
+                                            closed=[self._outlines[k][1] for k in ks] + [True] * len(bodies),
                                             velocities=velocities, per_edge=True,
                                             lookahead=self.safety.lookahead_point)
             if len(points):
-                out[int(i) + 1] = (points, vel)
+                out[i + 1] = (points, vel)
         return out
+
+    def standing_outline(self, robot: int) -> np.ndarray:
+        """(16, 2) polygon around the disc of ``robot`` where it stands (circumscribed: it holds
+        the whole disc)."""
+        angles = np.arange(STANDING_SIDES) * (2.0 * np.pi / STANDING_SIDES)
+        reach = self.radius / np.cos(np.pi / STANDING_SIDES)
+        return self.poses[robot - 1, :2] + reach * np.column_stack([np.cos(angles), np.sin(angles)])
 
     def clearances(self) -> np.ndarray:
         """(n,) distance from each robot's disc to the nearest true obstacle outline (where

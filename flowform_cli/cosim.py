@@ -60,9 +60,12 @@ def free_port() -> int:
 def service_commands(scenario_path: Path, scenario: Scenario, out: Path, run_id: str, endpoint: str,
                      seed: int | None, followers: int | None, realtime: bool,
                      tick_timeout: float, duration: float | None = None,
-                     view: str | None = None, groups: int | None = None) -> dict[str, list[str]]:
+                     view: str | None = None, groups: int | None = None,
+                     late_join: int | None = None) -> dict[str, list[str]]:
     """Command line of every process, world first; ``groups``: host the followers in that
-    many processes (consecutive ranges of indices, as even as can be) instead of one each."""
+    many processes (consecutive ranges of indices, as even as can be) instead of one each;
+    ``late_join``: the world starts without the last K followers, and none is launched for
+    them (processes started later join)."""
     def service(name: str) -> list[str]:
         return [sys.executable, "-m", f"flowform_services.{name}"]
 
@@ -76,11 +79,13 @@ def service_commands(scenario_path: Path, scenario: Scenario, out: Path, run_id:
         world += ["--duration", repr(duration)]
     if realtime:
         world.append("--realtime")
+    if late_join:
+        world += ["--late-join", str(late_join)]
     client = ["--connect", endpoint] + common
     cmds = {"world": world,
             "logger": service("logger") + ["--out", str(out)] + (["--view", view] if view else []) + client,
             "leader": service("leader") + client}
-    for robots in follower_groups(scenario.n_robots, groups):
+    for robots in follower_groups(scenario.n_robots - (late_join or 0), groups):
         cmds[topics.group_service_name(robots)] = (service("follower") + ["--index", topics.group_stream(robots)]
                                                    + client)
     return cmds

@@ -43,7 +43,9 @@ def _parser() -> argparse.ArgumentParser:
             "flowform run scenarios/paper.yaml --bus none --out out/paper.mcap\n"
             "flowform run scenarios/paper.yaml --followers 9 --realtime --out out/ten.mcap\n"
             "flowform run scenarios/paper.yaml --followers 99 --follower-groups 4 --realtime --out out/hundred.mcap\n"
-            "flowform run scenarios/paper.yaml --bus none --followers 9 --seed 3 --out out/ten.mcap")
+            "flowform run scenarios/paper.yaml --bus none --followers 9 --seed 3 --out out/ten.mcap\n"
+            "flowform run scenarios/paper.yaml --followers 3 --late-join 1 --listen tcp/127.0.0.1:7447 --run-id demo\n"
+            "  # then, any time: python -m flowform_services.follower --connect tcp/127.0.0.1:7447 --run-id demo")
     p.add_argument("scenario", type=Path, help="scenario YAML file")
     p.add_argument("--out", type=Path, help="recording to write (default: out/<run_id>.mcap)")
     p.add_argument("--bus", choices=["zenoh", "none"], default="zenoh",
@@ -62,6 +64,9 @@ def _parser() -> argparse.ArgumentParser:
                    help=f"number of followers, <= {limits.MAX_FOLLOWERS} (repeats the last follower spec)")
     p.add_argument("--follower-groups", type=count(1, limits.MAX_FOLLOWERS), metavar="G",
                    help="zenoh bus: host the followers in G processes (consecutive ranges) instead of one each")
+    p.add_argument("--late-join", type=count(0, limits.MAX_FOLLOWERS), metavar="K",
+                   help="zenoh bus: start without the last K followers' processes; a follower process started "
+                        "later joins behind the tail (formation.late_join)")
     p.add_argument("--seed", type=count(0, limits.MAX_SEED), help="override the scenario's seed")
     p.add_argument("--duration", type=positive, help="override the scenario's time limit, s")
     p.add_argument("--force", action="store_true", help="overwrite the recording if it exists (else refused)")
@@ -277,7 +282,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from flowform_cli.runner import default_run_id, run_in_process
 
     scenario = load_scenario(args.scenario).with_overrides(seed=args.seed, followers=args.followers,
-                                                           duration=args.duration)
+                                                           duration=args.duration, late_join=args.late_join)
     if args.follower_groups is not None and not 1 <= args.follower_groups <= max(1, scenario.n_robots - 1):
         raise UsageError(f"--follower-groups must be in 1..{max(1, scenario.n_robots - 1)} (the number of "
                          f"followers), got {args.follower_groups}")
@@ -298,8 +303,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     out.parent.mkdir(parents=True, exist_ok=True)
     progress = Progress(scenario.tc, scenario.max_ticks, enabled=not args.quiet)
     if args.bus == "none":
-        if args.realtime or args.view or args.view_save or args.follower_groups is not None:
-            raise UsageError("--realtime, --view, --view-save and --follower-groups need --bus zenoh")
+        if args.realtime or args.view or args.view_save or args.follower_groups is not None or args.late_join:
+            raise UsageError("--realtime, --view, --view-save, --follower-groups and --late-join need --bus zenoh")
         result = run_in_process(scenario, out, run_id, progress=progress.update, plan=check.plan)
         progress.close()
         arrived = result.outcome.status.value == "arrived"
@@ -310,8 +315,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
         commands = service_commands(args.scenario, scenario, out, run_id, endpoint,
                                     args.seed, args.followers, args.realtime, args.tick_timeout,
                                     duration=args.duration, view=_view_target(args),
-                                    groups=args.follower_groups)
+                                    groups=args.follower_groups, late_join=args.late_join)
         commands["logger"].append("--force")  # checked above, before any process started
+        if args.late_join and not args.quiet:
+            print(f"flowform run: robots {scenario.n_robots - args.late_join + 1}..{scenario.n_robots} may join late: "
+                  f"python -m flowform_services.follower --connect {endpoint} --run-id {run_id}", file=sys.stderr)
         followers = frozenset(name for name in commands if name.startswith(("follower-", "followers-")))
         cosim = run_cosim(commands, progress=progress.update,
                           expendable=followers if scenario.formation["on_loss"] == "relink" else frozenset())

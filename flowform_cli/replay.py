@@ -226,7 +226,9 @@ def check_service(recording: Recording, service: str, index: int | None, timeout
         deadline = time.monotonic() + timeout
         while _next(bus, deadline - time.monotonic(), f"{name} did not come up") != ("alive", name):
             pass
-        for k in range(recording.ticks):
+        bearings = recording.messages.get(topics.bearing(robot), [])
+        first = bearings[0]["tick"] if robot >= 2 and bearings else 0  # a late joiner's first input
+        for k in range(first, recording.ticks):
             # the input frame the world sent: recorded messages, re-encoded (the codec's
             # encoding is canonical, so these are the recorded bytes)
             inputs = checker.input_frame(robot, k)

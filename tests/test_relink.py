@@ -93,5 +93,58 @@ def test_sigkill_of_the_middle_follower_relinks_and_the_cascade_reforms(tmp_path
     # the rest of the cascade holds its distances at the end: R4 to R2, R5 to R4
     for i in (4, 5):
         assert abs(true_relative_states(rec.messages, i)[-1, 0] - 0.9) < 0.1
+    assert metrics["min_robot_separation"] > 0.05  # R4 went round R3, which stands where it stopped
+    print(f"re-link at t = {relink['t']:.2f} s, R4 within 0.1 m after {relink['recovery_time']:.2f} s, "
+          f"min separation {metrics['min_robot_separation']:.3f} m")
     difference, _ = check_in_process(rec)  # the run replays, the re-link included
+    assert difference is None, difference
+
+
+@pytest.mark.slow
+def test_sigkill_of_a_follower_group_relinks_past_all_its_members(tmp_path):
+    scenario = relinking_scenario().with_overrides(followers=5)  # 6 robots: groups 2-3, 4-5, 6
+    path = tmp_path / "group.json"
+    path.write_text(json.dumps(scenario.to_dict()))
+    run_id = f"group-relink-{os.getpid()}"
+    out = tmp_path / "group.mcap"
+    cmds = service_commands(path, scenario, out, run_id, f"tcp/127.0.0.1:{free_port()}", None, None, False, 5.0,
+                            groups=3)
+    assert "followers-4-5" in cmds
+    reached = threading.Event()
+    holder: dict = {}
+
+    def progress(tick: int, _wall: float) -> None:
+        if tick >= 2000:
+            reached.set()
+
+    followers = frozenset(name for name in cmds if name.startswith("follower"))
+    thread = threading.Thread(target=lambda: holder.update(r=run_cosim(cmds, progress=progress, expendable=followers)))
+    thread.start()
+    assert reached.wait(300), "the run did not get to t = 20 s"
+    found = subprocess.run(["pgrep", "-f", f"flowform_services.follower --index 4-5 .*--run-id {run_id}"],
+                           capture_output=True, text=True).stdout.split()
+    assert found, "no followers-4-5 process"
+    os.kill(int(found[0]), signal.SIGKILL)
+    thread.join(timeout=900)
+    assert not thread.is_alive()
+    result = holder["r"]
+    assert result.ok, result.errors
+    rec = read_recording(out)
+    (relink,) = [e for e in rec.messages[topics.EVENTS] if e["kind"] == "relink"]
+    assert relink["message"].startswith("robots 4, 5 lost (liveliness lost)"), relink["message"]
+    assert relink["message"].endswith(": robot 6 now follows robot 3"), relink["message"]
+    lost_at = relink["tick"]
+    assert all(rec.messages[topics.cmd(i)][-1]["tick"] <= lost_at for i in (4, 5))  # no command after
+    assert rec.messages[topics.bearing(6)][-1]["leader"] == 3
+    metrics = recording_metrics(rec.scenario, rec.messages)
+    assert metrics["goal_reached"]
+    assert list(metrics["followers"]["4"]["relinks"]) == [] and list(metrics["followers"]["5"]["relinks"]) == []
+    (recovery,) = metrics["followers"]["6"]["relinks"]
+    assert recovery["recovery_time"] is not None and recovery["recovery_time"] < 60.0
+    assert abs(true_relative_states(rec.messages, 6)[-1, 0] - 0.9) < 0.1  # R6 holds its distance to R3
+    # R6 went round the lost robots, which stand where they stopped (an obstacle to its sensor)
+    assert metrics["min_robot_separation"] > 0.05
+    print(f"group re-link at t = {recovery['t']:.2f} s, R6 within 0.1 m after {recovery['recovery_time']:.2f} s, "
+          f"min separation {metrics['min_robot_separation']:.3f} m")
+    difference, _ = check_in_process(rec)  # the run replays, the lost block included
     assert difference is None, difference
