@@ -115,9 +115,11 @@ def recovery_times(run: RunRecord, truth: dict[int, np.ndarray], desired: dict[i
     for tick, message in run.relinks:
         for j in (int(x) for x in re.findall(r"robot (\d+) now follows", message)):
             start = run.joins.get(j, (0, 0))[0]  # truth[j] begins at its join
-            err = np.abs(truth[j][tick - start:, 0] - desired[j][tick:start + len(truth[j]), 0])
+            # it measures its new leader from the next tick on (in tick k it still saw the lost one)
+            err = np.abs(truth[j][tick + 1 - start:, 0] - desired[j][tick + 1:start + len(truth[j]), 0])
             hit = np.flatnonzero(err < RELINKED)
-            out.setdefault(j, []).append({"t": tick * tc, "recovery_time": float(hit[0] * tc) if len(hit) else None})
+            out.setdefault(j, []).append({"t": tick * tc,
+                                          "recovery_time": float((hit[0] + 1) * tc) if len(hit) else None})
     return out
 
 

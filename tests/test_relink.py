@@ -89,7 +89,8 @@ def test_sigkill_of_the_middle_follower_relinks_and_the_cascade_reforms(tmp_path
     metrics = recording_metrics(rec.scenario, rec.messages)
     assert metrics["goal_reached"]
     (relink,) = metrics["followers"]["4"]["relinks"]
-    assert relink["recovery_time"] is not None and relink["recovery_time"] < 60.0
+    # R4 is 1.8 m from R2 when R3 is lost: it takes time to close up (not counted from R3's distance)
+    assert relink["recovery_time"] is not None and 2.0 < relink["recovery_time"] < 60.0
     # the rest of the cascade holds its distances at the end: R4 to R2, R5 to R4
     for i in (4, 5):
         assert abs(true_relative_states(rec.messages, i)[-1, 0] - 0.9) < 0.1
@@ -140,7 +141,7 @@ def test_sigkill_of_a_follower_group_relinks_past_all_its_members(tmp_path):
     assert metrics["goal_reached"]
     assert list(metrics["followers"]["4"]["relinks"]) == [] and list(metrics["followers"]["5"]["relinks"]) == []
     (recovery,) = metrics["followers"]["6"]["relinks"]
-    assert recovery["recovery_time"] is not None and recovery["recovery_time"] < 60.0
+    assert recovery["recovery_time"] is not None and 2.0 < recovery["recovery_time"] < 60.0
     assert abs(true_relative_states(rec.messages, 6)[-1, 0] - 0.9) < 0.1  # R6 holds its distance to R3
     # R6 went round the lost robots, which stand where they stopped (an obstacle to its sensor)
     assert metrics["min_robot_separation"] > 0.05
