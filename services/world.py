@@ -1,7 +1,7 @@
 """World service: clock master, owner of the true state and of all randomness.
 
     python -m flowform_services.world --scenario scenarios/paper.yaml [--listen tcp/127.0.0.1:7447]
-        [--run-id ID] [--seed S] [--followers N] [--realtime]
+        [--run-id ID] [--seed S] [--followers N] [--late-join K] [--realtime]
 
 Per tick k (flowform.world, protocol/README.md): send each robot its input frame (the
 leader its pose; follower i its bearing and robot i-1's command of tick k-1); wait for every
@@ -10,7 +10,9 @@ frame on /world/log (the logger's and viewers' stream); next tick.  At the end i
 the logger confirms the last tick is written, then tells everyone to shut down.  A service
 that dies (its liveliness token disappears) or stalls (no output within --tick-timeout) ends
 the run with an error event naming the service and the tick; exit 1 (unless the scenario says
-formation.on_loss: relink and it is a follower: then the cascade re-links around it).  A scenario that does
+formation.on_loss: relink and it is a follower: then the cascade re-links around it).  With
+--late-join K (formation.late_join) it starts without the last K followers, and a follower
+hosted later joins behind the tail at a tick boundary (protocol/README.md, Late joiners).  A scenario that does
 not load, or whose leader's streamline cannot reach the goal (flowform.preflight), is refused
 with one line before the bus opens; exit 2.
 """

@@ -9,6 +9,7 @@ import signal
 import subprocess
 import threading
 
+import numpy as np
 import pytest
 from conftest import paper_scenario
 
@@ -149,3 +150,18 @@ def test_sigkill_of_a_follower_group_relinks_past_all_its_members(tmp_path):
           f"min separation {metrics['min_robot_separation']:.3f} m")
     difference, _ = check_in_process(rec)  # the run replays, the lost block included
     assert difference is None, difference
+
+
+def test_recovery_counts_from_the_first_measurement_of_the_new_leader():
+    from flowform.metrics import RunRecord, recovery_times
+
+    # R3 lost in tick 9: R4 still measured R3 (at rho_d) then; from tick 10 it measures R2, 1.8 m
+    # away, and closes up by 0.15 m per tick
+    rho = np.concatenate([np.full(10, 0.9), np.maximum(0.9, 1.8 - 0.15 * np.arange(20))])
+    truth = {4: np.column_stack([rho, np.zeros_like(rho), np.zeros_like(rho)])}
+    desired = {4: np.column_stack([np.full(len(rho), 0.9), np.zeros(len(rho))])}
+    run = RunRecord(None, len(rho), [], {}, {}, None,
+                    relinks=[(9, "robot 3 lost (x) at tick 9: robot 4 now follows robot 2")])
+    (entry,) = recovery_times(run, truth, desired, 0.5)[4]
+    # within 0.1 m once 1.8 - 0.15 j < 1.0, j = 6: tick 16, 7 ticks after the loss
+    assert entry == {"t": 4.5, "recovery_time": 3.5}
