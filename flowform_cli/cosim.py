@@ -60,13 +60,15 @@ def free_port() -> int:
 def service_commands(scenario_path: Path, scenario: Scenario, out: Path, run_id: str, endpoint: str,
                      seed: int | None, followers: int | None, realtime: bool,
                      tick_timeout: float, duration: float | None = None,
-                     view: str | None = None, groups: int | None = None) -> dict[str, list[str]]:
+                     view: str | None = None, groups: int | None = None,
+                     certs: Path | None = None) -> dict[str, list[str]]:
     """Command line of every process, world first; ``groups``: host the followers in that
-    many processes (consecutive ranges of indices, as even as can be) instead of one each."""
+    many processes (consecutive ranges of indices, as even as can be) instead of one each;
+    ``certs``: TLS and access control with that certificate folder (``endpoint`` is tls/)."""
     def service(name: str) -> list[str]:
         return [sys.executable, "-m", f"flowform_services.{name}"]
 
-    common = ["--run-id", run_id, "--tick-timeout", str(tick_timeout)]
+    common = ["--run-id", run_id, "--tick-timeout", str(tick_timeout)] + (["--certs", str(certs)] if certs else [])
     world = service("world") + ["--scenario", str(scenario_path), "--listen", endpoint, "--progress"] + common
     if seed is not None:
         world += ["--seed", str(seed)]
@@ -84,6 +86,11 @@ def service_commands(scenario_path: Path, scenario: Scenario, out: Path, run_id:
         cmds[topics.group_service_name(robots)] = (service("follower") + ["--index", topics.group_stream(robots)]
                                                    + client)
     return cmds
+
+
+def service_names(n_robots: int, groups: int | None = None) -> list[str]:
+    """The services of a run, world first: the names of :func:`service_commands`."""
+    return ["world", "logger", "leader"] + [topics.group_service_name(g) for g in follower_groups(n_robots, groups)]
 
 
 def follower_groups(n_robots: int, groups: int | None) -> list[list[int]]:

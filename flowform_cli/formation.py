@@ -7,18 +7,21 @@ the abeam line), answers, and applies it at its next tick boundary; the change i
 
 from __future__ import annotations
 
+from pathlib import Path
 from urllib.parse import quote
 
 from flowform_cli.errors import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_OK
 from flowform_protocol import codec
 from flowform_services.bus import Bus, ServiceError
+from flowform_services.security import OPERATOR, certs_from
 
 
-def send_formation(run_id: str, connect: str, setpoints: list[str], timeout: float) -> int:
-    """Send ``setpoints`` (each ``ROBOT:DISTANCE,BEARING``); print the world's answer."""
+def send_formation(run_id: str, connect: str, setpoints: list[str], timeout: float, certs: Path | None = None) -> int:
+    """Send ``setpoints`` (each ``ROBOT:DISTANCE,BEARING``); print the world's answer.  With
+    ``certs`` (a --secure run) as the participant ``operator``, the one allowed to ask."""
     text = ";".join(setpoints)
     try:
-        bus = Bus.open_client("formation", run_id, connect, timeout)
+        bus = Bus.open_client("formation", run_id, connect, timeout, certs_from(certs), identity=OPERATOR)
     except ServiceError as exc:
         print(f"flowform formation: error: {exc}")
         return EXIT_FAILED

@@ -7,6 +7,7 @@ Exit codes (flowform_cli/errors.py): 0 ok, 1 the run failed or a check found a d
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import signal
@@ -21,6 +22,7 @@ from flowform_protocol.codec import MessageError
 from flowform_protocol.recording import RecordingError
 from flowform_rerun import ViewerError
 from flowform_services.args import OneLineParser, count, positive, seconds
+from flowform_services.security import SecurityError
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -69,8 +71,30 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--listen", metavar="ENDPOINT",
                    help="zenoh bus: the world's endpoint (default: a free port on loopback); "
                         "give it to reach the run with `flowform formation --connect`")
+    p.add_argument("--secure", action="store_true",
+                   help="zenoh bus: TLS with mutual authentication and access control on every link, with "
+                        "certificates made for the run (or those of --certs)")
+    p.add_argument("--certs", type=Path, metavar="DIR", help="--secure with the certificates of `flowform certs DIR`")
     p.add_argument("--quiet", action="store_true", help="no progress, no summary")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
+
+    p = add("certs", "make a local CA and one certificate per participant of a run (for --secure / --certs)",
+            "flowform certs out/certs                     # world, logger, leader, follower-2, follower-3, ...\n"
+            "flowform certs out/certs --followers 9 --follower-groups 3\n"
+            "flowform certs out/certs --any-follower      # also `follower`: compose's scaled replicas\n"
+            "flowform certs out/certs --host 10.0.0.5 --host sim1.lan   # names the world's host has")
+    p.add_argument("directory", type=Path, help="folder to write (refused if it already holds a CA)")
+    p.add_argument("--followers", type=count(0, limits.MAX_FOLLOWERS), default=2,
+                   help="followers of the run (default 2): one certificate each, follower-<i>")
+    p.add_argument("--follower-groups", type=count(1, limits.MAX_FOLLOWERS), metavar="G",
+                   help="one certificate per group instead (followers-<a>-<b>, as `run --follower-groups G`)")
+    p.add_argument("--any-follower", action="store_true",
+                   help="also a certificate 'follower' valid for any follower's keys (compose replicas claim "
+                        "their index)")
+    p.add_argument("--host", action="append", default=[], metavar="NAME|ADDRESS",
+                   help="a host name or address the world is reached by (besides world, localhost, 127.0.0.1); "
+                        "repeatable")
+    p.add_argument("--days", type=count(1, 3650), default=365, help="validity in days (default 365)")
 
     p = add("up", "run the services of compose.yaml as local processes (no container engine)",
             "flowform up\n"
@@ -155,6 +179,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--connect", default=os.environ.get("FLOWFORM_CONNECT", "tcp/127.0.0.1:7447"),
                    help="endpoint of the world (env FLOWFORM_CONNECT)")
     p.add_argument("--timeout", type=float, default=10.0, help="seconds to wait for the world's answer")
+    p.add_argument("--certs", type=Path, metavar="DIR", default=os.environ.get("FLOWFORM_CERTS") or None,
+                   help="a --secure run: connect over tls/ as 'operator' with these certificates (env FLOWFORM_CERTS)")
 
     p = add("bench", "benchmarks; print medians and ratios",
             "flowform bench panel\nflowform bench runner\nflowform bench bus --repeats 3\n"
@@ -179,7 +205,7 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_BAD_INPUT
     try:
         return _dispatch(args)
-    except (ScenarioError, RecordingError, MessageError, UsageError, ViewerError) as exc:
+    except (ScenarioError, RecordingError, MessageError, UsageError, ViewerError, SecurityError) as exc:
         print(f"flowform {args.command}: error: {one_line(exc)}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except (RecursionError, MemoryError) as exc:  # input nested or sized past what a check caught
@@ -237,7 +263,12 @@ def _dispatch(args: argparse.Namespace) -> int:
     if args.command == "formation":
         from flowform_cli.formation import send_formation
 
-        return send_formation(args.run_id, args.connect, args.set, args.timeout)
+        return send_formation(args.run_id, args.connect, args.set, args.timeout, args.certs)
+    if args.command == "certs":
+        from flowform_cli.certs import make_certs
+
+        return make_certs(args.directory, args.followers, args.follower_groups, args.any_follower, args.host,
+                          args.days)
     if args.command == "bench":
         from flowform_cli import bench
 
@@ -298,23 +329,28 @@ def _cmd_run(args: argparse.Namespace) -> int:
     out.parent.mkdir(parents=True, exist_ok=True)
     progress = Progress(scenario.tc, scenario.max_ticks, enabled=not args.quiet)
     if args.bus == "none":
-        if args.realtime or args.view or args.view_save or args.follower_groups is not None:
-            raise UsageError("--realtime, --view, --view-save and --follower-groups need --bus zenoh")
+        bus_only = (args.realtime, args.view, args.view_save, args.follower_groups, args.secure, args.certs)
+        if any(flag not in (None, False) for flag in bus_only):
+            raise UsageError("--realtime, --view, --view-save, --follower-groups, --secure, --certs need --bus zenoh")
         result = run_in_process(scenario, out, run_id, progress=progress.update, plan=check.plan)
         progress.close()
         arrived = result.outcome.status.value == "arrived"
     else:
-        from flowform_cli.cosim import free_port, run_cosim, service_commands
+        from flowform_cli.certs import run_certs
+        from flowform_cli.cosim import free_port, run_cosim, service_commands, service_names
 
-        endpoint = args.listen or f"tcp/127.0.0.1:{free_port()}"
-        commands = service_commands(args.scenario, scenario, out, run_id, endpoint,
-                                    args.seed, args.followers, args.realtime, args.tick_timeout,
-                                    duration=args.duration, view=_view_target(args),
-                                    groups=args.follower_groups)
-        commands["logger"].append("--force")  # checked above, before any process started
-        followers = frozenset(name for name in commands if name.startswith(("follower-", "followers-")))
-        cosim = run_cosim(commands, progress=progress.update,
-                          expendable=followers if scenario.formation["on_loss"] == "relink" else frozenset())
+        secure = args.secure or args.certs is not None
+        endpoint = args.listen or f"{'tls' if secure else 'tcp'}/127.0.0.1:{free_port()}"
+        names = service_names(scenario.n_robots, args.follower_groups)
+        with run_certs(args.certs, names) if secure else contextlib.nullcontext() as certs:
+            commands = service_commands(args.scenario, scenario, out, run_id, endpoint,
+                                        args.seed, args.followers, args.realtime, args.tick_timeout,
+                                        duration=args.duration, view=_view_target(args),
+                                        groups=args.follower_groups, certs=certs)
+            commands["logger"].append("--force")  # checked above, before any process started
+            followers = frozenset(name for name in commands if name.startswith(("follower-", "followers-")))
+            cosim = run_cosim(commands, progress=progress.update,
+                              expendable=followers if scenario.formation["on_loss"] == "relink" else frozenset())
         progress.close()
         if not cosim.ok:
             for line in cosim.errors[:1]:

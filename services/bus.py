@@ -18,6 +18,9 @@ Control keys (not recorded), under ``flowform/<run_id>/control/``:
 a free follower index), ``logged`` (logger -> world: last tick written), ``shutdown``
 (world -> all: the run is over).  Liveliness tokens ``flowform/<run_id>/alive/<service>``
 tell everyone who is up, and who died.
+
+With ``--certs DIR`` (FLOWFORM_CERTS) every link is TLS with mutual authentication and the
+world's router enforces access control by certificate (services/security.py).
 """
 
 from __future__ import annotations
@@ -38,6 +41,7 @@ import zenoh
 from flowform_protocol import codec, frames
 from flowform_protocol.topics import key_expr
 from flowform_services.args import fail, seconds
+from flowform_services.security import Certs, SecurityError, certs_from, check_endpoints
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 DEFAULT_RUN_ID = "default"
@@ -65,14 +69,24 @@ def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
                         help="seconds to wait for the peers at start-up")
     parser.add_argument("--tick-timeout", type=seconds, default=os.environ.get("FLOWFORM_TICK_TIMEOUT", "10"),
                         help="seconds without progress before the run is declared stalled")
+    parser.add_argument("--certs", metavar="DIR", default=os.environ.get("FLOWFORM_CERTS") or None,
+                        help="TLS with mutual authentication and access control, with the certificates of "
+                             "`flowform certs DIR` (env FLOWFORM_CERTS); every endpoint is then tls/HOST:PORT")
 
 
-def zenoh_config(mode: str, listen: list[str] | None = None, connect: list[str] | None = None) -> zenoh.Config:
+def zenoh_config(mode: str, listen: list[str] | None = None, connect: list[str] | None = None,
+                 certs: Certs | None = None, identity: str = "", run_id: str = "") -> zenoh.Config:
+    """A session's configuration; with ``certs``, TLS as participant ``identity`` (and, for the
+    router, the access control of run ``run_id``): SecurityError if an endpoint is not tls/."""
     config = zenoh.Config()
     config.insert_json5("mode", json.dumps(mode))
     config.insert_json5("scouting/multicast/enabled", "false")
     config.insert_json5("listen/endpoints", json.dumps(listen or []))
     config.insert_json5("connect/endpoints", json.dumps(connect or []))
+    if certs is not None:
+        check_endpoints(listen or [], "--listen")
+        check_endpoints(connect or [], "--connect")
+        certs.apply(config, identity, mode, run_id)
     return config
 
 
@@ -100,13 +114,15 @@ class Bus:
 
     # -- opening --------------------------------------------------------------------------
     @classmethod
-    def open_client(cls, service: str, run_id: str, connect: str, timeout: float) -> Bus:
-        """Client session to the world's router, retried until ``timeout`` seconds."""
-        endpoints = split_endpoints(connect)
+    def open_client(cls, service: str, run_id: str, connect: str, timeout: float, certs: Certs | None = None,
+                    identity: str | None = None) -> Bus:
+        """Client session to the world's router, retried until ``timeout`` seconds; with
+        ``certs``, as participant ``identity`` (default: the service's name)."""
+        config = zenoh_config("client", connect=split_endpoints(connect), certs=certs, identity=identity or service)
         deadline = time.monotonic() + timeout
         while True:
             try:
-                return cls(service, run_id, zenoh.open(zenoh_config("client", connect=endpoints)))
+                return cls(service, run_id, zenoh.open(config))
             except zenoh.ZError as exc:
                 if time.monotonic() > deadline:
                     raise ServiceError(f"{service}: cannot reach the world at {connect} within {timeout:g} s "
@@ -114,9 +130,10 @@ class Bus:
                 time.sleep(0.1)
 
     @classmethod
-    def open_router(cls, service: str, run_id: str, listen: str) -> Bus:
+    def open_router(cls, service: str, run_id: str, listen: str, certs: Certs | None = None) -> Bus:
+        config = zenoh_config("router", listen=split_endpoints(listen), certs=certs, identity=service, run_id=run_id)
         try:
-            return cls(service, run_id, zenoh.open(zenoh_config("router", listen=split_endpoints(listen))))
+            return cls(service, run_id, zenoh.open(config))
         except zenoh.ZError as exc:
             raise ServiceError(f"{service}: cannot listen on {listen}: {str(exc).splitlines()[0][:120]}") from None
 
@@ -229,7 +246,9 @@ def run_client(service: str, args: argparse.Namespace, body: Callable[[Bus], int
     exit code with at most one line on stderr; the session is always closed."""
     install_signal_handlers()
     try:
-        bus = Bus.open_client(service, args.run_id, args.connect, args.startup_timeout)
+        bus = Bus.open_client(service, args.run_id, args.connect, args.startup_timeout, certs_from(args.certs))
+    except SecurityError as exc:  # bad input: a certificate missing, an endpoint not tls/
+        return fail(f"{service}: {exc}", code=2)
     except ServiceError as exc:
         return fail(str(exc))
     try:

@@ -33,6 +33,7 @@ from flowform_protocol.nodes import WorldNode, input_frame
 from flowform_protocol.recording import scenario_json
 from flowform_services.args import OneLineParser, fail
 from flowform_services.bus import Bus, Inbound, ServiceError, add_bus_arguments, install_signal_handlers
+from flowform_services.security import SecurityError, certs_from
 
 SERVICE = "world"
 
@@ -101,7 +102,7 @@ class WorldService:
         self.node = WorldNode(scenario, self.run_id)
         self.relinks = scenario.formation["on_loss"] == "relink"
         self.n = scenario.n_robots
-        self.bus = Bus.open_router(SERVICE, self.run_id, args.listen)
+        self.bus = Bus.open_router(SERVICE, self.run_id, args.listen, certs_from(args.certs))
         self.alive: set[str] = set()
         self.claimed: set[int] = set()
         self.hosts: dict[str, list[int]] = {}  # robot service -> its robots, fixed at start-up
@@ -357,7 +358,7 @@ def main(argv: list[str] | None = None) -> int:
     install_signal_handlers()
     try:
         service = WorldService(args)
-    except ScenarioError as exc:  # bad input, as for the flowform command
+    except (ScenarioError, SecurityError) as exc:  # bad input, as for the flowform command
         return fail(f"world: {exc}", code=2)
     except ServiceError as exc:
         return fail(str(exc))
