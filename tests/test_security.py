@@ -58,7 +58,7 @@ def test_certs_names_each_participant_and_keeps_keys_private(tmp_path, capsys):
 def test_every_endpoint_must_be_tls_with_certificates(certs):
     with pytest.raises(SecurityError, match="tls/HOST:PORT"):
         zenoh_config("client", connect=["tcp/127.0.0.1:7447"], certs=certs, identity="leader")
-    with pytest.raises(SecurityError, match="no .*follower-9.crt"):
+    with pytest.raises(SecurityError, match=r"no .*follower-9\.crt"):
         zenoh_config("client", connect=["tls/127.0.0.1:7447"], certs=certs, identity="follower-9")
 
 
