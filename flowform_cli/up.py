@@ -223,6 +223,10 @@ class Translator:
             if value == target or value.startswith(target.rstrip("/") + "/"):
                 value = str(host) + value[len(target.rstrip("/")):]
                 break
+        else:  # a folder of single files mounted from one host folder (compose.secure.yaml's certificates)
+            parents = {host.parent for target, host in mounts if target.rpartition("/")[0] == value.rstrip("/")}
+            if len(parents) == 1:
+                value = str(parents.pop())
         return f"{key}{sep}{value}"
 
     def value(self, text: str, mounts: list[tuple[str, Path]]) -> str:
