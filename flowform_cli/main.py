@@ -22,7 +22,7 @@ from flowform_protocol.codec import MessageError
 from flowform_protocol.recording import RecordingError
 from flowform_rerun import ViewerError
 from flowform_services.args import OneLineParser, count, positive, seconds
-from flowform_services.security import SecurityError
+from flowform_services.security import SecurityError, check_endpoints
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -340,6 +340,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
         from flowform_cli.cosim import free_port, run_cosim, service_commands, service_names
 
         secure = args.secure or args.certs is not None
+        if secure and args.listen:
+            check_endpoints(args.listen.split(","), "--listen")
         endpoint = args.listen or f"{'tls' if secure else 'tcp'}/127.0.0.1:{free_port()}"
         names = service_names(scenario.n_robots, args.follower_groups)
         with run_certs(args.certs, names) if secure else contextlib.nullcontext() as certs:

@@ -169,7 +169,7 @@ class Certs:
         for path in files:
             if not path.is_file():
                 raise SecurityError(f"no {path}: `flowform certs {self.directory}` issues a certificate for "
-                                    f"'{name}' (see --followers, --groups, --any-follower)")
+                                    f"'{name}' (see its --followers, --follower-groups, --any-follower)")
         return files
 
     def apply(self, config: Any, name: str, mode: str, run_id: str) -> None:

@@ -96,3 +96,29 @@ def test_without_secure_the_same_rogue_has_a_link_and_reads_the_scenario(tmp_pat
     got = json.loads(report.read_text())
     print(json.dumps(got), result.ok, result.errors[:1])
     assert got["connected"] and got["scenario_read"] and got["attacks"] > 0, got
+
+
+def test_run_secure_makes_certificates_for_the_run_and_removes_them(tmp_path, capsys, monkeypatch):
+    import tempfile
+
+    from flowform_cli.main import main
+
+    monkeypatch.setenv("FLOWFORM_STARTUP_TIMEOUT", "60")
+    scenario = tmp_path / "scenario.json"
+    scenario.write_text(json.dumps(paper_scenario(duration=1.0).to_dict()))
+    before = set(Path(tempfile.gettempdir()).glob("flowform-certs-*"))
+    out, local = tmp_path / "secure.mcap", tmp_path / "local.mcap"
+    assert main(["run", str(scenario), "--secure", "--out", str(out), "--run-id", "run-secure", "--quiet"]) == 1
+    assert "error" not in capsys.readouterr().err  # a 1 s run ends by time-out: exit 1, no error
+    assert set(Path(tempfile.gettempdir()).glob("flowform-certs-*")) == before
+    run_in_process(paper_scenario(duration=1.0), local, "run-secure")
+    assert filecmp.cmp(out, local, shallow=False)
+    # given certificates that lack a participant, or a plain endpoint: one line, exit 2, nothing started
+    issue(tmp_path / "certs", ["world", "logger", "leader", "follower-2"])
+    assert main(["run", str(scenario), "--certs", str(tmp_path / "certs"), "--out", str(tmp_path / "b.mcap"),
+                 "--quiet"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "follower-3.crt" in err and len(err.splitlines()) == 1 and not (tmp_path / "b.mcap").exists()
+    plain = ["--listen", "tcp/127.0.0.1:7447"]
+    assert main(["run", str(scenario), "--secure", *plain, "--out", str(tmp_path / "c.mcap")]) == 2
+    assert "tls/HOST:PORT" in capsys.readouterr().err
