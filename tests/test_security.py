@@ -84,6 +84,12 @@ PUTS = {"logger": {"control/logged"}, "leader": {"robot/1/out"}, "follower-2": {
 ASKS = {"operator": {"formation"}, "follower": {"scenario", "claim"}, "world": set()}
 TOKENS = {"logger": {"logger"}, "leader": {"leader"}, "follower-2": {"follower-2"}, "followers-3-4": {"followers-3-4"},
           "follower": {"follower-2", "follower-3", "followers-3-4"}, "viewer": {"viewer"}}
+READS = {"logger": {"world/log", "control/shutdown"}, "viewer": {"world/log", "control/shutdown"},
+         "leader": {"world/to/1", "control/shutdown"}, "follower-2": {"world/to/2", "control/shutdown"},
+         "followers-3-4": {"world/to/3-4", "control/shutdown"},
+         "follower": {"world/to/2", "world/to/3-4", "control/shutdown"}, "operator": set(), "world": set()}
+READ_STREAMS = ["world/log", "world/to/1", "world/to/2", "world/to/3-4", "robot/2/out", "control/shutdown",
+                "control/logged"]
 STREAMS = ["world/log", "world/to/1", "world/to/2", "robot/1/out", "robot/2/out", "robot/3/out", "robot/3-4/out",
            "control/shutdown", "control/logged", "control/scenario", "control/claim", "control/formation"]
 SERVICES = ["world", "logger", "leader", "viewer", "follower-2", "follower-3", "followers-3-4"]
@@ -107,6 +113,17 @@ def test_access_control_lets_each_participant_only_its_own_keys(certs):
             tokens.clear()
             client = zenoh.open(zenoh_config("client", connect=[endpoint], certs=certs, identity=name))
             try:
+                read: list[str] = []
+                readers = [client.declare_subscriber(f"{P}/{stream}", lambda s, got=read: got.append(
+                    str(s.key_expr)[len(P) + 1:])) for stream in READ_STREAMS]
+                time.sleep(0.3)
+                for stream in READ_STREAMS:  # what the world sends: who may receive it
+                    router.put(f"{P}/{stream}", b"world")
+                time.sleep(0.3)
+                for reader in readers:
+                    reader.undeclare()
+                assert set(read) == READS[name], name
+                received.clear()  # the router's own puts above
                 for stream in STREAMS:
                     client.put(f"{P}/{stream}", b"forged")
                 client.put("flowform/other-run/robot/1/out", b"forged")  # another run's keys: nothing
