@@ -4,6 +4,7 @@
 #   .venv/bin/podman-compose up --abort-on-container-failure; .venv/bin/podman-compose down
 #   FLOWFORM_FOLLOWERS=4 FLOWFORM_RUN_ID=four .venv/bin/podman-compose up   # 5 robots -> out/four.mcap
 #   flowform up [--scale follower=N]            # the same services as local processes
+#   ... -f compose.yaml -f compose.secure.yaml ...  # with TLS and access control (see that file)
 # (`down` after each run: podman-compose cannot replace containers of a different scale.)
 #
 # Variables: FLOWFORM_SCENARIO (a path inside the image, relative to /app),
