@@ -166,7 +166,9 @@ class Certs:
     def require(self, name: str) -> tuple[Path, Path, Path]:
         """(CA certificate, ``name``'s certificate, its key), each an existing file."""
         files = (self.path(CA, "crt"), self.path(name, "crt"), self.path(name, "key"))
-        for path in files:
+        if not files[0].is_file():
+            raise SecurityError(f"no {files[0]}: make the folder with `flowform certs {self.directory}`")
+        for path in files[1:]:
             if not path.is_file():
                 raise SecurityError(f"no {path}: `flowform certs {self.directory}` issues a certificate for "
                                     f"'{name}' (see its --followers, --follower-groups, --any-follower)")
