@@ -61,15 +61,16 @@ def service_commands(scenario_path: Path, scenario: Scenario, out: Path, run_id:
                      seed: int | None, followers: int | None, realtime: bool,
                      tick_timeout: float, duration: float | None = None,
                      view: str | None = None, groups: int | None = None,
-                     late_join: int | None = None) -> dict[str, list[str]]:
+                     late_join: int | None = None, certs: Path | None = None) -> dict[str, list[str]]:
     """Command line of every process, world first; ``groups``: host the followers in that
     many processes (consecutive ranges of indices, as even as can be) instead of one each;
     ``late_join``: the world starts without the last K followers, and none is launched for
-    them (processes started later join)."""
+    them (processes started later join); ``certs``: TLS and access control with that
+    certificate folder (``endpoint`` is tls/)."""
     def service(name: str) -> list[str]:
         return [sys.executable, "-m", f"flowform_services.{name}"]
 
-    common = ["--run-id", run_id, "--tick-timeout", str(tick_timeout)]
+    common = ["--run-id", run_id, "--tick-timeout", str(tick_timeout)] + (["--certs", str(certs)] if certs else [])
     world = service("world") + ["--scenario", str(scenario_path), "--listen", endpoint, "--progress"] + common
     if seed is not None:
         world += ["--seed", str(seed)]
@@ -89,6 +90,11 @@ def service_commands(scenario_path: Path, scenario: Scenario, out: Path, run_id:
         cmds[topics.group_service_name(robots)] = (service("follower") + ["--index", topics.group_stream(robots)]
                                                    + client)
     return cmds
+
+
+def service_names(n_robots: int, groups: int | None = None) -> list[str]:
+    """The services of a run, world first: the names of :func:`service_commands`."""
+    return ["world", "logger", "leader"] + [topics.group_service_name(g) for g in follower_groups(n_robots, groups)]
 
 
 def follower_groups(n_robots: int, groups: int | None) -> list[list[int]]:
