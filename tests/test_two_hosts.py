@@ -23,7 +23,9 @@ from flowform_protocol.recording import read_recording
 from flowform_services.security import DEFAULT_WORLD_HOSTS, issue
 
 pytestmark = [pytest.mark.slow,
-              pytest.mark.skipif(os.geteuid() != 0, reason="network namespaces need root (CI runs as root)")]
+              # CI runs as root: there a missing privilege fails the test instead of skipping it.
+              pytest.mark.skipif(os.geteuid() != 0 and not os.environ.get("CI"),
+                                 reason="network namespaces need root")]
 
 #: The test's own addresses (TEST-NET-1, RFC 5737: documentation only, routed nowhere), on a
 #: veth pair that exists only between the test's two namespaces.
