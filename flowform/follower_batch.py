@@ -1,24 +1,30 @@
-"""Several followers stepped together: their filters at once, then each one's command.
+"""Several followers stepped together: their filters at once, then their commands at once.
 
 Within a tick the followers are independent (each uses its leader's command of the previous
-tick), so the estimation halves of their steps (FollowerAgent.estimate) can run as one
-vectorised step (batched_estimator.py) before the command halves (FollowerAgent.command), which
-stay the agents' own.  With ``estimator.implementation: filterpy`` each agent runs its own
-filterpy UKF, exactly as FollowerAgent.step does.
+tick), so the estimation halves of their steps (FollowerAgent.estimate) run as one vectorised
+step (batched_estimator.py; with ``estimator.implementation: filterpy`` each agent's own
+filterpy UKF instead), and the command halves (FollowerAgent.command, the reference) as
+another (batched_control.py).  Every mode (in process, one follower per process, grouped)
+steps its followers through a FollowerBatch, so the recordings are the same bytes.
 
-A filter (re)starts from the tick's measurement whenever its agent has none: at tick 0, and
-after anything sets ``agent.filter = None`` (e.g. a change of leader), the same rule as
-FollowerAgent.estimate; :meth:`FollowerBatch.restart` does it by slot.
+A follower (re)starts from the tick's measurement whenever its agent has no filter: at tick 0,
+and after anything sets ``agent.filter = None`` (FollowerAgent.relink on a change of leader,
+or :meth:`FollowerBatch.restart`): its filter starts from the measurement and the distance
+guess, its transient picks its mode again and its excitation window empties, as relink does.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 
 from flowform.agents import FollowerAgent, FollowerOutput, Proximity
+from flowform.batched_control import BatchedFormationControl
 from flowform.batched_estimator import BatchedEstimator
+from flowform.estimator import RelativeStateEstimator
 
 #: One follower's inputs of a tick: measured (phi, alpha), its leader's (v, omega) of the last
 #: tick, and what its range sensor sees (or None).
@@ -40,11 +46,28 @@ class _Slot:
         return self.batch.P[self.slot]
 
 
+@dataclass(frozen=True)
+class BatchOutput:
+    """The outputs of one tick of the followers ``rows`` (indices into the batch's agents) as
+    arrays, row by row: what FollowerOutput holds for one follower."""
+
+    rows: list[int]
+    v: np.ndarray              # (M,)
+    omega: np.ndarray          # (M,)
+    estimate: np.ndarray       # (M, 3) (rho, phi, alpha) after the update
+    covariance: np.ndarray     # (M, 3, 3)
+    observability: np.ndarray  # (M,)
+    safety: np.ndarray         # (M,) bool
+    excitation: np.ndarray     # (M,) rad, NaN while it does not run
+    desired: np.ndarray        # (M, 2)
+
+
 class FollowerBatch:
     """The followers ``agents`` (any subset, any order) of one scenario stepped together.
 
     Args:
-        agents: the followers hosted together.
+        agents: the followers hosted together; the batch takes their command state over
+            (BatchedFormationControl): step them through this batch only from now on.
         implementation: "batched" or "filterpy" (the scenario's estimator.implementation).
     """
 
@@ -54,36 +77,62 @@ class FollowerBatch:
         self.agents = list(agents)
         self.implementation = implementation
         self.filters = None
+        self.control = BatchedFormationControl(self.agents) if self.agents else None
         if implementation == "batched" and self.agents:
             first = self.agents[0]
             self.filters = BatchedEstimator(first.tc, first.params, len(self.agents))
 
     def restart(self, slot: int) -> None:
-        """Restart the filter of ``agents[slot]`` from its next measurement."""
+        """``agents[slot]`` starts anew from its next measurement, as after a re-link: its
+        filter, its transient's mode and its excitation window."""
         self.agents[slot].filter = None
 
     def step(self, inputs: Sequence[FollowerInputs | None], tick: int | None = None) -> list[FollowerOutput | None]:
         """Every agent's output of tick ``tick`` (None: each agent's next), in the agents' order.
         An agent whose inputs are None (a lost robot, in replay) is left as it is, output None."""
-        present = [j for j, item in enumerate(inputs) if item is not None]
+        out = self.step_arrays(inputs, tick)
         outputs: list[FollowerOutput | None] = [None] * len(self.agents)
-        if self.filters is None:
-            for j in present:
-                outputs[j] = self.agents[j].step(*inputs[j], tick=tick)
-            return outputs
-        filters, running = self.filters, []
+        excitation = out.excitation.tolist()
+        for r, j in enumerate(out.rows):
+            outputs[j] = FollowerOutput(float(out.v[r]), float(out.omega[r]), out.estimate[r].copy(),
+                                        out.covariance[r].copy(), float(out.observability[r]), bool(out.safety[r]),
+                                        None if math.isnan(excitation[r]) else excitation[r],
+                                        tuple(out.desired[r].tolist()))
+        return outputs
+
+    def step_arrays(self, inputs: Sequence[FollowerInputs | None], tick: int | None = None) -> BatchOutput:
+        """:meth:`step` with the outputs as arrays (for the agents whose inputs are not None)."""
+        present = [j for j, item in enumerate(inputs) if item is not None]
+        if not present:
+            empty = np.zeros(0)
+            return BatchOutput([], empty, empty, np.zeros((0, 3)), np.zeros((0, 3, 3)), empty, np.zeros(0, bool),
+                               empty, np.zeros((0, 2)))
+        control, filters = self.control, self.filters
+        running = []
         for j in present:
             agent, measurement = self.agents[j], inputs[j][0]
-            if agent.filter is None:
-                filters.start(j, measurement, agent.initial_distance)
-                agent.filter = _Slot(filters, j)
+            if agent.filter is None:  # tick 0 or a re-link: the follower starts anew
+                control.restart(j, agent.tick)
+                if filters is None:
+                    agent.filter = RelativeStateEstimator(agent.tc, measurement, agent.initial_distance, agent.params)
+                else:
+                    filters.start(j, measurement, agent.initial_distance)
+                    agent.filter = _Slot(filters, j)
             else:
                 running.append(j)
-        if running:
-            filters.step(np.array(running), [inputs[j][1] for j in running],
-                         [self.agents[j].last_command for j in running], [inputs[j][0] for j in running])
-        x, P = filters.x, filters.P
-        for j in present:
-            _, leader, proximity = inputs[j]
-            outputs[j] = self.agents[j].command(x[j], P[j], leader, proximity, tick)
-        return outputs
+        leaders = np.array([inputs[j][1] for j in present], dtype=float).reshape(-1, 2)
+        if filters is not None:
+            if running:
+                filters.step(np.array(running), [inputs[j][1] for j in running], control.last[running],
+                             [inputs[j][0] for j in running])
+            x, P = filters.x[present], filters.P[present]
+        else:
+            for j in running:
+                agent = self.agents[j]
+                agent.filter.predict(inputs[j][1], tuple(control.last[j].tolist()))
+                agent.filter.update(inputs[j][0])
+            x = np.array([self.agents[j].filter.x for j in present], dtype=float)
+            P = np.array([self.agents[j].filter.P for j in present], dtype=float)
+        cmd = control.command(present, x, leaders, [inputs[j][2] for j in present], tick)
+        return BatchOutput(present, cmd.v, cmd.omega, x, P, cmd.observability, cmd.safety, cmd.excitation,
+                           cmd.desired)

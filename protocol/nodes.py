@@ -15,8 +15,8 @@ from typing import Any, TypeVar
 
 import numpy as np
 
-from flowform.agents import FollowerAgent, FollowerOutput, LeaderAgent, NavigationPlan
-from flowform.follower_batch import FollowerBatch, FollowerInputs
+from flowform.agents import FollowerAgent, LeaderAgent, NavigationPlan
+from flowform.follower_batch import BatchOutput, FollowerBatch, FollowerInputs
 from flowform.navigation import Status
 from flowform.scenario import Scenario
 from flowform.world import Outcome, World
@@ -37,6 +37,19 @@ from flowform_protocol.messages import (
 )
 
 T = TypeVar("T")
+
+
+def records(kind: type, indices: list[int], rows: list[tuple]) -> list[Message]:
+    """``kind(i, *values).record()`` for each index i and payload values (kind's payload
+    fields in order, None for an optional field left out), without building the typed
+    objects: the same (topic, payload) pairs, for the per-robot messages of a tick."""
+    fields, name = kind._FIELDS, kind.KIND
+    out = []
+    for i, values in zip(indices, rows, strict=True):
+        payload = ({f: v for f, v in zip(fields, values, strict=True) if v is not None} if None in values
+                   else dict(zip(fields, values, strict=True)))
+        out.append((topics.topic(name, i), payload))
+    return out
 
 
 class WorldNode:
@@ -99,15 +112,16 @@ class WorldNode:
             text = ", ".join(f"R{c['robot']} to rho_d {c['distance']:g} m, phi_d {c['bearing']:.4f} rad"
                              for c in changes)
             out.append(self.event("info", "formation", f"formation change: {text} over {self.transition:g} s"))
-        for i, (x, y, th) in enumerate(self.world.poses, start=1):
-            out.append(Pose(i, rid, k, t, float(x), float(y), float(th)).record())
+        poses = self.world.poses.tolist()
+        out += records(Pose, list(range(1, self.n + 1)), [(rid, k, t, x, y, th) for x, y, th in poses])
         for j, (x, y, u, v) in self.world.obstacle_states().items():
             out.append(ObstaclePose(j, rid, k, t, x, y, 0.0, u, v).record())
         for i, (points, velocities) in self.world.proximity().items():
             out.append(Proximity(i, rid, k, points.tolist(), velocities.tolist()).record())
-        for i, phi, alpha in self.world.measure():
-            lead = self.world.leader_of[i]
-            out.append(Bearing(i, rid, k, float(phi), float(alpha), None if lead == i - 1 else lead).record())
+        measured, leader_of = self.world.measure(), self.world.leader_of
+        out += records(Bearing, [i for i, _, _ in measured],
+                       [(rid, k, phi, alpha, None if leader_of[i] == i - 1 else leader_of[i])
+                        for i, phi, alpha in measured])
         if k == 0:
             out.append(self.event("info", "start", f"{self.n} robots, tc={self.tc:g} s"))
         return out
@@ -218,7 +232,7 @@ class FollowerNode:
         """The output frame for one input frame: bearing(k) and robot i-1's cmd(k-1), none at
         k = 0 (the robots were at rest before it)."""
         k, inputs = self.parse(messages)
-        return self.outputs(k, self.batch.step([inputs], k)[0])
+        return output_frames(self.batch.step_arrays([inputs], k), [self.robot], self.run_id, k)[0]
 
     def parse(self, messages: dict[str, dict[str, Any]]) -> tuple[int, FollowerInputs]:
         """(tick k, the agent's inputs) of an input frame; MessageError if it is incomplete."""
@@ -241,13 +255,19 @@ class FollowerNode:
             self.agent.relink(k)  # the batch restarts the filter from this tick's measurement
         return k, ((bearing["phi"], bearing["alpha"]), u_lead, _proximity(messages.get(self._near)))
 
-    def outputs(self, k: int, out: FollowerOutput) -> list[Message]:
-        """The output frame of tick k for the agent's output."""
-        rho, phi, alpha = out.estimate.tolist()  # plain floats, as the encoder wants
-        i, rid = self.robot, self.run_id
-        return [Command(i, rid, k, out.v, out.omega, safety=True if out.safety else None).record(),
-                Estimate(i, rid, k, rho, phi, alpha, out.covariance.ravel().tolist(), out.observability,
-                         out.excitation).record()]
+
+def output_frames(out: BatchOutput, robots: list[int], run_id: str, k: int) -> list[list[Message]]:
+    """Each follower's output frame of tick k, [cmd, estimate], for a FollowerBatch's outputs
+    (rows of ``out`` are robots ``robots``): FollowerNode.outputs of each, built from the
+    arrays at once."""
+    v, omega, obs = out.v.tolist(), out.omega.tolist(), out.observability.tolist()
+    estimates, covariances = out.estimate.tolist(), out.covariance.reshape(-1, 9).tolist()
+    safety = [True if s else None for s in out.safety.tolist()]
+    excitation = [None if e != e else e for e in out.excitation.tolist()]  # NaN: not running
+    cmds = records(Command, robots, [(run_id, k, *u, None, None, s) for *u, s in zip(v, omega, safety, strict=True)])
+    ests = records(Estimate, robots, [(run_id, k, *x, c, o, e) for x, c, o, e in zip(estimates, covariances, obs,
+                                                                                      excitation, strict=True)])
+    return [[c, e] for c, e in zip(cmds, ests, strict=True)]
 
 
 class FollowerGroupNode:
@@ -272,8 +292,12 @@ class FollowerGroupNode:
         if len(ticks) != 1:
             raise MessageError(f"a group's input frames are of different ticks {sorted(ticks)}")
         k = ticks.pop()
-        results = self.batch.step([None if p is None else p[1] for p in parsed], k)
-        return [None if out is None else node.outputs(k, out) for node, out in zip(self.nodes, results, strict=True)]
+        out = self.batch.step_arrays([None if p is None else p[1] for p in parsed], k)
+        frames_out: list[list[Message] | None] = [None] * len(self.nodes)
+        for j, frame in zip(out.rows, output_frames(out, [self.robots[j] for j in out.rows], self.nodes[0].run_id, k),
+                            strict=True):
+            frames_out[j] = frame
+        return frames_out
 
     def on_inputs(self, messages: dict[str, dict[str, Any]]) -> list[Message]:
         """The group's output frame (every follower's records, robot order) for its input frame."""

@@ -1,0 +1,341 @@
+"""Every follower's command half of one tick as one vectorised step over followers.
+
+The same law as :meth:`flowform.agents.FollowerAgent.command` (the readable reference, one
+follower at a time), written out on arrays of F slots: the setpoint reference
+(reference.py), the bearing excitation's state machine (excitation.py), the formation law
+with the turning transient, smooth saturation and slew limits (control.py, or the paper's law
+without the transient), the safety layer (safety.py) and the line-of-sight rate.  Each
+follower's state (transient mode, turn direction, direction of travel, last command,
+excitation window and phase, reference blend, tick) is a row of the arrays.
+
+Determinism: only element-wise operations (+ - * /, sin, cos, tanh, hypot, mod, min/max,
+comparisons) in the scalar law's order, no reduction across followers, so a follower's
+command depends on its own inputs only, not on how many followers share the batch (tested
+bit for bit).  The operations are those the scalar law does on Python floats and 0-d
+arrays; with numpy's float64 sin/cos from the C library (as on the machines this project
+runs on) the two agree bit for bit, and to rounding (1e-12, tested) otherwise.
+
+The safety layer: for the followers whose range sensor sees something, every barrier row
+a_k . U >= b_k of all of them is evaluated at once (safety.barrier_rows is element-wise);
+only a follower whose nominal command breaks one of its own rows solves its QP
+(safety.safe_command, one follower at a time: rare, near obstacles only).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from flowform.control import linearising_command, slew, smooth_saturation
+from flowform.conventions import wrap
+from flowform.estimator import RHO_MIN
+from flowform.reference import SetpointReference
+from flowform.safety import barrier_rows, safe_command
+
+#: Transient modes of a slot (control.SmoothFormationControl.mode: None, TURN, TRACK).
+UNDECIDED, TURN, TRACK = 0, 1, 2
+
+
+@dataclass(frozen=True)
+class Commands:
+    """The command halves of one tick for ``rows`` (slot indices), row by row."""
+
+    rows: np.ndarray          # (M,) slots
+    v: np.ndarray             # (M,) m/s
+    omega: np.ndarray         # (M,) rad/s
+    observability: np.ndarray  # (M,) line-of-sight rate on the estimate, rad/s
+    safety: np.ndarray        # (M,) bool: the safety layer overrode the formation command
+    excitation: np.ndarray    # (M,) the excitation's offset, rad; NaN while it does not run
+    desired: np.ndarray       # (M, 2) the (rho_d, phi_d) tracked
+
+
+class _ReferenceSlot(SetpointReference):
+    """A follower's SetpointReference whose state is a row of a BatchedFormationControl: the
+    agent keeps its reference object (``set_setpoint`` still works on it), the batch reads
+    the rows."""
+
+    def __init__(self, owner: BatchedFormationControl, slot: int) -> None:  # the state is the owner's row
+        self._owner, self._slot = owner, slot
+
+    @property
+    def duration(self) -> float:
+        return float(self._owner.ref_duration[self._slot])
+
+    @property
+    def start(self) -> tuple[float, float]:
+        return tuple(self._owner.ref_start[self._slot].tolist())
+
+    @start.setter
+    def start(self, value: tuple[float, float]) -> None:
+        self._owner.ref_start[self._slot] = value
+
+    @property
+    def target(self) -> tuple[float, float]:
+        return tuple(self._owner.ref_target[self._slot].tolist())
+
+    @target.setter
+    def target(self, value: tuple[float, float]) -> None:
+        self._owner.ref_target[self._slot] = value
+
+    @property
+    def t0(self) -> float:
+        return float(self._owner.ref_t0[self._slot])
+
+    @t0.setter
+    def t0(self, value: float) -> None:
+        self._owner.ref_t0[self._slot] = value
+
+
+def _same(agents: Sequence, name: str):
+    values = [getattr(a, name) for a in agents]
+    if any(v != values[0] for v in values[1:]):
+        raise ValueError(f"followers of one batch must share '{name}'")
+    return values[0]
+
+
+class BatchedFormationControl:
+    """The command halves of the followers ``agents`` (FollowerAgent, one scenario), slot j
+    being ``agents[j]``.
+
+    Built from the agents' current state (fresh ones, or ones stepped one by one so far), it
+    owns that state from then on: step each agent through this batch only.  An agent's
+    ``set_setpoint`` keeps working (its reference becomes a view of its row); a restart (the
+    agent's ``relink``, seen by FollowerBatch) is :meth:`restart`.
+    """
+
+    def __init__(self, agents: Sequence) -> None:
+        agents = list(agents)
+        f = len(agents)
+        self.tc = _same(agents, "tc")
+        self.gains = _same(agents, "gains")
+        self.limits = _same(agents, "limits")  # (max_speed, max_turn_rate, min_bearing_sine)
+        self.transient = None if agents[0].smooth is None else agents[0].smooth.params
+        if any((a.smooth is None) != (self.transient is None) or (a.smooth is not None and a.smooth.params !=
+                                                                  self.transient) for a in agents):
+            raise ValueError("followers of one batch must share the transient")
+        self.excite = agents[0].excitation.params
+        self.noise = agents[0].excitation.noise
+        if any(a.excitation.params != self.excite or a.excitation.noise != self.noise for a in agents):
+            raise ValueError("followers of one batch must share the excitation")
+        self.safety_params = _same(agents, "safety")
+        self.window = len(agents[0].excitation.window.values)
+        # per slot: command, tick, transient, excitation, reference
+        self.last = np.array([a.last_command for a in agents], dtype=float).reshape(f, 2)
+        self.ticks = np.array([a.tick for a in agents], dtype=np.int64)
+        smooth = [a.smooth for a in agents]
+        self.mode = np.array([UNDECIDED if s is None or s.mode is None else (TURN if s.mode == "turn" else TRACK)
+                              for s in smooth], dtype=np.int8)
+        self.direction = np.array([1.0 if s is None else s.direction for s in smooth])
+        self.reversing = np.array([False if s is None else s.reversing for s in smooth])
+        self.win_re = np.zeros((f, self.window))
+        self.win_im = np.zeros((f, self.window))
+        self.count = np.zeros(f, dtype=np.int64)
+        self.total_re, self.total_im = np.zeros(f), np.zeros(f)
+        self.heading = np.zeros(f)
+        self.started = np.full(f, np.nan)      # NaN: the excitation does not run
+        self.stop_after = np.full(f, np.nan)   # NaN: no stop decided
+        self.bound = np.full(f, np.inf)
+        for j, a in enumerate(agents):
+            self._copy_excitation(j, a.excitation)
+        refs = [a.reference for a in agents]
+        self.ref_duration = np.array([r.duration for r in refs], dtype=float)
+        self.ref_start = np.array([r.start for r in refs], dtype=float).reshape(f, 2)
+        self.ref_target = np.array([r.target for r in refs], dtype=float).reshape(f, 2)
+        self.ref_t0 = np.array([r.t0 for r in refs], dtype=float)
+        for j, a in enumerate(agents):
+            a.reference = _ReferenceSlot(self, j)
+
+    def _copy_excitation(self, j: int, exc) -> None:
+        w = exc.window
+        self.win_re[j], self.win_im[j] = w.values.real, w.values.imag
+        self.count[j] = w.count
+        self.total_re[j], self.total_im[j] = complex(w.total).real, complex(w.total).imag
+        self.heading[j] = exc.heading
+        self.started[j] = np.nan if exc.started is None else exc.started
+        self.stop_after[j] = np.nan if exc.stop_after is None else exc.stop_after
+        self.bound[j] = exc.bound
+
+    def restart(self, slot: int, tick: int) -> None:
+        """Slot ``slot`` starts anew at ``tick`` (FollowerAgent.relink): the transient picks its
+        mode again and the excitation's window empties; the last command stays."""
+        self.mode[slot] = UNDECIDED
+        self.win_re[slot] = self.win_im[slot] = 0.0
+        self.count[slot] = 0
+        self.total_re[slot] = self.total_im[slot] = 0.0
+        self.heading[slot] = 0.0
+        self.started[slot] = self.stop_after[slot] = np.nan
+        self.bound[slot] = np.inf
+        self.ticks[slot] = tick
+
+    # -- the parts of the law, each element-wise over the rows --------------------------------
+
+    def _reference(self, rows: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, ...]:
+        """reference.SetpointReference.at for each row: (rho_d, phi_d, rho_d', phi_d')."""
+        duration = self.ref_duration[rows]
+        start, target = self.ref_start[rows], self.ref_target[rows]
+        tau = (t - self.ref_t0[rows]) / duration
+        t2 = tau * tau
+        inside = (tau > 0.0) & (tau < 1.0)
+        s = np.where(inside, t2 * tau * (10.0 - 15.0 * tau + 6.0 * t2), np.where(tau >= 1.0, 1.0, 0.0))
+        ds = np.where(inside, 30.0 * t2 * (1.0 - 2.0 * tau + t2), 0.0)
+        d_rho = target[:, 0] - start[:, 0]
+        d_phi = wrap(target[:, 1] - start[:, 1])
+        rate = ds / duration
+        return start[:, 0] + s * d_rho, wrap(start[:, 1] + s * d_phi), rate * d_rho, rate * d_phi
+
+    def _excitation(self, rows: np.ndarray, t: np.ndarray, rho: np.ndarray, phi: np.ndarray
+                    ) -> tuple[np.ndarray, np.ndarray]:
+        """excitation.BearingExcitation.offset for each row: (a(t), a'(t)), state updated."""
+        p = self.excite
+        if not p.enabled:
+            zero = np.zeros(len(rows))
+            return zero, zero
+        heading = self.heading[rows] + self.tc * self.last[rows, 1]
+        self.heading[rows] = heading
+        los2 = 2.0 * (heading + phi)
+        z_re, z_im = np.cos(los2), np.sin(los2)
+        count = self.count[rows]
+        slot = count % self.window
+        full = count >= self.window
+        total_re = np.where(full, self.total_re[rows] - self.win_re[rows, slot], self.total_re[rows]) + z_re
+        total_im = np.where(full, self.total_im[rows] - self.win_im[rows, slot], self.total_im[rows]) + z_im
+        self.win_re[rows, slot], self.win_im[rows, slot] = z_re, z_im
+        self.total_re[rows], self.total_im[rows] = total_re, total_im
+        self.count[rows] = count + 1
+        n = np.minimum(count + 1, self.window)
+        spread = 0.5 * (n - np.hypot(total_re, total_im))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            bound = np.where(spread > 1e-12, rho * math.sqrt(self.noise) / np.sqrt(spread), np.inf)
+        bound = np.minimum(bound, 1e9)
+        self.bound[rows] = bound
+        started, stop_after = self.started[rows], self.stop_after[rows]
+        begin = np.isnan(started) & ~(bound <= p.sigma_on)
+        started = np.where(begin, t, started)
+        stop_after = np.where(begin, np.nan, stop_after)
+        running = ~np.isnan(started)
+        phase = (t - started) / p.period
+        decide = running & np.isnan(stop_after) & (bound < p.sigma_off)
+        stop_after = np.where(decide, np.floor(phase) + 1.0, stop_after)
+        stop = running & ~np.isnan(stop_after) & (phase >= stop_after - 1e-9)
+        started = np.where(stop, np.nan, started)
+        self.started[rows], self.stop_after[rows] = started, stop_after
+        on = running & ~stop
+        w = 2.0 * math.pi / p.period
+        arg = w * (t - started)
+        return np.where(on, p.amplitude * np.sin(arg), 0.0), np.where(on, p.amplitude * w * np.cos(arg), 0.0)
+
+    def _paper_law(self, x: np.ndarray, v_lead: np.ndarray, rho_d: np.ndarray, phi_d: np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray]:
+        """control.formation_command for each row."""
+        max_speed, max_turn, min_sine = self.limits
+        rho, phi, alpha = np.maximum(x[:, 0], RHO_MIN), x[:, 1], x[:, 2]
+        c1 = -self.gains[0] * (rho - rho_d)
+        c2 = -self.gains[1] * wrap(phi - phi_d)
+        delta = phi - alpha
+        a1, a2 = -v_lead * np.sin(delta), -(v_lead * np.cos(delta)) / rho  # kinematics.leader_drift
+        r1, r2 = c1 - a1, c2 - a2
+        sin_phi = np.sin(phi)
+        sin_phi = np.where(np.abs(sin_phi) < min_sine, np.copysign(min_sine, sin_phi), sin_phi)
+        v = r1 / sin_phi
+        omega = np.cos(phi) * v / rho - r2
+        return (np.minimum(np.maximum(v, -max_speed), max_speed),
+                np.minimum(np.maximum(omega, -max_turn), max_turn))
+
+    def _smooth_law(self, rows: np.ndarray, x: np.ndarray, v_lead: np.ndarray, desired: tuple[np.ndarray, np.ndarray],
+                    rates: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+        """control.SmoothFormationControl.command for each row (mode state updated)."""
+        p = self.transient
+        max_speed, max_turn, min_sine = self.limits
+        rho_hat, phi = x[:, 0], x[:, 1]
+        sin_d = np.sin(desired[1])
+        side = np.where(sin_d > 0.0, 1.0, -1.0)
+        s = side * np.sin(phi)
+        exit_sine = np.minimum(p.exit_sine, side * sin_d)
+        mode, direction = self.mode[rows], self.direction[rows]
+        undecided, track, turn = mode == UNDECIDED, mode == TRACK, mode == TURN
+        to_turn = track & (s < p.enter_sine)
+        new_direction = np.where(wrap(phi - desired[1]) >= 0.0, 1.0, -1.0)
+        direction = np.where(undecided | to_turn, new_direction, direction)
+        mode = np.where(undecided, np.where(s >= p.enter_sine, TRACK, TURN),
+                        np.where(to_turn, TURN, np.where(turn & (s >= exit_sine), TRACK, mode))).astype(np.int8)
+        self.mode[rows], self.direction[rows] = mode, direction
+        turning = mode == TURN
+        v, omega = linearising_command((rho_hat, phi, x[:, 2]), (v_lead, None), desired, rates, self.gains, side,
+                                       min_sine)
+        rho = np.maximum(rho_hat, RHO_MIN)
+        cos_phi = np.cos(phi)
+        hold = (side < 0.0) & (rho_hat >= desired[0]) & (v < 0.0)  # never back away from a leader ahead
+        v, omega = np.where(hold, 0.0, v), np.where(hold, omega - cos_phi * v / rho, omega)
+        reversing = self.reversing[rows]
+        reversing = reversing ^ ((reversing & (v > p.reverse_speed)) | (~reversing & (v < -p.reverse_speed)))
+        stand = ((v < 0.0) != reversing) & (v != 0.0)
+        v, omega = np.where(stand, 0.0, v), np.where(stand, omega - cos_phi * v / rho, omega)
+        self.reversing[rows] = np.where(turning, False, reversing)
+        v = np.where(turning, 0.0, v)
+        omega = np.where(turning, direction * p.turn_rate, omega)
+        v = smooth_saturation(v, max_speed, p.knee)
+        omega = smooth_saturation(omega, max_turn, p.knee)
+        last = self.last[rows]
+        steps = (p.max_acceleration * self.tc, p.max_angular_acceleration * self.tc)
+        return slew(last[:, 0], v, steps[0]), slew(last[:, 1], omega, steps[1])
+
+    def _safe(self, v: np.ndarray, omega: np.ndarray, proximity: Sequence) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """agents._filtered for each row: (v, omega, overridden)."""
+        overridden = np.zeros(len(v), dtype=bool)
+        params = self.safety_params
+        seen = [r for r, reading in enumerate(proximity) if reading is not None and len(reading[0])]
+        if params is None or not seen:
+            return v, omega, overridden
+        points = [np.asarray(proximity[r][0], dtype=float).reshape(-1, 2) for r in seen]
+        velocities = np.concatenate([np.zeros_like(p) if proximity[r][1] is None  # static points: u = 0
+                                     else np.asarray(proximity[r][1], dtype=float).reshape(-1, 2)
+                                     for r, p in zip(seen, points, strict=True)])
+        owner = np.repeat(np.arange(len(seen)), [len(p) for p in points])
+        points = np.concatenate(points)
+        a, b, _ = barrier_rows(points, velocities, params)
+        idx = np.array(seen)
+        v0 = np.minimum(np.maximum(v[idx], -params.max_speed), params.max_speed)
+        w0 = np.minimum(np.maximum(omega[idx], -params.max_turn_rate), params.max_turn_rate)
+        broken = np.bincount(owner, weights=~(a[:, 0] * v0[owner] + a[:, 1] * w0[owner] >= b), minlength=len(seen))
+        v, omega = v.copy(), omega.copy()
+        for r in idx[broken > 0].tolist():  # the QP, one follower at a time (safety.safe_command)
+            points_r, velocities_r = proximity[r]
+            result = safe_command(float(v[r]), float(omega[r]), points_r, velocities_r, params)
+            if result.active:
+                v[r], omega[r], overridden[r] = result.v, result.omega, True
+        return v, omega, overridden
+
+    def command(self, rows: Sequence[int], x: np.ndarray, leader: np.ndarray, proximity: Sequence,
+                tick: int | None = None) -> Commands:
+        """The commands of tick ``tick`` (None: each row's next) for the slots ``rows``.
+
+        Args:
+            rows: (M,) slots.
+            x: (M, 3) this tick's estimates (rho, phi, alpha).
+            leader: (M, 2) each one's leader's (v, omega) of the last tick.
+            proximity: M range-sensor readings (agents.Proximity) or None.
+        """
+        rows = np.asarray(rows, dtype=np.intp)
+        x, leader = np.asarray(x, dtype=float), np.asarray(leader, dtype=float)
+        if tick is not None:
+            self.ticks[rows] = tick
+        t = self.ticks[rows] * self.tc
+        rho_d, phi_d, rho_rate, phi_rate = self._reference(rows, t)
+        offset, offset_rate = self._excitation(rows, t, x[:, 0], x[:, 1])
+        v_lead = leader[:, 0]
+        if self.transient is None:
+            v, omega = self._paper_law(x, v_lead, rho_d, phi_d + offset)
+        else:
+            v, omega = self._smooth_law(rows, x, v_lead, (rho_d, wrap(phi_d + offset)),
+                                        (rho_rate, phi_rate + offset_rate))
+        v, omega, overridden = self._safe(v, omega, proximity)
+        last = self.last[rows]
+        rho, phi, alpha = x[:, 0], x[:, 1], x[:, 2]
+        observability = np.abs(last[:, 0] * np.cos(phi) - v_lead * np.cos(phi - alpha)) / rho
+        self.last[rows, 0], self.last[rows, 1] = v, omega
+        self.ticks[rows] += 1
+        excitation = np.where(np.isnan(self.started[rows]), np.nan, offset)
+        return Commands(rows, v, omega, observability, overridden, excitation, np.stack([rho_d, phi_d], axis=1))
