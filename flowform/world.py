@@ -31,6 +31,9 @@ from flowform.scenario import Scenario
 
 #: Clearance (m) below which the world computes exact distances to an outline.
 BROAD_PHASE = 1.0
+#: Ticks of measurement noise drawn at once from each follower's stream (a Generator's
+#: standard_normal((B, 2)) gives the numbers of B draws of standard_normal(2)).
+NOISE_BLOCK = 256
 
 
 @dataclass
@@ -53,6 +56,9 @@ class World:
         self.radius = scenario.robot_radius
         # One stream per follower: adding robots does not change the others' noise.
         self._rngs = [make_rng(scenario.seed, f"{MEASUREMENT_NOISE}/{i}") for i in range(2, self.n + 1)]
+        # each stream's draws NOISE_BLOCK ticks ahead (the same numbers as one draw per tick)
+        self._noise = np.zeros((self.n - 1, NOISE_BLOCK, 2))
+        self._noise_next = np.full(self.n - 1, NOISE_BLOCK)  # next unused row of each block
         est = scenario.estimator
         self._noise_std = np.sqrt([est["bearing_noise_var"], est["heading_noise_var"]])
         self._outlines = [(np.array(o["points"]), o["closed"], o["name"]) for o in scenario.data["obstacles"]]
@@ -78,13 +84,20 @@ class World:
         # its noise from its own stream
         leaders = [self.leader_of[i] - 1 for i in range(2, self.n + 1)]
         _, phis, alphas = relative_state(self.poses[leaders], self.poses[1:])
-        out = []
-        for k, (phi, alpha, rng) in enumerate(zip(phis.tolist(), alphas.tolist(), self._rngs, strict=True)):
-            if k + 2 in self.lost:
-                continue
-            noise = rng.standard_normal(2) * self._noise_std
-            out.append((k + 2, wrap(phi + float(noise[0])), wrap(alpha + float(noise[1]))))
-        return out
+        present = np.array([k for k in range(self.n - 1) if k + 2 not in self.lost], dtype=np.intp)
+        noise = self._draw_noise(present) * self._noise_std
+        phi, alpha = wrap(phis[present] + noise[:, 0]), wrap(alphas[present] + noise[:, 1])
+        return list(zip((present + 2).tolist(), phi.tolist(), alpha.tolist(), strict=True))
+
+    def _draw_noise(self, followers: np.ndarray) -> np.ndarray:
+        """(len(followers), 2) standard normals: the next draw of each one's stream (followers
+        0-based, robot = follower + 2)."""
+        for k in followers[self._noise_next[followers] >= NOISE_BLOCK].tolist():
+            self._noise[k] = self._rngs[k].standard_normal((NOISE_BLOCK, 2))
+            self._noise_next[k] = 0
+        rows = self._noise_next[followers]
+        self._noise_next[followers] = rows + 1
+        return self._noise[followers, rows]
 
     def lose(self, robot: int) -> list[int]:
         """Follower ``robot`` is lost (its process died or stalled): it stops where it is, and

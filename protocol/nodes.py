@@ -40,16 +40,16 @@ T = TypeVar("T")
 
 
 def records(kind: type, indices: list[int], rows: list[tuple]) -> list[Message]:
-    """``kind(i, *values).record()`` for each index i and payload values (kind's payload
-    fields in order, None for an optional field left out), without building the typed
-    objects: the same (topic, payload) pairs, for the per-robot messages of a tick."""
-    fields, name = kind._FIELDS, kind.KIND
-    out = []
-    for i, values in zip(indices, rows, strict=True):
-        payload = ({f: v for f, v in zip(fields, values, strict=True) if v is not None} if None in values
-                   else dict(zip(fields, values, strict=True)))
-        out.append((topics.topic(name, i), payload))
-    return out
+    """``kind(i, *values).record()`` for each index i and the values of kind's first payload
+    fields (the same length for every row; the optional fields after them left out), without
+    building the typed objects: the same (topic, payload) pairs, for the per-robot messages of
+    a tick.  Set a later optional field on a payload afterwards (``payload[name] = value``,
+    in field order) to include it."""
+    if not rows:
+        return []
+    fields, name = kind._FIELDS[:len(rows[0])], kind.KIND
+    return [(topics.topic(name, i), dict(zip(fields, values, strict=True))) for i, values in zip(indices, rows,
+                                                                                                 strict=True)]
 
 
 class WorldNode:
@@ -119,9 +119,11 @@ class WorldNode:
         for i, (points, velocities) in self.world.proximity().items():
             out.append(Proximity(i, rid, k, points.tolist(), velocities.tolist()).record())
         measured, leader_of = self.world.measure(), self.world.leader_of
-        out += records(Bearing, [i for i, _, _ in measured],
-                       [(rid, k, phi, alpha, None if leader_of[i] == i - 1 else leader_of[i])
-                        for i, phi, alpha in measured])
+        bearings = records(Bearing, [i for i, _, _ in measured], [(rid, k, phi, alpha) for _, phi, alpha in measured])
+        for (i, _, _), (_, payload) in zip(measured, bearings, strict=True):
+            if leader_of[i] != i - 1:
+                payload["leader"] = leader_of[i]  # re-linked: the robot it follows now
+        out += bearings
         if k == 0:
             out.append(self.event("info", "start", f"{self.n} robots, tc={self.tc:g} s"))
         return out
@@ -258,15 +260,16 @@ class FollowerNode:
 
 def output_frames(out: BatchOutput, robots: list[int], run_id: str, k: int) -> list[list[Message]]:
     """Each follower's output frame of tick k, [cmd, estimate], for a FollowerBatch's outputs
-    (rows of ``out`` are robots ``robots``): FollowerNode.outputs of each, built from the
-    arrays at once."""
-    v, omega, obs = out.v.tolist(), out.omega.tolist(), out.observability.tolist()
-    estimates, covariances = out.estimate.tolist(), out.covariance.reshape(-1, 9).tolist()
-    safety = [True if s else None for s in out.safety.tolist()]
-    excitation = [None if e != e else e for e in out.excitation.tolist()]  # NaN: not running
-    cmds = records(Command, robots, [(run_id, k, *u, None, None, s) for *u, s in zip(v, omega, safety, strict=True)])
-    ests = records(Estimate, robots, [(run_id, k, *x, c, o, e) for x, c, o, e in zip(estimates, covariances, obs,
-                                                                                      excitation, strict=True)])
+    (rows of ``out`` are robots ``robots``): what a FollowerNode sends, built from the arrays at
+    once."""
+    commands = zip(out.v.tolist(), out.omega.tolist(), strict=True)
+    cmds = records(Command, robots, [(run_id, k, v, w) for v, w in commands])
+    ests = records(Estimate, robots, [(run_id, k, *x, c, o) for x, c, o in zip(
+        out.estimate.tolist(), out.covariance.reshape(-1, 9).tolist(), out.observability.tolist(), strict=True)])
+    for r in np.flatnonzero(out.safety).tolist():
+        cmds[r][1]["safety"] = True
+    for r in np.flatnonzero(~np.isnan(out.excitation)).tolist():  # NaN: the excitation does not run
+        ests[r][1]["excitation"] = float(out.excitation[r])
     return [[c, e] for c, e in zip(cmds, ests, strict=True)]
 
 
