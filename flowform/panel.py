@@ -24,6 +24,7 @@ field is unbounded, and the navigation layer bounds what it takes from it.
 from __future__ import annotations
 
 import copy
+import functools
 from collections.abc import Sequence
 
 import numpy as np
@@ -206,8 +207,7 @@ class PanelField:
         Otherwise the matrix is assembled again with the shifted points (at these sizes that
         costs less than the O(N^3) solve that follows it) and solved."""
         body_shift = np.asarray(offsets, dtype=float).reshape(-1, 2)
-        body = np.repeat(np.arange(len(self.panel_slices)), [s.stop - s.start for s in self.panel_slices])
-        shift = body_shift[body]
+        shift = body_shift[self._panel_body]
         out = copy.copy(self)
         out.vortex_points = self.vortex_points + shift
         out.collocation_points = self.collocation_points + shift
@@ -223,6 +223,11 @@ class PanelField:
             out._lu = self._lu
             out._solve(body_velocities, self._lu)
         return out
+
+    @functools.cached_property
+    def _panel_body(self) -> np.ndarray:
+        """The body of each panel (built once; moved copies share it)."""
+        return np.repeat(np.arange(len(self.panel_slices)), [s.stop - s.start for s in self.panel_slices])
 
     @property
     def _far(self) -> list[_FarField]:

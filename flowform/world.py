@@ -63,6 +63,7 @@ class World:
         self._noise_std = np.sqrt([est["bearing_noise_var"], est["heading_noise_var"]])
         self._outlines = [(np.array(o["points"]), o["closed"], o["name"]) for o in scenario.data["obstacles"]]
         self.motions = scenario.motions()
+        self._moving_tick = -1  # the tick _moving_now last evaluated
         self.tick = 0
         # follower i -> the robot it follows (i-1 until a re-link); robots lost during the run
         self.leader_of = {i: i - 1 for i in range(2, self.n + 1)}
@@ -110,19 +111,25 @@ class World:
 
     def obstacle_states(self) -> dict[int, tuple[float, float, float, float]]:
         """Moving obstacle k -> (x, y, u, v) of its reference point at this tick (motion.py)."""
-        t = self.tick * self.tc
-        out = {}
-        for k, motion in self.motions.items():
-            dx, dy = motion.displacement(t)
-            u, v = motion.velocity_at(t)
-            out[k] = (float(motion.origin[0] + dx), float(motion.origin[1] + dy), u, v)
-        return out
+        shifts, velocities = self._moving_now()
+        return {k: (float(motion.origin[0] + shifts[k][0]), float(motion.origin[1] + shifts[k][1]), *velocities[k])
+                for k, motion in self.motions.items()}
+
+    def _moving_now(self) -> tuple[list[np.ndarray], list[tuple[float, float]]]:
+        """Each obstacle's displacement d(t) and velocity at this tick (zero for a static one),
+        evaluated once per tick (sensing, the collision check and the obstacle poses share it)."""
+        if self._moving_tick != self.tick:
+            t = self.tick * self.tc
+            self._moving = ([np.array(self.motions[k].displacement(t)) if k in self.motions else np.zeros(2)
+                             for k in range(len(self._outlines))],
+                            [self.motions[k].velocity_at(t) if k in self.motions else (0.0, 0.0)
+                             for k in range(len(self._outlines))])
+            self._moving_tick = self.tick
+        return self._moving
 
     def _offsets(self) -> list[np.ndarray]:
         """Each obstacle's displacement d(t) at this tick (zero for a static one)."""
-        t = self.tick * self.tc
-        return [np.array(self.motions[k].displacement(t)) if k in self.motions else np.zeros(2)
-                for k in range(len(self._outlines))]
+        return self._moving_now()[0]
 
     def proximity(self) -> dict[int, tuple[np.ndarray, np.ndarray]]:
         """Robot i -> its range sensor's reading (body-frame points and velocities, one point
@@ -131,8 +138,7 @@ class World:
         if self.safety is None:
             return {}
         reach = self.safety.sensing_range + self.safety.offset
-        t = self.tick * self.tc
-        shifts = self._offsets()
+        shifts, moving = self._moving_now()
         centers = np.array([center + shift for (center, _), shift in zip(self._bounds, shifts, strict=True)])
         radii = np.array([radius for _, radius in self._bounds])
         # broad phase for all robots at once: outlines whose bounding circle is within reach
@@ -141,7 +147,7 @@ class World:
         out = {}
         for i in np.flatnonzero(near_any.any(axis=1)):
             ks = np.flatnonzero(near_any[i])
-            velocities = np.array([self.motions[k].velocity_at(t) if k in self.motions else (0.0, 0.0) for k in ks])
+            velocities = np.array([moving[k] for k in ks])
             points, vel = measure_obstacles(self.poses[i], [self._outlines[k][0] + shifts[k] for k in ks],
                                             self.safety.sensing_range, closed=[self._outlines[k][1] for k in ks],
                                             velocities=velocities, per_edge=True,

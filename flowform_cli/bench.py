@@ -276,6 +276,8 @@ def run(what: str, repeats: int) -> int:
         bench_scaling(Path(__file__).resolve().parent.parent / "campaigns" / "panel-vs-apf.yaml", repeats=repeats)
     elif what == "scale":
         bench_scale(repeats)
+    elif what == "scale-in-process":
+        bench_scale_in_process(repeats)
     return 0
 
 
@@ -286,17 +288,26 @@ def _scaled(n: int, seconds: float, implementation: str) -> Scenario:
     return scenario_from_dict(data, f"bench n={n} {implementation}")
 
 
-def _tick_loop_cpu(scenario: Scenario) -> tuple[float, float]:
-    """(wall, CPU) seconds per tick of the in-process runner's tick loop.  On a shared machine
-    the CPU time is the steadier figure: it leaves out the time other work takes the core."""
+def _tick_loop_cpu(scenario: Scenario, record_to: Path | None = None) -> tuple[float, float]:
+    """(wall, CPU) seconds per tick of the in-process runner's tick loop (start-up excluded);
+    with ``record_to`` the loop also records every tick there, as run_in_process does (the
+    writer's close included).  On a shared machine the CPU time is the steadier figure: it
+    leaves out the time other work takes the core."""
     from flowform_cli.runner import robot_nodes, step_tick
     from flowform_protocol.nodes import WorldNode
+    from flowform_protocol.recording import RecordingWriter
 
     world, robots = WorldNode(scenario, "bench"), robot_nodes(scenario, "bench")
+    writer = None if record_to is None else RecordingWriter(record_to, scenario.to_dict(), "bench")
     previous: dict[str, dict] = {}
     start, cpu = time.perf_counter(), time.process_time()
     while not world.done:
-        _, previous = step_tick(world, robots, previous)
+        tick = world.tick
+        sent, previous = step_tick(world, robots, previous)
+        if writer is not None:
+            writer.write_tick(tick, sent)
+    if writer is not None:
+        writer.close()
     ticks = world.tick + 1
     return (time.perf_counter() - start) / ticks, (time.process_time() - cpu) / ticks
 
@@ -360,10 +371,35 @@ def _rss_sampler(run_id: str, service: str, samples: list[tuple[float, float]]):
     return stop
 
 
+def bench_scale_in_process(repeats: int, seconds: float = 2.0) -> None:
+    """The in-process half of bench scale: per-tick CPU cost against the number of robots,
+    stepping only (both filter implementations) beside stepping + recording, all cells of a
+    row measured one after the other in one run (repeats alternate)."""
+    import tempfile
+
+    tc = load_scenario(PAPER).tc
+    print(f"scale, in process: CPU us per tick, {seconds:g} s of the paper scenario per run (median of {repeats}); "
+          "start-up excluded; stepping = world, leader, followers and messages; recording = the same loop "
+          "writing the MCAP file")
+    print("  robots  filterpy  batched  us/follower  x real time   batched+recording  us/follower  x real time  "
+          "recording share")
+    with tempfile.TemporaryDirectory() as tmp:
+        for n in (3, 10, 30, 100, 300):
+            fp, bt, rec = [], [], []
+            for r in range(repeats):
+                fp.append(_tick_loop_cpu(_scaled(n, seconds, "filterpy"))[1])
+                bt.append(_tick_loop_cpu(_scaled(n, seconds, "batched"))[1])
+                rec.append(_tick_loop_cpu(_scaled(n, seconds, "batched"), Path(tmp) / f"r{n}-{r}.mcap")[1])
+            f, b, w = statistics.median(fp), statistics.median(bt), statistics.median(rec)
+            print(f"  {n:>6} {f * 1e6:9.0f} {b * 1e6:8.0f} {b / (n - 1) * 1e6:12.1f} {tc / b:12.1f}   "
+                  f"{w * 1e6:17.0f} {w / (n - 1) * 1e6:12.1f} {tc / w:12.1f}  {(w - b) / w:15.0%}")
+
+
 def bench_scale(repeats: int, seconds: float = 1.0, plot: Path | None = Path("out/bench-scale.png")) -> None:
     """Per-tick cost against the number of robots: in process with both filter
-    implementations, and over the bus with the followers in 4 group processes; then the
-    realtime pace at n = 100, the recording, replay --check and the logger's memory."""
+    implementations (stepping, and stepping + recording), and over the bus with the followers
+    in 4 group processes; then the realtime pace at n = 100, the recording, replay --check and
+    the logger's memory."""
     import json
     import resource
     import tempfile
@@ -380,9 +416,10 @@ def bench_scale(repeats: int, seconds: float = 1.0, plot: Path | None = Path("ou
           "tick loop, recording excluded; bus: followers in min(4, n-1) group processes, as fast as possible, "
           "tick loop (start-up excluded); CPU: this process's (in process), all service processes' (bus, "
           "start-up included)")
-    print("                 in process, wall us/tick         in process, CPU us/tick           bus, us/tick")
+    print("                 in process, wall us/tick         in process, CPU us/tick           bus, us/tick"
+          "                 in process, batched + recording")
     print("  robots  filterpy  batched  ratio  us/fol.   filterpy  batched  ratio  us/fol.    wall  wall/batched"
-          "    CPU")
+          "    CPU    CPU us/tick  us/fol.  recording share")
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for n in sizes:
@@ -390,6 +427,8 @@ def bench_scale(repeats: int, seconds: float = 1.0, plot: Path | None = Path("ou
             bts = [_tick_loop_cpu(_scaled(n, seconds, "batched")) for _ in range(repeats)]
             fp, fc = statistics.median(f[0] for f in fps), statistics.median(f[1] for f in fps)
             bt, bc = statistics.median(b[0] for b in bts), statistics.median(b[1] for b in bts)
+            rc = statistics.median(_tick_loop_cpu(_scaled(n, seconds, "batched"), Path(tmp) / f"rec{n}-{r}.mcap")[1]
+                                   for r in range(repeats))
             scenario = _scaled(n, seconds, "batched")
             path = Path(tmp) / f"s{n}.json"
             path.write_text(json.dumps(scenario.to_dict()))
@@ -410,7 +449,8 @@ def bench_scale(repeats: int, seconds: float = 1.0, plot: Path | None = Path("ou
             rows.append((n, fp, bt, bs, fc, bc))
             print(f"  {n:>6} {fp * 1e6:9.0f} {bt * 1e6:8.0f} {fp / bt:6.1f} {bt / (n - 1) * 1e6:8.1f}   "
                   f"{fc * 1e6:8.0f} {bc * 1e6:8.0f} {fc / bc:6.1f} {bc / (n - 1) * 1e6:8.1f} "
-                  f"{bs * 1e6:7.0f} {bs / bt:13.2f} {bsc * 1e6:6.0f}")
+                  f"{bs * 1e6:7.0f} {bs / bt:13.2f} {bsc * 1e6:6.0f} {rc * 1e6:14.0f} {rc / (n - 1) * 1e6:8.1f} "
+                  f"{(rc - bc) / rc:16.0%}")
         tc = load_scenario(PAPER).tc
         at100 = next(r for r in rows if r[0] == 100)
         print(f"  n = 100: batched in process is {tc / at100[2]:.1f}x faster than real time by wall time, "
