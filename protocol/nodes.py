@@ -11,6 +11,8 @@ Time model: see :mod:`flowform.world`.
 
 from __future__ import annotations
 
+import functools
+from collections.abc import Callable
 from typing import Any, TypeVar
 
 import numpy as np
@@ -47,9 +49,21 @@ def records(kind: type, indices: list[int], rows: list[tuple]) -> list[Message]:
     in field order) to include it."""
     if not rows:
         return []
-    fields, name = kind._FIELDS[:len(rows[0])], kind.KIND
-    return [(topics.topic(name, i), dict(zip(fields, values, strict=True))) for i, values in zip(indices, rows,
-                                                                                                 strict=True)]
+    name = kind.KIND
+    return list(zip([topics.topic(name, i) for i in indices], _payloads(kind, len(rows[0]))(rows), strict=True))
+
+
+@functools.cache
+def _payloads(kind: type, count: int) -> Callable[[list[tuple]], list[dict[str, Any]]]:
+    """rows -> payloads with kind's first ``count`` fields: a comprehension of dict displays
+    made from the field names (what dataclasses does for its methods), about twice as fast as
+    dict(zip(...)) per row."""
+    fields = kind._FIELDS[:count]
+    if not all(f.isidentifier() for f in fields) or len(fields) != count:
+        raise ValueError(f"{kind.__name__} has no {count} payload fields")
+    names = [f"v{j}" for j in range(count)]
+    body = ", ".join(f"{field!r}: {v}" for field, v in zip(fields, names, strict=True))
+    return eval(f"lambda rows: [{{{body}}} for {', '.join(names)}, in rows]")  # the names are identifiers (checked)
 
 
 class WorldNode:
