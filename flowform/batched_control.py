@@ -191,21 +191,22 @@ class BatchedFormationControl:
         """excitation.BearingExcitation.offset for each row: (a(t), a'(t)), state updated."""
         p = self.excite
         if not p.enabled:
-            zero = np.zeros(len(rows))
+            zero = np.zeros(len(rho))
             return zero, zero
         heading = self.heading[rows] + self.tc * self.last[rows, 1]
         self.heading[rows] = heading
         los2 = 2.0 * (heading + phi)
         z_re, z_im = np.cos(los2), np.sin(los2)
-        count = self.count[rows]
-        slot = count % self.window
-        full = count >= self.window
-        total_re = np.where(full, self.total_re[rows] - self.win_re[rows, slot], self.total_re[rows]) + z_re
-        total_im = np.where(full, self.total_im[rows] - self.win_im[rows, slot], self.total_im[rows]) + z_im
-        self.win_re[rows, slot], self.win_im[rows, slot] = z_re, z_im
+        count = self.count[rows] + 1  # after this push
+        slot = (count - 1) % self.window
+        full = count > self.window
+        cells = (rows, slot)  # each row's cell of its window
+        total_re = np.where(full, self.total_re[rows] - self.win_re[cells], self.total_re[rows]) + z_re
+        total_im = np.where(full, self.total_im[rows] - self.win_im[cells], self.total_im[rows]) + z_im
+        self.win_re[cells], self.win_im[cells] = z_re, z_im
         self.total_re[rows], self.total_im[rows] = total_re, total_im
-        self.count[rows] = count + 1
-        n = np.minimum(count + 1, self.window)
+        self.count[rows] = count
+        n = np.minimum(count, self.window)
         spread = 0.5 * (n - np.hypot(total_re, total_im))
         with np.errstate(divide="ignore", invalid="ignore"):
             bound = np.where(spread > 1e-12, rho * math.sqrt(self.noise) / np.sqrt(spread), np.inf)
