@@ -64,10 +64,10 @@ def _outputs_of_agent(out) -> tuple:
             float(out.safety), *out.desired)
 
 
-@pytest.mark.parametrize("transient", [True, False])
-def test_vectorised_law_equals_the_per_agent_law_on_random_inputs(transient):
+@pytest.mark.parametrize(("transient", "excitation"), [(True, True), (False, True), (True, False)])
+def test_vectorised_law_equals_the_per_agent_law_on_random_inputs(transient, excitation):
     f, ticks = 10, 1000
-    sc = scenario(f, transient=transient)
+    sc = scenario(f, transient=transient, excitation=excitation)
     reference = [FollowerAgent(sc, i) for i in range(2, f + 2)]
     agents = [FollowerAgent(sc, i) for i in range(2, f + 2)]
     batch = BatchedFormationControl(agents)
@@ -98,7 +98,8 @@ def test_vectorised_law_equals_the_per_agent_law_on_random_inputs(transient):
     print(f"worst difference {worst:.1e}")
     assert worst <= TOL, worst
     # the inputs reached every part of the law
-    assert seen["excitation"] > 100 and seen["safety"] > 100 and seen["lost"] > 100
+    assert (seen["excitation"] > 100) == excitation
+    assert seen["safety"] > 100 and seen["lost"] > 100
     assert seen["changes"] > 5 and seen["restarts"] > 5
     assert seen["turn"] > 100 or not transient
 
