@@ -33,6 +33,9 @@ from flowform.scenario import Scenario
 BROAD_PHASE = 1.0
 #: Sides of the polygon a standing robot's disc is to the others' range sensors.
 STANDING_SIDES = 16
+#: Ticks of measurement noise drawn at once from each follower's stream (a Generator's
+#: standard_normal((B, 2)) gives the numbers of B draws of standard_normal(2)).
+NOISE_BLOCK = 256
 
 
 @dataclass
@@ -55,10 +58,14 @@ class World:
         self.radius = scenario.robot_radius
         # One stream per follower: adding robots does not change the others' noise.
         self._rngs = [make_rng(scenario.seed, f"{MEASUREMENT_NOISE}/{i}") for i in range(2, self.n + 1)]
+        # each stream's draws NOISE_BLOCK ticks ahead (the same numbers as one draw per tick)
+        self._noise = np.zeros((self.n - 1, NOISE_BLOCK, 2))
+        self._noise_next = np.full(self.n - 1, NOISE_BLOCK)  # next unused row of each block
         est = scenario.estimator
         self._noise_std = np.sqrt([est["bearing_noise_var"], est["heading_noise_var"]])
         self._outlines = [(np.array(o["points"]), o["closed"], o["name"]) for o in scenario.data["obstacles"]]
         self.motions = scenario.motions()
+        self._moving_tick = -1  # the tick _moving_now last evaluated
         self.tick = 0
         # follower i -> the robot it follows (i-1 until a re-link); robots lost during the run
         self.leader_of = {i: i - 1 for i in range(2, self.n + 1)}
@@ -84,13 +91,21 @@ class World:
         # its noise from its own stream
         leaders = [self.leader_of[i] - 1 for i in range(2, self.n + 1)]
         _, phis, alphas = relative_state(self.poses[leaders], self.poses[1:])
-        out = []
-        for k, (phi, alpha, rng) in enumerate(zip(phis.tolist(), alphas.tolist(), self._rngs, strict=True)):
-            if k + 2 in self.lost or k + 2 in self.waiting:
-                continue
-            noise = rng.standard_normal(2) * self._noise_std
-            out.append((k + 2, wrap(phi + float(noise[0])), wrap(alpha + float(noise[1]))))
-        return out
+        absent = self.lost | self.waiting
+        present = np.array([k for k in range(self.n - 1) if k + 2 not in absent], dtype=np.intp)
+        noise = self._draw_noise(present) * self._noise_std
+        phi, alpha = wrap(phis[present] + noise[:, 0]), wrap(alphas[present] + noise[:, 1])
+        return list(zip((present + 2).tolist(), phi.tolist(), alpha.tolist(), strict=True))
+
+    def _draw_noise(self, followers: np.ndarray) -> np.ndarray:
+        """(len(followers), 2) standard normals: the next draw of each one's stream (followers
+        0-based, robot = follower + 2)."""
+        for k in followers[self._noise_next[followers] >= NOISE_BLOCK].tolist():
+            self._noise[k] = self._rngs[k].standard_normal((NOISE_BLOCK, 2))
+            self._noise_next[k] = 0
+        rows = self._noise_next[followers]
+        self._noise_next[followers] = rows + 1
+        return self._noise[followers, rows]
 
     def lose(self, robots: list[int]) -> dict[int, int]:
         """Followers ``robots`` are lost (their process died or stalled): they stop where they
@@ -142,19 +157,25 @@ class World:
 
     def obstacle_states(self) -> dict[int, tuple[float, float, float, float]]:
         """Moving obstacle k -> (x, y, u, v) of its reference point at this tick (motion.py)."""
-        t = self.tick * self.tc
-        out = {}
-        for k, motion in self.motions.items():
-            dx, dy = motion.displacement(t)
-            u, v = motion.velocity_at(t)
-            out[k] = (float(motion.origin[0] + dx), float(motion.origin[1] + dy), u, v)
-        return out
+        shifts, velocities = self._moving_now()
+        return {k: (float(motion.origin[0] + shifts[k][0]), float(motion.origin[1] + shifts[k][1]), *velocities[k])
+                for k, motion in self.motions.items()}
+
+    def _moving_now(self) -> tuple[list[np.ndarray], list[tuple[float, float]]]:
+        """Each obstacle's displacement d(t) and velocity at this tick (zero for a static one),
+        evaluated once per tick (sensing, the collision check and the obstacle poses share it)."""
+        if self._moving_tick != self.tick:
+            t = self.tick * self.tc
+            self._moving = ([np.array(self.motions[k].displacement(t)) if k in self.motions else np.zeros(2)
+                             for k in range(len(self._outlines))],
+                            [self.motions[k].velocity_at(t) if k in self.motions else (0.0, 0.0)
+                             for k in range(len(self._outlines))])
+            self._moving_tick = self.tick
+        return self._moving
 
     def _offsets(self) -> list[np.ndarray]:
         """Each obstacle's displacement d(t) at this tick (zero for a static one)."""
-        t = self.tick * self.tc
-        return [np.array(self.motions[k].displacement(t)) if k in self.motions else np.zeros(2)
-                for k in range(len(self._outlines))]
+        return self._moving_now()[0]
 
     def proximity(self) -> dict[int, tuple[np.ndarray, np.ndarray]]:
         """Robot i -> its range sensor's reading (body-frame points and velocities, one point
@@ -164,8 +185,7 @@ class World:
         if self.safety is None:
             return {}
         reach = self.safety.sensing_range + self.safety.offset
-        t = self.tick * self.tc
-        shifts = self._offsets()
+        shifts, moving = self._moving_now()
         centers = np.array([center + shift for (center, _), shift in zip(self._bounds, shifts, strict=True)])
         radii = np.array([radius for _, radius in self._bounds])
         # broad phase for all robots at once: outlines whose bounding circle is within reach
@@ -183,8 +203,7 @@ class World:
             bodies = [j for j in standing if near_standing[j][i]]
             if not len(ks) and not bodies:
                 continue
-            velocities = np.array([self.motions[k].velocity_at(t) if k in self.motions else (0.0, 0.0) for k in ks]
-                                  + [(0.0, 0.0)] * len(bodies)).reshape(-1, 2)
+            velocities = np.array([moving[k] for k in ks] + [(0.0, 0.0)] * len(bodies)).reshape(-1, 2)
             outlines = [self._outlines[k][0] + shifts[k] for k in ks] + [self.standing_outline(j) for j in bodies]
             points, vel = measure_obstacles(self.poses[i], outlines,
                                             self.safety.sensing_range,
