@@ -36,7 +36,8 @@ from zstandard import ZstdError
 
 from flowform import limits
 from flowform.scenario import ScenarioError, scenario_from_dict
-from flowform_protocol import codec, topics
+from flowform_protocol import codec, columns, topics
+from flowform_protocol.spec import TABLE, robots_of
 
 LIBRARY = "flowform"
 CHUNK_SIZE = 4 * 1024 * 1024  # bytes; chunks normally close on the sim-time schedule first
@@ -44,6 +45,8 @@ CHUNK_SIZE = 4 * 1024 * 1024  # bytes; chunks normally close on the sim-time sch
 #: uncompressed bytes a message (about a third of a 100-robot recording), and every reader
 #: of ours reads chunks in order; a chunk's index still gives its time range.
 INDEX_TYPES = IndexType.CHUNK | IndexType.ATTACHMENT | IndexType.METADATA
+#: The message encoding of a channel stored in columns (protocol/columns.py).
+COLUMNS_ENCODING = "flowform.columns"
 
 
 def scenario_json(scenario_dict: dict[str, Any]) -> str:
@@ -67,13 +70,19 @@ class RecordingWriter:
         self._writer = Writer(self._file, chunk_size=CHUNK_SIZE, compression=CompressionType.ZSTD,
                               index_types=INDEX_TYPES, enable_data_crcs=True)
         self._writer.start(profile="", library=LIBRARY)
-        channels = topics.channel_topics(self.n, moving)
-        used = {kind for _, kind in channels}  # a schema per kind this run has channels of
+        channels = topics.recorded_channels(self.n, moving)
+        used = {kind for _, kind, _ in channels}  # a schema per kind this run has channels of
         schema_ids = {kind: self._writer.register_schema(f"flowform.{kind}", codec.SCHEMA_ENCODING,
                                                          codec.schema_bytes(kind))
                       for kind in topics.KINDS if kind in used}
-        self.channels = {topic: self._writer.register_channel(topic, codec.MESSAGE_ENCODING, schema_ids[kind])
-                         for topic, kind in channels}
+        encoding = {True: COLUMNS_ENCODING, False: codec.MESSAGE_ENCODING}
+        self.channels = {name: self._writer.register_channel(name, encoding[packed], schema_ids[kind])
+                         for name, kind, packed in channels}
+        # the topic of every message -> (its channel, whether the channel holds columns)
+        self.route: dict[str, tuple[int, bool]] = {}
+        for name, kind in topics.channel_topics(self.n, moving):
+            packed = topics.spec_columns_topic(kind)
+            self.route[name] = (self.channels[packed], True) if packed else (self.channels[name], False)
         text = scenario_json(scenario_dict)
         self._writer.add_metadata("scenario", {"json": text})
         self._writer.add_metadata("run", {"run_id": run_id, "n_robots": str(self.n), "tc": repr(tc)})
@@ -84,20 +93,27 @@ class RecordingWriter:
 
     def write_tick(self, tick: int, messages: list[tuple[str, dict[str, Any]]]) -> None:
         """Write one tick's messages in canonical order (events keep their relative order)."""
-        ordered = sorted(messages, key=lambda m: self.rank[m[0]])
-        log_time = tick * self.tick_ns
-        for topic, payload in ordered:
-            self._writer.add_message(self.channels[topic], log_time, codec.encode(payload), log_time, tick)
-        self.ticks_written = tick + 1
-        if (tick + 1) % self.flush_every == 0:
-            self._writer.flush()
+        self._write(tick, [(topic, None, payload) for topic, payload in messages])
 
-    def write_encoded(self, tick: int, messages: list[tuple[str, bytes]]) -> None:
-        """As :meth:`write_tick` for messages already encoded (the logger's bus samples)."""
+    def write_encoded(self, tick: int, messages: list[tuple[str, bytes, dict[str, Any]]]) -> None:
+        """As :meth:`write_tick` for messages already encoded and decoded (the logger's bus
+        samples): the JSON channels get the bytes as received."""
+        self._write(tick, messages)
+
+    def _write(self, tick: int, messages: list[tuple[str, bytes | None, dict[str, Any]]]) -> None:
         ordered = sorted(messages, key=lambda m: self.rank[m[0]])
         log_time = tick * self.tick_ns
-        for topic, data in ordered:
-            self._writer.add_message(self.channels[topic], log_time, data, log_time, tick)
+        add, route = self._writer.add_message, self.route
+        packed: list[tuple[int, dict[str, Any]]] = []
+        for k, (topic, data, payload) in enumerate(ordered):
+            channel, in_columns = route[topic]
+            if in_columns:
+                packed.append((topics.robot_of(topic), payload))
+                if k + 1 == len(ordered) or route[ordered[k + 1][0]][0] != channel:  # the kind's last robot
+                    add(channel, log_time, columns.encode(packed), log_time, tick)
+                    packed = []
+            else:
+                add(channel, log_time, codec.encode(payload) if data is None else data, log_time, tick)
         self.ticks_written = tick + 1
         if (tick + 1) % self.flush_every == 0:
             self._writer.flush()
@@ -203,7 +219,8 @@ def read_recording(path: str | Path) -> Recording:
                     raw[channels[record.channel_id][0]].append(record.data)
                 elif isinstance(record, Channel):
                     try:
-                        channels[record.id] = (record.topic, topics.kind_of(record.topic))
+                        channels[record.id] = (record.topic, topics.COLUMNS.get(record.topic)
+                                               or topics.kind_of(record.topic))
                     except ValueError as exc:
                         raise RecordingError(f"{path}: corrupt: {_clip(str(exc))}") from None
                 elif isinstance(record, Metadata):
@@ -230,10 +247,18 @@ def read_recording(path: str | Path) -> Recording:
     scenario, run = _check_metadata(path, metadata, attachment)
     messages: dict[str, list[dict[str, Any]]] = defaultdict(list)
     kinds = dict(channels.values())
+    n, moving = int(run["n_robots"]), topics.moving_obstacles(scenario)
     for topic, datas in raw.items():
+        kind = kinds[topic]
+        packed = topic in topics.COLUMNS
+        indices = {i for spec in TABLE if spec.kind == kind for i in robots_of(spec, n, moving)}
         for k, data in enumerate(datas):
             try:
-                messages[topic].append(codec.check(kinds[topic], codec.decode(data)))
+                if packed:
+                    for index, payload in columns.decode(data, kind, indices):
+                        messages[topics.topic(kind, index)].append(payload)
+                else:
+                    messages[topic].append(codec.check(kind, codec.decode(data)))
             except codec.MessageError as exc:
                 raise RecordingError(f"{path}: corrupt: {topic} message {k}: {_clip(str(exc))}") from None
     truncated = not finished

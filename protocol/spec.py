@@ -112,6 +112,17 @@ def has_robot(spec: MessageSpec, robot: int) -> bool:
     return {"all": robot >= 1, "leader": robot == 1, "followers": robot >= 2}.get(spec.robots, False)
 
 
+def in_columns(spec: MessageSpec) -> bool:
+    """Whether a recording stores this row as one message per tick holding every index
+    (protocol/columns.py): the rows of a message per robot (or moving obstacle) every tick."""
+    return spec.ticks == "every" and spec.robots in ("all", "followers", "moving")
+
+
+def columns_topic(spec: MessageSpec) -> str:
+    """The recording's channel of a row stored in columns: its topic with ``*`` for the index."""
+    return spec.topic.replace("{i}", "*")
+
+
 def markdown_table() -> str:
     """The topic table of protocol/README.md."""
     lines = ["| topic | kind (schema) | robots | sent by | in the input frame of | when | what |",

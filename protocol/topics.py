@@ -18,7 +18,7 @@ import re
 from typing import Any
 
 from flowform.navigation import Status
-from flowform_protocol.spec import KINDS, TABLE, MessageSpec, has_robot, robots_of, role
+from flowform_protocol.spec import KINDS, TABLE, MessageSpec, columns_topic, has_robot, in_columns, robots_of, role
 
 __all__ = ["KINDS"]
 
@@ -159,6 +159,29 @@ def channel_topics(n_robots: int, moving: tuple[int, ...] = ()) -> list[tuple[st
     """(topic, kind) of every channel of an n-robot run whose obstacles ``moving`` move, in
     canonical order."""
     return [(topic(spec.kind, i), spec.kind) for spec in TABLE for i in robots_of(spec, n_robots, moving)]
+
+
+def recorded_channels(n_robots: int, moving: tuple[int, ...] = ()) -> list[tuple[str, str, bool]]:
+    """(channel topic, kind, in columns) of every channel of a recording, in canonical order:
+    a row stored in columns (spec.in_columns) is one channel ``/robot/*/pose``, the others one
+    channel per topic (:func:`channel_topics`)."""
+    out = []
+    for spec in TABLE:
+        indices = robots_of(spec, n_robots, moving)
+        if in_columns(spec):
+            out += [(columns_topic(spec), spec.kind, True)] if indices else []
+        else:
+            out += [(topic(spec.kind, i), spec.kind, False) for i in indices]
+    return out
+
+
+#: The recording channel of each row stored in columns -> its kind.
+COLUMNS = {columns_topic(spec): spec.kind for spec in TABLE if in_columns(spec)}
+
+
+def spec_columns_topic(kind: str) -> str | None:
+    """The recording channel of a kind stored in columns (``/robot/*/pose``), else None."""
+    return columns_topic(_SPEC[kind]) if in_columns(_SPEC[kind]) else None
 
 
 def _pattern(spec: MessageSpec) -> str:

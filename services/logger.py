@@ -55,7 +55,7 @@ class LogStream:
             if topic == topics.EVENTS and payload["kind"] in topics.END_KINDS:
                 self.end_tick = tick
                 self.faulted = payload["kind"] == "fault"
-        self.writer.write_encoded(tick, [(topic, data) for topic, data, _ in checked])
+        self.writer.write_encoded(tick, checked)
         if self.view is not None:
             self.view.tick(tick, [(topic, payload) for topic, _, payload in checked])
         self.next_tick = tick + 1
