@@ -40,7 +40,7 @@ from flowform_protocol.codec import MessageError
 Payload = dict[str, Any]
 
 
-def _is_floats(column: list[Any]) -> int | None:
+def _is_floats(column: tuple[Any, ...]) -> int | None:
     """The width of a column of floats (0) or of equally long non-empty lists of floats (w);
     None otherwise."""
     kinds = set(map(type, column))
@@ -53,7 +53,7 @@ def _is_floats(column: list[Any]) -> int | None:
     return None
 
 
-def _constant(column: list[Any]) -> bool:
+def _constant(column: tuple[Any, ...]) -> bool:
     """Whether every value of ``column`` is the same JSON value (``1``, ``1.0`` and ``true`` differ)."""
     kinds = set(map(type, column))
     if len(kinds) == 1 and kinds <= {str, int, bool}:
@@ -62,44 +62,55 @@ def _constant(column: list[Any]) -> bool:
     return all(codec.encode({"v": v}) == first for v in column[1:])
 
 
-def _uniform(rows: list[tuple[Any, ...]]) -> bool:
-    """Whether every column of ``rows`` is floats (of one width) or one constant value."""
-    return all(_is_floats(list(col)) is not None or _constant(list(col)) for col in zip(*rows, strict=True))
+def _widths(columns: list[tuple[Any, ...]]) -> list[int | None] | None:
+    """Per column its float width (_is_floats) or None for a constant; None if some column is neither."""
+    widths = [_is_floats(col) for col in columns]
+    return widths if all(w is not None or _constant(col) for w, col in zip(widths, columns, strict=True)) else None
 
 
 def _shape(row: tuple[Any, ...]) -> bytes:
     """A row's floats as their widths, its other values as they are: rows of one shape fill one template."""
-    widths = [_is_floats([v]) for v in row]
+    widths = [_is_floats((v,)) for v in row]
     return codec.encode({"v": [v if w is None else ["float", w] for v, w in zip(row, widths, strict=True)]})
+
+
+#: The fields every message starts with (messages.py): stated once per message, on the first line.
+COMMON = ("run_id", "tick")
 
 
 def encode(records: list[tuple[int, Payload]]) -> bytes:
     """One columns message of ``records``: (robot, payload), robots increasing.  ValueError for
     a float that is NaN or infinite (it is not JSON)."""
-    groups: dict[Any, list[int]] = {}  # template key -> positions in records
-    for pos, (_, payload) in enumerate(records):
-        groups.setdefault(tuple(payload), []).append(pos)
-    shapes: list[list[int]] = []
-    for positions in groups.values():
+    names_of = [tuple(payload) for _, payload in records]
+    groups: dict[tuple[str, ...], list[int]] = {}  # field names -> positions in records
+    if len(set(names_of)) == 1:
+        groups[names_of[0]] = list(range(len(records)))
+    else:
+        for pos, names in enumerate(names_of):
+            groups.setdefault(names, []).append(pos)
+    # (positions, field names, columns, widths) of each template
+    shapes: list[tuple[list[int], tuple[str, ...], list[tuple[Any, ...]], list[int | None]]] = []
+    for names, positions in groups.items():
         rows = [tuple(records[p][1].values()) for p in positions]
-        if _uniform(rows):
-            shapes.append(positions)
+        columns = list(zip(*rows, strict=True))
+        widths = _widths(columns)
+        if widths is not None:
+            shapes.append((positions, names, columns, widths))
             continue
         split: dict[bytes, list[int]] = {}  # the rare mixed group (e.g. re-linked bearings): by its constants
         for p, row in zip(positions, rows, strict=True):
             split.setdefault(_shape(row), []).append(p)
-        shapes += split.values()
-    shapes.sort(key=lambda positions: positions[0])
+        for part in split.values():
+            columns = list(zip(*(tuple(records[p][1].values()) for p in part), strict=True))
+            shapes.append((part, names, columns, _widths(columns)))  # type: ignore[arg-type]
+    shapes.sort(key=lambda shape: shape[0][0])
     use = [0] * len(records)
     templates, blocks = [], []
-    for t, positions in enumerate(shapes):
+    for t, (positions, names, columns, widths) in enumerate(shapes):
         for p in positions:
             use[p] = t
-        payloads = [records[p][1] for p in positions]
-        template = {}
-        for name in payloads[0]:
-            column = [m[name] for m in payloads]
-            width = _is_floats(column)
+        template: Payload = {}
+        for name, column, width in zip(names, columns, widths, strict=True):
             if width is None:
                 template[name] = column[0]
                 continue
@@ -110,8 +121,15 @@ def encode(records: list[tuple[int, Payload]]) -> bytes:
     floats = np.concatenate(blocks) if blocks else np.zeros(0, dtype="<f8")
     if not np.isfinite(floats).all():
         raise ValueError("Out of range float values are not JSON compliant")
-    header = codec.encode({"robots": [robot for robot, _ in records], "records": templates, "use": use})
-    return header + b"\n" + floats.view(np.uint8).reshape(-1, 8).T.tobytes()
+    common = {name: templates[0][name] for name in COMMON if templates and name in templates[0]}
+    if len(common) == len(COMMON) and all(tuple(t)[:len(COMMON)] == COMMON and all(
+            t[name] == value and type(t[name]) is type(value) for name, value in common.items()) for t in templates):
+        templates = [{name: v for name, v in t.items() if name not in common} for t in templates]
+    else:
+        common = {}
+    first = codec.encode(common)
+    shape = codec.encode({"robots": [robot for robot, _ in records], "records": templates, "use": use})
+    return first + b"\n" + shape + b"\n" + floats.view(np.uint8).reshape(-1, 8).T.tobytes()
 
 
 def _slots(template: Payload) -> list[tuple[str, int | None]]:
@@ -130,36 +148,69 @@ def _slots(template: Payload) -> list[tuple[str, int | None]]:
     return out
 
 
-def decode(data: bytes, kind: str, robots_allowed: Collection[int]) -> list[tuple[int, Payload]]:
-    """The (robot, payload) records of a columns message of ``kind``, each payload checked
-    against the kind's schema; MessageError (one line) for anything malformed."""
-    text, sep, block = bytes(data).partition(b"\n")
-    if not sep:
-        raise MessageError("columns: no header line")
+#: A parsed second line: the robots, and per template its fields, its robots and where its
+#: floats start; the number of floats; whether the templates were checked with a first line's fields.
+Shape = tuple[list[int], list[tuple[Payload, list[tuple[str, int | None]], list[int], int]], int]
+
+
+def _parse_shape(text: bytes, robots_allowed: Collection[int]) -> Shape:
     header = codec.decode(text)
     robots, templates, use = header.get("robots"), header.get("records"), header.get("use")
     if set(header) != {"robots", "records", "use"} or not isinstance(robots, list) or not isinstance(use, list) \
             or not isinstance(templates, list) or len(use) != len(robots):
-        raise MessageError("columns: the header is not {robots, records, use} of equal lengths")
+        raise MessageError("columns: the second line is not {robots, records, use} of equal lengths")
     if not all(type(r) is int and r in robots_allowed for r in robots) or robots != sorted(set(robots)):
         raise MessageError("columns: 'robots' must be increasing indices of this run's robots (or moving obstacles)")
     if not all(type(t) is int and 0 <= t < len(templates) for t in use) \
-            or not all(isinstance(t, dict) for t in templates):
-        raise MessageError("columns: 'use' must name a template object for every robot")
-    members = [[r for r, t in zip(robots, use, strict=True) if t == j] for j in range(len(templates))]
-    slots = [_slots(t) for t in templates]
-    need = sum(len(m) * sum(w or 1 for _, w in s if w is not None) for m, s in zip(members, slots, strict=True))
+            or not all(isinstance(t, dict) and not set(COMMON) & set(t) for t in templates):
+        raise MessageError("columns: 'use' must name a template object (without run_id, tick) for every robot")
+    parts, at = [], 0
+    for j, template in enumerate(templates):
+        members = [r for r, t in zip(robots, use, strict=True) if t == j]
+        slots = _slots(template)
+        parts.append((template, slots, members, at))
+        at += len(members) * sum(w or 1 for _, w in slots if w is not None)
+    return robots, parts, at
+
+
+def decode(data: bytes, kind: str, robots_allowed: Collection[int],
+           shapes: dict[tuple[bool, bytes], Shape] | None = None) -> list[tuple[int, Payload]]:
+    """The (robot, payload) records of a columns message of ``kind``, in robot order, each
+    payload checked against the kind's schema; MessageError (one line) for anything malformed.
+    ``shapes``: parsed second lines by their bytes, kept across the messages of one channel (a
+    run's shape rarely changes from tick to tick)."""
+    first, sep1, rest = bytes(data).partition(b"\n")
+    text, sep2, block = rest.partition(b"\n")
+    if not (sep1 and sep2):
+        raise MessageError("columns: not three parts (first line, second line, floats)")
+    common = codec.decode(first)
+    if common and (tuple(common) != COMMON or type(common["run_id"]) is not str or type(common["tick"]) is not int
+                   or common["tick"] < 0):
+        raise MessageError("columns: the first line is not {} or {run_id: text, tick: integer >= 0}")
+    shapes = {} if shapes is None else shapes
+    key = (bool(common), text)
+    shape = shapes.get(key)
+    if shape is None:
+        if len(shapes) > 1000:  # a shape per tick: not the common case, keep memory bounded
+            shapes.clear()
+        shape = shapes[key] = _parse_shape(text, robots_allowed)
+        for template, slots, _, _ in shape[1]:  # each template once: its records differ only in
+            # finite floats (checked below) and in the first line's run_id and tick (checked above)
+            codec.check(kind, {**common, **{name: template[name] if w is None else 0.0 if w == 0 else [0.0] * w
+                                            for name, w in slots}})
+    _, parts, need = shape
     if len(block) != 8 * need:
         raise MessageError(f"columns: the float block holds {len(block)} bytes, the templates need {8 * need}")
     floats = np.frombuffer(block, dtype=np.uint8).reshape(8, need).T.copy().view("<f8").ravel()
     if not np.isfinite(floats).all():
         raise MessageError("columns: a float is NaN or infinite (not a JSON number)")
     out: list[tuple[int, Payload]] = []
-    at = 0
-    for template, slot, robots_j in zip(templates, slots, members, strict=True):
-        count = len(robots_j)
-        columns = []
-        for name, width in slot:
+    for template, slots, members, at in parts:
+        count = len(members)
+        names = list(common)
+        columns: list[list[Any]] = [[v] * count for v in common.values()]
+        for name, width in slots:
+            names.append(name)
             if width is None:
                 value = template[name]
                 mutable = isinstance(value, (list, dict))
@@ -170,11 +221,9 @@ def decode(data: bytes, kind: str, robots_allowed: Collection[int]) -> list[tupl
             else:
                 columns.append(floats[at:at + width * count].reshape(width, count).T.tolist())
                 at += width * count
-        names = [name for name, _ in slot]
         payloads = [dict(zip(names, row, strict=True)) for row in zip(*columns, strict=True)] if names else \
             [{} for _ in range(count)]
-        if payloads:
-            codec.check(kind, payloads[0])  # the others differ from it only in finite floats
-        out += zip(robots_j, payloads, strict=True)
-    out.sort(key=lambda rec: rec[0])
+        out += zip(members, payloads, strict=True)
+    if len(parts) > 1:
+        out.sort(key=lambda rec: rec[0])
     return out

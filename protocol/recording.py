@@ -3,7 +3,10 @@
 Layout (deterministic: the same messages give the same bytes)
     header      profile "", library "flowform"
     schemas     one per message kind the run has channels of, encoding ``jsonschema`` (the files in protocol/schemas)
-    channels    one per topic, registered in canonical order (flowform_protocol.topics), encoding ``json``
+    channels    registered in canonical order (topics.recorded_channels): one per topic, encoding
+                ``json``, except the every-tick per-robot kinds (spec.in_columns: poses, bearings,
+                commands, estimates, moving obstacles), one channel each (``/robot/*/pose``), encoding
+                ``flowform.columns``: one message per tick holding every robot's (protocol/columns.py)
     metadata    ``scenario`` {"json": normalised scenario}, ``run`` {"run_id", "n_robots", "tc"}
     attachment  ``scenario.json`` (the same JSON, for tools that read attachments)
     messages    tick by tick in canonical order; log_time = publish_time = sim time in ns
@@ -12,7 +15,9 @@ Layout (deterministic: the same messages give the same bytes)
                 last whole second.
     summary     chunk, attachment and metadata indexes (no per-message index), statistics
 
-Reading uses the sequential stream reader, so a truncated file (no summary) yields every
+Reading gives every message by its topic (``/robot/5/pose``) whichever way it was stored, so
+recordings made before columns (one JSON channel per topic) read as before.  Reading uses the
+sequential stream reader, so a truncated file (no summary) yields every
 complete chunk and is flagged ``truncated``; it checks every CRC (chunks, and the data
 section of a complete file), so changed bytes are refused rather than read.
 """
@@ -64,7 +69,6 @@ class RecordingWriter:
         self.tick_ns = round(tc * 1e9)
         self.flush_every = max(1, round(1.0 / tc))
         moving = topics.moving_obstacles(scenario_dict)
-        self.rank = topics.topic_rank(self.n, moving)
         self._file: BinaryIO = open(self.path, "wb")  # noqa: SIM115 - closed in close()
         # enable_data_crcs: the data section's CRC covers the metadata too, which no chunk CRC does
         self._writer = Writer(self._file, chunk_size=CHUNK_SIZE, compression=CompressionType.ZSTD,
@@ -78,11 +82,12 @@ class RecordingWriter:
         encoding = {True: COLUMNS_ENCODING, False: codec.MESSAGE_ENCODING}
         self.channels = {name: self._writer.register_channel(name, encoding[packed], schema_ids[kind])
                          for name, kind, packed in channels}
-        # the topic of every message -> (its channel, whether the channel holds columns)
-        self.route: dict[str, tuple[int, bool]] = {}
+        # the topic of every message -> (its channel, its index if the channel holds columns, else None)
+        self.packed = {self.channels[name] for name, _, packed in channels if packed}
+        self.route: dict[str, tuple[int, int | None]] = {}
         for name, kind in topics.channel_topics(self.n, moving):
             packed = topics.spec_columns_topic(kind)
-            self.route[name] = (self.channels[packed], True) if packed else (self.channels[name], False)
+            self.route[name] = (self.channels[packed], topics.robot_of(name)) if packed else (self.channels[name], None)
         text = scenario_json(scenario_dict)
         self._writer.add_metadata("scenario", {"json": text})
         self._writer.add_metadata("run", {"run_id": run_id, "n_robots": str(self.n), "tc": repr(tc)})
@@ -93,27 +98,37 @@ class RecordingWriter:
 
     def write_tick(self, tick: int, messages: list[tuple[str, dict[str, Any]]]) -> None:
         """Write one tick's messages in canonical order (events keep their relative order)."""
-        self._write(tick, [(topic, None, payload) for topic, payload in messages])
+        buckets: dict[int, list[Any]] = defaultdict(list)
+        route = self.route
+        for topic, payload in messages:
+            channel, index = route[topic]
+            buckets[channel].append((index, payload) if index is not None else codec.encode(payload))
+        self._write(tick, buckets)
 
     def write_encoded(self, tick: int, messages: list[tuple[str, bytes, dict[str, Any]]]) -> None:
         """As :meth:`write_tick` for messages already encoded and decoded (the logger's bus
         samples): the JSON channels get the bytes as received."""
-        self._write(tick, messages)
+        buckets: dict[int, list[Any]] = defaultdict(list)
+        route = self.route
+        for topic, data, payload in messages:
+            channel, index = route[topic]
+            buckets[channel].append((index, payload) if index is not None else data)
+        self._write(tick, buckets)
 
-    def _write(self, tick: int, messages: list[tuple[str, bytes | None, dict[str, Any]]]) -> None:
-        ordered = sorted(messages, key=lambda m: self.rank[m[0]])
+    def _write(self, tick: int, buckets: dict[int, list[Any]]) -> None:
+        """Write one tick: per channel the JSON messages, or the (index, payload) records of a
+        columns channel.  Channel ids follow the canonical order, so writing the channels in id
+        order is the canonical order."""
         log_time = tick * self.tick_ns
-        add, route = self._writer.add_message, self.route
-        packed: list[tuple[int, dict[str, Any]]] = []
-        for k, (topic, data, payload) in enumerate(ordered):
-            channel, in_columns = route[topic]
-            if in_columns:
-                packed.append((topics.robot_of(topic), payload))
-                if k + 1 == len(ordered) or route[ordered[k + 1][0]][0] != channel:  # the kind's last robot
-                    add(channel, log_time, columns.encode(packed), log_time, tick)
-                    packed = []
+        add = self._writer.add_message
+        for channel in sorted(buckets):
+            items = buckets[channel]
+            if channel in self.packed:
+                items.sort(key=lambda item: item[0])
+                add(channel, log_time, columns.encode(items), log_time, tick)
             else:
-                add(channel, log_time, codec.encode(payload) if data is None else data, log_time, tick)
+                for data in items:
+                    add(channel, log_time, data, log_time, tick)
         self.ticks_written = tick + 1
         if (tick + 1) % self.flush_every == 0:
             self._writer.flush()
@@ -252,10 +267,11 @@ def read_recording(path: str | Path) -> Recording:
         kind = kinds[topic]
         packed = topic in topics.COLUMNS
         indices = {i for spec in TABLE if spec.kind == kind for i in robots_of(spec, n, moving)}
+        shapes: dict[tuple[bool, bytes], columns.Shape] = {}
         for k, data in enumerate(datas):
             try:
                 if packed:
-                    for index, payload in columns.decode(data, kind, indices):
+                    for index, payload in columns.decode(data, kind, indices, shapes):
                         messages[topics.topic(kind, index)].append(payload)
                 else:
                     messages[topic].append(codec.check(kind, codec.decode(data)))
