@@ -276,6 +276,8 @@ def run(what: str, repeats: int) -> int:
         bench_scaling(Path(__file__).resolve().parent.parent / "campaigns" / "panel-vs-apf.yaml", repeats=repeats)
     elif what == "scale":
         bench_scale(repeats)
+    elif what == "recording":
+        bench_recording()
     return 0
 
 
@@ -299,6 +301,132 @@ def _tick_loop_cpu(scenario: Scenario) -> tuple[float, float]:
         _, previous = step_tick(world, robots, previous)
     ticks = world.tick + 1
     return (time.perf_counter() - start) / ticks, (time.process_time() - cpu) / ticks
+
+
+def children_cpu() -> float:
+    """CPU seconds of this process's waited-for children (the services of a bus run)."""
+    import resource
+
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
+
+
+def write_json_per_topic(path: Path, scenario_dict: dict, run_id: str, ticks: list[list[tuple[str, dict]]]) -> None:
+    """The recording layout before columns, for comparison: one JSON channel per topic, one
+    MCAP message per message, in canonical order (as RecordingWriter wrote them then)."""
+    from mcap.writer import CompressionType, Writer
+
+    from flowform_protocol import codec, topics
+    from flowform_protocol.recording import CHUNK_SIZE, INDEX_TYPES, LIBRARY, scenario_json
+
+    n = 1 + len(scenario_dict["formation"]["followers"])
+    moving = topics.moving_obstacles(scenario_dict)
+    rank, tick_ns = topics.topic_rank(n, moving), round(scenario_dict["tc"] * 1e9)
+    flush_every = max(1, round(1.0 / scenario_dict["tc"]))
+    with open(path, "wb") as stream:
+        writer = Writer(stream, chunk_size=CHUNK_SIZE, compression=CompressionType.ZSTD, index_types=INDEX_TYPES,
+                        enable_data_crcs=True)
+        writer.start(profile="", library=LIBRARY)
+        channel_list = topics.channel_topics(n, moving)
+        schemas = {kind: writer.register_schema(f"flowform.{kind}", codec.SCHEMA_ENCODING, codec.schema_bytes(kind))
+                   for kind in topics.KINDS if kind in {k for _, k in channel_list}}
+        channels = {topic: writer.register_channel(topic, codec.MESSAGE_ENCODING, schemas[kind])
+                    for topic, kind in channel_list}
+        text = scenario_json(scenario_dict)
+        writer.add_metadata("scenario", {"json": text})
+        writer.add_metadata("run", {"run_id": run_id, "n_robots": str(n), "tc": repr(scenario_dict["tc"])})
+        writer.add_attachment(0, 0, "scenario.json", "application/json", text.encode())
+        for tick, messages in enumerate(ticks):
+            for topic, payload in sorted(messages, key=lambda m: rank[m[0]]):
+                writer.add_message(channels[topic], tick * tick_ns, codec.encode(payload), tick * tick_ns, tick)
+            if (tick + 1) % flush_every == 0:
+                writer.flush()
+        writer.finish()
+
+
+def bench_recording(tmp: str | None = None) -> None:
+    """The recording side by side with the layout before columns: bytes per sim second and
+    write CPU per tick at n = 3, 10, 100; replay --check against the run (n = 100) and against
+    the co-simulation over the bus that made it (the paper run); the logger's memory."""
+    import tempfile
+
+    from flowform_cli.cosim import run_cosim
+    from flowform_cli.runner import robot_nodes, step_tick
+    from flowform_protocol.nodes import WorldNode
+    from flowform_protocol.recording import RecordingWriter, read_recording
+
+    with tempfile.TemporaryDirectory() as own:
+        work = Path(tmp or own)
+        print("recording: the same ticks written as columns (now) and as one JSON message per topic (before); "
+              "CPU time of the writer alone")
+        print("  robots  sim s   columns MB/sim-s  us/tick   JSON per topic MB/sim-s  us/tick   bytes ratio  "
+              "CPU ratio   120 s at n (columns / before)")
+        for n, seconds in ((3, 10.0), (10, 10.0), (100, 5.0)):
+            scenario = _scaled(n, seconds, "batched")
+            world, robots = WorldNode(scenario, "bench"), robot_nodes(scenario, "bench")
+            ticks: list[list[tuple[str, dict]]] = []
+            previous: dict[str, dict] = {}
+            while not world.done:
+                sent, previous = step_tick(world, robots, previous)
+                ticks.append(sent)
+            new, old = work / f"columns{n}.mcap", work / f"json{n}.mcap"
+            cpu = time.process_time()
+            writer = RecordingWriter(new, scenario.to_dict(), "bench")
+            for k, sent in enumerate(ticks):
+                writer.write_tick(k, sent)
+            writer.close()
+            new_cpu = time.process_time() - cpu
+            cpu = time.process_time()
+            write_json_per_topic(old, scenario.to_dict(), "bench", ticks)
+            old_cpu = time.process_time() - cpu
+            assert read_recording(new).messages == read_recording(old).messages
+            a, b = new.stat().st_size / seconds, old.stat().st_size / seconds
+            print(f"  {n:>6} {seconds:6g} {a / 1e6:18.3f} {new_cpu / len(ticks) * 1e6:8.0f} {b / 1e6:24.3f} "
+                  f"{old_cpu / len(ticks) * 1e6:8.0f} {b / a:13.2f} {old_cpu / new_cpu:10.1f}   "
+                  f"{a * 120 / 1e6:.0f} MB / {b * 120 / 1e6:.0f} MB")
+
+        # replay --check of the n = 100 recording against the in-process run that made it
+        path = work / "columns100.mcap"
+        start = time.process_time()
+        rec = read_recording(path)
+        read_cpu = time.process_time() - start
+        diff, compared, _, replay_cpu = _timed_replay(path)
+        scenario = _scaled(100, 5.0, "batched")
+        _, loop_cpu = _tick_loop_cpu(scenario)
+        print(f"replay --check, n = 100, 5 s: {replay_cpu:.2f} s CPU (reading {read_cpu:.2f} s), "
+              f"{'ok' if diff is None else diff}, {compared} comparisons; the in-process tick loop "
+              f"{loop_cpu * rec.ticks:.2f} s CPU ({loop_cpu * rec.ticks / replay_cpu:.2f}x)")
+
+        # replay --check of the paper run against the co-simulation over the bus that made it
+        cmds = _scale_commands(work, "paper", load_scenario(PAPER))
+        before = children_cpu()
+        result = run_cosim(cmds)
+        cosim_cpu = children_cpu() - before
+        if result.ok:
+            diff, _, replay, replay_cpu = _timed_replay(work / "paper.mcap")
+            print(f"replay --check of the paper run over the bus ({result.summary['ticks']} ticks, 3 robots): "
+                  f"{replay_cpu:.2f} s CPU ({replay:.2f} s wall), {'ok' if diff is None else diff}; the "
+                  f"co-simulation {cosim_cpu:.2f} s CPU in its processes ({result.wall_time:.2f} s wall): "
+                  f"{cosim_cpu / replay_cpu:.1f}x by CPU, {result.wall_time / replay:.1f}x by wall time")
+        else:
+            print(f"paper co-simulation failed: {result.errors[:1]}")
+
+        # the logger's resident memory over a bus run at n = 100 (as fast as possible)
+        mem_seconds = 10.0
+        samples: list[tuple[float, float]] = []
+        cmds = _scale_commands(work, "mem", _scaled(100, mem_seconds, "batched"), groups=4)
+        stop = _rss_sampler("scale-mem", "logger", samples)
+        result = run_cosim(cmds)
+        stop.set()
+        if samples:
+            tenth = max(1, len(samples) // 10)
+            early = statistics.median(m for _, m in samples[tenth:2 * tenth])
+            late_mb = statistics.median(m for _, m in samples[-2 * tenth:-tenth] or samples[-1:])
+            state = "ok" if result.ok else "failed"
+            print(f"logger resident memory, n = 100, {mem_seconds:g} s over the bus ({state}): "
+                  f"{early:.0f} MB early, {late_mb:.0f} MB late, peak {max(m for _, m in samples):.0f} MB "
+                  f"({len(samples)} samples over {samples[-1][0]:.0f} s); recording "
+                  f"{(work / 'mem.mcap').stat().st_size / 1e6:.1f} MB")
 
 
 def _scale_commands(tmp: Path, name: str, scenario: Scenario, realtime: bool = False,
@@ -365,15 +493,9 @@ def bench_scale(repeats: int, seconds: float = 1.0, plot: Path | None = Path("ou
     implementations, and over the bus with the followers in 4 group processes; then the
     realtime pace at n = 100, the recording, replay --check and the logger's memory."""
     import json
-    import resource
     import tempfile
 
     from flowform_cli.cosim import free_port, run_cosim, service_commands
-    from flowform_cli.runner import run_in_process
-
-    def children_cpu() -> float:
-        usage = resource.getrusage(resource.RUSAGE_CHILDREN)
-        return usage.ru_utime + usage.ru_stime
 
     sizes = (3, 10, 30, 100, 300)
     print(f"scale: per-tick cost, {seconds:g} s of the paper scenario per run (median of {repeats}); in process: "
@@ -433,53 +555,7 @@ def bench_scale(repeats: int, seconds: float = 1.0, plot: Path | None = Path("ou
         else:
             print(f"  co-simulation failed: {result.errors[:1]}")
 
-        # recording and replay at n = 100: bytes per sim second, write throughput, replay --check
-        rec_seconds = 10.0
-        scenario = _scaled(100, rec_seconds, "batched")
-        out = Path(tmp) / "rec.mcap"
-        cpu = time.process_time()
-        run = run_in_process(scenario, out, "bench")
-        run_cpu = time.process_time() - cpu
-        loop_wall, loop_cpu = _tick_loop_cpu(scenario)
-        loop = loop_wall * run.ticks
-        size = out.stat().st_size
-        diff, compared, replay, replay_cpu = _timed_replay(out)
-        print(f"recording, n = 100, {rec_seconds:g} s: {size / 1e6:.1f} MB = {size / rec_seconds / 1e6:.2f} MB per sim "
-              f"second ({size / rec_seconds * 120 / 1e6:.0f} MB for 120 s); run {run.wall_time:.2f} s of which "
-              f"recording {max(0.0, run.wall_time - loop):.2f} s "
-              f"({size / 1e6 / max(1e-9, run.wall_time - loop):.1f} MB/s)")
-        print(f"  CPU: run {run_cpu:.2f} s, of which recording {max(0.0, run_cpu - loop_cpu * run.ticks):.2f} s "
-              f"({size / 1e6 / max(1e-9, run_cpu - loop_cpu * run.ticks):.1f} MB/s)")
-        print(f"  replay --check: {replay:.2f} s ({replay_cpu:.2f} s CPU), {'ok' if diff is None else diff}, "
-              f"{compared} comparisons; the run took {run.wall_time:.2f} s ({run.wall_time / replay:.1f}x)")
-
-        # replay --check of the paper run against the co-simulation over the bus that made it
-        out = Path(tmp) / "paper.mcap"
-        cmds = _scale_commands(Path(tmp), "paper", load_scenario(PAPER))
-        before = children_cpu()
-        result = run_cosim(cmds)
-        cosim_cpu = children_cpu() - before
-        if result.ok:
-            diff, _, replay, replay_cpu = _timed_replay(out)
-            print(f"replay --check of the paper run ({result.summary['ticks']} ticks, 3 robots): {replay:.2f} s "
-                  f"({replay_cpu:.2f} s CPU), {'ok' if diff is None else diff}; the co-simulation took "
-                  f"{result.wall_time:.2f} s ({cosim_cpu:.2f} s CPU in its processes): "
-                  f"{result.wall_time / replay:.1f}x by wall time")
-
-        # the logger's resident memory over a bus run at n = 100 (as fast as possible)
-        mem_seconds = 30.0
-        samples: list[tuple[float, float]] = []
-        cmds = _scale_commands(Path(tmp), "mem", _scaled(100, mem_seconds, "batched"), groups=4)
-        stop = _rss_sampler("scale-mem", "logger", samples)
-        result = run_cosim(cmds)
-        stop.set()
-        if samples:
-            tenth = max(1, len(samples) // 10)
-            early = statistics.median(m for _, m in samples[tenth:2 * tenth])
-            late_mb = statistics.median(m for _, m in samples[-2 * tenth:-tenth] or samples[-1:])
-            print(f"logger resident memory, n = 100, {mem_seconds:g} s over the bus: {early:.0f} MB early, "
-                  f"{late_mb:.0f} MB late, peak {max(m for _, m in samples):.0f} MB ({len(samples)} samples); "
-                  f"recording {(Path(tmp) / 'mem.mcap').stat().st_size / 1e6:.1f} MB")
+        bench_recording(tmp)
 
     if plot is not None and rows:
         import matplotlib

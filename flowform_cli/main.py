@@ -158,8 +158,9 @@ def _parser() -> argparse.ArgumentParser:
 
     p = add("bench", "benchmarks; print medians and ratios",
             "flowform bench panel\nflowform bench runner\nflowform bench bus --repeats 3\n"
-            "flowform bench preflight\nflowform bench sweep --repeats 2\nflowform bench scale")
-    p.add_argument("what", choices=["panel", "runner", "bus", "preflight", "sweep", "scale"])
+            "flowform bench preflight\nflowform bench sweep --repeats 2\nflowform bench scale\n"
+            "flowform bench recording")
+    p.add_argument("what", choices=["panel", "runner", "bus", "preflight", "sweep", "scale", "recording"])
     p.add_argument("--repeats", type=count(1, limits.MAX_REPEATS), default=5)
     return parser
 
