@@ -27,8 +27,11 @@ same messages give the same bytes.
 
 from __future__ import annotations
 
+import array
 import copy
 import itertools
+import math
+import sys
 from collections.abc import Collection
 from typing import Any
 
@@ -105,7 +108,7 @@ def encode(records: list[tuple[int, Payload]]) -> bytes:
             shapes.append((part, names, columns, _widths(columns)))  # type: ignore[arg-type]
     shapes.sort(key=lambda shape: shape[0][0])
     use = [0] * len(records)
-    templates, blocks = [], []
+    templates, floats = [], array.array("d")
     for t, (positions, names, columns, widths) in enumerate(shapes):
         for p in positions:
             use[p] = t
@@ -113,14 +116,18 @@ def encode(records: list[tuple[int, Payload]]) -> bytes:
         for name, column, width in zip(names, columns, widths, strict=True):
             if width is None:
                 template[name] = column[0]
-                continue
-            template[name] = None if width == 0 else [None] * width
-            values = np.array(column, dtype="<f8")
-            blocks.append(values if width == 0 else values.T.ravel())
+            elif width == 0:
+                template[name] = None
+                floats.extend(column)
+            else:
+                template[name] = [None] * width
+                floats.extend(itertools.chain.from_iterable(zip(*column, strict=True)))  # element by element
         templates.append(template)
-    floats = np.concatenate(blocks) if blocks else np.zeros(0, dtype="<f8")
-    if not np.isfinite(floats).all():
+    if not math.isfinite(sum(floats)) and not all(map(math.isfinite, floats)):  # (a finite sum can overflow)
         raise ValueError("Out of range float values are not JSON compliant")
+    if sys.byteorder != "little":
+        floats.byteswap()
+    raw = floats.tobytes()
     common = {name: templates[0][name] for name in COMMON if templates and name in templates[0]}
     if len(common) == len(COMMON) and all(tuple(t)[:len(COMMON)] == COMMON and all(
             t[name] == value and type(t[name]) is type(value) for name, value in common.items()) for t in templates):
@@ -129,7 +136,7 @@ def encode(records: list[tuple[int, Payload]]) -> bytes:
         common = {}
     first = codec.encode(common)
     shape = codec.encode({"robots": [robot for robot, _ in records], "records": templates, "use": use})
-    return first + b"\n" + shape + b"\n" + floats.view(np.uint8).reshape(-1, 8).T.tobytes()
+    return b"".join([first, b"\n", shape, b"\n", *(raw[byte::8] for byte in range(8))])  # byte-shuffled
 
 
 def _slots(template: Payload) -> list[tuple[str, int | None]]:
