@@ -71,18 +71,38 @@ class Checker:
     """Accumulates the earliest difference between recorded and replayed messages."""
 
     def __init__(self, recording: Recording) -> None:
-        self.recorded = {t: _by_tick(m) for t, m in recording.messages.items()}
+        # a topic with one message a tick from tick 0 (most of them) is kept as its list, indexed
+        # by tick; any other by tick
+        self.dense = {t: m for t, m in recording.messages.items() if [x["tick"] for x in m] == list(range(len(m)))}
+        self.recorded = {t: _by_tick(m) for t, m in recording.messages.items() if t not in self.dense}
         self.moving = topics.moving_obstacles(recording.scenario)
         self.rank = topics.topic_rank(recording.n_robots, self.moving)
         self.first: Difference | None = None
         self.compared = 0
 
+    def at(self, topic: str, tick: int) -> list[dict]:
+        """The recorded messages of ``topic`` at ``tick``."""
+        dense = self.dense.get(topic)
+        if dense is not None:
+            return dense[tick:tick + 1] if tick >= 0 else []
+        return self.recorded.get(topic, {}).get(tick, [])
+
     def compare(self, tick: int, produced: list[Message], topics_expected: list[str]) -> None:
+        seen: set[str] = set()
+        for topic, payload in produced:  # the usual case first: one message a topic, each as recorded
+            recorded = self.at(topic, tick)
+            if topic in seen or len(recorded) != 1 or recorded[0] != payload:
+                break
+            seen.add(topic)
+        else:
+            if not any(topic not in seen and self.at(topic, tick) for topic in topics_expected):
+                self.compared += len(seen.union(topics_expected))
+                return
         got: dict[str, list[dict]] = defaultdict(list)
         for topic, payload in produced:
             got[topic].append(payload)
         for topic in sorted(set(topics_expected) | set(got), key=lambda t: self.rank.get(t, 1 << 30)):
-            rec = self.recorded.get(topic, {}).get(tick, [])
+            rec = self.at(topic, tick)
             rep = got.get(topic, [])
             self.compared += 1
             for a, b in zip(rec + [None] * len(rep), rep + [None] * len(rec), strict=True):
@@ -93,7 +113,7 @@ class Checker:
                     return
 
     def recorded_one(self, topic: str, tick: int) -> dict | None:
-        items = self.recorded.get(topic, {}).get(tick, [])
+        items = self.at(topic, tick)
         return items[0] if items else None
 
     def input_frame(self, robot: int, tick: int) -> dict[str, dict] | None:
