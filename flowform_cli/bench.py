@@ -412,20 +412,17 @@ def bench_recording(tmp: str | None = None) -> None:
             print(f"paper co-simulation failed: {result.errors[:1]}")
 
         # the logger's resident memory over a bus run at n = 100 (as fast as possible)
-        mem_seconds = 10.0
+        mem_seconds = 20.0
         samples: list[tuple[float, float]] = []
         cmds = _scale_commands(work, "mem", _scaled(100, mem_seconds, "batched"), groups=4)
         stop = _rss_sampler("scale-mem", "logger", samples)
         result = run_cosim(cmds)
         stop.set()
         if samples:
-            tenth = max(1, len(samples) // 10)
-            early = statistics.median(m for _, m in samples[tenth:2 * tenth])
-            late_mb = statistics.median(m for _, m in samples[-2 * tenth:-tenth] or samples[-1:])
             state = "ok" if result.ok else "failed"
-            print(f"logger resident memory, n = 100, {mem_seconds:g} s over the bus ({state}): "
-                  f"{early:.0f} MB early, {late_mb:.0f} MB late, peak {max(m for _, m in samples):.0f} MB "
-                  f"({len(samples)} samples over {samples[-1][0]:.0f} s); recording "
+            series = ", ".join(f"{samples[round(q * (len(samples) - 1))][1]:.0f}" for q in np.linspace(0, 1, 11))
+            print(f"logger resident memory, n = 100, {mem_seconds:g} s over the bus ({state}), MB at every tenth of "
+                  f"the {samples[-1][0]:.0f} s from its start: {series}; recording "
                   f"{(work / 'mem.mcap').stat().st_size / 1e6:.1f} MB")
 
 
