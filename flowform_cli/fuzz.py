@@ -294,12 +294,13 @@ def _crafted(rng: random.Random, base: Path, out: Path) -> None:
     """A recording written with the MCAP writer, with one hostile part."""
     from mcap.writer import CompressionType, Writer
 
-    from flowform_protocol.recording import read_recording, scenario_json
+    from flowform_protocol import columns, topics
+    from flowform_protocol.recording import COLUMNS_ENCODING, read_recording, scenario_json
 
     rec = read_recording(base)
     scenario = rec.scenario
     run = dict(rec.run)
-    kind = rng.randrange(10)
+    kind = rng.randrange(11)
     scenario_text = scenario_json(scenario)
     data_of: Callable[[dict], bytes] = lambda m: json.dumps(m).encode()  # noqa: E731
     keep = rec.messages
@@ -331,6 +332,8 @@ def _crafted(rng: random.Random, base: Path, out: Path) -> None:
         data_of = lambda m: b"[1, 2, 3]"  # noqa: E731
     elif kind == 8:  # messages with their keys dropped
         data_of = lambda m: json.dumps({k: v for k, v in m.items() if rng.random() < 0.5}).encode()  # noqa: E731
+    elif kind == 10:  # poses in columns, some messages with a byte changed (their chunk CRC made for it)
+        keep = {t: m for t, m in keep.items() if topics.kind_of(t) != "pose"}
     else:
         scenario = {"name": "x"}
         scenario_text = json.dumps(scenario)
@@ -344,6 +347,14 @@ def _crafted(rng: random.Random, base: Path, out: Path) -> None:
         for topic, msgs in keep.items():
             for tick, m in enumerate(msgs[:200]):
                 writer.add_message(channels[topic], tick, data_of(m), tick, tick)
+        if kind == 10:
+            packed = writer.register_channel("/robot/*/pose", COLUMNS_ENCODING, schema)
+            for tick in range(min(200, rec.ticks)):
+                data = bytearray(columns.encode([(i, rec.messages[topics.pose(i)][tick])
+                                                 for i in range(1, rec.n_robots + 1)]))
+                if rng.random() < 0.2:
+                    data[rng.randrange(len(data))] = rng.randrange(256)
+                writer.add_message(packed, tick, bytes(data), tick, tick)
         writer.finish()
 
 
