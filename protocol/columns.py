@@ -6,19 +6,23 @@ robot.  Why: at n = 100 a tick has about 400 such messages; one MCAP record each
 CPU than the tick itself, and their float digits compress to about 8 bytes a number, where
 the numbers' own bytes, grouped by field and by byte position, compress to about 5.
 
-Layout of a columns message (bytes)::
+Layout of a columns message (bytes; also in protocol/README.md, Recordings)::
 
-    header JSON  b"\\n"  float block
+    first line  b"\n"  second line  b"\n"  float block
 
-* header: ``{"robots": [i, ...], "records": [template, ...], "use": [t, ...]}`` -- the robots
-  (topic indices) in increasing order; one template per distinct record shape; ``use[r]``: the
-  template of ``robots[r]``.  A template is the record's JSON object with every float replaced
-  by ``null`` and every list of floats by a list of ``null`` (messages never hold null: a field
-  left at None is left out); everything else (run_id, tick, status, ...) is in it as is.
+* first line: ``{"run_id": ..., "tick": k}``, the fields every record starts with, stated once
+  (``{}`` if the records do not all start with the same two);
+* second line: ``{"robots": [i, ...], "records": [template, ...], "use": [t, ...]}`` -- the
+  robots (topic indices) in increasing order; one template per distinct record shape;
+  ``use[r]``: the template of ``robots[r]``.  A template is the record's JSON object (without
+  the first line's fields) with every float replaced by ``null`` and every list of floats by a
+  list of ``null`` (messages never hold null: a field left at None is left out); everything
+  else (status, leader, safety, ...) is in it as is.  It rarely changes from tick to tick, so
+  a reader parses it once;
 * float block: the floats of template 0's robots, then template 1's, ...; within a template
-  field by field (a list field element by element), robot by robot: an (N,) array of IEEE-754
-  doubles, stored byte-shuffled (byte 0 of every double, then byte 1, ..., byte 7; little
-  endian), which is what lets zstd find the repeated sign, exponent and leading mantissa bits.
+  field by field (a list field element by element), robot by robot: N IEEE-754 doubles, stored
+  byte-shuffled (byte 0 of every double, then byte 1, ..., byte 7; little endian), which is
+  what lets zstd find the repeated sign, exponent and leading mantissa bits.
 
 A record rebuilt from its template and its floats is the message that was written, value for
 value and key for key (so it encodes to the same JSON bytes); encoding is deterministic, so the
