@@ -88,6 +88,9 @@ COMMON = ("run_id", "tick")
 def encode(records: list[tuple[int, Payload]]) -> bytes:
     """One columns message of ``records``: (robot, payload), robots increasing.  ValueError for
     a float that is NaN or infinite (it is not JSON)."""
+    robots = [robot for robot, _ in records]
+    if any(a >= b for a, b in itertools.pairwise(robots)):
+        raise ValueError(f"columns: robots must be increasing, got {robots[:20]}")  # one message a robot a tick
     names_of = [tuple(payload) for _, payload in records]
     groups: dict[tuple[str, ...], list[int]] = {}  # field names -> positions in records
     if len(set(names_of)) == 1:
@@ -139,7 +142,7 @@ def encode(records: list[tuple[int, Payload]]) -> bytes:
     else:
         common = {}
     first = codec.encode(common)
-    shape = codec.encode({"robots": [robot for robot, _ in records], "records": templates, "use": use})
+    shape = codec.encode({"robots": robots, "records": templates, "use": use})
     return b"".join([first, b"\n", shape, b"\n", *(raw[byte::8] for byte in range(8))])  # byte-shuffled
 
 

@@ -47,9 +47,11 @@ def test_re_linked_bearings_and_estimates_with_and_without_excitation():
     _round_trip("estimate", _records(estimates))
 
 
-def test_a_non_finite_float_is_refused_as_json_refuses_it():
+def test_a_non_finite_float_or_a_robot_twice_is_refused():
     with pytest.raises(ValueError, match="not JSON compliant"):
         columns.encode(_records([Command(2, "r", 0, math.nan, 0.0)]))
+    with pytest.raises(ValueError, match="increasing"):
+        columns.encode(_records([Command(2, "r", 0, 0.5, 0.0), Command(2, "r", 0, 0.5, 0.0)]))
 
 
 def test_malformed_columns_are_one_line():
