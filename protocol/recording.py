@@ -3,7 +3,10 @@
 Layout (deterministic: the same messages give the same bytes)
     header      profile "", library "flowform"
     schemas     one per message kind the run has channels of, encoding ``jsonschema`` (the files in protocol/schemas)
-    channels    one per topic, registered in canonical order (flowform_protocol.topics), encoding ``json``
+    channels    registered in canonical order (topics.recorded_channels): one per topic, encoding
+                ``json``, except the every-tick per-robot kinds (spec.in_columns: poses, bearings,
+                commands, estimates, moving obstacles), one channel each (``/robot/*/pose``), encoding
+                ``flowform.columns``: one message per tick holding every robot's (protocol/columns.py)
     metadata    ``scenario`` {"json": normalised scenario}, ``run`` {"run_id", "n_robots", "tc"}
     attachment  ``scenario.json`` (the same JSON, for tools that read attachments)
     messages    tick by tick in canonical order; log_time = publish_time = sim time in ns
@@ -12,7 +15,9 @@ Layout (deterministic: the same messages give the same bytes)
                 last whole second.
     summary     chunk, attachment and metadata indexes (no per-message index), statistics
 
-Reading uses the sequential stream reader, so a truncated file (no summary) yields every
+Reading gives every message by its topic (``/robot/5/pose``) whichever way it was stored, so
+recordings made before columns (one JSON channel per topic) read as before.  Reading uses the
+sequential stream reader, so a truncated file (no summary) yields every
 complete chunk and is flagged ``truncated``; it checks every CRC (chunks, and the data
 section of a complete file), so changed bytes are refused rather than read.
 """
@@ -36,7 +41,8 @@ from zstandard import ZstdError
 
 from flowform import limits
 from flowform.scenario import ScenarioError, scenario_from_dict
-from flowform_protocol import codec, topics
+from flowform_protocol import codec, columns, topics
+from flowform_protocol.spec import TABLE, robots_of
 
 LIBRARY = "flowform"
 CHUNK_SIZE = 4 * 1024 * 1024  # bytes; chunks normally close on the sim-time schedule first
@@ -44,6 +50,8 @@ CHUNK_SIZE = 4 * 1024 * 1024  # bytes; chunks normally close on the sim-time sch
 #: uncompressed bytes a message (about a third of a 100-robot recording), and every reader
 #: of ours reads chunks in order; a chunk's index still gives its time range.
 INDEX_TYPES = IndexType.CHUNK | IndexType.ATTACHMENT | IndexType.METADATA
+#: The message encoding of a channel stored in columns (protocol/columns.py).
+COLUMNS_ENCODING = "flowform.columns"
 
 
 def scenario_json(scenario_dict: dict[str, Any]) -> str:
@@ -61,19 +69,25 @@ class RecordingWriter:
         self.tick_ns = round(tc * 1e9)
         self.flush_every = max(1, round(1.0 / tc))
         moving = topics.moving_obstacles(scenario_dict)
-        self.rank = topics.topic_rank(self.n, moving)
         self._file: BinaryIO = open(self.path, "wb")  # noqa: SIM115 - closed in close()
         # enable_data_crcs: the data section's CRC covers the metadata too, which no chunk CRC does
         self._writer = Writer(self._file, chunk_size=CHUNK_SIZE, compression=CompressionType.ZSTD,
                               index_types=INDEX_TYPES, enable_data_crcs=True)
         self._writer.start(profile="", library=LIBRARY)
-        channels = topics.channel_topics(self.n, moving)
-        used = {kind for _, kind in channels}  # a schema per kind this run has channels of
+        channels = topics.recorded_channels(self.n, moving)
+        used = {kind for _, kind, _ in channels}  # a schema per kind this run has channels of
         schema_ids = {kind: self._writer.register_schema(f"flowform.{kind}", codec.SCHEMA_ENCODING,
                                                          codec.schema_bytes(kind))
                       for kind in topics.KINDS if kind in used}
-        self.channels = {topic: self._writer.register_channel(topic, codec.MESSAGE_ENCODING, schema_ids[kind])
-                         for topic, kind in channels}
+        encoding = {True: COLUMNS_ENCODING, False: codec.MESSAGE_ENCODING}
+        self.channels = {name: self._writer.register_channel(name, encoding[packed], schema_ids[kind])
+                         for name, kind, packed in channels}
+        # the topic of every message -> (its channel, its index if the channel holds columns, else None)
+        self.packed = {self.channels[name] for name, _, packed in channels if packed}
+        self.route: dict[str, tuple[int, int | None]] = {}
+        for name, kind in topics.channel_topics(self.n, moving):
+            packed = topics.spec_columns_topic(kind)
+            self.route[name] = (self.channels[packed], topics.robot_of(name)) if packed else (self.channels[name], None)
         text = scenario_json(scenario_dict)
         self._writer.add_metadata("scenario", {"json": text})
         self._writer.add_metadata("run", {"run_id": run_id, "n_robots": str(self.n), "tc": repr(tc)})
@@ -84,20 +98,37 @@ class RecordingWriter:
 
     def write_tick(self, tick: int, messages: list[tuple[str, dict[str, Any]]]) -> None:
         """Write one tick's messages in canonical order (events keep their relative order)."""
-        ordered = sorted(messages, key=lambda m: self.rank[m[0]])
-        log_time = tick * self.tick_ns
-        for topic, payload in ordered:
-            self._writer.add_message(self.channels[topic], log_time, codec.encode(payload), log_time, tick)
-        self.ticks_written = tick + 1
-        if (tick + 1) % self.flush_every == 0:
-            self._writer.flush()
+        buckets: dict[int, list[Any]] = defaultdict(list)
+        route = self.route
+        for topic, payload in messages:
+            channel, index = route[topic]
+            buckets[channel].append((index, payload) if index is not None else codec.encode(payload))
+        self._write(tick, buckets)
 
-    def write_encoded(self, tick: int, messages: list[tuple[str, bytes]]) -> None:
-        """As :meth:`write_tick` for messages already encoded (the logger's bus samples)."""
-        ordered = sorted(messages, key=lambda m: self.rank[m[0]])
+    def write_encoded(self, tick: int, messages: list[tuple[str, bytes, dict[str, Any]]]) -> None:
+        """As :meth:`write_tick` for messages already encoded and decoded (the logger's bus
+        samples): the JSON channels get the bytes as received."""
+        buckets: dict[int, list[Any]] = defaultdict(list)
+        route = self.route
+        for topic, data, payload in messages:
+            channel, index = route[topic]
+            buckets[channel].append((index, payload) if index is not None else data)
+        self._write(tick, buckets)
+
+    def _write(self, tick: int, buckets: dict[int, list[Any]]) -> None:
+        """Write one tick: per channel the JSON messages, or the (index, payload) records of a
+        columns channel.  Channel ids follow the canonical order, so writing the channels in id
+        order is the canonical order."""
         log_time = tick * self.tick_ns
-        for topic, data in ordered:
-            self._writer.add_message(self.channels[topic], log_time, data, log_time, tick)
+        add = self._writer.add_message
+        for channel in sorted(buckets):
+            items = buckets[channel]
+            if channel in self.packed:
+                items.sort(key=lambda item: item[0])
+                add(channel, log_time, columns.encode(items), log_time, tick)
+            else:
+                for data in items:
+                    add(channel, log_time, data, log_time, tick)
         self.ticks_written = tick + 1
         if (tick + 1) % self.flush_every == 0:
             self._writer.flush()
@@ -203,7 +234,8 @@ def read_recording(path: str | Path) -> Recording:
                     raw[channels[record.channel_id][0]].append(record.data)
                 elif isinstance(record, Channel):
                     try:
-                        channels[record.id] = (record.topic, topics.kind_of(record.topic))
+                        channels[record.id] = (record.topic, topics.COLUMNS.get(record.topic)
+                                               or topics.kind_of(record.topic))
                     except ValueError as exc:
                         raise RecordingError(f"{path}: corrupt: {_clip(str(exc))}") from None
                 elif isinstance(record, Metadata):
@@ -230,10 +262,19 @@ def read_recording(path: str | Path) -> Recording:
     scenario, run = _check_metadata(path, metadata, attachment)
     messages: dict[str, list[dict[str, Any]]] = defaultdict(list)
     kinds = dict(channels.values())
+    n, moving = int(run["n_robots"]), topics.moving_obstacles(scenario)
     for topic, datas in raw.items():
+        kind = kinds[topic]
+        packed = topic in topics.COLUMNS
+        indices = {i for spec in TABLE if spec.kind == kind for i in robots_of(spec, n, moving)}
+        shapes: dict[tuple[bool, bytes], columns.Shape] = {}
         for k, data in enumerate(datas):
             try:
-                messages[topic].append(codec.check(kinds[topic], codec.decode(data)))
+                if packed:
+                    for index, payload in columns.decode(data, kind, indices, shapes):
+                        messages[topics.topic(kind, index)].append(payload)
+                else:
+                    messages[topic].append(codec.check(kind, codec.decode(data)))
             except codec.MessageError as exc:
                 raise RecordingError(f"{path}: corrupt: {topic} message {k}: {_clip(str(exc))}") from None
     truncated = not finished
