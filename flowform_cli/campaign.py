@@ -51,6 +51,7 @@ from typing import Any
 import numpy as np
 import yaml
 
+from flowform import safe_yaml
 from flowform.random_fields import random_field
 from flowform.randomness import derive_seed
 from flowform.scenario import ScenarioError, load_scenario, scenario_from_dict
@@ -89,9 +90,11 @@ def load_campaign(path: str | Path) -> Campaign:
     """Read, validate and expand a campaign file (raises :class:`CampaignError`)."""
     path = Path(path)
     try:
-        raw = yaml.safe_load(path.read_text(encoding="utf-8"))
+        raw = safe_yaml.load(safe_yaml.read_text(path))  # bounded, no duplicate keys (flowform/limits.py)
     except OSError as exc:
         raise CampaignError(f"{path}: cannot read: {exc.strerror or exc}") from None
+    except safe_yaml.InputError as exc:
+        raise CampaignError(f"{path}: {exc}") from None
     except yaml.YAMLError as exc:
         raise CampaignError(f"{path}: not valid YAML: {getattr(exc, 'problem', None) or exc}") from None
     return expand(raw, path)

@@ -220,6 +220,21 @@ def test_bad_compose_files_are_one_line(tmp_path):
              "at most 64")
 
 
+def test_bad_campaign_files_are_one_line(tmp_path):
+    """Campaign files go through the same bounded YAML loader as scenarios and compose files."""
+    campaign = (ROOT / "campaigns" / "panel-vs-apf.yaml").read_bytes()
+    work = tmp_path / "out"
+    _refused(["sweep", str(_write(tmp_path, b"\xff" + campaign, "c.yaml")), "--out", str(work)], "c.yaml", "not UTF-8")
+    _refused(["sweep", str(_write(tmp_path, b"name: a\nname: b\n", "c.yaml")), "--out", str(work)],
+             "c.yaml", "duplicate key 'name'")
+    _refused(["sweep", str(_write(tmp_path, b"axes: " + b"[" * 5000 + b"]" * 5000, "c.yaml")), "--out", str(work)],
+             "nested deeper than")
+    lines = ["a0: &a0 [1, 2, 3, 4, 5, 6, 7, 8, 9, 10]"]
+    lines += [f"a{i}: &a{i} [" + ", ".join([f"*a{i - 1}"] * 10) + "]" for i in range(1, 9)]
+    _refused(["sweep", str(_write(tmp_path, ("\n".join(lines) + "\n").encode(), "c.yaml")), "--out", str(work)],
+             "items")
+
+
 # -- recordings are never lost ---------------------------------------------------------------
 def test_run_refuses_to_overwrite_a_recording_without_force(tmp_path):
     out = tmp_path / "run.mcap"
