@@ -21,6 +21,9 @@ MAX_TEXT = 200
 #: |x| of any scenario number (m, m/s, m^2/s, gains, variances): 1e6 leaves squares and
 #: products of several far from overflow.
 MAX_MAGNITUDE = 1.0e6
+#: The largest magnitude of any number in a bus message or recording (a covariance, a
+#: condition number <= MAX_CONDITION...): larger, or not finite, the message is refused.
+MAX_WIRE_NUMBER = 1.0e15
 #: Seeds are unsigned 63-bit integers (numpy's generators take any non-negative integer).
 MAX_SEED = 2**63 - 1
 #: The clock tick tc, s.

@@ -11,6 +11,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -31,6 +32,7 @@ class CosimResult:
     errors: list[str] = field(default_factory=list)
     summary: dict = field(default_factory=dict)
     wall_time: float = 0.0
+    stderr: dict[str, str] = field(default_factory=dict)  # every process's whole stderr
 
 
 #: Listening ports are drawn below the kernel's ephemeral range (32768-60999 on Linux): a port
@@ -67,7 +69,8 @@ def service_commands(scenario_path: Path, scenario: Scenario, out: Path, run_id:
         return [sys.executable, "-m", f"flowform_services.{name}"]
 
     common = ["--run-id", run_id, "--tick-timeout", str(tick_timeout)]
-    world = service("world") + ["--scenario", str(scenario_path), "--listen", endpoint, "--progress"] + common
+    world = (service("world") + ["--scenario", str(scenario_path), "--listen", endpoint, "--progress", "--supervised"]
+             + common)
     if seed is not None:
         world += ["--seed", str(seed)]
     if followers is not None:
@@ -102,13 +105,21 @@ def follower_groups(n_robots: int, groups: int | None) -> list[list[int]]:
 
 
 def run_cosim(commands: dict[str, list[str]], progress=None, env: dict | None = None,
-              grace: float = 10.0, expendable: frozenset[str] = frozenset()) -> CosimResult:
+              grace: float = 10.0, expendable: frozenset[str] = frozenset(),
+              stall: float | None = None) -> CosimResult:
     """Run the processes to the end; ``progress(tick, wall)`` is fed from the world.  A process
     in ``expendable`` that fails does not stop the others (followers, when the world re-links
-    the cascade around a lost one: formation.on_loss)."""
+    the cascade around a lost one: formation.on_loss).
+
+    The launcher sees what no service can: a process killed by a signal (at once), or one
+    stopped for more than ``stall`` seconds (the tick timeout).  It tells the world (which was
+    started with --supervised: one line on its stdin), so the world records the fault with its
+    tick, and names that process first in ``errors``: "follower-3: killed (SIGKILL) at tick 57".
+    A stopped process is killed once reported; no process is left behind."""
     start = time.perf_counter()
     procs: dict[str, subprocess.Popen] = {}
     summary: dict = {}
+    last_tick = [-1]
     env = {**os.environ, **(env or {})}
 
     def read_world(stream) -> None:
@@ -117,28 +128,63 @@ def run_cosim(commands: dict[str, list[str]], progress=None, env: dict | None = 
                 msg = json.loads(line)
             except json.JSONDecodeError:
                 continue
+            if not isinstance(msg, dict):
+                continue
             if "done" in msg:
                 summary.update(msg)
-            elif progress is not None:
-                progress(msg["tick"], msg["wall"])
+            elif "tick" in msg:
+                last_tick[0] = msg["tick"]
+                if progress is not None:
+                    progress(msg["tick"], msg["wall"])
+
+    causes: dict[str, str] = {}  # process -> what the launcher saw, in the order seen
+    stopped_since: dict[str, float] = {}
+    ours: set[str] = set()  # processes the launcher signalled itself
+
+    def tell_world(name: str, what: str) -> None:
+        causes[name] = f"{name}: {what}"
+        world = procs.get("world")
+        if name != "world" and world is not None and world.poll() is None and world.stdin is not None:
+            with contextlib.suppress(OSError, ValueError):
+                world.stdin.write(f"{name} {what}\n")
+                world.stdin.flush()
 
     # stderr to files, never a pipe that could fill; closed below
     logs = {name: tempfile.TemporaryFile(mode="w+") for name in commands}  # noqa: SIM115
+    failed_at: float | None = None
     try:
         for name, cmd in commands.items():
             procs[name] = subprocess.Popen(cmd, stdout=subprocess.PIPE if name == "world" else subprocess.DEVNULL,
+                                           stdin=subprocess.PIPE if name == "world" else subprocess.DEVNULL,
                                            stderr=logs[name], text=True, env=env, start_new_session=True)
             if name == "world":
                 reader = threading.Thread(target=read_world, args=(procs[name].stdout,), daemon=True)
                 reader.start()
-        failed_at: float | None = None
         while True:
             codes = {name: p.poll() for name, p in procs.items()}
             if all(c is not None for c in codes.values()):
                 break
-            if failed_at is None and any(c not in (None, 0) for n, c in codes.items() if n not in expendable):
-                failed_at = time.monotonic()  # give the others a moment to record and close
-            if failed_at is not None and time.monotonic() - failed_at > grace:
+            now = time.monotonic()
+            for name, code in codes.items():
+                if code is not None and code < 0 and name not in causes and name not in ours:
+                    tell_world(name, f"killed ({_signal_name(-code)})")
+                if code is None and stall is not None:
+                    if _stopped(procs[name].pid):
+                        stopped_since.setdefault(name, now)
+                        if now - stopped_since[name] > stall and name not in causes:
+                            tell_world(name, f"stopped (SIGSTOP) for {now - stopped_since[name]:.1f} s")
+                            ours.add(name)
+                            procs[name].kill()  # a stopped process would never leave by itself
+                    else:
+                        stopped_since.pop(name, None)
+            failing = causes or any(c not in (None, 0) for n, c in codes.items() if n not in expendable)
+            if failed_at is None and failing:
+                failed_at = now  # give the others a moment to record and close
+            world_gone = codes.get("world") is not None
+            others_gone = all(c is not None for n, c in codes.items() if n != "world")
+            # the world leads the shutdown; without it (or when it alone is left) there is none
+            wait = grace if not (world_gone or others_gone) else min(grace, 3.0)
+            if failed_at is not None and now - failed_at > wait:
                 break
             time.sleep(0.05)
     except KeyboardInterrupt:
@@ -154,16 +200,63 @@ def run_cosim(commands: dict[str, list[str]], progress=None, env: dict | None = 
         _wait_all(procs, grace)
         raise
     finally:
+        for name, p in procs.items():
+            if p.poll() is None:
+                ours.add(name)
+                if _stopped(p.pid):  # hung: named as such, and killed (a stop defers SIGTERM)
+                    causes.setdefault(name, f"{name}: stopped (SIGSTOP)")
+                    p.kill()
         _stop_all(procs, grace)
-    errors = []
-    for name, p in procs.items():
+    lines_of = {}
+    for name in procs:
         logs[name].seek(0)
-        lines = logs[name].read().strip().splitlines()
+        lines_of[name] = logs[name].read().strip().splitlines()
         logs[name].close()
-        if p.returncode not in (0, None) and name not in expendable:
+    errors = [_with_tick(cause, lines_of, last_tick[0]) for cause in causes.values()]
+    for name, p in procs.items():
+        lines = lines_of[name]
+        if p.returncode not in (0, None) and name not in expendable and name not in causes:
             errors.append(lines[-1] if lines else f"{name}: exited with code {p.returncode}")
-    ok = all(p.returncode == 0 for name, p in procs.items() if name not in expendable)
-    return CosimResult(ok, errors, summary, time.perf_counter() - start)
+    ok = not causes and all(p.returncode == 0 for name, p in procs.items() if name not in expendable)
+    if causes and set(causes) <= expendable and all(p.returncode == 0 for n, p in procs.items() if n not in expendable):
+        ok = True  # a lost follower the world re-linked around
+    return CosimResult(ok, errors, summary, time.perf_counter() - start,
+                       {name: "\n".join(lines) for name, lines in lines_of.items()})
+
+
+_TICK = re.compile(r"\b(at|for|after) tick (-?\d+)")
+
+
+def _with_tick(cause: str, lines_of: dict[str, list[str]], progress_tick: int) -> str:
+    """``cause`` with the tick it happened at: the one the world's fault line names (it saw the
+    same fault), else the logger's or a robot's "after tick k" plus one, else the world's
+    last progress line; a fault before any tick is at start-up."""
+    for name in ["world", "logger"] + [n for n in lines_of if n not in ("world", "logger")]:
+        for line in reversed(lines_of.get(name, [])[-3:]):
+            found = _TICK.findall(line)
+            if found:
+                word, tick = found[-1]
+                k = int(tick) + (1 if word == "after" else 0)
+                return f"{cause} at tick {max(k, 0)}" + (" (start-up)" if "(start-up)" in line else "")
+    if progress_tick >= 0:
+        return f"{cause} after tick {progress_tick}"
+    return f"{cause} during start-up (tick 0)"
+
+
+def _signal_name(number: int) -> str:
+    try:
+        return signal.Signals(number).name
+    except ValueError:
+        return f"signal {number}"
+
+
+def _stopped(pid: int) -> bool:
+    """Whether the process is stopped (SIGSTOP: state T in /proc/<pid>/stat)."""
+    try:
+        with open(f"/proc/{pid}/stat") as stream:
+            return stream.read().rpartition(")")[2].split()[0] in ("T", "t")
+    except (OSError, IndexError):
+        return False
 
 
 def _wait_all(procs: dict[str, subprocess.Popen], timeout: float) -> None:

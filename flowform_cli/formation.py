@@ -10,7 +10,6 @@ from __future__ import annotations
 from urllib.parse import quote
 
 from flowform_cli.errors import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_OK
-from flowform_protocol import codec
 from flowform_services.bus import Bus, ServiceError
 
 
@@ -23,7 +22,7 @@ def send_formation(run_id: str, connect: str, setpoints: list[str], timeout: flo
         print(f"flowform formation: error: {exc}")
         return EXIT_FAILED
     try:
-        answer = codec.decode(bus.query("formation", timeout, quote(text, safe="")))
+        answer = bus.query("formation", timeout, quote(text, safe=""))
     except ServiceError as exc:
         print(f"flowform formation: error: {exc}")
         return EXIT_FAILED

@@ -313,7 +313,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
                                     groups=args.follower_groups)
         commands["logger"].append("--force")  # checked above, before any process started
         followers = frozenset(name for name in commands if name.startswith(("follower-", "followers-")))
-        cosim = run_cosim(commands, progress=progress.update,
+        cosim = run_cosim(commands, progress=progress.update, stall=args.tick_timeout,
                           expendable=followers if scenario.formation["on_loss"] == "relink" else frozenset())
         progress.close()
         if not cosim.ok:
@@ -321,6 +321,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
                 print(f"flowform run: error: {line}", file=sys.stderr)
             if not args.quiet and out.exists():
                 print(f"flowform run: the recording so far is in {out}", file=sys.stderr)
+            elif not out.exists():
+                print(f"flowform run: no recording: the run failed before the logger had the scenario to open {out}",
+                      file=sys.stderr)
             return EXIT_FAILED
         arrived = cosim.summary.get("done") == "arrived"
         if args.realtime and not args.quiet:

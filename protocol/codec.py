@@ -2,7 +2,9 @@
 
 Floats are written with Python's shortest round-trip repr, so a decoded float is bit-identical
 to the one encoded (replay and the in-process/bus equality rely on it).  NaN and infinity are
-refused: they are not JSON.
+refused both ways (they are not JSON: a sender's NaN is its own fault, named, never a frame),
+and so is any number of magnitude above limits.MAX_WIRE_NUMBER on reading (``1e999`` parses
+as infinity; a huge integer would overflow the first float conversion).
 """
 
 from __future__ import annotations
@@ -13,6 +15,8 @@ from importlib import resources
 from typing import Any
 
 import jsonschema
+
+from flowform.limits import MAX_WIRE_NUMBER
 
 MESSAGE_ENCODING = "json"
 SCHEMA_ENCODING = "jsonschema"
@@ -28,7 +32,31 @@ _ENCODER = json.JSONEncoder(separators=(",", ":"), allow_nan=False)
 
 
 def encode(payload: dict[str, Any]) -> bytes:
-    return _ENCODER.encode(payload).encode()
+    """The message's bytes; MessageError naming the field if a number is NaN or infinite."""
+    try:
+        return _ENCODER.encode(payload).encode()
+    except ValueError:  # "Out of range float values are not JSON compliant"
+        raise MessageError(f"{bad_number(payload) or 'a number'} is not finite: not sent") from None
+
+
+def _number_ok(value: Any) -> bool:
+    return type(value) in (int, float) and -MAX_WIRE_NUMBER <= value <= MAX_WIRE_NUMBER  # False for NaN
+
+
+def bad_number(payload: Any, where: str = "") -> str | None:
+    """The path of the first number that is not finite or too large (None if all are fine)."""
+    if isinstance(payload, dict):
+        items: Any = payload.items()
+    elif isinstance(payload, list):
+        items = enumerate(payload)
+    else:
+        bad = type(payload) in (int, float) and not _number_ok(payload)
+        return (where or "(message)") if bad else None
+    for key, value in items:
+        found = bad_number(value, f"{where}.{key}" if where else str(key))
+        if found is not None:
+            return found
+    return None
 
 
 def decode(data: bytes) -> dict[str, Any]:
@@ -76,9 +104,9 @@ def _fast_rules(kind: str) -> tuple[frozenset[str], dict[str, Any]]:
 def _fits(value: Any, rule: dict[str, Any]) -> bool:
     kind = rule.get("type")
     if kind == "number":
-        ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+        ok = _number_ok(value)
     elif kind == "integer":
-        ok = isinstance(value, int) and not isinstance(value, bool) and value >= rule.get("minimum", value)
+        ok = type(value) is int and _number_ok(value) and value >= rule.get("minimum", value)
     elif kind == "string":
         ok = isinstance(value, str)
     elif kind == "array":
@@ -98,6 +126,9 @@ def check(kind: str, payload: Any) -> dict[str, Any]:
             or not all(k in properties and _fits(v, properties[k]) for k, v in payload.items())):
         if not isinstance(payload, dict):
             raise MessageError(f"{kind} message: expected a JSON object")
+        number = bad_number(payload)
+        if number is not None:
+            raise MessageError(f"{kind} message: {number}: not a finite number of magnitude <= {MAX_WIRE_NUMBER:g}")
         validate(kind, payload)
         raise MessageError(f"{kind} message: does not match its schema")
     return payload

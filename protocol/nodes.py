@@ -228,11 +228,12 @@ class FollowerNode:
         k = bearing["tick"]
         leader = bearing.get("leader", self.robot - 1)
         relinked = leader != self.leader
-        if relinked:  # re-linked: the bearing is of another robot now, and so is the command
-            self.leader, self._lead = leader, topics.cmd(leader)
-        lead = messages.get(self._lead)
+        lead_topic = topics.cmd(leader) if relinked else self._lead
+        lead = messages.get(lead_topic)
         if (lead is None) != (k == 0) or (lead is not None and lead["tick"] != k - 1):
-            raise MessageError(f"tick {k} needs {self._lead} of tick {k - 1}")
+            raise MessageError(f"tick {k} needs {lead_topic} of tick {k - 1}")  # checked before any state changes
+        if relinked:  # re-linked: the bearing is of another robot now, and so is the command
+            self.leader, self._lead = leader, lead_topic
         u_lead = (0.0, 0.0) if lead is None else (lead["v"], lead["omega"])
         for change in messages.get(topics.FORMATION, {}).get("followers", ()):
             if change["robot"] == self.robot:

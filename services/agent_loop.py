@@ -9,14 +9,18 @@ from flowform_protocol import codec, frames, topics
 from flowform_protocol.codec import MessageError
 from flowform_protocol.nodes import FollowerGroupNode, FollowerNode, LeaderNode
 from flowform_services.bus import Bus, Inbound, ServiceError
+from flowform_services.rejects import Rejects, conflict
 
 
 class Stop(Exception):  # noqa: N818 - a signal, not an error
     """The world said the run is over."""
 
 
-def next_message(bus: Bus, timeout: float, last_tick: int) -> Inbound:
-    """Next data sample; raises Stop on shutdown, ServiceError if the world dies or stalls."""
+def next_message(bus: Bus, timeout: float, last_tick: int, rejects: Rejects | None = None) -> Inbound:
+    """Next data sample; raises Stop on shutdown, ServiceError if the world dies or stalls.
+
+    A shutdown that is not {"ok": bool, "reason": str, "tick": k} with k no earlier than
+    ``last_tick`` cannot be the world's (it sends one, once the run is over) and is refused."""
     deadline = time.monotonic() + timeout
     while True:
         remaining = deadline - time.monotonic()
@@ -31,9 +35,28 @@ def next_message(bus: Bus, timeout: float, last_tick: int) -> Inbound:
             return item
         kind, value = item
         if kind == "shutdown":
-            raise Stop(value)
+            why = shutdown_problem(value, last_tick)
+            if why is None:
+                raise Stop(value)
+            if rejects is not None:
+                rejects.add("/control/shutdown", why, last_tick)
+            continue
         if kind == "gone" and value == "world":
             raise ServiceError(f"{bus.service}: the world disappeared after tick {last_tick}")
+
+
+def shutdown_problem(value: str, last_tick: int) -> str | None:
+    """Why a control/shutdown payload cannot be the world's, or None."""
+    try:
+        message = codec.decode(value.encode())
+    except MessageError as exc:
+        return str(exc)
+    if not (type(message.get("ok")) is bool and isinstance(message.get("reason"), str)
+            and type(message.get("tick")) is int):
+        return "not {\"ok\": bool, \"reason\": text, \"tick\": integer}"
+    if message["tick"] < last_tick:
+        return f"the run's tick {message['tick']} is before tick {last_tick}, already here"
+    return None
 
 
 def decoded_records(item: Inbound, service: str) -> list[tuple[str, dict]]:
@@ -62,15 +85,53 @@ def run_agent(bus: Bus, node: LeaderNode | FollowerNode | FollowerGroupNode, tim
     bus.subscribe(topics.robot_input(stream))
     bus.declare_alive()
     out_stream = topics.robot_output(stream)
-    last_tick = -1
+    rejects = Rejects(bus.service)
+    last_tick, last_frame = -1, b""
     try:
         while True:
-            item = next_message(bus, first_timeout if last_tick < 0 else timeout, last_tick)
+            item = next_message(bus, first_timeout if last_tick < 0 else timeout, last_tick, rejects)
+            parsed = input_frame_of(item, bus.run_id)
+            if isinstance(parsed, str):
+                rejects.add(item.topic, parsed, last_tick)
+                continue
+            tick, messages = parsed
+            if tick == last_tick:
+                if item.data == last_frame:
+                    rejects.add(item.topic, f"a copy of the frame of tick {tick} already taken", last_tick)
+                    continue
+                raise ServiceError(conflict(bus.service, item.topic, tick))
+            if tick != last_tick + 1:
+                rejects.add(item.topic, f"a frame of tick {tick} after tick {last_tick} (stale or ahead)", last_tick)
+                continue
             try:
-                out = node.on_inputs(decoded_frame(item, bus.service))
+                out = node.on_inputs(messages)
             except MessageError as exc:
-                raise ServiceError(f"{bus.service}: bad input frame on {item.topic}: {exc}") from None
-            bus.publish_frame(out_stream, [(topic, codec.encode(payload)) for topic, payload in out])
-            last_tick = out[0][1]["tick"]
+                rejects.add(item.topic, f"not a whole input frame: {exc}", last_tick)
+                continue
+            try:  # a non-finite output is this service's own fault, named, and never sent
+                frame = [(topic, codec.encode(payload)) for topic, payload in out]
+            except MessageError as exc:
+                raise ServiceError(f"{bus.service}: tick {tick}: {exc}") from None
+            bus.publish_frame(out_stream, frame)
+            last_tick, last_frame = tick, item.data
     except Stop as stop:
+        rejects.report()
         return 0 if json.loads(stop.args[0]).get("ok", False) else 1
+
+
+def input_frame_of(item: Inbound, run_id: str) -> tuple[int, dict[str, dict]] | str:
+    """The tick of an input frame (the latest of its records', all of one run) and its
+    messages by topic, or why it is refused (it does not decode, does not match a schema, is
+    of another run, holds a topic twice)."""
+    try:
+        records = frames.decode_checked(item.data)
+    except MessageError as exc:
+        return str(exc)
+    if not records:
+        return "an empty frame"
+    if any(payload["run_id"] != run_id for _, _, payload in records):
+        return f"a message of another run than '{run_id}'"
+    messages = {topic: payload for topic, _, payload in records}
+    if len(messages) < len(records):
+        return "a topic twice in one frame"
+    return max(payload["tick"] for _, _, payload in records), messages

@@ -28,6 +28,7 @@ import json
 import os
 import queue
 import signal
+import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -35,6 +36,7 @@ from typing import Any
 
 import zenoh
 
+from flowform.scenario import Scenario, ScenarioError, scenario_from_dict
 from flowform_protocol import codec, frames
 from flowform_protocol.topics import key_expr
 from flowform_services.args import fail, seconds
@@ -67,8 +69,23 @@ def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
                         help="seconds without progress before the run is declared stalled")
 
 
-def zenoh_config(mode: str, listen: list[str] | None = None, connect: list[str] | None = None) -> zenoh.Config:
+def world_wait(tick_timeout: float) -> float:
+    """How long a service waits for the world's next frame: longer than the world waits for
+    a robot, so the world's verdict on a stalled robot (naming it) comes first."""
+    return 2.0 * tick_timeout + 2.0
+
+
+def lease(tick_timeout: float) -> float:
+    """The Zenoh link lease, s: a process stopped for that long loses its link, and so its
+    liveliness token, which is how a stalled world or logger is named within the tick timeout
+    (Zenoh's default is 10 s)."""
+    return min(10.0, max(2.0, tick_timeout / 2.0))
+
+
+def zenoh_config(mode: str, listen: list[str] | None = None, connect: list[str] | None = None,
+                 lease_s: float = 10.0) -> zenoh.Config:
     config = zenoh.Config()
+    config.insert_json5("transport/link/tx/lease", str(round(lease_s * 1000)))
     config.insert_json5("mode", json.dumps(mode))
     config.insert_json5("scouting/multicast/enabled", "false")
     config.insert_json5("listen/endpoints", json.dumps(listen or []))
@@ -100,13 +117,13 @@ class Bus:
 
     # -- opening --------------------------------------------------------------------------
     @classmethod
-    def open_client(cls, service: str, run_id: str, connect: str, timeout: float) -> Bus:
+    def open_client(cls, service: str, run_id: str, connect: str, timeout: float, lease_s: float = 10.0) -> Bus:
         """Client session to the world's router, retried until ``timeout`` seconds."""
         endpoints = split_endpoints(connect)
         deadline = time.monotonic() + timeout
         while True:
             try:
-                return cls(service, run_id, zenoh.open(zenoh_config("client", connect=endpoints)))
+                return cls(service, run_id, zenoh.open(zenoh_config("client", connect=endpoints, lease_s=lease_s)))
             except zenoh.ZError as exc:
                 if time.monotonic() > deadline:
                     raise ServiceError(f"{service}: cannot reach the world at {connect} within {timeout:g} s "
@@ -114,9 +131,10 @@ class Bus:
                 time.sleep(0.1)
 
     @classmethod
-    def open_router(cls, service: str, run_id: str, listen: str) -> Bus:
+    def open_router(cls, service: str, run_id: str, listen: str, lease_s: float = 10.0) -> Bus:
         try:
-            return cls(service, run_id, zenoh.open(zenoh_config("router", listen=split_endpoints(listen))))
+            return cls(service, run_id, zenoh.open(zenoh_config("router", listen=split_endpoints(listen),
+                                                                lease_s=lease_s)))
         except zenoh.ZError as exc:
             raise ServiceError(f"{service}: cannot listen on {listen}: {str(exc).splitlines()[0][:120]}") from None
 
@@ -174,17 +192,36 @@ class Bus:
 
         self._declared.append(self.session.declare_queryable(key, on_query))
 
-    def query(self, name: str, timeout: float, parameters: str = "") -> bytes:
-        """Ask control/<name>, retried until ``timeout``; ServiceError if nobody answers."""
+    def query(self, name: str, timeout: float, parameters: str = "") -> dict[str, Any]:
+        """Ask control/<name>, retried until ``timeout``: the answer, a JSON object.  Every
+        reply is read: one that is not a JSON object is refused (logged once); two different
+        ones are an error, since one is forged and which cannot be told.  ServiceError if
+        nobody answers."""
         deadline = time.monotonic() + timeout
         selector = control_key(self.run_id, name) + (f"?{parameters}" if parameters else "")
+        refused = ""
         while time.monotonic() < deadline:
-            for reply in self.session.get(selector, timeout=min(1.0, max(0.05, deadline - time.monotonic()))):
-                if reply.ok is not None:
-                    return reply.ok.payload.to_bytes()
+            answers: dict[bytes, dict[str, Any]] = {}
+            for reply in self.session.get(selector, consolidation=zenoh.ConsolidationMode.NONE,
+                                          timeout=min(1.0, max(0.05, deadline - time.monotonic()))):
+                if reply.ok is None:
+                    continue
+                data = reply.ok.payload.to_bytes()
+                try:
+                    answers[data] = codec.decode(data)
+                except codec.MessageError as exc:
+                    if not refused:
+                        refused = str(exc)
+                        print(f"{self.service}: rejected an answer on control/{name}: {refused}"[:300],
+                              file=sys.stderr, flush=True)
+            if len(answers) > 1:
+                raise ServiceError(f"{self.service}: {len(answers)} different answers on control/{name}: all but one "
+                                   "are forged (the bus is not authenticated, so which cannot be told)")
+            if answers:
+                return answers.popitem()[1]
             time.sleep(0.05)
         raise ServiceError(f"{self.service}: no answer from the world on control/{name} within {timeout:g} s "
-                           f"(run id '{self.run_id}')")
+                           f"(run id '{self.run_id}')" + (f"; refused: {refused[:100]}" if refused else ""))
 
     def control(self, name: str, payload: dict[str, Any]) -> None:
         self.session.put(control_key(self.run_id, name), codec.encode(payload),
@@ -215,8 +252,21 @@ class Bus:
 
 
 def fetch_scenario(bus: Bus, timeout: float) -> dict[str, Any]:
-    """The run's normalised scenario, served by the world (one source of truth)."""
-    return codec.decode(bus.query("scenario", timeout))
+    """The run's normalised scenario, served by the world (one source of truth), validated."""
+    return _served_scenario(bus, timeout)[0]
+
+
+def run_scenario(bus: Bus, timeout: float) -> Scenario:
+    """The run's scenario, served by the world; ServiceError if it does not validate."""
+    return _served_scenario(bus, timeout)[1]
+
+
+def _served_scenario(bus: Bus, timeout: float) -> tuple[dict[str, Any], Scenario]:
+    answer = bus.query("scenario", timeout)
+    try:
+        return answer, scenario_from_dict(answer, "world")
+    except ScenarioError as exc:
+        raise ServiceError(f"{bus.service}: the scenario served on control/scenario does not validate: {exc}") from None
 
 
 def install_signal_handlers() -> None:
@@ -229,7 +279,7 @@ def run_client(service: str, args: argparse.Namespace, body: Callable[[Bus], int
     exit code with at most one line on stderr; the session is always closed."""
     install_signal_handlers()
     try:
-        bus = Bus.open_client(service, args.run_id, args.connect, args.startup_timeout)
+        bus = Bus.open_client(service, args.run_id, args.connect, args.startup_timeout, lease(args.tick_timeout))
     except ServiceError as exc:
         return fail(str(exc))
     try:

@@ -17,12 +17,11 @@ import argparse
 import os
 import sys
 
-from flowform.scenario import scenario_from_dict
-from flowform_protocol import codec, topics
+from flowform_protocol import topics
 from flowform_protocol.nodes import FollowerGroupNode, FollowerNode
 from flowform_services.agent_loop import run_agent
 from flowform_services.args import OneLineParser
-from flowform_services.bus import Bus, ServiceError, add_bus_arguments, fetch_scenario, run_client
+from flowform_services.bus import Bus, ServiceError, add_bus_arguments, run_client, run_scenario, world_wait
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -38,22 +37,25 @@ def main(argv: list[str] | None = None) -> int:
 
     def body(bus: Bus) -> int:
         bus.watch_liveliness()
-        scenario = scenario_from_dict(fetch_scenario(bus, args.startup_timeout), "world")
+        scenario = run_scenario(bus, args.startup_timeout)
         robots = args.index
         if robots is None:
-            reply = codec.decode(bus.query("claim", args.startup_timeout, f"count={args.group_size}"))
-            if reply["index"] is None:
+            reply = bus.query("claim", args.startup_timeout, f"count={args.group_size}")
+            index, count = reply.get("index"), reply.get("count", 1)
+            if index is not None and not (type(index) is int and type(count) is int and count >= 1):
+                raise ServiceError(f"follower: the answer on control/claim is not an index: {str(reply)[:80]}")
+            if index is None:
                 raise ServiceError(f"follower: the world has no free follower index (all 2..{scenario.n_robots} "
                                    "taken): more follower replicas than the world's --followers (set "
                                    "FLOWFORM_FOLLOWERS to the follower scale)")
-            robots = list(range(reply["index"], reply["index"] + reply.get("count", 1)))
+            robots = list(range(index, index + min(count, scenario.n_robots)))
             bus.service = topics.group_service_name(robots)
         if not 2 <= robots[0] <= robots[-1] <= scenario.n_robots:
             raise ServiceError(f"follower: --index {topics.group_stream(robots)} outside 2..{scenario.n_robots} "
                                "for this scenario")
         node = (FollowerNode(scenario, args.run_id, robots[0]) if len(robots) == 1
                 else FollowerGroupNode(scenario, args.run_id, robots))
-        return run_agent(bus, node, args.tick_timeout, args.startup_timeout)
+        return run_agent(bus, node, world_wait(args.tick_timeout), args.startup_timeout + world_wait(args.tick_timeout))
 
     return run_client(topics.group_service_name(args.index) if args.index else "follower", args, body)
 

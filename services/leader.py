@@ -9,11 +9,10 @@ from __future__ import annotations
 
 import sys
 
-from flowform.scenario import scenario_from_dict
 from flowform_protocol.nodes import LeaderNode
 from flowform_services.agent_loop import run_agent
 from flowform_services.args import OneLineParser
-from flowform_services.bus import Bus, add_bus_arguments, fetch_scenario, run_client
+from flowform_services.bus import Bus, add_bus_arguments, run_client, run_scenario, world_wait
 
 SERVICE = "leader"
 
@@ -25,8 +24,8 @@ def main(argv: list[str] | None = None) -> int:
 
     def body(bus: Bus) -> int:
         bus.watch_liveliness()
-        node = LeaderNode(scenario_from_dict(fetch_scenario(bus, args.startup_timeout), "world"), args.run_id)
-        return run_agent(bus, node, args.tick_timeout, args.startup_timeout)
+        node = LeaderNode(run_scenario(bus, args.startup_timeout), args.run_id)
+        return run_agent(bus, node, world_wait(args.tick_timeout), args.startup_timeout + world_wait(args.tick_timeout))
 
     return run_client(SERVICE, args, body)
 

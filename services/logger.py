@@ -18,12 +18,14 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from flowform_protocol import frames, topics
+from flowform_protocol import codec, frames, topics
 from flowform_protocol.codec import MessageError
+from flowform_protocol.messages import Event
 from flowform_protocol.recording import RecordingWriter
 from flowform_services.agent_loop import Stop, next_message
 from flowform_services.args import OneLineParser, fail
-from flowform_services.bus import Bus, ServiceError, add_bus_arguments, fetch_scenario, run_client
+from flowform_services.bus import Bus, ServiceError, add_bus_arguments, fetch_scenario, run_client, world_wait
+from flowform_services.rejects import Rejects, conflict
 
 if TYPE_CHECKING:
     from flowform_services.viewer import LiveView
@@ -33,25 +35,42 @@ LOG_BACKLOG = 50  # frames (ticks) received and not yet written
 
 
 class LogStream:
-    """Writes each frame of /world/log, one whole tick in canonical order, to the recording."""
+    """Writes each frame of /world/log, one whole tick in canonical order, to the recording.
 
-    def __init__(self, writer: RecordingWriter, view: LiveView | None = None) -> None:
+    A frame that cannot be the world's (it does not decode or match its schemas, is of another
+    run or of a tick other than the next, or is a copy of the last one) is refused
+    (services/rejects.py); a different well-formed frame for the tick just written is a fault."""
+
+    def __init__(self, writer: RecordingWriter, view: LiveView | None = None, run_id: str | None = None,
+                 tc: float = 0.0) -> None:
         self.writer = writer
         self.view = view
+        self.run_id = run_id
+        self.tc = tc
         self.next_tick = 0
         self.end_tick: int | None = None
         self.faulted = False
+        self.rejects = Rejects(SERVICE)
+        self.last_frame = b""
 
     def add(self, frame: bytes) -> None:
+        tick = self.next_tick
         try:
             checked = frames.decode_checked(frame)
         except MessageError as exc:
-            raise ServiceError(f"logger: bad message on {topics.WORLD_LOG}: {exc}") from None
-        tick = self.next_tick
+            return self.rejects.add(topics.WORLD_LOG, str(exc), tick)
+        ticks = {payload["tick"] for _, _, payload in checked}
+        if len(ticks) != 1 or (self.run_id is not None and any(p["run_id"] != self.run_id for _, _, p in checked)):
+            return self.rejects.add(topics.WORLD_LOG, f"messages of ticks {sorted(ticks)[:4]} or of another run "
+                                    "in one frame", tick)
+        got = ticks.pop()
+        if got == tick - 1:
+            if frame == self.last_frame:
+                return self.rejects.add(topics.WORLD_LOG, f"a copy of the frame of tick {got}", tick)
+            raise ServiceError(conflict(SERVICE, topics.WORLD_LOG, got))
+        if got != tick:
+            return self.rejects.add(topics.WORLD_LOG, f"a frame of tick {got}, expected tick {tick}", tick)
         for topic, _, payload in checked:
-            if payload["tick"] != tick:
-                raise ServiceError(f"logger: {topic} of tick {payload['tick']} in the frame of tick {tick} "
-                                   f"on {topics.WORLD_LOG}")
             if topic == topics.EVENTS and payload["kind"] in topics.END_KINDS:
                 self.end_tick = tick
                 self.faulted = payload["kind"] == "fault"
@@ -59,6 +78,18 @@ class LogStream:
         if self.view is not None:
             self.view.tick(tick, [(topic, payload) for topic, _, payload in checked])
         self.next_tick = tick + 1
+        self.last_frame = frame
+        return None
+
+    def write_fault(self, message: str) -> None:
+        """The logger's own record of a fault the world cannot write (it died, stalled, or two
+        frames conflict): a frame of the next tick holding the fault event."""
+        if self.done or self.run_id is None:
+            return
+        k = self.next_tick
+        topic, payload = Event(self.run_id, k, k * self.tc, "error", "fault", SERVICE, message[:500]).record()
+        self.writer.write_encoded(k, [(topic, codec.encode(payload))])
+        self.end_tick, self.faulted = k, True
 
     @property
     def done(self) -> bool:
@@ -97,31 +128,43 @@ def record(bus: Bus, args: argparse.Namespace) -> int:
     bus.watch_liveliness()
     scenario = fetch_scenario(bus, args.startup_timeout)
     out = _out_path(args)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    view = None
-    if args.view:
-        from flowform_services.viewer import LiveView
-
-        view = LiveView(scenario, args.run_id, args.view)
-    writer = RecordingWriter(out, scenario, args.run_id)
-    log = LogStream(writer, view)
     try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        writer = RecordingWriter(out, scenario, args.run_id)
+    except OSError as exc:  # named, before tick 0: the world reports the logger's exit
+        raise ServiceError(f"logger: cannot write {out}: {exc.strerror or exc}") from None
+    view = None
+    log = LogStream(writer, None, args.run_id, scenario["tc"])
+    wait = world_wait(args.tick_timeout)  # the world's verdict on a stalled robot comes first
+    try:
+        if args.view:
+            from flowform_services.viewer import LiveView
+
+            log.view = view = LiveView(scenario, args.run_id, args.view)
         bus.subscribe(topics.WORLD_LOG)
         bus.on_control("shutdown", lambda data: bus.inbox.put(("shutdown", data.decode())))
         bus.declare_alive()
         while not log.done:
-            wait = args.startup_timeout if log.next_tick == 0 else args.tick_timeout
-            log.add(next_message(bus, wait, log.next_tick - 1).data)
+            log.add(next_message(bus, args.startup_timeout + wait if log.next_tick == 0 else wait,
+                                 log.next_tick - 1, log.rejects).data)
         writer.close()
         bus.control("logged", {"tick": log.end_tick})
         try:  # wait for the world's shutdown so it can see the confirmation
             while True:
-                next_message(bus, args.tick_timeout, log.end_tick)
+                next_message(bus, wait, log.end_tick, log.rejects)
         except Stop:
             pass
+        log.rejects.report()
         return 1 if log.faulted else 0
     except Stop:
+        log.rejects.report()
         return 1
+    except ServiceError as exc:  # the world died or stalled, or two frames conflict: recorded here
+        log.write_fault(str(exc))
+        raise
+    except KeyboardInterrupt:
+        log.write_fault(f"logger: interrupted at tick {log.next_tick}")
+        raise
     finally:
         writer.close()
         if view is not None:

@@ -22,6 +22,7 @@ import json
 import os
 import queue
 import sys
+import threading
 import time
 from urllib.parse import unquote
 
@@ -32,21 +33,23 @@ from flowform_protocol.codec import MessageError
 from flowform_protocol.nodes import WorldNode, input_frame
 from flowform_protocol.recording import scenario_json
 from flowform_services.args import OneLineParser, fail
-from flowform_services.bus import Bus, Inbound, ServiceError, add_bus_arguments, install_signal_handlers
+from flowform_services.bus import Bus, Inbound, ServiceError, add_bus_arguments, install_signal_handlers, lease
+from flowform_services.rejects import Rejects, conflict
 
 SERVICE = "world"
 
 
-def check_output_frame(frame: bytes, robot: int, tick: int, allowed: set[str]) -> tuple[list[frames.Record], dict]:
+def check_output_frame(frame: bytes, robot: int, tick: int, allowed: set[str], run_id: str | None = None
+                       ) -> tuple[list[frames.Record], dict]:
     """The records of robot ``robot``'s output frame of ``tick`` and its command payload.
 
     MessageError unless every record matches its schema, is one of ``allowed``, belongs to
-    ``tick`` and appears once, and the frame holds the robot's cmd."""
-    return _check_records(frames.decode_checked(frame), robot, tick, allowed)
+    ``tick`` (and to ``run_id`` if given) and appears once, and the frame holds the robot's cmd."""
+    return _check_records(frames.decode_checked(frame), robot, tick, allowed, run_id)
 
 
-def check_group_frame(frame: bytes, robots: list[int], tick: int, outputs_of: dict[int, set[str]]
-                      ) -> tuple[list[frames.Record], dict[int, dict]]:
+def check_group_frame(frame: bytes, robots: list[int], tick: int, outputs_of: dict[int, set[str]],
+                      run_id: str | None = None) -> tuple[list[frames.Record], dict[int, dict]]:
     """The records of a follower group's output frame of ``tick`` and each member's command:
     the frame is the members' output frames one after another, each checked as
     :func:`check_output_frame` checks a robot's own."""
@@ -58,13 +61,13 @@ def check_group_frame(frame: bytes, robots: list[int], tick: int, outputs_of: di
         by_robot[robot].append(record)
     records, commands = [], {}
     for i in robots:
-        part, commands[i] = _check_records(by_robot[i], i, tick, outputs_of[i])
+        part, commands[i] = _check_records(by_robot[i], i, tick, outputs_of[i], run_id)
         records += part
     return records, commands
 
 
-def _check_records(checked: list[frames.Checked], robot: int, tick: int, allowed: set[str]
-                   ) -> tuple[list[frames.Record], dict]:
+def _check_records(checked: list[frames.Checked], robot: int, tick: int, allowed: set[str],
+                   run_id: str | None = None) -> tuple[list[frames.Record], dict]:
     seen: set[str] = set()
     command = None
     for topic, _, payload in checked:
@@ -74,6 +77,8 @@ def _check_records(checked: list[frames.Checked], robot: int, tick: int, allowed
             raise MessageError(f"{topic} twice in one frame")
         if payload["tick"] != tick:
             raise MessageError(f"{topic}: tick {payload['tick']}, expected {tick}")
+        if run_id is not None and payload["run_id"] != run_id:
+            raise MessageError(f"{topic}: run id '{str(payload['run_id'])[:40]}', expected '{run_id}'")
         seen.add(topic)
         if topic == topics.cmd(robot):
             command = payload
@@ -101,7 +106,7 @@ class WorldService:
         self.node = WorldNode(scenario, self.run_id)
         self.relinks = scenario.formation["on_loss"] == "relink"
         self.n = scenario.n_robots
-        self.bus = Bus.open_router(SERVICE, self.run_id, args.listen)
+        self.bus = Bus.open_router(SERVICE, self.run_id, args.listen, lease(args.tick_timeout))
         self.alive: set[str] = set()
         self.claimed: set[int] = set()
         self.hosts: dict[str, list[int]] = {}  # robot service -> its robots, fixed at start-up
@@ -114,6 +119,10 @@ class WorldService:
         self.partial: list[tuple[str, bytes]] = []  # the records of the tick in progress ...
         self.partial_tick = -1  # ... which is this tick
         self.logged_through = -1  # the last tick published on /world/log
+        self.rejects = Rejects(SERVICE)
+        self.logger_seen = time.monotonic()  # when the logger last confirmed a tick
+        # the output frames taken, by key: of the tick in progress, and of the one before
+        self.accepted: tuple[dict[str, bytes], dict[str, bytes]] = ({}, {})
 
     def _claim(self, params: str) -> bytes:
         """A free follower index for a replica that was not given one (compose --scale), or
@@ -138,12 +147,13 @@ class WorldService:
         once (a follower may run alone or in a group), else None; ServiceError on an overlap."""
         owner: dict[int, str] = {}
         for service in sorted(self.alive):
-            robots = topics.robots_of_service(service)
-            for i in robots or []:
+            robots = topics.robots_of_service(service) or []
+            if not all(1 <= i <= self.n for i in robots):  # no robot of this run: ignored
+                self.rejects.add(f"/alive/{service}"[:80], f"hosts robots outside 1..{self.n}", 0)
+                continue
+            for i in robots:
                 if i in owner:
                     raise ServiceError(f"world: robot {i} is hosted by both {owner[i]} and {service}")
-                if not 1 <= i <= self.n:
-                    raise ServiceError(f"world: {service} hosts robot {i}, outside 1..{self.n}")
                 owner[i] = service
         if len(owner) < self.n:
             return None
@@ -168,7 +178,20 @@ class WorldService:
         self.bus.inbox.put(("formation", json.dumps(changes)))
         return codec.encode({"accepted": changes})
 
+    def read_supervisor(self) -> None:
+        """--supervised: each line on stdin is a fault the launcher saw, ``<service> <what>``
+        (a process killed or stopped), which the world then records and reports with the tick."""
+        def read() -> None:
+            for line in sys.stdin:
+                text = " ".join(line.split())[:300]
+                if text:
+                    self.bus.inbox.put(("supervisor", text))
+
+        threading.Thread(target=read, daemon=True).start()
+
     def setup(self) -> None:
+        if self.args.supervised:
+            self.read_supervisor()
         bus = self.bus
         text = scenario_json(self.scenario.to_dict()).encode()
         bus.serve("scenario", lambda _params: text)
@@ -226,9 +249,33 @@ class WorldService:
                     return
                 raise ServiceError(f"world: service {value} disappeared (liveliness lost) at tick {tick}")
         elif kind == "logged":
-            self.logged_tick = json.loads(value)["tick"]
+            self._logged(value, tick)
         elif kind == "formation":
             self.node.command_formation(json.loads(value))
+        elif kind == "supervisor":  # the launcher saw a process die or stop (--supervised)
+            service, _, text = value.partition(" ")
+            robots = self.hosts.get(service, [])
+            if self.hosts and service not in self.needed():
+                return  # e.g. a follower already re-linked around
+            if self.relinks and robots and 1 not in robots and tick > 0:
+                for robot in robots:
+                    self.node.lose(robot, text)
+                return
+            raise ServiceError(f"{service}: {text} at tick {tick}" + ("" if self.hosts else " (start-up)"))
+
+    def _logged(self, value: str, tick: int) -> None:
+        """The logger's confirmation {"tick": k}: refused unless k is a tick already logged."""
+        try:
+            logged = codec.decode(value.encode()).get("tick")
+        except MessageError as exc:
+            logged, why = None, str(exc)
+        else:
+            why = f"tick {logged!r} not yet logged (the last is {self.logged_through})"
+        if type(logged) is int and -1 <= logged <= self.logged_through:
+            self.logged_tick = max(self.logged_tick, logged)
+            self.logger_seen = time.monotonic()
+        else:
+            self.rejects.add("/control/logged", why, tick)
 
     def run_ticks(self) -> None:
         node, bus = self.node, self.bus
@@ -270,7 +317,11 @@ class WorldService:
         return sorted(records, key=lambda r: rank[r[0]])
 
     def _collect_outputs(self, k: int) -> dict[int, dict]:
-        """Wait for the output frame of tick k of every robot; check and keep its records."""
+        """Wait for the output frame of tick k of every robot; check and keep its records.
+
+        A frame the protocol can tell is not the robot's (services/rejects.py) is refused and
+        the wait goes on; a second, different well-formed frame for tick k (or for tick k-1,
+        arriving late) is a fault: one of the two is forged."""
         commands: dict[int, dict] = {}
         deadline = time.monotonic() + self.args.tick_timeout
         lost = self.node.world.lost
@@ -282,29 +333,66 @@ class WorldService:
                     for i in missing:
                         self.node.lose(i, f"no command within {self.args.tick_timeout:g} s")
                     break
+                refused = sum(self.rejects.counts[topics.robot_output(topics.group_stream(r))]
+                              for r in self.hosts.values() if set(r) & set(missing))
+                note = f"; {refused} frame(s) from it refused" if refused else ""
                 raise ServiceError(f"world: no command from {', '.join(topics.service_name(i) for i in missing)} "
-                                   f"for tick {k} within {self.args.tick_timeout:g} s (stalled)")
+                                   f"for tick {k} within {self.args.tick_timeout:g} s (stalled{note})")
             if not isinstance(item, Inbound):
                 self._handle_control(item, k)
                 continue
             robots = topics.robots_of_stream(item.topic)
             if robots is None or robots not in self.hosts.values():
-                raise ServiceError(f"world: unexpected sample on {item.topic} at tick {k}")
+                self.rejects.add(item.topic, "not an output key of this run's robots", k)
+                continue
             if all(robot in lost for robot in robots):  # a stalled follower that woke up: out of the run
+                continue
+            tick = self._frame_tick(item, k)
+            if tick is None:
+                continue
+            second = tick == k - 1 or robots[0] in commands  # a tick already taken from this key
+            if second and self.accepted[0 if tick == k else 1].get(item.topic) == item.data:
+                self.rejects.add(item.topic, f"a copy of the frame of tick {tick} already taken", k)
                 continue
             try:  # the content first: it names the field that is wrong
                 if len(robots) == 1:
-                    records, command = check_output_frame(item.data, robots[0], k, self.outputs_of[robots[0]])
+                    records, command = check_output_frame(item.data, robots[0], tick, self.outputs_of[robots[0]],
+                                                          self.run_id)
                     got = {robots[0]: command}
                 else:
-                    records, got = check_group_frame(item.data, robots, k, self.outputs_of)
-                if robots[0] in commands:
-                    raise MessageError(f"a second output frame from {item.topic}")
+                    records, got = check_group_frame(item.data, robots, tick, self.outputs_of, self.run_id)
             except MessageError as exc:
-                raise ServiceError(f"world: bad message on {item.topic} at tick {k}: {exc}") from None
+                self.rejects.add(item.topic, str(exc), k)
+                continue
+            if second:
+                raise ServiceError(conflict("world", item.topic, tick))
             commands.update(got)
+            self.accepted[0][item.topic] = item.data
             self.partial += records
+        self.accepted = ({}, self.accepted[0])
         return commands
+
+    def _frame_tick(self, item: Inbound, k: int) -> int | None:
+        """The tick of an output frame (its first record's), or None (refused) unless it is a
+        well-formed frame of tick k or k-1 (a robot never sends ahead, and the world holds its
+        frame of every earlier tick)."""
+        try:
+            records = frames.decode(item.data)
+            tick = codec.decode(records[0][1]).get("tick")
+        except (MessageError, IndexError):
+            tick = None
+        if type(tick) is not int:
+            try:  # the reason, named by the full check
+                frames.decode_checked(item.data)
+                reason = "no tick"
+            except MessageError as exc:
+                reason = str(exc)
+            self.rejects.add(item.topic, reason, k)
+            return None
+        if tick not in (k, k - 1):
+            self.rejects.add(item.topic, f"a frame of tick {tick} at tick {k} (stale or ahead)", k)
+            return None
+        return tick
 
     def finish(self, ok: bool, reason: str) -> None:
         """Wait for the logger to confirm the last tick, then shut everyone down."""
@@ -314,10 +402,10 @@ class WorldService:
             if item is not None and not isinstance(item, Inbound):
                 kind, value = item
                 if kind == "logged":
-                    self.logged_tick = json.loads(value)["tick"]
+                    self._logged(value, self.node.tick)
                 elif kind == "gone":
                     self.alive.discard(value)
-        self.bus.control("shutdown", {"ok": ok, "reason": reason})
+        self.bus.control("shutdown", {"ok": ok, "reason": reason[:500], "tick": self.logged_through})
         # Stay up until the others have left: a client that saw the world vanish before the
         # shutdown message would report a fault.
         deadline = time.monotonic() + 5.0
@@ -335,6 +423,7 @@ class WorldService:
             records = self.partial if self.partial_tick == tick else []
             topic, payload = self.node.event("error", "fault", message, tick=tick)
             self.bus.publish_frame(topics.WORLD_LOG, self._canonical(records + [(topic, codec.encode(payload))]))
+            self.logged_through = tick
             self.finish(False, message)
         except Exception as exc:  # the run is already failing: say so, do not mask the first error
             print(f"world: could not record the fault ({type(exc).__name__}: {exc})", file=sys.stderr, flush=True)
@@ -350,6 +439,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--duration", type=float, help="override the scenario's time limit, s")
     parser.add_argument("--realtime", action="store_true", help="one tick per tc of wall time")
     parser.add_argument("--progress", action="store_true", help="JSON progress lines on stdout")
+    parser.add_argument("--supervised", action="store_true",
+                        help="read faults the launcher saw (killed or stopped processes) from stdin, one a line")
     parser.add_argument("--wait-for", action="append", default=[], metavar="SERVICE",
                         help="also wait for this service before tick 0 (e.g. viewer); repeatable")
     add_bus_arguments(parser)
@@ -373,13 +464,18 @@ def main(argv: list[str] | None = None) -> int:
                    "worst_tick": late.index(max(late)) if late else None,
                    "median_lateness": sorted(late)[len(late) // 2] if late else None,
                    "late_ticks": sum(1 for x in late if x > 0.002) if late else None}
+        summary["rejected"] = service.rejects.total
         print(json.dumps(summary), flush=True)
+        service.rejects.report()
         return 0
-    except ServiceError as exc:
-        service.fault(str(exc))
-        return fail(str(exc))
+    except (ServiceError, MessageError) as exc:  # MessageError: its own state is not finite
+        message = str(exc) if isinstance(exc, ServiceError) else f"world: cannot send tick {service.node.tick}: {exc}"
+        service.fault(message)
+        service.rejects.report()
+        return fail(message)
     except KeyboardInterrupt:
         service.fault(f"world: interrupted at tick {service.node.tick}")
+        service.rejects.report()
         return fail(f"world: interrupted at tick {service.node.tick}")
     finally:
         service.bus.close()

@@ -123,10 +123,14 @@ def test_a_stalled_follower_is_reported_by_tick(tmp_path):
     assert not thread.is_alive()
     result = holder["r"]
     assert not result.ok
-    assert "stalled" in result.errors[0] and "follower-2" in result.errors[0]
+    assert ("stalled" in result.errors[0] or "stopped (SIGSTOP)" in result.errors[0]), result.errors
+    assert "follower-2" in result.errors[0] and " tick " in result.errors[0]
     time.sleep(0.5)
     assert processes_of(run_id) == []
-    assert not read_recording(out).truncated
+    rec = read_recording(out)
+    assert not rec.truncated  # the logger waited for the world's verdict: the fault is recorded
+    faults = [e for e in rec.messages[topics.EVENTS] if e["kind"] == "fault"]
+    assert faults and "follower-2" in faults[0]["message"], faults
 
 
 def test_a_service_that_cannot_reach_the_world_says_so(tmp_path):
