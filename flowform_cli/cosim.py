@@ -33,6 +33,7 @@ class CosimResult:
     summary: dict = field(default_factory=dict)
     wall_time: float = 0.0
     stderr: dict[str, str] = field(default_factory=dict)  # every process's whole stderr
+    failed_at: float | None = None  # time.monotonic() when the launcher first saw a fault
 
 
 #: Listening ports are drawn below the kernel's ephemeral range (32768-60999 on Linux): a port
@@ -112,7 +113,7 @@ def run_cosim(commands: dict[str, list[str]], progress=None, env: dict | None = 
     the cascade around a lost one: formation.on_loss).
 
     The launcher sees what no service can: a process killed by a signal (at once), or one
-    stopped for more than ``stall`` seconds (the tick timeout).  It tells the world (which was
+    stopped for more than half of ``stall`` seconds (the tick timeout), even in start-up.  It tells the world (which was
     started with --supervised: one line on its stdin), so the world records the fault with its
     tick, and names that process first in ``errors``: "follower-3: killed (SIGKILL) at tick 57".
     A stopped process is killed once reported; no process is left behind."""
@@ -171,7 +172,7 @@ def run_cosim(commands: dict[str, list[str]], progress=None, env: dict | None = 
                 if code is None and stall is not None:
                     if _stopped(procs[name].pid):
                         stopped_since.setdefault(name, now)
-                        if now - stopped_since[name] > stall and name not in causes:
+                        if now - stopped_since[name] > stall / 2 and name not in causes:
                             tell_world(name, f"stopped (SIGSTOP) for {now - stopped_since[name]:.1f} s")
                             ours.add(name)
                             procs[name].kill()  # a stopped process would never leave by itself
@@ -221,7 +222,7 @@ def run_cosim(commands: dict[str, list[str]], progress=None, env: dict | None = 
     if causes and set(causes) <= expendable and all(p.returncode == 0 for n, p in procs.items() if n not in expendable):
         ok = True  # a lost follower the world re-linked around
     return CosimResult(ok, errors, summary, time.perf_counter() - start,
-                       {name: "\n".join(lines) for name, lines in lines_of.items()})
+                       {name: "\n".join(lines) for name, lines in lines_of.items()}, failed_at)
 
 
 _TICK = re.compile(r"\b(at|for|after) tick (-?\d+)")

@@ -210,7 +210,7 @@ def fuzz_bus_run(seed: int, work: Path, frames: int = 300, duration: float = 3.0
         while rogue is None and time.monotonic() < deadline and thread.is_alive():
             try:
                 rogue = Rogue(run_id, endpoint, random.Random(seed), scenario.n_robots)
-            except Exception:  # the world is not listening yet  # noqa: BLE001
+            except Exception:  # the world is not listening yet
                 time.sleep(0.1)
         if rogue is not None:
             sender = threading.Thread(target=rogue.send, args=(frames, done), daemon=True)
