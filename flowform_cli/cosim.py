@@ -169,6 +169,13 @@ def run_cosim(commands: dict[str, list[str]], progress=None, env: dict | None = 
             for name, code in codes.items():
                 if code is not None and code < 0 and name not in causes and name not in ours:
                     tell_world(name, f"killed ({_signal_name(-code)})")
+                elif (code not in (None, 0) and last_tick[0] < 0 and name != "world" and name not in causes
+                      and name not in expendable and codes.get("world") is None):
+                    # failed in start-up (the world cannot know a process that never joined): its reason
+                    logs[name].seek(0)
+                    lines = logs[name].read().strip().splitlines()
+                    reason = lines[-1].removeprefix(f"{name}: ") if lines else f"exited with code {code}"
+                    tell_world(name, f"failed in start-up: {reason}"[:300])
                 if code is None and stall is not None:
                     if _stopped(procs[name].pid):
                         stopped_since.setdefault(name, now)
@@ -217,7 +224,9 @@ def run_cosim(commands: dict[str, list[str]], progress=None, env: dict | None = 
     for name, p in procs.items():
         lines = lines_of[name]
         if p.returncode not in (0, None) and name not in expendable and name not in causes:
-            errors.append(lines[-1] if lines else f"{name}: exited with code {p.returncode}")
+            line = lines[-1] if lines else f"{name}: exited with code {p.returncode}"
+            if line not in errors:
+                errors.append(line)
     ok = not causes and all(p.returncode == 0 for name, p in procs.items() if name not in expendable)
     if causes and set(causes) <= expendable and all(p.returncode == 0 for n, p in procs.items() if n not in expendable):
         ok = True  # a lost follower the world re-linked around
@@ -241,7 +250,7 @@ def _with_tick(cause: str, lines_of: dict[str, list[str]], progress_tick: int) -
                 return f"{cause} at tick {max(k, 0)}" + (" (start-up)" if "(start-up)" in line else "")
     if progress_tick >= 0:
         return f"{cause} after tick {progress_tick}"
-    return f"{cause} during start-up (tick 0)"
+    return f"{cause} at tick 0 (start-up)"
 
 
 def _signal_name(number: int) -> str:

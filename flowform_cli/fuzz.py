@@ -542,7 +542,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--timeout", type=float, default=60.0,
                         help="CPU seconds (in process; wall seconds for real processes) before a case is a hang")
     parser.add_argument("-v", "--verbose", action="store_true", help="print every case that is not fine")
-    parser.add_argument("--only", choices=["scenarios", "recordings", "flags", "subprocess"], action="append",
+    parser.add_argument("--bus", type=int, default=3, metavar="RUNS",
+                        help="runs under a rogue Zenoh session sending rejectable frames on every key")
+    parser.add_argument("--bus-frames", type=int, default=300, help="frames the rogue sends per run")
+    parser.add_argument("--kills", type=int, default=20, help="SIGKILL trials (the faults path)")
+    parser.add_argument("--stops", type=int, default=10, help="SIGSTOP trials (the faults path)")
+    parser.add_argument("--tick-timeout", type=float, default=3.0, help="the faults path's --tick-timeout, s")
+    parser.add_argument("--only", choices=["scenarios", "recordings", "flags", "subprocess", "bus", "faults"],
+                        action="append",
                         help="run only these families (repeatable)")
     parser.add_argument("--progress", type=int, default=0, metavar="N", help="print the counts every N cases")
     args = parser.parse_args(argv)
@@ -551,7 +558,7 @@ def main(argv: list[str] | None = None) -> int:
         families = [("scenario files", fuzz_scenarios, args.scenarios), ("recordings", fuzz_recordings,
                                                                         args.recordings),
                     ("flags", fuzz_flags, args.flags)]
-        only = set(args.only or ["scenarios", "recordings", "flags", "subprocess"])
+        only = set(args.only or ["scenarios", "recordings", "flags", "subprocess", "bus", "faults"])
         families = [f for f, key in zip(families, ["scenarios", "recordings", "flags"], strict=True) if key in only]
         for name, gen, count in families:
             tally = Tally(name)
@@ -583,9 +590,34 @@ def main(argv: list[str] | None = None) -> int:
         for verdict, examples in tally.examples.items():
             for example in examples:
                 print(f"  e.g. {verdict}: {example}", flush=True)
+        if "bus" in only:
+            _bus_path(args, work)
+        if "faults" in only:
+            from flowform_cli.fuzz_faults import fuzz_faults, summary
+
+            trials = fuzz_faults(args.kills, args.stops, args.seed, work / "faults", args.tick_timeout)
+            for trial in trials:
+                print(f"  {'ok' if trial.ok else 'FAIL'} {trial.line()}", flush=True)
+            print(summary(trials, args.tick_timeout), flush=True)
     finally:
         shutil.rmtree(work, ignore_errors=True)
     return 0
+
+
+def _bus_path(args: argparse.Namespace, work: Path) -> None:
+    """Runs under a rogue session (flowform_cli/fuzz_bus.py): each must end as a clean run."""
+    from flowform_cli.fuzz_bus import fuzz_bus_run
+
+    passed = 0
+    for k in range(args.bus):
+        outcome = fuzz_bus_run(args.seed * 1000 + k, work / f"bus-{k}", args.bus_frames)
+        passed += outcome.ok
+        sent = sum(outcome.sent.values())
+        print(f"  bus run {k}: {sent} rogue frames on {len(outcome.keys)} keys ({outcome.sent}); refused "
+              f"{outcome.rejected}; run ok {outcome.result.ok}, recording equals the clean one "
+              f"{outcome.same_bytes}, tracebacks {len(outcome.tracebacks)}"
+              + (f"; errors {outcome.result.errors[:2]}" if outcome.result.errors else ""), flush=True)
+    print(f"bus: {passed}/{args.bus} runs under a rogue session ended as a clean run, byte for byte", flush=True)
 
 
 if __name__ == "__main__":

@@ -322,8 +322,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
             if not args.quiet and out.exists():
                 print(f"flowform run: the recording so far is in {out}", file=sys.stderr)
             elif not out.exists():
-                print(f"flowform run: no recording: the run failed before the logger had the scenario to open {out}",
-                      file=sys.stderr)
+                print(f"flowform run: no recording: the logger never opened {out}", file=sys.stderr)
             return EXIT_FAILED
         arrived = cosim.summary.get("done") == "arrived"
         if args.realtime and not args.quiet:

@@ -20,6 +20,7 @@ environment and working directory through ``env -C DIR K=V ... CMD``.
 
 from __future__ import annotations
 
+import argparse
 import os
 import re
 import shlex
@@ -36,6 +37,7 @@ import yaml
 
 from flowform import limits, safe_yaml
 from flowform_cli.errors import EXIT_FAILED, EXIT_OK, UsageError
+from flowform_services.args import seconds
 
 DEFAULT_FILES = ("compose.yaml", "compose.yml", "docker-compose.yaml", "docker-compose.yml")
 WORLD = "world"
@@ -407,6 +409,8 @@ def launch_plan(files: list[Path] | None, scale_items: list[str], out: Path | No
                     scenario = _resolve(_option(argv, "--scenario"), svc.cwd)
                     if progress and "--progress" not in argv:
                         argv.append("--progress")
+                    if "--supervised" not in argv:  # the launcher names killed or stopped processes to it
+                        argv.append("--supervised")
                 if "flowform_services.logger" in argv:
                     recording = _recording_path(svc)
                 assignments = [f"{key}={value}" for key, value in svc.env.items()]
@@ -475,7 +479,11 @@ def run_up(files: list[Path] | None, scale_items: list[str], out: Path | None = 
             counts = ", ".join(s.name if s.replicas == 1 else f"{s.name} x{s.replicas}" for s in p.services)
             print(f"flowform up: {counts} as local processes", file=sys.stderr)
         bar = Progress(scenario.tc, scenario.max_ticks, enabled=not quiet) if scenario else None
-        cosim = run_cosim(p.commands, progress=bar.update if bar else None)
+        try:  # the services refuse a bad value themselves, in one line
+            stall = seconds(os.environ.get("FLOWFORM_TICK_TIMEOUT", "10"))
+        except (ValueError, argparse.ArgumentTypeError):
+            stall = 10.0
+        cosim = run_cosim(p.commands, progress=bar.update if bar else None, stall=stall)
         if bar:
             bar.close()
         if not cosim.ok:

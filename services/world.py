@@ -90,6 +90,8 @@ def _check_records(checked: list[frames.Checked], robot: int, tick: int, allowed
 #: Seconds the world waits, once every seat is taken by a replica that claimed it, for a
 #: further replica (a compose scale larger than --followers) before tick 0.
 CLAIM_SETTLE = 3.0
+#: Seconds a fault in start-up waits for a logger that has not joined yet, to be recorded.
+LOGGER_GRACE = 8.0
 
 
 class WorldService:
@@ -414,11 +416,23 @@ class WorldService:
             if isinstance(item, tuple) and item[0] == "gone":
                 self.alive.discard(item[1])
 
+    def _await_logger(self, message: str) -> None:
+        """A fault in start-up: give a logger still starting (up to LOGGER_GRACE s) the time to
+        join, so that the fault is recorded as the tick-0 frame, unless it is the logger's own."""
+        deadline = time.monotonic() + min(self.args.startup_timeout, LOGGER_GRACE)
+        while "logger" not in self.alive and not message.startswith("logger:") and time.monotonic() < deadline:
+            item = self._next(min(0.1, deadline - time.monotonic()))
+            if isinstance(item, tuple) and item[0] in ("alive", "gone"):
+                (self.alive.add if item[0] == "alive" else self.alive.discard)(item[1])
+                if item == ("gone", "logger"):
+                    return
+
     def fault(self, message: str) -> None:
         """Publish the fault as the last /world/log frame, then shut down.  The frame is the
         tick after the last one logged: the records that tick had so far (the world's own,
         and every robot frame accepted), and the fault event."""
         try:
+            self._await_logger(message)
             tick = self.logged_through + 1
             records = self.partial if self.partial_tick == tick else []
             topic, payload = self.node.event("error", "fault", message, tick=tick)

@@ -42,7 +42,7 @@ def cosim(tmp_path: Path, scenario_path: Path, out: Path, run_id: str, followers
 
 
 def processes_of(run_id: str) -> list[int]:
-    out = subprocess.run(["pgrep", "-f", f"--run-id {run_id}"], capture_output=True, text=True)
+    out = subprocess.run(["pgrep", "-f", "--", f"--run-id {run_id}"], capture_output=True, text=True)
     return [int(p) for p in out.stdout.split()]
 
 
@@ -144,39 +144,22 @@ def test_a_service_that_cannot_reach_the_world_says_so(tmp_path):
     assert lines and "leader: cannot reach the world" in lines[-1] and str(port) in lines[-1]
 
 
-@pytest.mark.parametrize(("sample", "names"), [
-    (b'/robot/2/cmd {"run_id": "x", "tick": "soon", "v": 1, "omega": 0}\n', "cmd message: tick"),
-    (b"not a frame", "frame: does not end with a newline"),
-])
-def test_a_bad_message_on_the_bus_ends_the_run_naming_it(tmp_path, sample, names):
-    """A rogue publisher sends a malformed output frame: the world stops with one clear line."""
-    from flowform_services.bus import Bus
+def test_a_rogue_session_sending_rejectable_frames_on_every_key_changes_nothing(tmp_path):
+    """A real foreign session hears every key of a running run and sends garbage, NaN, huge
+    numbers, foreign topics and keys, other runs' and stale frames, copies, forged shutdowns
+    and confirmations, and garbage answers to the world's queries: every service refuses them
+    in one line per key, and the recording is the clean run's, byte for byte."""
+    from flowform_cli.fuzz_bus import fuzz_bus_run
 
-    scenario_path = write_scenario(tmp_path)
-    out = tmp_path / "bad.mcap"
-    run_id = f"bad-{os.getpid()}"
-    from flowform.scenario import load_scenario
-
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    cmds = service_commands(scenario_path, load_scenario(scenario_path), out, run_id, endpoint, None, None,
-                            False, 10.0)
-    holder = {}
-    thread = threading.Thread(target=lambda: holder.update(r=run_cosim(cmds)))
-    thread.start()
-    deadline = time.monotonic() + 30
-    while time.monotonic() < deadline and not (out.exists() and out.stat().st_size > 20_000):
-        time.sleep(0.2)
-    rogue = Bus.open_client("rogue", run_id, endpoint, 10.0)
-    try:
-        for _ in range(20):
-            rogue.publish(topics.robot_output(2), sample)
-            time.sleep(0.05)
-    finally:
-        rogue.close()
-    thread.join(timeout=30)
-    result = holder["r"]
-    assert not result.ok
-    assert "world: bad message on /robot/2/out at tick" in result.errors[0] and names in result.errors[0], result.errors
+    outcome = fuzz_bus_run(7, tmp_path, frames=150, duration=3.0)
+    assert outcome.result.ok, outcome.result.errors
+    assert not outcome.tracebacks
+    assert outcome.same_bytes
+    assert sum(outcome.sent.values()) == 150 and len(outcome.keys) >= 10, outcome.keys
+    assert {"world", "logger", "leader", "follower-2", "follower-3"} <= set(outcome.rejected), outcome.rejected
+    for name, text in outcome.result.stderr.items():
+        for line in text.splitlines():
+            assert line.startswith(f"{name}:"), line  # one line each, naming the service
 
 
 def test_ctrl_c_stops_every_process_and_keeps_the_recording(tmp_path):

@@ -55,3 +55,25 @@ def test_real_processes_fail_in_one_line(tmp_path):
         outcomes.append((fuzz.run_subprocess(fuzz.flag_argv(rng, tmp_path), TIMEOUT), "flags"))
     bad = [(o.verdict(), o.argv, o.stderr[-300:]) for o, _ in outcomes if o.verdict() != "ok"]
     assert not bad, bad
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("sig", "service", "seed"), [
+    ("SIGKILL", "world", 1), ("SIGKILL", "logger", 2), ("SIGKILL", "follower-3", 3), ("SIGSTOP", "follower-2", 4),
+])
+def test_a_killed_or_stopped_service_is_named_with_its_tick(tmp_path, sig, service, seed):
+    """The fault path of the harness (flowform_cli/fuzz_faults.py), a few trials: the signal at
+    a seeded moment (start-up or a tick); detected within 2 s of a kill or the tick timeout of
+    a stop, the service and the tick named, no process left, a readable recording (or its
+    absence named)."""
+    import json
+    import signal
+
+    from flowform.scenario import load_scenario
+    from flowform_cli.fuzz_faults import run_trial
+
+    scenario = load_scenario(fuzz.ROOT / "scenarios" / "paper.yaml").with_overrides(duration=10.0)
+    path = tmp_path / "scenario.json"
+    path.write_text(json.dumps(scenario.to_dict()))
+    trial = run_trial(seed, random.Random(seed), tmp_path, scenario, path, 3.0, getattr(signal, sig), service)
+    assert trial.ok, trial.line()
