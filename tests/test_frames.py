@@ -8,7 +8,6 @@ from conftest import paper_scenario
 from flowform_protocol import codec, frames, topics
 from flowform_protocol.codec import MessageError
 from flowform_protocol.recording import RecordingWriter, read_recording
-from flowform_services.bus import ServiceError
 from flowform_services.logger import LogStream
 
 
@@ -49,13 +48,12 @@ def _tick_frame(tick: int, n: int) -> bytes:
 def test_the_logger_writes_frames_as_ticks_and_refuses_one_out_of_order(tmp_path):
     scenario = paper_scenario(duration=1.0).to_dict()
     writer = RecordingWriter(tmp_path / "log.mcap", scenario, "r")
-    log = LogStream(writer)
+    log = LogStream(writer, None, "r")
     log.add(_tick_frame(0, writer.n))
     log.add(_tick_frame(1, writer.n))
-    with pytest.raises(ServiceError, match="/clock of tick 5 in the frame of tick 2 on /world/log"):
-        log.add(_tick_frame(5, writer.n))
-    with pytest.raises(ServiceError, match="logger: bad message on /world/log: frame"):
-        log.add(b"garbage")
+    log.add(_tick_frame(5, writer.n))  # refused (not the next tick), not written
+    log.add(b"garbage")  # refused
+    assert log.rejects.total == 2 and log.next_tick == 2
     end = {"run_id": "r", "tick": 2, "t": 0.02, "level": "info", "kind": "arrived", "source": "world",
            "message": "goal"}
     log.add(frames.encode([(topics.EVENTS, codec.encode(end))]))

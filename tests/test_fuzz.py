@@ -18,7 +18,7 @@ TIMEOUT = 60.0  # s per case: a hang, not slowness, on a loaded machine
 
 
 def _check(outcomes: list[tuple[fuzz.Outcome, str]], refused_code: int = 2) -> None:
-    bad = [(o.verdict(), " ".join(o.argv), note, o.traceback or o.stderr.strip()[:300])
+    bad = [(o.verdict(), " ".join(o.argv), note, o.traceback or o.stderr.strip()[:300], o.warned[:2])
            for o, note in outcomes if o.verdict() != "ok"]
     assert not bad, bad[:5]
     # the command refused these: with exit 2, and never by accepting changed message bytes
