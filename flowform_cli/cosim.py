@@ -185,7 +185,8 @@ def run_cosim(commands: dict[str, list[str]], progress=None, env: dict | None = 
                             procs[name].kill()  # a stopped process would never leave by itself
                     else:
                         stopped_since.pop(name, None)
-            failing = causes or any(c not in (None, 0) for n, c in codes.items() if n not in expendable)
+            failing = (any(n not in expendable for n in causes)
+                       or any(c not in (None, 0) for n, c in codes.items() if n not in expendable))
             if failed_at is None and failing:
                 failed_at = now  # give the others a moment to record and close
             world_gone = codes.get("world") is not None
@@ -227,9 +228,10 @@ def run_cosim(commands: dict[str, list[str]], progress=None, env: dict | None = 
             line = lines[-1] if lines else f"{name}: exited with code {p.returncode}"
             if line not in errors:
                 errors.append(line)
-    ok = not causes and all(p.returncode == 0 for name, p in procs.items() if name not in expendable)
-    if causes and set(causes) <= expendable and all(p.returncode == 0 for n, p in procs.items() if n not in expendable):
-        ok = True  # a lost follower the world re-linked around
+    # a lost follower the world re-linked around (expendable) does not fail the run
+    ok = (set(causes) <= expendable and all(p.returncode == 0 for name, p in procs.items() if name not in expendable))
+    if ok:
+        errors = []
     return CosimResult(ok, errors, summary, time.perf_counter() - start,
                        {name: "\n".join(lines) for name, lines in lines_of.items()}, failed_at)
 
