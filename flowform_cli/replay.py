@@ -237,7 +237,7 @@ def check_service(recording: Recording, service: str, index: int | None, timeout
             checker.compare(k, produced, topics.expected_outputs(robot, k))
             if checker.first is not None:
                 break
-        bus.control("shutdown", {"ok": True, "reason": "replay finished"})
+        bus.control("shutdown", {"ok": True, "reason": "replay finished", "tick": recording.ticks})
         proc.wait(timeout=timeout)
         return checker.first, checker.compared
     finally:
