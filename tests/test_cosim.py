@@ -162,6 +162,34 @@ def test_a_rogue_session_sending_rejectable_frames_on_every_key_changes_nothing(
             assert line.startswith(f"{name}:"), line  # one line each, naming the service
 
 
+def test_a_forged_but_well_formed_answer_is_named_not_taken(tmp_path):
+    """What an unauthenticated bus cannot tell: a rogue queryable answers control/scenario with
+    a valid scenario of its own.  A service that hears two different answers refuses both and
+    the run fails in start-up, naming the key, instead of running the forged scenario."""
+    from flowform.scenario import load_scenario
+    from flowform_protocol.recording import scenario_json
+    from flowform_services.bus import Bus
+
+    scenario_path = write_scenario(tmp_path, duration=2.0)
+    run_id, endpoint = f"forged-{os.getpid()}", f"tcp/127.0.0.1:{free_port()}"
+    cmds = service_commands(scenario_path, load_scenario(scenario_path), tmp_path / "f.mcap", run_id, endpoint,
+                            None, None, False, 5.0)
+    forged = scenario_json(paper_scenario(duration=2.0, seed=99).to_dict()).encode()
+    holder = {}
+    thread = threading.Thread(target=lambda: holder.update(r=run_cosim(cmds, stall=5.0)))
+    thread.start()
+    rogue = Bus.open_client("rogue", run_id, endpoint, 30.0)  # in before the services have imported
+    try:
+        rogue.serve("scenario", lambda _params: forged)
+        thread.join(timeout=120)
+    finally:
+        rogue.close()
+    result = holder["r"]
+    assert not result.ok
+    assert "different answers on control/scenario" in result.errors[0] and "tick 0" in result.errors[0], result.errors
+    assert processes_of(run_id) == []
+
+
 def test_ctrl_c_stops_every_process_and_keeps_the_recording(tmp_path):
     scenario_path = write_scenario(tmp_path)
     out = tmp_path / "interrupted.mcap"
