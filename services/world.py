@@ -151,7 +151,9 @@ class WorldService:
         for service in sorted(self.alive):
             robots = topics.robots_of_service(service) or []
             if not all(1 <= i <= self.n for i in robots):  # no robot of this run: ignored
-                self.rejects.add(f"/alive/{service}"[:80], f"hosts robots outside 1..{self.n}", 0)
+                key = f"/alive/{service}"[:80]
+                if key not in self.rejects.counts:
+                    self.rejects.add(key, f"hosts robots outside 1..{self.n}", 0)
                 continue
             for i in robots:
                 if i in owner:
