@@ -100,7 +100,7 @@ def run_agent(bus: Bus, node: LeaderNode | FollowerNode | FollowerGroupNode, tim
                     rejects.add(item.topic, f"a copy of the frame of tick {tick} already taken", last_tick)
                     continue
                 raise ServiceError(conflict(bus.service, item.topic, tick))
-            if tick != last_tick + 1:
+            if tick != last_tick + 1 and last_tick >= 0:  # the first frame may be of any tick (a late joiner)
                 rejects.add(item.topic, f"a frame of tick {tick} after tick {last_tick} (stale or ahead)", last_tick)
                 continue
             try:
