@@ -249,7 +249,8 @@ def _with_tick(cause: str, lines_of: dict[str, list[str]], progress_tick: int) -
             if found:
                 word, tick = found[-1]
                 k = int(tick) + (1 if word == "after" else 0)
-                return f"{cause} at tick {max(k, 0)}" + (" (start-up)" if "(start-up)" in line else "")
+                startup = "(start-up)" in line or progress_tick < 0  # no tick has begun
+                return f"{cause} at tick {max(k, 0)}" + (" (start-up)" if startup and k <= 0 else "")
     if progress_tick >= 0:
         return f"{cause} after tick {progress_tick}"
     return f"{cause} at tick 0 (start-up)"

@@ -89,3 +89,15 @@ def test_the_logger_refuses_foreign_frames_and_names_a_conflict(tmp_path):
     rec = read_recording(tmp_path / "log.mcap")
     assert [(e["tick"], e["kind"]) for e in rec.messages[topics.EVENTS]] == [(0, "start"), (1, "fault")]
     assert json.loads(json.dumps(rec.messages[topics.EVENTS][-1]))["source"] == "logger"
+
+
+def test_the_launcher_names_the_tick_of_a_fault():
+    from flowform_cli.cosim import _with_tick
+
+    lines = {"world": [], "logger": ["logger: the world disappeared after tick 56"]}
+    assert _with_tick("world: killed (SIGKILL)", lines, 50) == "world: killed (SIGKILL) at tick 57"
+    lines = {"world": [], "logger": ["logger: the world disappeared after tick -1"]}
+    assert _with_tick("world: killed (SIGKILL)", lines, -1) == "world: killed (SIGKILL) at tick 0 (start-up)"
+    lines = {"world": ["follower-3: killed (SIGKILL) at tick 12"], "logger": []}
+    assert _with_tick("follower-3: killed (SIGKILL)", lines, 10) == "follower-3: killed (SIGKILL) at tick 12"
+    assert _with_tick("leader: killed (SIGKILL)", {}, -1) == "leader: killed (SIGKILL) at tick 0 (start-up)"
