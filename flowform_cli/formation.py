@@ -11,7 +11,6 @@ from pathlib import Path
 from urllib.parse import quote
 
 from flowform_cli.errors import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_OK
-from flowform_protocol import codec
 from flowform_services.bus import Bus, ServiceError
 from flowform_services.security import OPERATOR, certs_from
 
@@ -26,7 +25,7 @@ def send_formation(run_id: str, connect: str, setpoints: list[str], timeout: flo
         print(f"flowform formation: error: {exc}")
         return EXIT_FAILED
     try:
-        answer = codec.decode(bus.query("formation", timeout, quote(text, safe="")))
+        answer = bus.query("formation", timeout, quote(text, safe=""))
     except ServiceError as exc:
         print(f"flowform formation: error: {exc}")
         return EXIT_FAILED

@@ -366,7 +366,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
                 print(f"flowform run: robots {scenario.n_robots - args.late_join + 1}..{scenario.n_robots} "
                       f"may join late: {join}", file=sys.stderr)
             followers = frozenset(name for name in commands if name.startswith(("follower-", "followers-")))
-            cosim = run_cosim(commands, progress=progress.update,
+            cosim = run_cosim(commands, progress=progress.update, stall=args.tick_timeout,
                               expendable=followers if scenario.formation["on_loss"] == "relink" else frozenset())
         progress.close()
         if not cosim.ok:
@@ -374,6 +374,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
                 print(f"flowform run: error: {line}", file=sys.stderr)
             if not args.quiet and out.exists():
                 print(f"flowform run: the recording so far is in {out}", file=sys.stderr)
+            elif not out.exists():
+                print(f"flowform run: no recording: the logger never opened {out}", file=sys.stderr)
             return EXIT_FAILED
         arrived = cosim.summary.get("done") == "arrived"
         if args.realtime and not args.quiet:

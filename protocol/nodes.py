@@ -295,12 +295,14 @@ class FollowerNode:
         k = bearing["tick"]
         leader = bearing.get("leader", self.robot - 1)
         relinked = leader != self.leader
-        if relinked:  # re-linked: the bearing is of another robot now, and so is the command
-            self.leader, self._lead = leader, topics.cmd(leader)
-        lead = messages.get(self._lead)
-        # none at k = 0; none either in a late joiner's first frame if its leader joined with it
+        lead_topic = topics.cmd(leader) if relinked else self._lead
+        lead = messages.get(lead_topic)
+        # none at k = 0; none either in a late joiner's first frame if its leader joined with it;
+        # checked before any state changes (a refused frame leaves the node as it was)
         if (lead is None and k > 0 and self.started) or (lead is not None and (k == 0 or lead["tick"] != k - 1)):
-            raise MessageError(f"tick {k} needs {self._lead} of tick {k - 1}")
+            raise MessageError(f"tick {k} needs {lead_topic} of tick {k - 1}")
+        if relinked:  # re-linked: the bearing is of another robot now, and so is the command
+            self.leader, self._lead = leader, lead_topic
         self.started = True
         u_lead = (0.0, 0.0) if lead is None else (lead["v"], lead["omega"])
         for change in messages.get(topics.FORMATION, {}).get("followers", ()):

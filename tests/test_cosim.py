@@ -42,7 +42,7 @@ def cosim(tmp_path: Path, scenario_path: Path, out: Path, run_id: str, followers
 
 
 def processes_of(run_id: str) -> list[int]:
-    out = subprocess.run(["pgrep", "-f", f"--run-id {run_id}"], capture_output=True, text=True)
+    out = subprocess.run(["pgrep", "-f", "--", f"--run-id {run_id}"], capture_output=True, text=True)
     return [int(p) for p in out.stdout.split()]
 
 
@@ -123,10 +123,14 @@ def test_a_stalled_follower_is_reported_by_tick(tmp_path):
     assert not thread.is_alive()
     result = holder["r"]
     assert not result.ok
-    assert "stalled" in result.errors[0] and "follower-2" in result.errors[0]
+    assert ("stalled" in result.errors[0] or "stopped (SIGSTOP)" in result.errors[0]), result.errors
+    assert "follower-2" in result.errors[0] and " tick " in result.errors[0]
     time.sleep(0.5)
     assert processes_of(run_id) == []
-    assert not read_recording(out).truncated
+    rec = read_recording(out)
+    assert not rec.truncated  # the logger waited for the world's verdict: the fault is recorded
+    faults = [e for e in rec.messages[topics.EVENTS] if e["kind"] == "fault"]
+    assert faults and "follower-2" in faults[0]["message"], faults
 
 
 def test_a_service_that_cannot_reach_the_world_says_so(tmp_path):
@@ -140,39 +144,50 @@ def test_a_service_that_cannot_reach_the_world_says_so(tmp_path):
     assert lines and "leader: cannot reach the world" in lines[-1] and str(port) in lines[-1]
 
 
-@pytest.mark.parametrize(("sample", "names"), [
-    (b'/robot/2/cmd {"run_id": "x", "tick": "soon", "v": 1, "omega": 0}\n', "cmd message: tick"),
-    (b"not a frame", "frame: does not end with a newline"),
-])
-def test_a_bad_message_on_the_bus_ends_the_run_naming_it(tmp_path, sample, names):
-    """A rogue publisher sends a malformed output frame: the world stops with one clear line."""
+def test_a_rogue_session_sending_rejectable_frames_on_every_key_changes_nothing(tmp_path):
+    """A real foreign session hears every key of a running run and sends garbage, NaN, huge
+    numbers, foreign topics and keys, other runs' and stale frames, copies, forged shutdowns
+    and confirmations, and garbage answers to the world's queries: every service refuses them
+    in one line per key, and the recording is the clean run's, byte for byte."""
+    from flowform_cli.fuzz_bus import fuzz_bus_run
+
+    outcome = fuzz_bus_run(7, tmp_path, frames=150, duration=3.0)
+    assert outcome.result.ok, outcome.result.errors
+    assert not outcome.tracebacks
+    assert outcome.same_bytes
+    assert sum(outcome.sent.values()) == 150 and len(outcome.keys) >= 10, outcome.keys
+    assert {"world", "logger", "leader", "follower-2", "follower-3"} <= set(outcome.rejected), outcome.rejected
+    for name, text in outcome.result.stderr.items():
+        for line in text.splitlines():
+            assert line.startswith(f"{name}:"), line  # one line each, naming the service
+
+
+def test_a_forged_but_well_formed_answer_is_named_not_taken(tmp_path):
+    """What an unauthenticated bus cannot tell: a rogue queryable answers control/scenario with
+    a valid scenario of its own.  A service that hears two different answers refuses both and
+    the run fails in start-up, naming the key, instead of running the forged scenario."""
+    from flowform.scenario import load_scenario
+    from flowform_protocol.recording import scenario_json
     from flowform_services.bus import Bus
 
-    scenario_path = write_scenario(tmp_path)
-    out = tmp_path / "bad.mcap"
-    run_id = f"bad-{os.getpid()}"
-    from flowform.scenario import load_scenario
-
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    cmds = service_commands(scenario_path, load_scenario(scenario_path), out, run_id, endpoint, None, None,
-                            False, 10.0)
+    scenario_path = write_scenario(tmp_path, duration=2.0)
+    run_id, endpoint = f"forged-{os.getpid()}", f"tcp/127.0.0.1:{free_port()}"
+    cmds = service_commands(scenario_path, load_scenario(scenario_path), tmp_path / "f.mcap", run_id, endpoint,
+                            None, None, False, 5.0)
+    forged = scenario_json(paper_scenario(duration=2.0, seed=99).to_dict()).encode()
     holder = {}
-    thread = threading.Thread(target=lambda: holder.update(r=run_cosim(cmds)))
+    thread = threading.Thread(target=lambda: holder.update(r=run_cosim(cmds, stall=5.0)))
     thread.start()
-    deadline = time.monotonic() + 30
-    while time.monotonic() < deadline and not (out.exists() and out.stat().st_size > 20_000):
-        time.sleep(0.2)
-    rogue = Bus.open_client("rogue", run_id, endpoint, 10.0)
+    rogue = Bus.open_client("rogue", run_id, endpoint, 30.0)  # in before the services have imported
     try:
-        for _ in range(20):
-            rogue.publish(topics.robot_output(2), sample)
-            time.sleep(0.05)
+        rogue.serve("scenario", lambda _params: forged)
+        thread.join(timeout=120)
     finally:
         rogue.close()
-    thread.join(timeout=30)
     result = holder["r"]
     assert not result.ok
-    assert "world: bad message on /robot/2/out at tick" in result.errors[0] and names in result.errors[0], result.errors
+    assert "different answers on control/scenario" in result.errors[0] and "tick 0" in result.errors[0], result.errors
+    assert processes_of(run_id) == []
 
 
 def test_ctrl_c_stops_every_process_and_keeps_the_recording(tmp_path):

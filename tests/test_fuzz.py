@@ -18,7 +18,7 @@ TIMEOUT = 60.0  # s per case: a hang, not slowness, on a loaded machine
 
 
 def _check(outcomes: list[tuple[fuzz.Outcome, str]], refused_code: int = 2) -> None:
-    bad = [(o.verdict(), " ".join(o.argv), note, o.traceback or o.stderr.strip()[:300])
+    bad = [(o.verdict(), " ".join(o.argv), note, o.traceback or o.stderr.strip()[:300], o.warned[:2])
            for o, note in outcomes if o.verdict() != "ok"]
     assert not bad, bad[:5]
     # the command refused these: with exit 2, and never by accepting changed message bytes
@@ -55,3 +55,25 @@ def test_real_processes_fail_in_one_line(tmp_path):
         outcomes.append((fuzz.run_subprocess(fuzz.flag_argv(rng, tmp_path), TIMEOUT), "flags"))
     bad = [(o.verdict(), o.argv, o.stderr[-300:]) for o, _ in outcomes if o.verdict() != "ok"]
     assert not bad, bad
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("sig", "service", "seed"), [
+    ("SIGKILL", "world", 1), ("SIGKILL", "logger", 2), ("SIGKILL", "follower-3", 3), ("SIGSTOP", "follower-2", 4),
+])
+def test_a_killed_or_stopped_service_is_named_with_its_tick(tmp_path, sig, service, seed):
+    """The fault path of the harness (flowform_cli/fuzz_faults.py), a few trials: the signal at
+    a seeded moment (start-up or a tick); detected within 2 s of a kill or the tick timeout of
+    a stop, the service and the tick named, no process left, a readable recording (or its
+    absence named)."""
+    import json
+    import signal
+
+    from flowform.scenario import load_scenario
+    from flowform_cli.fuzz_faults import run_trial
+
+    scenario = load_scenario(fuzz.ROOT / "scenarios" / "paper.yaml").with_overrides(duration=10.0)
+    path = tmp_path / "scenario.json"
+    path.write_text(json.dumps(scenario.to_dict()))
+    trial = run_trial(seed, random.Random(seed), tmp_path, scenario, path, 3.0, getattr(signal, sig), service)
+    assert trial.ok, trial.line()
