@@ -88,7 +88,7 @@ class LogStream:
             return
         k = self.next_tick
         topic, payload = Event(self.run_id, k, k * self.tc, "error", "fault", SERVICE, message[:500]).record()
-        self.writer.write_encoded(k, [(topic, codec.encode(payload))])
+        self.writer.write_encoded(k, [(topic, codec.encode(payload), payload)])
         self.end_tick, self.faulted = k, True
 
     @property
