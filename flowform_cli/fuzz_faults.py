@@ -9,8 +9,8 @@ SIGKILL or SIGSTOP.  It then checks what the issue asks of every fault:
   stop (``CosimResult.failed_at`` minus the moment of the signal);
 - named: the first error line names the service and a tick;
 - no process of the run is left (``pgrep -f "--run-id <id>"``);
-- a readable recording (``read_recording``), or, when the run died before the logger had the
-  scenario to open one, the error says so; and whether the fault itself is in it.
+- a readable recording (``read_recording``) that holds the fault, naming the service (written
+  by the logger or, when the logger itself failed, by the launcher: flowform_cli/salvage.py).
 """
 
 from __future__ import annotations
@@ -26,6 +26,7 @@ from pathlib import Path
 
 from flowform.scenario import Scenario, load_scenario
 from flowform_cli.cosim import CosimResult, free_port, run_cosim, service_commands
+from flowform_cli.salvage import record_fault
 from flowform_protocol import topics
 
 SERVICES = ("world", "logger", "leader", "follower-2", "follower-3")
@@ -47,7 +48,7 @@ class Trial:
     @property
     def ok(self) -> bool:
         return (self.detected_s is not None and self.detected_s <= self.limit and self.named and not self.leftover
-                and self.recording.startswith(("readable", "absent (named)")))
+                and self.recording.startswith("readable") and f"naming {self.service}" in self.recording)
 
     def line(self) -> str:
         took = "not detected" if self.detected_s is None else f"{self.detected_s:.2f} s"
@@ -111,6 +112,8 @@ def run_trial(number: int, rng: random.Random, work: Path, scenario: Scenario, s
     thread.join()
     time.sleep(0.3)
     result = holder["r"]
+    if not result.ok and result.errors:  # as `flowform run` does: the fault into the recording
+        record_fault(out, scenario.to_dict(), run_id, result.errors[0])
     leftover = sorted(_pids(run_id).values())
     error = result.errors[0] if result.errors else ("(ok)" if result.ok else "(no error line)")
     if signalled_at is None:
@@ -166,7 +169,7 @@ def summary(trials: list[Trial], tick_timeout: float) -> str:
         worst = f"{times[-1]:.2f} s" if times else "-"
         median = f"{times[len(times) // 2]:.2f} s" if times else "-"
         lines.append(f"{sig}: {sum(t.ok for t in of)}/{len(of)} trials pass (detected within {limit:g} s, service "
-                     f"and tick named, no process left, recording readable or its absence named); detection "
+                     f"and tick named, no process left, a readable recording holding the fault); detection "
                      f"worst {worst}, median {median}; fault in the recording "
                      f"{sum('fault recorded' in t.recording for t in of)}/{len(of)}")
     return "\n".join(lines)

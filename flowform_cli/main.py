@@ -372,10 +372,14 @@ def _cmd_run(args: argparse.Namespace) -> int:
         if not cosim.ok:
             for line in cosim.errors[:1]:
                 print(f"flowform run: error: {line}", file=sys.stderr)
+            if cosim.errors:  # a logger that died could not record the end: the launcher does
+                from flowform_cli.salvage import record_fault
+
+                done = record_fault(out, scenario.to_dict(), run_id, cosim.errors[0])
+                if done and not args.quiet:
+                    print(f"flowform run: {done}", file=sys.stderr)
             if not args.quiet and out.exists():
                 print(f"flowform run: the recording so far is in {out}", file=sys.stderr)
-            elif not out.exists():
-                print(f"flowform run: no recording: the logger never opened {out}", file=sys.stderr)
             return EXIT_FAILED
         arrived = cosim.summary.get("done") == "arrived"
         if args.realtime and not args.quiet:

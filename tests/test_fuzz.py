@@ -58,14 +58,15 @@ def test_real_processes_fail_in_one_line(tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize(("sig", "service", "seed"), [
-    ("SIGKILL", "world", 1), ("SIGKILL", "logger", 2), ("SIGKILL", "follower-3", 3), ("SIGSTOP", "follower-2", 4),
+@pytest.mark.parametrize(("sig", "service", "seed", "startup"), [
+    ("SIGKILL", "world", 1, None), ("SIGKILL", "logger", 2, None), ("SIGKILL", "follower-3", 3, None),
+    ("SIGSTOP", "follower-2", 4, None), ("SIGKILL", "logger", 5, True),
 ])
-def test_a_killed_or_stopped_service_is_named_with_its_tick(tmp_path, sig, service, seed):
+def test_a_killed_or_stopped_service_is_named_with_its_tick(tmp_path, sig, service, seed, startup):
     """The fault path of the harness (flowform_cli/fuzz_faults.py), a few trials: the signal at
     a seeded moment (start-up or a tick); detected within 2 s of a kill or the tick timeout of
-    a stop, the service and the tick named, no process left, a readable recording (or its
-    absence named)."""
+    a stop, the service and the tick named, no process left, a readable recording that holds
+    the fault naming the service (a logger killed in start-up included)."""
     import json
     import signal
 
@@ -75,5 +76,6 @@ def test_a_killed_or_stopped_service_is_named_with_its_tick(tmp_path, sig, servi
     scenario = load_scenario(fuzz.ROOT / "scenarios" / "paper.yaml").with_overrides(duration=10.0)
     path = tmp_path / "scenario.json"
     path.write_text(json.dumps(scenario.to_dict()))
-    trial = run_trial(seed, random.Random(seed), tmp_path, scenario, path, 3.0, getattr(signal, sig), service)
+    trial = run_trial(seed, random.Random(seed), tmp_path, scenario, path, 3.0, getattr(signal, sig), service,
+                      startup)
     assert trial.ok, trial.line()

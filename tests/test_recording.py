@@ -112,3 +112,36 @@ def test_cli_run_reports_and_rejects_bad_flags(tmp_path):
     assert unknown.returncode == 2 and unknown.stderr.count("\n") == 1 and "--bus" in unknown.stderr
     missing = flowform("run", str(tmp_path / "nope.yaml"), "--bus", "none")
     assert missing.returncode == 2 and "nope.yaml" in missing.stderr and "Traceback" not in missing.stderr
+
+
+def test_a_fault_the_logger_could_not_record_is_written_by_the_launcher(tmp_path):
+    """flowform_cli/salvage.py: no file -> the fault at tick 0; a truncated file -> its readable
+    ticks (less the last, which a chunk may have cut) and the fault after them, the logger's file
+    kept beside it; a recording that holds its end is left alone."""
+    from flowform_cli.salvage import SOURCE, partial_path, record_fault
+
+    scenario = paper_scenario(duration=3.0)
+    fault = "logger: killed (SIGKILL) at tick 150"
+    absent = tmp_path / "absent.mcap"
+    assert "tick 0" in record_fault(absent, scenario.to_dict(), "r", fault)
+    rec = read_recording(absent)
+    assert rec.complete and rec.end_event["message"] == fault and rec.end_event["source"] == SOURCE
+    assert not partial_path(absent).exists()
+
+    whole = tmp_path / "whole.mcap"
+    run_in_process(scenario, whole)
+    before = whole.read_bytes()
+    assert record_fault(whole, scenario.to_dict(), "r", fault) == ""
+    assert whole.read_bytes() == before and not partial_path(whole).exists()
+
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(before[: int(len(before) * 0.7)])
+    kept = read_recording(cut)
+    assert kept.truncated and kept.ticks >= 100
+    done = record_fault(cut, scenario.to_dict(), "r", fault)
+    assert f"tick {kept.ticks - 1}" in done and partial_path(cut).read_bytes() == before[: int(len(before) * 0.7)]
+    rec = read_recording(cut)
+    assert rec.complete and rec.end_event["message"] == fault and rec.end_event["tick"] == kept.ticks - 1
+    for topic, msgs in rec.messages.items():
+        if topic != topics.EVENTS:
+            assert msgs == [m for m in kept.messages[topic] if m["tick"] < kept.ticks - 1]
