@@ -84,6 +84,7 @@ class WorldNode:
         self.pending: list[dict[str, Any]] = []  # live formation commands for the next tick
         self.loss_events: list[Message] = []  # re-link events of the tick in progress
         self.joining: list[int] = []  # late joiners hosted, not in the run yet (join)
+        self.setpoints: dict[int, dict[str, Any]] = {}  # the last formation change of each robot
 
     def lose(self, robots: int | list[int], cause: str) -> None:
         """Followers ``robots`` (one, or a group's) were lost during this tick (``cause``: how
@@ -154,13 +155,18 @@ class WorldNode:
         """Step 1 of tick k: clock, true poses, noisy bearings (plus a start event at k=0)."""
         k, t, rid = self.tick, self.tick * self.tc, self.run_id
         out: list[Message] = [Clock(rid, k, t).record()]
+        joins = self._joins() if self.joining else []
         changes = self._formation_changes(k)
+        # a joiner takes the setpoint the formation holds for it now (changes made while it waited)
+        named = {c["robot"] for c in changes}
+        changes = [self.setpoints[e["follower"]] for _, e in joins
+                   if e["follower"] in self.setpoints and e["follower"] not in named] + changes
+        self.setpoints.update((c["robot"], c) for c in changes)
         if changes:
             out.append(Formation(rid, k, t, changes, self.transition).record())
             text = ", ".join(f"R{c['robot']} to rho_d {c['distance']:g} m, phi_d {c['bearing']:.4f} rad"
                              for c in changes)
             out.append(self.event("info", "formation", f"formation change: {text} over {self.transition:g} s"))
-        joins = self._joins() if self.joining else []
         poses = self.world.poses.tolist()
         out += records(Pose, list(range(1, self.n + 1)), [(rid, k, t, x, y, th) for x, y, th in poses])
         for j, (x, y, u, v) in self.world.obstacle_states().items():

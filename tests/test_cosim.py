@@ -175,12 +175,18 @@ def test_a_forged_but_well_formed_answer_is_named_not_taken(tmp_path):
     cmds = service_commands(scenario_path, load_scenario(scenario_path), tmp_path / "f.mcap", run_id, endpoint,
                             None, None, False, 5.0)
     forged = scenario_json(paper_scenario(duration=2.0, seed=99).to_dict()).encode()
+    # the services other than the world start once the rogue serves: no race with their query
+    ready = tmp_path / "rogue-serves"
+    for name in cmds:
+        if name != "world":
+            cmds[name] = ["sh", "-c", f'while [ ! -e "{ready}" ]; do sleep 0.05; done; exec "$@"', "sh", *cmds[name]]
     holder = {}
     thread = threading.Thread(target=lambda: holder.update(r=run_cosim(cmds, stall=5.0)))
     thread.start()
-    rogue = Bus.open_client("rogue", run_id, endpoint, 30.0)  # in before the services have imported
+    rogue = Bus.open_client("rogue", run_id, endpoint, 60.0)
     try:
         rogue.serve("scenario", lambda _params: forged)
+        ready.touch()
         thread.join(timeout=120)
     finally:
         rogue.close()

@@ -168,3 +168,23 @@ def test_a_follower_process_started_late_joins_the_run(tmp_path):
           f"min separation {m['min_robot_separation']:.3f} m")
     difference, _ = check_in_process(rec)  # the join replays bit for bit
     assert difference is None, difference
+
+
+def test_a_joiner_takes_the_formation_changes_made_while_it_waited(tmp_path):
+    """A schedule entry for R4 at t = 5 s, before R4 joins at t = 15 s: the world repeats R4's
+    setpoint in the /formation message of its join tick, and R4 ends on that setpoint, not on
+    the scenario's; replay gives the same bytes' worth of messages."""
+    change = {"robot": 4, "distance": 1.4, "bearing": "3pi/2"}
+    scenario = late_scenario(schedule=[{"t": 5.0, "followers": [change]}]).with_overrides(duration=60.0)
+    out = tmp_path / "late.mcap"
+    run_in_process(scenario, out, "late", joins={4: 1500})
+    rec = read_recording(out)
+    formations = rec.messages[topics.FORMATION]
+    assert [m["tick"] for m in formations] == [500, 1500]
+    (again,) = formations[1]["followers"]
+    assert again == formations[0]["followers"][0] and again["robot"] == 4 and again["distance"] == 1.4
+    pose = {i: rec.messages[topics.pose(i)][-1] for i in (3, 4)}
+    rho, phi, _ = relative_state(*[(pose[i]["x"], pose[i]["y"], pose[i]["theta"]) for i in (3, 4)])
+    assert abs(rho - 1.4) < 0.1 and abs(wrap(phi - again["bearing"])) < 0.15
+    difference, _ = check_in_process(rec)
+    assert difference is None, difference
