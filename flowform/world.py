@@ -197,12 +197,13 @@ class World:
             close = np.hypot(*(self.poses[:, :2] - self.poses[j - 1, :2]).T) - self.radius <= reach
             close[j - 1] = False
             near_standing[j] = close
+        seen = near_any.any(axis=1)
+        for close in near_standing.values():
+            seen |= close
         out = {}
-        for i in range(self.n):
+        for i in np.flatnonzero(seen).tolist():  # only the robots that see something
             ks = np.flatnonzero(near_any[i])
             bodies = [j for j in standing if near_standing[j][i]]
-            if not len(ks) and not bodies:
-                continue
             velocities = np.array([moving[k] for k in ks] + [(0.0, 0.0)] * len(bodies)).reshape(-1, 2)
             outlines = [self._outlines[k][0] + shifts[k] for k in ks] + [self.standing_outline(j) for j in bodies]
             points, vel = measure_obstacles(self.poses[i], outlines,
