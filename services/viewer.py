@@ -13,7 +13,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import queue
 import sys
+import time
 from collections import defaultdict
 from pathlib import Path
 
@@ -24,7 +26,7 @@ from flowform_rerun.session import open_live
 from flowform_rerun.ticks import RerunLogger
 from flowform_services.agent_loop import Stop, decoded_records, next_message
 from flowform_services.args import OneLineParser
-from flowform_services.bus import Bus, ServiceError, add_bus_arguments, fetch_scenario, run_client
+from flowform_services.bus import Bus, Inbound, ServiceError, add_bus_arguments, fetch_scenario, run_client
 
 SERVICE = "viewer"
 
@@ -94,21 +96,38 @@ def stream(bus: Bus, args: argparse.Namespace) -> int:
     scenario = fetch_scenario(bus, args.startup_timeout)
     view = LiveView(scenario, args.run_id, str(args.save) if args.save else "spawn")
     last_tick = -1
+
+    def take(item: Inbound) -> str | None:
+        """Show one world/log frame; the kind of the event that ended the run, if it holds one."""
+        nonlocal last_tick
+        messages = decoded_records(item, SERVICE)
+        last_tick = messages[0][1]["tick"]
+        view.tick(last_tick, messages)
+        ends = [payload["kind"] for topic, payload in messages
+                if topic == topics.EVENTS and payload["kind"] in topics.END_KINDS]
+        return ends[0] if ends else None
+
     try:
         bus.subscribe(topics.WORLD_LOG)
         bus.on_control("shutdown", lambda data: bus.inbox.put(("shutdown", data.decode())))
         bus.declare_alive()
         while True:
-            item = next_message(bus, args.startup_timeout if last_tick < 0 else args.tick_timeout, last_tick)
-            messages = decoded_records(item, SERVICE)
-            last_tick = messages[0][1]["tick"]
-            view.tick(last_tick, messages)
-            ends = [payload["kind"] for topic, payload in messages
-                    if topic == topics.EVENTS and payload["kind"] in topics.END_KINDS]
-            if ends:
-                return 1 if ends[0] == "fault" else 0
+            end = take(next_message(bus, args.startup_timeout if last_tick < 0 else args.tick_timeout, last_tick))
+            if end is not None:
+                return 1 if end == "fault" else 0
     except Stop as stop:
-        return 0 if json.loads(stop.args[0]).get("ok", False) else 1
+        verdict = json.loads(stop.args[0])
+        # the shutdown travels on its own key and may overtake the last world/log frames: take
+        # those up to the tick it names before closing
+        deadline = time.monotonic() + args.tick_timeout
+        while last_tick < verdict.get("tick", last_tick) and (left := deadline - time.monotonic()) > 0:
+            try:
+                item = bus.inbox.get(timeout=left)
+            except queue.Empty:
+                break
+            if isinstance(item, Inbound):
+                take(item)
+        return 0 if verdict.get("ok", False) else 1
     finally:
         view.close()
 
