@@ -56,14 +56,16 @@ def test_the_world_relinks_the_follower_of_a_lost_robot():
     assert abs(wrap(bearings[topics.bearing(4)]["phi"] - to_2)) < 0.7
 
 
-@pytest.mark.slow
-def test_sigkill_of_the_middle_follower_relinks_and_the_cascade_reforms(tmp_path):
-    scenario = relinking_scenario().with_overrides(followers=4)  # 5 robots
-    path = tmp_path / "relink.json"
+def _kill_mid_run(tmp_path, scenario, name: str, index: str, groups: int | None = None):
+    """A bus run of ``scenario`` whose follower process ``name`` (``--index index``) is
+    SIGKILLed at t = 20 s; the run must still end ok.  Returns its recording."""
+    path = tmp_path / f"{name}.json"
     path.write_text(json.dumps(scenario.to_dict()))
-    run_id = f"relink-{os.getpid()}"
-    out = tmp_path / "relink.mcap"
-    cmds = service_commands(path, scenario, out, run_id, f"tcp/127.0.0.1:{free_port()}", None, None, False, 5.0)
+    run_id = f"{name}-{os.getpid()}"
+    out = tmp_path / f"{name}.mcap"
+    cmds = service_commands(path, scenario, out, run_id, f"tcp/127.0.0.1:{free_port()}", None, None, False, 5.0,
+                            groups=groups)
+    assert name in cmds
     reached = threading.Event()
     holder: dict = {}
 
@@ -71,19 +73,24 @@ def test_sigkill_of_the_middle_follower_relinks_and_the_cascade_reforms(tmp_path
         if tick >= 2000:
             reached.set()
 
-    followers = frozenset(name for name in cmds if name.startswith("follower-"))
+    followers = frozenset(n for n in cmds if n.startswith("follower"))
     thread = threading.Thread(target=lambda: holder.update(r=run_cosim(cmds, progress=progress, expendable=followers)))
     thread.start()
     assert reached.wait(300), "the run did not get to t = 20 s"
-    found = subprocess.run(["pgrep", "-f", f"flowform_services.follower --index 3 .*--run-id {run_id}"],
+    found = subprocess.run(["pgrep", "-f", f"flowform_services.follower --index {index} .*--run-id {run_id}"],
                            capture_output=True, text=True).stdout.split()
-    assert found, "no follower-3 process"
+    assert found, f"no {name} process"
     os.kill(int(found[0]), signal.SIGKILL)
     thread.join(timeout=900)
     assert not thread.is_alive()
     result = holder["r"]
     assert result.ok, result.errors
-    rec = read_recording(out)
+    return read_recording(out)
+
+
+@pytest.mark.slow
+def test_sigkill_of_the_middle_follower_relinks_and_the_cascade_reforms(tmp_path):
+    rec = _kill_mid_run(tmp_path, relinking_scenario().with_overrides(followers=4), "follower-3", "3")  # 5 robots
     relinks = [e for e in rec.messages[topics.EVENTS] if e["kind"] == "relink"]
     assert len(relinks) == 1 and "robot 3 lost" in relinks[0]["message"]
     assert "robot 4 now follows robot 2" in relinks[0]["message"]
@@ -104,34 +111,8 @@ def test_sigkill_of_the_middle_follower_relinks_and_the_cascade_reforms(tmp_path
 
 @pytest.mark.slow
 def test_sigkill_of_a_follower_group_relinks_past_all_its_members(tmp_path):
-    scenario = relinking_scenario().with_overrides(followers=5)  # 6 robots: groups 2-3, 4-5, 6
-    path = tmp_path / "group.json"
-    path.write_text(json.dumps(scenario.to_dict()))
-    run_id = f"group-relink-{os.getpid()}"
-    out = tmp_path / "group.mcap"
-    cmds = service_commands(path, scenario, out, run_id, f"tcp/127.0.0.1:{free_port()}", None, None, False, 5.0,
-                            groups=3)
-    assert "followers-4-5" in cmds
-    reached = threading.Event()
-    holder: dict = {}
-
-    def progress(tick: int, _wall: float) -> None:
-        if tick >= 2000:
-            reached.set()
-
-    followers = frozenset(name for name in cmds if name.startswith("follower"))
-    thread = threading.Thread(target=lambda: holder.update(r=run_cosim(cmds, progress=progress, expendable=followers)))
-    thread.start()
-    assert reached.wait(300), "the run did not get to t = 20 s"
-    found = subprocess.run(["pgrep", "-f", f"flowform_services.follower --index 4-5 .*--run-id {run_id}"],
-                           capture_output=True, text=True).stdout.split()
-    assert found, "no followers-4-5 process"
-    os.kill(int(found[0]), signal.SIGKILL)
-    thread.join(timeout=900)
-    assert not thread.is_alive()
-    result = holder["r"]
-    assert result.ok, result.errors
-    rec = read_recording(out)
+    # 6 robots: groups 2-3, 4-5, 6
+    rec = _kill_mid_run(tmp_path, relinking_scenario().with_overrides(followers=5), "followers-4-5", "4-5", groups=3)
     (relink,) = [e for e in rec.messages[topics.EVENTS] if e["kind"] == "relink"]
     assert relink["message"].startswith("robots 4, 5 lost (liveliness lost)"), relink["message"]
     assert relink["message"].endswith(": robot 6 now follows robot 3"), relink["message"]
