@@ -12,9 +12,11 @@ so it stays readable up to the last tick received.
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import queue
 import sys
+import time
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -24,7 +26,7 @@ from flowform_protocol.messages import Event
 from flowform_protocol.recording import RecordingWriter
 from flowform_services.agent_loop import Stop, next_message
 from flowform_services.args import OneLineParser, fail
-from flowform_services.bus import Bus, ServiceError, add_bus_arguments, fetch_scenario, run_client, world_wait
+from flowform_services.bus import Bus, Inbound, ServiceError, add_bus_arguments, fetch_scenario, run_client, world_wait
 from flowform_services.rejects import Rejects, conflict
 
 if TYPE_CHECKING:
@@ -32,6 +34,8 @@ if TYPE_CHECKING:
 
 SERVICE = "logger"
 LOG_BACKLOG = 50  # frames (ticks) received and not yet written
+#: s of silence on world/log, after the tick a shutdown names, before it is taken as the world's
+SHUTDOWN_QUIET = 1.0
 
 
 class LogStream:
@@ -115,6 +119,32 @@ def main(argv: list[str] | None = None) -> int:
     return run_client(SERVICE, args, lambda bus: record(bus, args))
 
 
+def _before_the_end(bus: Bus, log: LogStream, stop: Stop, wait: float) -> str:
+    """A shutdown before the run's end event: the world's (after a fault) or a forgery, which an
+    unauthenticated bus cannot tell by its content.  The world sends it after its last world/log
+    frame, on another key, so it may overtake frames: they are taken up to the tick it names.
+    After that tick the world's is followed by silence (or the world leaving): "stop", or "end"
+    if the end event came meanwhile; a frame past that tick shows it forged: refused, counted,
+    and the run goes on ("forged")."""
+    tick = json.loads(stop.args[0])["tick"]
+    deadline = time.monotonic() + wait
+    while not log.done and (left := deadline - time.monotonic()) > 0:
+        try:
+            item = bus.inbox.get(timeout=min(left, wait if log.next_tick <= tick else SHUTDOWN_QUIET))
+        except queue.Empty:
+            return "stop"
+        if not isinstance(item, Inbound):
+            if item == ("gone", "world"):
+                return "stop"
+            continue  # another shutdown, a token: the frames decide
+        before = log.next_tick
+        log.add(item.data)
+        if before > tick and log.next_tick > before:  # a frame of a tick after the one it named
+            log.rejects.add("/control/shutdown", f"the world's frames went on after its tick {tick}", tick)
+            return "forged"
+    return "end" if log.done else "stop"
+
+
 def _out_path(args: argparse.Namespace) -> Path:
     return args.out / f"{args.run_id}.mcap" if args.out.is_dir() else args.out
 
@@ -144,13 +174,21 @@ def record(bus: Bus, args: argparse.Namespace) -> int:
         bus.subscribe(topics.WORLD_LOG)
         bus.on_control("shutdown", lambda data: bus.inbox.put(("shutdown", data.decode())))
         bus.declare_alive()
+        shut = False
         while not log.done:
-            log.add(next_message(bus, args.startup_timeout + wait if log.next_tick == 0 else wait,
-                                 log.next_tick - 1, log.rejects).data)
+            try:
+                log.add(next_message(bus, args.startup_timeout + wait if log.next_tick == 0 else wait,
+                                     log.next_tick - 1, log.rejects).data)
+            except Stop as stop:
+                verdict = _before_the_end(bus, log, stop, wait)
+                if verdict == "stop":
+                    log.rejects.report()
+                    return 1
+                shut = verdict == "end"
         writer.close()
         bus.control("logged", {"tick": log.end_tick})
         try:  # wait for the world's shutdown so it can see the confirmation
-            while True:
+            while not shut:
                 next_message(bus, wait, log.end_tick, log.rejects)
         except Stop:
             pass

@@ -101,3 +101,41 @@ def test_the_launcher_names_the_tick_of_a_fault():
     lines = {"world": ["follower-3: killed (SIGKILL) at tick 12"], "logger": []}
     assert _with_tick("follower-3: killed (SIGKILL)", lines, 10) == "follower-3: killed (SIGKILL) at tick 12"
     assert _with_tick("leader: killed (SIGKILL)", {}, -1) == "leader: killed (SIGKILL) at tick 0 (start-up)"
+
+
+def _log_frames(scenario, ticks: int) -> list[bytes]:
+    """world/log frames of ticks 0..ticks-1 (the world's records, robots standing still)."""
+    world, out = WorldNode(scenario, "r"), []
+    for _ in range(ticks):
+        records = world.start_tick()
+        records += world.finish_tick({i: {"v": 0.0, "omega": 0.0} for i in range(1, scenario.n_robots + 1)})
+        out.append(frames.encode((t, codec.encode(p)) for t, p in records))
+    return out
+
+
+@pytest.mark.parametrize("forged", [True, False])
+def test_a_shutdown_before_the_end_is_taken_only_if_the_frames_stop_at_its_tick(tmp_path, forged):
+    """The logger's inbox holds a shutdown naming tick 2 while it has written ticks 0-1 (it lags):
+    it takes the frames up to tick 2; a frame of tick 3 after it shows the shutdown forged (the
+    run goes on), silence shows it the world's."""
+    import queue
+    import types
+
+    from flowform_services.agent_loop import Stop
+    from flowform_services.logger import _before_the_end
+
+    scenario = paper_scenario(duration=1.0)
+    log_frames = _log_frames(scenario, 4)
+    writer = RecordingWriter(tmp_path / "log.mcap", scenario.to_dict(), "r")
+    log = LogStream(writer, None, "r", scenario.tc)
+    for data in log_frames[:2]:
+        log.add(data)
+    bus = types.SimpleNamespace(inbox=queue.Queue())
+    for data in log_frames[2:] if forged else log_frames[2:3]:
+        bus.inbox.put(Inbound(topics.WORLD_LOG, data))
+    stop = Stop(json.dumps({"ok": False, "reason": "x", "tick": 2}))
+    verdict = _before_the_end(bus, log, stop, wait=5.0)
+    writer.close()
+    assert verdict == ("forged" if forged else "stop")
+    assert log.next_tick == (4 if forged else 3)
+    assert log.rejects.counts.get("/control/shutdown", 0) == (1 if forged else 0)
