@@ -15,6 +15,7 @@ SIGKILL or SIGSTOP.  It then checks what the issue asks of every fault:
 
 from __future__ import annotations
 
+import contextlib
 import json
 import random
 import signal
@@ -113,7 +114,8 @@ def run_trial(number: int, rng: random.Random, work: Path, scenario: Scenario, s
     time.sleep(0.3)
     result = holder["r"]
     if not result.ok and result.errors:  # as `flowform run` does: the fault into the recording
-        record_fault(out, scenario.to_dict(), run_id, result.errors[0])
+        with contextlib.suppress(OSError):  # unwritable: the check below says the recording is absent
+            record_fault(out, scenario.to_dict(), run_id, result.errors[0])
     leftover = sorted(_pids(run_id).values())
     error = result.errors[0] if result.errors else ("(ok)" if result.ok else "(no error line)")
     if signalled_at is None:

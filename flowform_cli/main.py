@@ -375,7 +375,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
             if cosim.errors:  # a logger that died could not record the end: the launcher does
                 from flowform_cli.salvage import record_fault
 
-                done = record_fault(out, scenario.to_dict(), run_id, cosim.errors[0])
+                try:
+                    done = record_fault(out, scenario.to_dict(), run_id, cosim.errors[0])
+                except OSError as exc:  # e.g. the --out the logger could not write either
+                    done = f"no recording: cannot write {out}: {exc.strerror or exc}"
                 if done and not args.quiet:
                     print(f"flowform run: {done}", file=sys.stderr)
             if not args.quiet and out.exists():

@@ -289,3 +289,17 @@ def test_a_bad_follower_range_is_one_line_exit_2(index):
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2
     assert proc.stderr.count("\n") == 1 and "--index" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_an_unwritable_recording_is_named_in_one_line_per_fact(tmp_path):
+    """--out the logger cannot create: the run fails in start-up naming the logger and the
+    path, and the launcher's attempt to record the fault there is named too; no traceback."""
+    scenario_path = write_scenario(tmp_path, duration=1.0)
+    run = subprocess.run([sys.executable, "-m", "flowform_cli.main", "run", str(scenario_path), "--out",
+                          "/proc/flowform-unwritable.mcap", "--run-id", f"unwritable-{os.getpid()}"],
+                         capture_output=True, text=True, timeout=120)
+    assert run.returncode == 1 and "Traceback" not in run.stderr
+    lines = [line for line in run.stderr.splitlines() if "warning" not in line]
+    assert lines[0].startswith("flowform run: error: logger: failed in start-up: cannot write"), run.stderr
+    assert lines[1].startswith("flowform run: no recording: cannot write /proc/flowform-unwritable"), run.stderr
+    assert processes_of(f"unwritable-{os.getpid()}") == []
