@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import os
 import random
 import signal
 import subprocess
@@ -80,7 +81,7 @@ def run_trial(number: int, rng: random.Random, work: Path, scenario: Scenario, s
     startup = rng.random() < 0.3 if startup is None else startup
     target_tick = rng.randint(1, max(2, scenario.max_ticks - 300))
     delay = rng.uniform(0.0, 6.0)  # s after the process appears: imports, joining, the scenario, tick 0
-    run_id = f"fault-{number}-{rng.randrange(10**6)}"
+    run_id = f"fault-{number}-{rng.randrange(10**6)}-{os.getpid()}"  # two harnesses at once never share one
     out = work / f"{run_id}.mcap"
     out.unlink(missing_ok=True)
     commands = service_commands(scenario_path, scenario, out, run_id, f"tcp/127.0.0.1:{free_port()}", None, None,
