@@ -190,6 +190,21 @@ def mounts_override(path: Path, scenario: Path, recordings: Path) -> Path:
     return path
 
 
+def prepare_containers(tmp_path: Path) -> tuple[Path, Path, Path]:
+    """Podman and the images ready (.ci/containers.sh), a short scenario, a recordings folder
+    and the compose override that mounts them: (scenario, recordings, override)."""
+    require_podman()
+    venv = Path(sys.executable).parent.parent  # podman-compose and compose-go go into this venv
+    setup = subprocess.run(["bash", str(ROOT / ".ci" / "containers.sh")], capture_output=True, text=True,
+                           timeout=1200, env={**os.environ, "FLOWFORM_VENV": str(venv)})
+    assert setup.returncode == 0, setup.stdout + setup.stderr
+    print(setup.stdout)
+    scenario = short_scenario(tmp_path / "scenario")
+    recordings = tmp_path / "recordings"
+    recordings.mkdir()
+    return scenario, recordings, mounts_override(tmp_path / "override.yaml", scenario, recordings)
+
+
 def project_containers(project: str, fmt: str) -> list[str]:
     label = f"label=io.podman.compose.project={project}"
     cmd = ["podman", "ps", "-a", "--filter", label, "--format", fmt]
@@ -207,16 +222,7 @@ def remove_project(project: str) -> None:
 
 @pytest.mark.slow
 def test_podman_compose_runs_the_containers_and_records_like_in_process(tmp_path):
-    require_podman()
-    venv = Path(sys.executable).parent.parent  # podman-compose and compose-go go into this venv
-    setup = subprocess.run(["bash", str(ROOT / ".ci" / "containers.sh")], capture_output=True, text=True,
-                           timeout=1200, env={**os.environ, "FLOWFORM_VENV": str(venv)})
-    assert setup.returncode == 0, setup.stdout + setup.stderr
-    print(setup.stdout)
-    scenario = short_scenario(tmp_path / "scenario")
-    recordings = tmp_path / "recordings"
-    recordings.mkdir()
-    override = mounts_override(tmp_path / "override.yaml", scenario, recordings)
+    scenario, recordings, override = prepare_containers(tmp_path)
     project = f"flowform-test-{uuid.uuid4().hex[:8]}"
     podman_compose = Path(sys.executable).parent / "podman-compose"
     base = [str(podman_compose), "-p", project, "-f", str(COMPOSE), "-f", str(override)]

@@ -17,10 +17,9 @@ from test_compose import (
     ROOT,
     assert_equals_in_process,
     compose_config,
-    mounts_override,
+    prepare_containers,
     project_containers,
     remove_project,
-    require_podman,
     short_scenario,
 )
 
@@ -73,16 +72,8 @@ def test_up_with_the_secure_override_records_like_in_process(tmp_path, capsys, m
 
 @pytest.mark.slow
 def test_podman_compose_with_tls_records_like_in_process(tmp_path):
-    require_podman()
-    venv = Path(sys.executable).parent.parent
-    setup = subprocess.run(["bash", str(ROOT / ".ci" / "containers.sh")], capture_output=True, text=True,
-                           timeout=1200, env={**os.environ, "FLOWFORM_VENV": str(venv)})
-    assert setup.returncode == 0, setup.stdout + setup.stderr
+    scenario, recordings, override = prepare_containers(tmp_path)
     issue(tmp_path / "certs", ["world", "logger", "leader", "follower"])
-    scenario = short_scenario(tmp_path / "scenario")
-    recordings = tmp_path / "recordings"
-    recordings.mkdir()
-    override = mounts_override(tmp_path / "override.yaml", scenario, recordings)
     project = f"flowform-tls-{uuid.uuid4().hex[:8]}"
     podman_compose = Path(sys.executable).parent / "podman-compose"
     base = [str(podman_compose), "-p", project, "-f", str(COMPOSE), "-f", str(SECURE), "-f", str(override)]
