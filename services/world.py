@@ -280,7 +280,7 @@ class WorldService:
             if value in self.needed():
                 robots = self.hosts.get(value, [])
                 if self.relinks and robots and 1 not in robots and tick > 0:
-                    self.node.lose([r for r in robots if r not in self.node.world.lost], "liveliness lost")
+                    self._lose(robots, "liveliness lost")
                     return
                 raise ServiceError(f"world: service {value} disappeared (liveliness lost) at tick {tick}")
         elif kind == "logged":
@@ -293,10 +293,16 @@ class WorldService:
             if self.hosts and service not in self.needed():
                 return  # e.g. a follower already re-linked around
             if self.relinks and robots and 1 not in robots and tick > 0:
-                for robot in robots:
-                    self.node.lose(robot, text)
+                self._lose(robots, text)
                 return
             raise ServiceError(f"{service}: {text} at tick {tick}" + ("" if self.hosts else " (start-up)"))
+
+    def _lose(self, robots: list[int], cause: str) -> None:
+        """A follower process is gone: all its robots are lost in one event, whichever of the
+        launcher (--supervised) and the liveliness token tells first."""
+        left = [r for r in robots if r not in self.node.world.lost]
+        if left:
+            self.node.lose(left, cause)
 
     def _logged(self, value: str, tick: int) -> None:
         """The logger's confirmation {"tick": k}: refused unless k is a tick already logged."""

@@ -56,6 +56,29 @@ def test_the_world_relinks_the_follower_of_a_lost_robot():
     assert abs(wrap(bearings[topics.bearing(4)]["phi"] - to_2)) < 0.7
 
 
+@pytest.mark.parametrize("first", ["supervisor", "gone"])
+def test_a_lost_group_is_one_relink_whichever_report_comes_first(first):
+    # the launcher (--supervised) and the liveliness token both tell of a dead group process,
+    # in either order: its robots are lost together, in one event
+    from flowform_protocol.nodes import WorldNode
+    from flowform_services.world import WorldService
+
+    service = object.__new__(WorldService)  # the control handler alone, without a bus
+    service.node = WorldNode(relinking_scenario().with_overrides(followers=5), "r")
+    service.relinks, service.started = True, True
+    service.hosts = {"leader": [1], "followers-2-3": [2, 3], "followers-4-5": [4, 5], "follower-6": [6]}
+    service.alive = set(service.hosts) | {"logger"}
+    service.node.start_tick()
+    reports = {"supervisor": ("supervisor", "followers-4-5 killed by SIGKILL"), "gone": ("gone", "followers-4-5")}
+    second = "gone" if first == "supervisor" else "supervisor"
+    for kind in (first, second):
+        service._handle_control(reports[kind], tick=1)
+    assert "followers-4-5" not in service.needed()
+    out = service.node.finish_tick({i: {"v": 0.5, "omega": 0.0} for i in (1, 2, 3, 6)})
+    (event,) = [m for t, m in out if t == topics.EVENTS and m["kind"] == "relink"]
+    assert event["message"].startswith("robots 4, 5 lost") and event["message"].endswith("robot 6 now follows robot 3")
+
+
 def _kill_mid_run(tmp_path, scenario, name: str, index: str, groups: int | None = None):
     """A bus run of ``scenario`` whose follower process ``name`` (``--index index``) is
     SIGKILLed at t = 20 s; the run must still end ok.  Returns its recording."""
