@@ -41,8 +41,13 @@ BEARING_REFERENCE = 0.5 * np.pi
 
 
 def wrap(angle: float | np.ndarray) -> float | np.ndarray:
-    """Wrap an angle (or array of angles) to [-pi, pi)."""
+    """Wrap an angle (or array of angles) to [-pi, pi): a - 2 pi floor((a + pi) / 2 pi).
+
+    An angle already in [-pi, pi) comes back exactly as it is (the subtracted term is 0), one
+    outside it within rounding of the interval.  (A floor, not a modulo: numpy's float modulo
+    is five times slower, and ``(a + pi) % 2 pi - pi`` rounds even angles that need no wrap.)"""
     if isinstance(angle, (float, int)):  # the per-tick hot path: plain float arithmetic
-        return (angle + math.pi) % TWO_PI - math.pi
-    wrapped = np.mod(np.asarray(angle, dtype=float) + np.pi, TWO_PI) - np.pi
+        return angle - TWO_PI * math.floor((angle + math.pi) / TWO_PI)
+    a = np.asarray(angle, dtype=float)
+    wrapped = a - TWO_PI * np.floor((a + np.pi) / TWO_PI)
     return float(wrapped) if np.ndim(wrapped) == 0 else wrapped

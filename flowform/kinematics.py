@@ -67,15 +67,26 @@ def relative_rates(states: np.ndarray, leader_input: tuple[float, float],
     """(rho', phi', alpha') of (3,) or (K, 3) relative states under the two robots' (v, omega),
     with the same shape as ``states`` (K sigma points at once in the filter)."""
     s = np.asarray(states, dtype=float)
-    rho, phi, alpha = s[..., 0], s[..., 1], s[..., 2]
+    out = np.empty_like(s)
+    out[..., 0], out[..., 1], out[..., 2] = relative_rates_of(s[..., 0], s[..., 1], s[..., 2], leader_input,
+                                                              follower_input)
+    return out
+
+
+def relative_rates_of(rho: np.ndarray, phi: np.ndarray, alpha: np.ndarray, leader_input: tuple,
+                      follower_input: tuple) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`relative_rates` on the components (rho, phi, alpha) as separate arrays (and the
+    inputs' v, omega broadcasting with them): the batched filter's layout.  alpha' has the
+    inputs' shape, not the states'.
+
+        rho'   = v_F sin(phi) - v_L sin(phi - alpha)
+        phi'   = (v_F cos(phi) - v_L cos(phi - alpha)) / rho - omega_F
+        alpha' = omega_L - omega_F
+    """
     v_l, w_l = leader_input
     v_f, w_f = follower_input
     delta = phi - alpha
-    out = np.empty_like(s)
-    out[..., 0] = v_f * np.sin(phi) - v_l * np.sin(delta)
-    out[..., 1] = (v_f * np.cos(phi) - v_l * np.cos(delta)) / rho - w_f
-    out[..., 2] = w_l - w_f
-    return out
+    return v_f * np.sin(phi) - v_l * np.sin(delta), (v_f * np.cos(phi) - v_l * np.cos(delta)) / rho - w_f, w_l - w_f
 
 
 def line_of_sight_rate(state: np.ndarray, leader_input: tuple[float, float],
