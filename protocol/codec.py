@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import functools
 import json
+from collections.abc import Callable
 from importlib import resources
 from typing import Any
 
@@ -59,9 +60,10 @@ def bad_number(payload: Any, where: str = "") -> str | None:
     return None
 
 
-def decode(data: bytes) -> dict[str, Any]:
+def decode(data: bytes | str) -> dict[str, Any]:
+    """A message's object from its UTF-8 JSON bytes; MessageError for anything else."""
     try:
-        value = json.loads(data, parse_constant=no_constant)
+        value = _DECODER.decode(data.decode() if isinstance(data, (bytes, bytearray, memoryview)) else data)
     except (UnicodeDecodeError, ValueError) as exc:  # JSONDecodeError, NaN or Infinity
         raise MessageError(f"not valid JSON: {exc}") from None
     except RecursionError:
@@ -74,6 +76,11 @@ def decode(data: bytes) -> dict[str, Any]:
 def no_constant(name: str) -> float:
     """json.loads's ``parse_constant``: NaN and Infinity are not numbers on the wire."""
     raise ValueError(f"{name} is not a JSON number")
+
+
+#: As _ENCODER: json.loads with an option builds a new decoder each call (and sniffs the
+#: bytes' encoding); every message received is decoded, by one decoder, from UTF-8.
+_DECODER = json.JSONDecoder(parse_constant=no_constant)
 
 
 @functools.cache
@@ -95,35 +102,85 @@ def validate(kind: str, payload: dict[str, Any]) -> None:
         raise MessageError(f"{kind} message: {where}: {error.message}")
 
 
-@functools.cache
-def _fast_rules(kind: str) -> tuple[frozenset[str], dict[str, Any]]:
-    schema = json.loads(schema_bytes(kind))
-    return frozenset(schema["required"]), schema["properties"]
+#: The value of an optional field that is left out (no message holds this object).
+_ABSENT = object()
 
 
-def _fits(value: Any, rule: dict[str, Any]) -> bool:
-    kind = rule.get("type")
+def _test(rule: dict[str, Any], value: str, namespace: dict[str, Any]) -> str:
+    """Whether the variable ``value`` fits a schema property's ``rule``, as a Python expression
+    (the names it needs put into ``namespace``): inlined, a field costs a few comparisons."""
+    kind, enum = rule.get("type"), rule.get("enum")
     if kind == "number":
-        ok = _number_ok(value)
+        test = f"(type({value}) is float or type({value}) is int) and -MAX <= {value} <= MAX"
+        if "exclusiveMinimum" in rule:
+            test += f" and {value} > {float(rule['exclusiveMinimum'])!r}"
     elif kind == "integer":
-        ok = type(value) is int and _number_ok(value) and value >= rule.get("minimum", value)
+        test = f"type({value}) is int and -MAX <= {value} <= MAX"
+        if "minimum" in rule:
+            test += f" and {value} >= {int(rule['minimum'])!r}"
     elif kind == "string":
-        ok = isinstance(value, str)
+        test = f"isinstance({value}, str)"
+    elif kind == "boolean":
+        test = f"isinstance({value}, bool)"
     elif kind == "array":
-        ok = (isinstance(value, list) and rule.get("minItems", 0) <= len(value) <= rule.get("maxItems", len(value))
-              and all(_fits(v, rule["items"]) for v in value))
+        item = f"{value}_"  # a fresh name for each level of nesting
+        least, most = rule.get("minItems", 0), rule.get("maxItems")
+        test = (f"isinstance({value}, list) and {int(least)} <= len({value})"
+                + ("" if most is None else f" <= {int(most)}")
+                + f" and all({_test(rule['items'], item, namespace)} for {item} in {value})")
+    elif kind == "object":
+        name = f"OBJECT{len(namespace)}"
+        namespace[name] = _object_test(rule)
+        return f"{name}({value})"
     else:
-        ok = True
-    return ok and ("enum" not in rule or value in rule["enum"])
+        return "True"
+    if enum is not None:
+        name = f"ENUM{len(namespace)}"
+        namespace[name] = tuple(enum)
+        test = f"({test}) and {value} in {name}"
+    return test
+
+
+def _object_test(rule: dict[str, Any]) -> Callable[[Any], bool]:
+    """Whether a value fits an object rule (a message's schema, or an object inside one): its
+    required keys, no other keys than its properties, each of them fitting its property
+    (type, enum, integer minimum, number lower bound, array length; not a string's pattern:
+    run ids are compared where they are read), written out as one function, a line per field,
+    as nodes._payloads does for its dict displays.  Stricter than JSON Schema on two points:
+    an integer is never a float (JSON ``1.0``), and a number's magnitude is at most
+    limits.MAX_WIRE_NUMBER."""
+    properties = rule["properties"]
+    required = frozenset(rule.get("required", ()))
+    namespace: dict[str, Any] = {"MAX": MAX_WIRE_NUMBER, "REQUIRED": required, "KNOWN": frozenset(properties),
+                                 "ABSENT": _ABSENT}
+    lines = ["def fits(m):",
+             "    if not isinstance(m, dict) or not REQUIRED <= m.keys() or not m.keys() <= KNOWN:",
+             "        return False"]
+    for name, rule_of in properties.items():
+        if not name.isidentifier():
+            raise ValueError(f"schema property {name!r} is not an identifier")
+        test = _test(rule_of, "v", namespace)
+        if name in required:
+            lines += [f"    v = m[{name!r}]", f"    if not ({test}):", "        return False"]
+        else:
+            lines += [f"    v = m.get({name!r}, ABSENT)", f"    if v is not ABSENT and not ({test}):",
+                      "        return False"]
+    lines.append("    return True")
+    exec("\n".join(lines), namespace)  # made of the schema's identifiers (checked) and its rules' numbers
+    return namespace["fits"]
+
+
+@functools.cache
+def _fast_check(kind: str) -> Callable[[Any], bool]:
+    """The hot path of check() for ``kind``."""
+    return _object_test(json.loads(schema_bytes(kind)))
 
 
 def check(kind: str, payload: Any) -> dict[str, Any]:
-    """Validate a message on the hot path: the schemas' required keys, known keys, types and
-    enums are checked in plain Python; only a message that fails is run through the full
+    """Validate a message on the hot path: the schema's keys, types, enums and bounds are
+    checked in plain Python (_object_test); only a message that fails is run through the full
     JSON Schema validator, for its one-line error.  Returns the payload."""
-    required, properties = _fast_rules(kind)
-    if (not isinstance(payload, dict) or not required <= payload.keys()
-            or not all(k in properties and _fits(v, properties[k]) for k, v in payload.items())):
+    if not _fast_check(kind)(payload):
         if not isinstance(payload, dict):
             raise MessageError(f"{kind} message: expected a JSON object")
         number = bad_number(payload)

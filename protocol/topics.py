@@ -191,7 +191,7 @@ def _pattern(spec: MessageSpec) -> str:
 _MATCHERS = [(re.compile(_pattern(spec)), spec) for spec in TABLE]
 
 
-@functools.cache  # called for every message on the hot paths; a run has few distinct topics
+@functools.lru_cache(maxsize=1 << 16)  # every message; a run has few topics (bounded: a rogue may send many)
 def _parse(name: str) -> tuple[str, int | None]:
     for matcher, spec in _MATCHERS:
         match = matcher.match(name)
