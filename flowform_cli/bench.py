@@ -203,7 +203,7 @@ def bench_bus(repeats: int, seconds: float = 20.0, realtime_seconds: float = 10.
             local, bus, startup = [], [], []
             for r in range(repeats):
                 local.append(run_in_process(scenario, Path(tmp) / "local.mcap", "bench").wall_time)
-                cmds = service_commands(path, scenario, Path(tmp) / "bus.mcap", f"bench{n}-{r}",
+                cmds = service_commands(path, scenario, Path(tmp) / f"bus{n}-{r}.mcap", f"bench{n}-{r}",
                                         f"tcp/127.0.0.1:{free_port()}", None, None, False, 20.0)
                 result = run_cosim(cmds)
                 if not result.ok:
@@ -554,7 +554,7 @@ def bench_scale(repeats: int, seconds: float = 1.0, plot: Path | None = Path("ou
             bus, bus_cpu = [], []
             for r in range(repeats):
                 before = children_cpu()
-                cmds = service_commands(path, scenario, Path(tmp) / "bus.mcap", f"scale{n}-{r}",
+                cmds = service_commands(path, scenario, Path(tmp) / f"bus{n}-{r}.mcap", f"scale{n}-{r}",
                                         f"tcp/127.0.0.1:{free_port()}", None, None, False, 60.0,
                                         groups=min(4, n - 1))
                 result = run_cosim(cmds)
