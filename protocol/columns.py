@@ -35,6 +35,7 @@ import array
 import copy
 import itertools
 import math
+import operator
 import sys
 from collections.abc import Collection
 from typing import Any
@@ -89,11 +90,11 @@ def encode(records: list[tuple[int, Payload]]) -> bytes:
     """One columns message of ``records``: (robot, payload), robots increasing.  ValueError for
     a float that is NaN or infinite (it is not JSON)."""
     robots = [robot for robot, _ in records]
-    if any(a >= b for a, b in itertools.pairwise(robots)):
+    if not all(map(operator.lt, robots, itertools.islice(robots, 1, None))):
         raise ValueError(f"columns: robots must be increasing, got {robots[:20]}")  # one message a robot a tick
-    names_of = [tuple(payload) for _, payload in records]
+    names_of = list(map(tuple, (payload for _, payload in records)))
     groups: dict[tuple[str, ...], list[int]] = {}  # field names -> positions in records
-    if len(set(names_of)) == 1:
+    if names_of and names_of.count(names_of[0]) == len(names_of):  # the common case: one key order
         groups[names_of[0]] = list(range(len(records)))
     else:
         for pos, names in enumerate(names_of):
@@ -117,8 +118,9 @@ def encode(records: list[tuple[int, Payload]]) -> bytes:
     use = [0] * len(records)
     templates, floats = [], array.array("d")
     for t, (positions, names, columns, widths) in enumerate(shapes):
-        for p in positions:
-            use[p] = t
+        if t:
+            for p in positions:
+                use[p] = t
         template: Payload = {}
         for name, column, width in zip(names, columns, widths, strict=True):
             if width is None:
@@ -142,8 +144,24 @@ def encode(records: list[tuple[int, Payload]]) -> bytes:
     else:
         common = {}
     first = codec.encode(common)
-    shape = codec.encode({"robots": robots, "records": templates, "use": use})
-    return b"".join([first, b"\n", shape, b"\n", *(raw[byte::8] for byte in range(8))])  # byte-shuffled
+    return b"".join([first, b"\n", _second_line(robots, templates, use), b"\n",
+                     *(raw[byte::8] for byte in range(8))])  # byte-shuffled
+
+
+#: The second lines made lately, by (robots, templates, use): a run's rarely change.
+_SECOND_LINES: dict[tuple[tuple[int, ...], bytes, tuple[int, ...]], bytes] = {}
+
+
+def _second_line(robots: list[int], templates: list[Payload], use: list[int]) -> bytes:
+    """codec.encode({"robots": robots, "records": templates, "use": use}), from a small cache:
+    the two lists of robot length are most of its cost, and they repeat from tick to tick."""
+    key = (tuple(robots), codec.encode({"t": templates}), tuple(use))
+    line = _SECOND_LINES.get(key)
+    if line is None:
+        if len(_SECOND_LINES) >= 64:
+            _SECOND_LINES.clear()
+        line = _SECOND_LINES[key] = codec.encode({"robots": robots, "records": templates, "use": use})
+    return line
 
 
 def _slots(template: Payload) -> list[tuple[str, int | None]]:
