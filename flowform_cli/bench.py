@@ -228,7 +228,8 @@ def bench_bus(repeats: int, seconds: float = 20.0, realtime_seconds: float = 10.
             plain, viewed = [], []
             for r in range(repeats):
                 for view, sink in ((None, plain), (str(Path(tmp) / "live.rrd"), viewed)):
-                    cmds = service_commands(path, scenario, Path(tmp) / "v.mcap", f"view{r}{view is None}",
+                    name = f"view{r}{view is None}"
+                    cmds = service_commands(path, scenario, Path(tmp) / f"{name}.mcap", name,
                                             f"tcp/127.0.0.1:{free_port()}", None, None, False, 20.0, view=view)
                     result = run_cosim(cmds)
                     if result.ok:
@@ -250,7 +251,7 @@ def bench_bus(repeats: int, seconds: float = 20.0, realtime_seconds: float = 10.
             scenario = load_scenario(PAPER).with_overrides(followers=n - 1, duration=realtime_seconds)
             path = Path(tmp) / f"rt{n}.json"
             path.write_text(json.dumps(scenario.to_dict()))
-            cmds = service_commands(path, scenario, Path(tmp) / "rt.mcap", f"rt{n}",
+            cmds = service_commands(path, scenario, Path(tmp) / f"rt{n}.mcap", f"rt{n}",
                                     f"tcp/127.0.0.1:{free_port()}", None, None, True, 20.0)
             result = run_cosim(cmds)
             s = result.summary
