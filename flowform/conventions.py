@@ -47,6 +47,8 @@ def wrap(angle: float | np.ndarray) -> float | np.ndarray:
     outside it within rounding of the interval.  (A floor, not a modulo: numpy's float modulo
     is five times slower, and ``(a + pi) % 2 pi - pi`` rounds even angles that need no wrap.)"""
     if isinstance(angle, (float, int)):  # the per-tick hot path: plain float arithmetic
+        if not math.isfinite(angle):
+            return math.nan  # as the array path gives (math.floor would raise)
         return angle - TWO_PI * math.floor((angle + math.pi) / TWO_PI)
     a = np.asarray(angle, dtype=float)
     wrapped = a - TWO_PI * np.floor((a + np.pi) / TWO_PI)

@@ -63,7 +63,7 @@ def bad_number(payload: Any, where: str = "") -> str | None:
 def decode(data: bytes | str) -> dict[str, Any]:
     """A message's object from its UTF-8 JSON bytes; MessageError for anything else."""
     try:
-        value = _DECODER.decode(data.decode() if isinstance(data, (bytes, bytearray, memoryview)) else data)
+        value = _DECODER.decode(data if isinstance(data, str) else str(data, "utf-8"))
     except (UnicodeDecodeError, ValueError) as exc:  # JSONDecodeError, NaN or Infinity
         raise MessageError(f"not valid JSON: {exc}") from None
     except RecursionError:

@@ -21,3 +21,10 @@ def test_wrap_keeps_an_angle_in_range_bit_for_bit_and_moves_others_by_whole_turn
     assert np.max(np.abs(turns - np.round(turns))) < 1e-12  # whole turns only
     assert np.array_equal(wrapped, [wrap(float(a)) for a in outside])  # array and scalar agree bit for bit
     assert wrap(math.pi) == -math.pi and wrap(-math.pi) == -math.pi and wrap(3 * math.pi) == -math.pi
+
+
+def test_wrap_of_a_non_finite_angle_is_nan_on_both_paths():
+    for bad in (math.inf, -math.inf, math.nan):
+        assert math.isnan(wrap(bad))
+        with np.errstate(invalid="ignore"):  # inf - inf, as numpy's modulo of inf warned before
+            assert np.isnan(wrap(np.array([bad]))).all()
