@@ -26,6 +26,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -52,41 +53,30 @@ class Commands:
     desired: np.ndarray       # (M, 2) the (rho_d, phi_d) tracked
 
 
+class _Row:
+    """An attribute of a _ReferenceSlot kept in its owner's array ``name``, at the slot's row:
+    a float, or a pair as a tuple."""
+
+    def __init__(self, name: str) -> None:
+        self.name = name
+
+    def __get__(self, slot: _ReferenceSlot, owner: type | None = None) -> Any:
+        value = getattr(slot._owner, self.name)[slot._slot]
+        return tuple(value.tolist()) if np.ndim(value) else float(value)
+
+    def __set__(self, slot: _ReferenceSlot, value: Any) -> None:
+        getattr(slot._owner, self.name)[slot._slot] = value
+
+
 class _ReferenceSlot(SetpointReference):
     """A follower's SetpointReference whose state is a row of a BatchedFormationControl: the
     agent keeps its reference object (``set_setpoint`` still works on it), the batch reads
     the rows."""
 
+    duration, start, target, t0 = _Row("ref_duration"), _Row("ref_start"), _Row("ref_target"), _Row("ref_t0")
+
     def __init__(self, owner: BatchedFormationControl, slot: int) -> None:  # the state is the owner's row
         self._owner, self._slot = owner, slot
-
-    @property
-    def duration(self) -> float:
-        return float(self._owner.ref_duration[self._slot])
-
-    @property
-    def start(self) -> tuple[float, float]:
-        return tuple(self._owner.ref_start[self._slot].tolist())
-
-    @start.setter
-    def start(self, value: tuple[float, float]) -> None:
-        self._owner.ref_start[self._slot] = value
-
-    @property
-    def target(self) -> tuple[float, float]:
-        return tuple(self._owner.ref_target[self._slot].tolist())
-
-    @target.setter
-    def target(self, value: tuple[float, float]) -> None:
-        self._owner.ref_target[self._slot] = value
-
-    @property
-    def t0(self) -> float:
-        return float(self._owner.ref_t0[self._slot])
-
-    @t0.setter
-    def t0(self, value: float) -> None:
-        self._owner.ref_t0[self._slot] = value
 
 
 def _same(agents: Sequence, name: str):
