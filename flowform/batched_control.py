@@ -79,10 +79,10 @@ class _ReferenceSlot(SetpointReference):
         self._owner, self._slot = owner, slot
 
 
-def _same(agents: Sequence, name: str):
-    values = [getattr(a, name) for a in agents]
+def _same(values: list, name: str) -> Any:
+    """The value every follower of a batch has (``values``, one each); ValueError otherwise."""
     if any(v != values[0] for v in values[1:]):
-        raise ValueError(f"followers of one batch must share '{name}'")
+        raise ValueError(f"followers of one batch must share the {name}")
     return values[0]
 
 
@@ -99,18 +99,14 @@ class BatchedFormationControl:
     def __init__(self, agents: Sequence) -> None:
         agents = list(agents)
         f = len(agents)
-        self.tc = _same(agents, "tc")
-        self.gains = _same(agents, "gains")
-        self.limits = _same(agents, "limits")  # (max_speed, max_turn_rate, min_bearing_sine)
-        self.transient = None if agents[0].smooth is None else agents[0].smooth.params
-        if any((a.smooth is None) != (self.transient is None) or (a.smooth is not None and a.smooth.params !=
-                                                                  self.transient) for a in agents):
-            raise ValueError("followers of one batch must share the transient")
-        self.excite = agents[0].excitation.params
-        self.noise = agents[0].excitation.noise
-        if any(a.excitation.params != self.excite or a.excitation.noise != self.noise for a in agents):
-            raise ValueError("followers of one batch must share the excitation")
-        self.safety_params = _same(agents, "safety")
+        self.tc = _same([a.tc for a in agents], "tc")
+        self.gains = _same([a.gains for a in agents], "gains")
+        self.limits = _same([a.limits for a in agents], "limits")  # (max_speed, max_turn_rate, min_bearing_sine)
+        self.transient = _same([None if a.smooth is None else a.smooth.params for a in agents], "transient")
+        self.excite, self.noise = _same([(a.excitation.params, a.excitation.noise) for a in agents], "excitation")
+        p = self.transient  # the slew limits' steps per tick
+        self.slew_steps = None if p is None else (p.max_acceleration * self.tc, p.max_angular_acceleration * self.tc)
+        self.safety_params = _same([a.safety for a in agents], "safety")
         self.window = len(agents[0].excitation.window.values)
         # per slot: command, tick, transient, excitation, reference
         self.last = np.array([a.last_command for a in agents], dtype=float).reshape(f, 2)
@@ -270,8 +266,7 @@ class BatchedFormationControl:
         v = smooth_saturation(v, max_speed, p.knee)
         omega = smooth_saturation(omega, max_turn, p.knee)
         last = self.last[rows]
-        steps = (p.max_acceleration * self.tc, p.max_angular_acceleration * self.tc)
-        return slew(last[:, 0], v, steps[0]), slew(last[:, 1], omega, steps[1])
+        return slew(last[:, 0], v, self.slew_steps[0]), slew(last[:, 1], omega, self.slew_steps[1])
 
     def _safe(self, v: np.ndarray, omega: np.ndarray, proximity: Sequence) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """agents._filtered for each row: (v, omega, overridden)."""

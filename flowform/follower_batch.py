@@ -8,9 +8,9 @@ another (batched_control.py).  Every mode (in process, one follower per process,
 steps its followers through a FollowerBatch, so the recordings are the same bytes.
 
 A follower (re)starts from the tick's measurement whenever its agent has no filter: at tick 0,
-and after anything sets ``agent.filter = None`` (FollowerAgent.relink on a change of leader,
-or :meth:`FollowerBatch.restart`): its filter starts from the measurement and the distance
-guess, its transient picks its mode again and its excitation window empties, as relink does.
+and after FollowerAgent.relink (a change of leader) sets ``agent.filter = None``: its filter
+starts from the measurement and the distance guess, its transient picks its mode again and
+its excitation window empties.
 """
 
 from __future__ import annotations
@@ -81,11 +81,6 @@ class FollowerBatch:
         if implementation == "batched" and self.agents:
             first = self.agents[0]
             self.filters = BatchedEstimator(first.tc, first.params, len(self.agents))
-
-    def restart(self, slot: int) -> None:
-        """``agents[slot]`` starts anew from its next measurement, as after a re-link: its
-        filter, its transient's mode and its excitation window."""
-        self.agents[slot].filter = None
 
     def step(self, inputs: Sequence[FollowerInputs | None], tick: int | None = None) -> list[FollowerOutput | None]:
         """Every agent's output of tick ``tick`` (None: each agent's next), in the agents' order.

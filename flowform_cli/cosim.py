@@ -151,7 +151,6 @@ def run_cosim(commands: dict[str, list[str]], progress=None, env: dict | None = 
 
     causes: dict[str, str] = {}  # process -> what the launcher saw, in the order seen
     stopped_since: dict[str, float] = {}
-    ours: set[str] = set()  # processes the launcher signalled itself
 
     def tell_world(name: str, what: str) -> None:
         causes[name] = f"{name}: {what}"
@@ -178,7 +177,7 @@ def run_cosim(commands: dict[str, list[str]], progress=None, env: dict | None = 
                 break
             now = time.monotonic()
             for name, code in codes.items():
-                if code is not None and code < 0 and name not in causes and name not in ours:
+                if code is not None and code < 0 and name not in causes:
                     tell_world(name, f"killed ({_signal_name(-code)})")
                 elif (code not in (None, 0) and last_tick[0] < 0 and name != "world" and name not in causes
                       and name not in expendable and codes.get("world") is None):
@@ -192,7 +191,6 @@ def run_cosim(commands: dict[str, list[str]], progress=None, env: dict | None = 
                         stopped_since.setdefault(name, now)
                         if now - stopped_since[name] > stall / 2 and name not in causes:
                             tell_world(name, f"stopped (SIGSTOP) for {now - stopped_since[name]:.1f} s")
-                            ours.add(name)
                             procs[name].kill()  # a stopped process would never leave by itself
                     else:
                         stopped_since.pop(name, None)
@@ -221,11 +219,9 @@ def run_cosim(commands: dict[str, list[str]], progress=None, env: dict | None = 
         raise
     finally:
         for name, p in procs.items():
-            if p.poll() is None:
-                ours.add(name)
-                if _stopped(p.pid):  # hung: named as such, and killed (a stop defers SIGTERM)
-                    causes.setdefault(name, f"{name}: stopped (SIGSTOP)")
-                    p.kill()
+            if p.poll() is None and _stopped(p.pid):  # hung: named as such, and killed (a stop defers SIGTERM)
+                causes.setdefault(name, f"{name}: stopped (SIGSTOP)")
+                p.kill()
         _stop_all(procs, grace)
     lines_of = {}
     for name in procs:

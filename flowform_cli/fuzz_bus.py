@@ -216,7 +216,6 @@ def fuzz_bus_run(seed: int, work: Path, frames: int = 300, duration: float = 3.0
             sender = threading.Thread(target=rogue.send, args=(frames, done), daemon=True)
             sender.start()
         thread.join()
-        done.set()
     finally:
         done.set()
         if rogue is not None:

@@ -339,7 +339,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     if args.bus == "none":
         bus_only = (args.realtime, args.view, args.view_save, args.follower_groups, args.late_join,
                     args.secure, args.certs)
-        if any(flag not in (None, False, 0) for flag in bus_only):
+        if any(flag not in (None, False) for flag in bus_only):
             raise UsageError("--realtime, --view, --view-save, --follower-groups, --late-join, --secure, --certs "
                              "need --bus zenoh")
         result = run_in_process(scenario, out, run_id, progress=progress.update, plan=check.plan)

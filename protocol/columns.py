@@ -181,7 +181,8 @@ def _slots(template: Payload) -> list[tuple[str, int | None]]:
 
 
 #: A parsed second line: the robots, and per template its fields, its robots and where its
-#: floats start; the number of floats; whether the templates were checked with a first line's fields.
+#: floats start; the number of floats.  (Whether the templates were checked with a first
+#: line's fields is part of the cache key, decode's ``shapes``.)
 Shape = tuple[list[int], list[tuple[Payload, list[tuple[str, int | None]], list[int], int]], int]
 
 

@@ -45,4 +45,9 @@ def decode(frame: bytes) -> list[Record]:
 def decode_checked(frame: bytes) -> list[Checked]:
     """(topic, bytes, message) of every record, each message checked against its topic's
     schema; MessageError names the first problem."""
-    return [(topic, data, codec.check(kind_of(topic), codec.decode(data))) for topic, data in decode(frame)]
+    return check(decode(frame))
+
+
+def check(records: list[Record]) -> list[Checked]:
+    """decode_checked of a frame already split into its records (decode)."""
+    return [(topic, data, codec.check(kind_of(topic), codec.decode(data))) for topic, data in records]

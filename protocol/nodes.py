@@ -106,6 +106,10 @@ class WorldNode:
             self.joining.append(robot)
             self.joining.sort()
 
+    def unjoin(self, robots: list[int]) -> None:
+        """Late joiners ``robots`` left before they joined: no longer hosted."""
+        self.joining = [r for r in self.joining if r not in robots]
+
     def _joins(self) -> list[Message]:
         """The join events of this tick: each joiner in turn whose turn it is (every slot
         before it is in the run) and whose spawn is clear."""
@@ -119,9 +123,8 @@ class WorldNode:
                 break  # the tail moves on: try again at the next tick
             self.joining.pop(0)
             lead = world.join(robot, pose)
-            out.append(Event(self.run_id, self.tick, self.tick * self.tc, "info", "join", "world",
-                             f"robot {robot} joined at tick {self.tick}: it follows robot {lead} (the tail), from "
-                             f"({pose[0]:.2f}, {pose[1]:.2f})", robot, lead).record())
+            out.append(self.event("info", "join", f"robot {robot} joined at tick {self.tick}: it follows robot {lead} "
+                                  f"(the tail), from ({pose[0]:.2f}, {pose[1]:.2f})", follower=robot, leader=lead))
         return out
 
     @property
@@ -209,10 +212,12 @@ class WorldNode:
     def done(self) -> bool:
         return self.outcome.status != Status.RUNNING
 
-    def event(self, level: str, kind: str, message: str, source: str = "world", tick: int | None = None) -> Message:
-        """An /events message of ``tick`` (default: the current tick)."""
+    def event(self, level: str, kind: str, message: str, source: str = "world", tick: int | None = None,
+              follower: int | None = None, leader: int | None = None) -> Message:
+        """An /events message of ``tick`` (default: the current tick); ``follower``, ``leader``
+        on a join event."""
         k = self.tick if tick is None else tick
-        return Event(self.run_id, k, k * self.tc, level, kind, source, message).record()
+        return Event(self.run_id, k, k * self.tc, level, kind, source, message, follower, leader).record()
 
 
 def input_frame(robot: int, current: dict[str, T], previous: dict[str, T], moving: tuple[int, ...] = (),

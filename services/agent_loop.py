@@ -48,7 +48,7 @@ def next_message(bus: Bus, timeout: float, last_tick: int, rejects: Rejects | No
 def shutdown_problem(value: str, last_tick: int) -> str | None:
     """Why a control/shutdown payload cannot be the world's, or None."""
     try:
-        message = codec.decode(value.encode())
+        message = codec.decode(value)
     except MessageError as exc:
         return str(exc)
     if not (type(message.get("ok")) is bool and isinstance(message.get("reason"), str)
@@ -65,11 +65,6 @@ def decoded_records(item: Inbound, service: str) -> list[tuple[str, dict]]:
         return [(topic, message) for topic, _, message in frames.decode_checked(item.data)]
     except MessageError as exc:
         raise ServiceError(f"{service}: bad message on {item.topic}: {exc}") from None
-
-
-def decoded_frame(item: Inbound, service: str) -> dict[str, dict]:
-    """The messages of a robot's input frame by topic (a topic appears at most once there)."""
-    return dict(decoded_records(item, service))
 
 
 def run_agent(bus: Bus, node: LeaderNode | FollowerNode | FollowerGroupNode, timeout: float,

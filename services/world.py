@@ -51,13 +51,13 @@ def check_output_frame(frame: bytes, robot: int, tick: int, allowed: set[str], r
     return _check_records(frames.decode_checked(frame), robot, tick, allowed, run_id)
 
 
-def check_group_frame(frame: bytes, robots: list[int], tick: int, outputs_of: dict[int, set[str]],
-                      run_id: str | None = None) -> tuple[list[frames.Record], dict[int, dict]]:
-    """The records of a follower group's output frame of ``tick`` and each member's command:
-    the frame is the members' output frames one after another, each checked as
-    :func:`check_output_frame` checks a robot's own."""
+def _check_group(checked: list[frames.Checked], robots: list[int], tick: int, outputs_of: dict[int, set[str]],
+                 run_id: str | None = None) -> tuple[list[frames.Record], dict[int, dict]]:
+    """The records of a follower group's output frame of ``tick`` (its records, checked:
+    frames.check) and each member's command: the frame is the members' output frames one
+    after another, each checked as :func:`check_output_frame` checks a robot's own."""
     by_robot: dict[int, list[frames.Checked]] = {i: [] for i in robots}
-    for record in frames.decode_checked(frame):
+    for record in checked:
         robot = topics.robot_of(record[0])
         if robot not in by_robot:
             raise MessageError(f"{record[0]} is not an output of the group {topics.group_stream(robots)}")
@@ -128,7 +128,6 @@ class WorldService:
         self.partial_tick = -1  # ... which is this tick
         self.logged_through = -1  # the last tick published on /world/log
         self.rejects = Rejects(SERVICE)
-        self.logger_seen = time.monotonic()  # when the logger last confirmed a tick
         # the output frames taken, by key: of the tick in progress, and of the one before
         self.accepted: tuple[dict[str, bytes], dict[str, bytes]] = ({}, {})
 
@@ -275,31 +274,29 @@ class WorldService:
             if robots and all(r in self.node.waiting for r in robots):  # left before it joined: free the slots
                 del self.hosts[value]
                 self.claimed.difference_update(robots)
-                self.node.joining = [r for r in self.node.joining if r not in robots]
+                self.node.unjoin(robots)
                 return
             if value in self.needed():
-                robots = self.hosts.get(value, [])
-                if self.relinks and robots and 1 not in robots and tick > 0:
-                    self._lose(robots, "liveliness lost")
-                    return
-                raise ServiceError(f"world: service {value} disappeared (liveliness lost) at tick {tick}")
+                self._host_gone(value, "liveliness lost", tick,
+                                f"world: service {value} disappeared (liveliness lost) at tick {tick}")
         elif kind == "logged":
             self._logged(value, tick)
         elif kind == "formation":
             self.node.command_formation(json.loads(value))
         elif kind == "supervisor":  # the launcher saw a process die or stop (--supervised)
             service, _, text = value.partition(" ")
-            robots = self.hosts.get(service, [])
             if self.hosts and service not in self.needed():
                 return  # e.g. a follower already re-linked around
-            if self.relinks and robots and 1 not in robots and tick > 0:
-                self._lose(robots, text)
-                return
-            raise ServiceError(f"{service}: {text} at tick {tick}" + ("" if self.hosts else " (start-up)"))
+            where = "" if self.hosts else " (start-up)"
+            self._host_gone(service, text, tick, f"{service}: {text} at tick {tick}{where}")
 
-    def _lose(self, robots: list[int], cause: str) -> None:
-        """A follower process is gone: all its robots are lost in one event, whichever of the
-        launcher (--supervised) and the liveliness token tells first."""
+    def _host_gone(self, service: str, cause: str, tick: int, fault: str) -> None:
+        """Robot host ``service`` is gone (``cause``), as the launcher (--supervised) or its
+        liveliness token tells, whichever first: with formation.on_loss relink and a follower
+        host under way, all its robots are lost in one event; otherwise ServiceError(fault)."""
+        robots = self.hosts.get(service, [])
+        if not (self.relinks and robots and 1 not in robots and tick > 0):
+            raise ServiceError(fault)
         left = [r for r in robots if r not in self.node.world.lost]
         if left:
             self.node.lose(left, cause)
@@ -307,14 +304,13 @@ class WorldService:
     def _logged(self, value: str, tick: int) -> None:
         """The logger's confirmation {"tick": k}: refused unless k is a tick already logged."""
         try:
-            logged = codec.decode(value.encode()).get("tick")
+            logged = codec.decode(value).get("tick")
         except MessageError as exc:
             logged, why = None, str(exc)
         else:
             why = f"tick {logged!r} not yet logged (the last is {self.logged_through})"
         if type(logged) is int and -1 <= logged <= self.logged_through:
             self.logged_tick = max(self.logged_tick, logged)
-            self.logger_seen = time.monotonic()
         else:
             self.rejects.add("/control/logged", why, tick)
 
@@ -388,21 +384,22 @@ class WorldService:
                 continue
             if all(robot in lost for robot in robots):  # a stalled follower that woke up: out of the run
                 continue
-            tick = self._frame_tick(item, k)
-            if tick is None:
+            framed = self._frame_tick(item, k)
+            if framed is None:
                 continue
+            tick, split = framed
             second = tick == k - 1 or any(r in commands for r in robots)  # a tick already taken from this key
             if second and self.accepted[0 if tick == k else 1].get(item.topic) == item.data:
                 self.rejects.add(item.topic, f"a copy of the frame of tick {tick} already taken", k)
                 continue
             try:  # the content first: it names the field that is wrong
+                checked = frames.check(split)
                 if len(robots) == 1:
-                    records, command = check_output_frame(item.data, robots[0], tick, self.outputs_of[robots[0]],
-                                                          self.run_id)
+                    records, command = _check_records(checked, robots[0], tick, self.outputs_of[robots[0]], self.run_id)
                     got = {robots[0]: command}
                 else:  # its members in the run (one may still wait for a clear spawn)
-                    records, got = check_group_frame(item.data, [r for r in robots if r in due], tick,
-                                                     self.outputs_of, self.run_id)
+                    records, got = _check_group(checked, [r for r in robots if r in due], tick, self.outputs_of,
+                                                self.run_id)
             except MessageError as exc:
                 self.rejects.add(item.topic, str(exc), k)
                 continue
@@ -414,10 +411,10 @@ class WorldService:
         self.accepted = ({}, self.accepted[0])
         return commands
 
-    def _frame_tick(self, item: Inbound, k: int) -> int | None:
-        """The tick of an output frame (its first record's), or None (refused) unless it is a
-        well-formed frame of tick k or k-1 (a robot never sends ahead, and the world holds its
-        frame of every earlier tick)."""
+    def _frame_tick(self, item: Inbound, k: int) -> tuple[int, list[frames.Record]] | None:
+        """The tick of an output frame (its first record's) and its records, or None (refused)
+        unless it is a well-formed frame of tick k or k-1 (a robot never sends ahead, and the
+        world holds its frame of every earlier tick)."""
         try:
             records = frames.decode(item.data)
             tick = codec.decode(records[0][1]).get("tick")
@@ -434,7 +431,7 @@ class WorldService:
         if tick not in (k, k - 1):
             self.rejects.add(item.topic, f"a frame of tick {tick} at tick {k} (stale or ahead)", k)
             return None
-        return tick
+        return tick, records
 
     def finish(self, ok: bool, reason: str) -> None:
         """Wait for the logger to confirm the last tick, then shut everyone down."""

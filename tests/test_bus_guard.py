@@ -26,7 +26,8 @@ CMD = b'{"run_id":"r","tick":3,"v":0.5,"omega":0.1}'
 @pytest.mark.parametrize("number", [b"NaN", b"Infinity", b"-Infinity", b"1e999", b"-1e400", b"1e300", b"9" * 30])
 def test_non_finite_or_huge_numbers_are_refused_on_reading(number):
     data = CMD.replace(b"0.5", number)
-    with pytest.raises(MessageError, match="v"):
+    named = r"^not valid JSON: -?(NaN|Infinity) is not a JSON number$|^cmd message: v: "  # the number, or field v
+    with pytest.raises(MessageError, match=named):
         codec.check("cmd", codec.decode(data))
 
 
