@@ -160,10 +160,18 @@ class BatchedEstimator:
         rows = np.asarray(rows, dtype=np.intp)
         if len(rows) == 0:
             return
+        self.x[rows], self.P[rows] = self.advance(self.x[rows], self.P[rows], leader_inputs, follower_inputs,
+                                                  measurements)
+
+    def advance(self, x: np.ndarray, P: np.ndarray, leader_inputs: np.ndarray, follower_inputs: np.ndarray,
+                measurements: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`step` of M filters in the states ``x`` (M, 3), ``P`` (M, 3, 3) given here
+        instead of slots': their states after it, (M, 3) and (M, 3, 3).  (``flowform replay``
+        checks every tick of a recording at once this way, from the states it recorded.)"""
         u_l = np.asarray(leader_inputs, dtype=float).T
         u_f = np.asarray(follower_inputs, dtype=float).T
         # predict: chi' = chi + tc f(chi) with rho >= RHO_MIN in f (estimator.process_model)
-        chi = self.sigma_points(self.x[rows].T, self.P[rows].transpose(1, 2, 0))
+        chi = self.sigma_points(np.asarray(x, dtype=float).T, np.asarray(P, dtype=float).transpose(1, 2, 0))
         rates = relative_rates_of(np.maximum(chi[:, 0], RHO_MIN), chi[:, 1], chi[:, 2], u_l, u_f)
         for d in range(N_STATE):
             chi[:, d] = chi[:, d] + self.tc * rates[d]
@@ -187,5 +195,4 @@ class BatchedEstimator:
         P = P - _matmul(K, _matmul(S, K.transpose(1, 0, 2)))
         x[1:] = wrap(x[1:])
         x[0] = np.maximum(x[0], RHO_MIN)
-        self.x[rows] = x.T
-        self.P[rows] = P.transpose(2, 0, 1)
+        return x.T, P.transpose(2, 0, 1)

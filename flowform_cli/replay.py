@@ -28,6 +28,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from flowform.scenario import scenario_from_dict
+from flowform_cli.replay_filters import RecordedFilters
 from flowform_cli.runner import robot_nodes
 from flowform_protocol import codec, frames, topics
 from flowform_protocol.messages import Message
@@ -148,8 +149,10 @@ def recorded_scenario(recording: Recording) -> dict[str, Any]:
     return data
 
 
-def check_in_process(recording: Recording) -> tuple[Difference | None, int]:
-    """Replay every node; returns (first difference or None, number of comparisons)."""
+def check_in_process(recording: Recording, filters_at_once: bool = True) -> tuple[Difference | None, int]:
+    """Replay every node; returns (first difference or None, number of comparisons).
+    ``filters_at_once``: check batched filters for every tick at once (replay_filters.py)
+    rather than stepping them tick by tick; both find the same first difference's tick."""
     scenario = scenario_from_dict(recorded_scenario(recording), f"{recording.path} (embedded scenario)")
     run_id, n, ticks = recording.run_id, recording.n_robots, recording.ticks
     checker = Checker(recording)
@@ -189,6 +192,9 @@ def check_in_process(recording: Recording) -> tuple[Difference | None, int]:
     def dead(robot: int, k: int) -> bool:
         return k >= lost_at.get(robot, ticks) and checker.recorded_one(topics.cmd(robot), k) is None
 
+    def filter_differs(k: int, robot: int, recorded: dict, replayed: dict) -> None:
+        checker._found(Difference(k, topics.estimate(robot), _describe(recorded, replayed)))
+
     for node in robot_nodes(scenario, run_id):
         if not isinstance(node, FollowerGroupNode):
             for k in range(ticks):
@@ -197,13 +203,21 @@ def check_in_process(recording: Recording) -> tuple[Difference | None, int]:
                     break
                 checker.compare(k, node.on_inputs(inputs), topics.expected_outputs(node.robot, k))
             continue
+        filters = None
+        if filters_at_once and node.batch.filters is not None:
+            filters = node.batch.filters = RecordedFilters(node.batch.filters, node.robots, checker.recorded_one,
+                                                           filter_differs)
         for k in range(ticks):
             frames_k = [None if dead(i, k) else checker.input_frame(i, k) for i in node.robots]
             if all(f is None for f in frames_k):
                 break  # the recording ends here (a truncated last tick), or every follower is lost
+            if filters is not None:
+                filters.tick = k
             for i, out in zip(node.robots, node.on_frames(frames_k), strict=True):  # type: ignore[arg-type]
                 if out is not None:
                     checker.compare(k, out, topics.expected_outputs(i, k))
+        if filters is not None:
+            filters.check()
     return checker.first, checker.compared
 
 

@@ -129,3 +129,65 @@ def test_a_recording_from_before_the_implementation_key_replays_with_filterpy():
     assert recorded_scenario(rec)["estimator"]["implementation"] == "filterpy"
     data["estimator"]["implementation"] = "batched"
     assert recorded_scenario(rec)["estimator"]["implementation"] == "batched"
+
+
+def _ulp(value: float) -> float:
+    return float.fromhex(value.hex()) * (1 + 2 ** -52)
+
+
+@pytest.mark.parametrize(("robot", "tick", "field"), [(3, 123, "covariance"), (2, 321, "phi"), (3, 1, "rho")])
+def test_a_filter_state_altered_by_one_ulp_is_caught_at_its_tick(tmp_path, robot, tick, field):
+    """The filters are checked for every tick at once from the recorded states
+    (replay_filters.py): a state one ulp off is the first difference at that tick, on that
+    follower's estimate or its command, as the tick-by-tick replay finds it."""
+    golden = ROOT / "recordings" / "paper-5s.mcap"
+    bad = tmp_path / "tampered.mcap"
+
+    def tamper(topic, payload):
+        if topic == topics.estimate(robot) and payload["tick"] == tick:
+            if field == "covariance":
+                payload["covariance"] = [*payload["covariance"][:4], _ulp(payload["covariance"][4]),
+                                         *payload["covariance"][5:]]
+            else:
+                payload[field] = _ulp(payload[field])
+        return payload
+
+    rewrite(golden, bad, tamper)
+    rec = read_recording(bad)
+    at_once, _ = check_in_process(rec)
+    tick_by_tick, _ = check_in_process(rec, filters_at_once=False)
+    assert at_once is not None and tick_by_tick is not None
+    assert at_once.tick == tick_by_tick.tick == tick
+    # tick by tick the replayed state differs; at once what the command half made from the
+    # altered state (the one the recording holds: command, observability) may differ first
+    assert tick_by_tick.topic == topics.estimate(robot) and f"field '{field}'" in tick_by_tick.detail
+    assert at_once.topic in (topics.cmd(robot), topics.estimate(robot))
+    if field == "covariance":  # only the filter uses it: found by the check of the steps alone
+        assert str(at_once) == str(tick_by_tick)
+
+
+def test_an_altered_bearing_is_caught_at_its_tick_both_ways(tmp_path):
+    golden = ROOT / "recordings" / "cascade10-2s.mcap"
+    bad = tmp_path / "tampered.mcap"
+
+    def tamper(topic, payload):
+        if topic == topics.bearing(7) and payload["tick"] == 150:
+            payload["phi"] = _ulp(payload["phi"])
+        return payload
+
+    rewrite(golden, bad, tamper)
+    rec = read_recording(bad)
+    found = [check_in_process(rec, filters_at_once=once)[0] for once in (True, False)]
+    assert all(d is not None and d.tick == 150 and d.topic == topics.bearing(7) for d in found), found
+
+
+def test_filters_checked_at_once_in_chunks_find_the_same(monkeypatch):
+    """A long run's kept steps are checked a chunk at a time: the same result, which is the
+    tick-by-tick replay's."""
+    from flowform_cli import replay_filters
+
+    rec = read_recording(ROOT / "recordings" / "cascade10-2s.mcap")
+    whole = check_in_process(rec)
+    assert whole[0] is None and whole == check_in_process(rec, filters_at_once=False)
+    monkeypatch.setattr(replay_filters, "CHUNK", 37)
+    assert check_in_process(rec) == whole
