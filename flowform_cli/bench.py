@@ -403,11 +403,13 @@ def bench_recording(tmp: str | None = None) -> None:
         rec = read_recording(path)
         read_cpu = time.process_time() - start
         diff, compared, _, replay_cpu = _timed_replay(path)
+        _, _, _, stepwise_cpu = _timed_replay(path, filters_at_once=False)
         scenario = _scaled(100, 5.0, "batched")
         _, loop_cpu = _tick_loop_cpu(scenario)
         print(f"replay --check, n = 100, 5 s: {replay_cpu:.2f} s CPU (reading {read_cpu:.2f} s), "
               f"{'ok' if diff is None else diff}, {compared} comparisons; the in-process tick loop "
-              f"{loop_cpu * rec.ticks:.2f} s CPU ({loop_cpu * rec.ticks / replay_cpu:.2f}x)")
+              f"{loop_cpu * rec.ticks:.2f} s CPU ({loop_cpu * rec.ticks / replay_cpu:.2f}x); with the filters "
+              f"stepped tick by tick {stepwise_cpu:.2f} s CPU ({stepwise_cpu / replay_cpu:.2f}x the check at once)")
 
         # replay --check of the paper run against the co-simulation over the bus that made it
         cmds = _scale_commands(work, "paper", load_scenario(PAPER))
@@ -416,10 +418,13 @@ def bench_recording(tmp: str | None = None) -> None:
         cosim_cpu = children_cpu() - before
         if result.ok:
             diff, _, replay, replay_cpu = _timed_replay(work / "paper.mcap")
+            _, _, _, stepwise_cpu = _timed_replay(work / "paper.mcap", filters_at_once=False)
             print(f"replay --check of the paper run over the bus ({result.summary['ticks']} ticks, 3 robots): "
                   f"{replay_cpu:.2f} s CPU ({replay:.2f} s wall), {'ok' if diff is None else diff}; the "
                   f"co-simulation {cosim_cpu:.2f} s CPU in its processes ({result.wall_time:.2f} s wall): "
-                  f"{cosim_cpu / replay_cpu:.1f}x by CPU, {result.wall_time / replay:.1f}x by wall time")
+                  f"{cosim_cpu / replay_cpu:.1f}x by CPU, {result.wall_time / replay:.1f}x by wall time; "
+                  f"with the filters stepped tick by tick {stepwise_cpu:.2f} s CPU "
+                  f"({stepwise_cpu / replay_cpu:.2f}x the check at once)")
         else:
             print(f"paper co-simulation failed: {result.errors[:1]}")
 
@@ -451,14 +456,15 @@ def _scale_commands(tmp: Path, name: str, scenario: Scenario, realtime: bool = F
                             None, None, realtime, 60.0, groups=groups)
 
 
-def _timed_replay(path: Path) -> tuple[object, int, float, float]:
+def _timed_replay(path: Path, filters_at_once: bool = True) -> tuple[object, int, float, float]:
     """``replay --check`` of the recording at ``path`` in process: (first difference or None,
-    comparisons, wall s, CPU s)."""
+    comparisons, wall s, CPU s).  ``filters_at_once``: as replay checks batched filters
+    (replay_filters.py); False: tick by tick, as before."""
     from flowform_cli.replay import check_in_process
     from flowform_protocol.recording import read_recording
 
     start, cpu = time.perf_counter(), time.process_time()
-    diff, compared = check_in_process(read_recording(path))
+    diff, compared = check_in_process(read_recording(path), filters_at_once)
     return diff, compared, time.perf_counter() - start, time.process_time() - cpu
 
 

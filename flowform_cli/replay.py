@@ -205,7 +205,8 @@ def check_in_process(recording: Recording, filters_at_once: bool = True) -> tupl
             continue
         filters = None
         if filters_at_once and node.batch.filters is not None:
-            filters = node.batch.filters = RecordedFilters(node.batch.filters, node.robots, checker.recorded_one,
+            estimates = [recording.messages.get(topics.estimate(i), []) for i in node.robots]
+            filters = node.batch.filters = RecordedFilters(node.batch.filters, node.robots, estimates, ticks,
                                                            filter_differs)
         for k in range(ticks):
             frames_k = [None if dead(i, k) else checker.input_frame(i, k) for i in node.robots]

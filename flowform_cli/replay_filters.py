@@ -30,10 +30,9 @@ from collections.abc import Callable
 import numpy as np
 
 from flowform.batched_estimator import BatchedEstimator
-from flowform_protocol import topics
 
-#: Kept steps checked together (bounds the replay's memory on long, large runs).
-CHUNK = 1 << 16
+#: Kept steps (filters, and ticks) checked together: bounds the replay's memory on long runs.
+CHUNK, CHUNK_TICKS = 1 << 16, 1 << 12
 
 #: A difference found: (tick, robot, recorded estimate, the replayed one).
 Found = Callable[[int, int, dict, dict], None]
@@ -45,59 +44,66 @@ class RecordedFilters(BatchedEstimator):
     Args:
         filters: the group's filters (FollowerBatch.filters); their state and slots are taken over.
         robots: the robot of each slot.
-        recorded: (topic, tick) -> the recorded message or None.
+        estimates: each slot's recorded estimates (messages, any ticks, in tick order).
+        ticks: the recording's number of ticks.
         found: called for each step that differs from the recording (see Found).
     """
 
-    def __init__(self, filters: BatchedEstimator, robots: list[int],
-                 recorded: Callable[[str, int], dict | None], found: Found) -> None:
+    def __init__(self, filters: BatchedEstimator, robots: list[int], estimates: list[list[dict]], ticks: int,
+                 found: Found) -> None:
         self.__dict__.update(vars(filters))
-        self.topics = [topics.estimate(robot) for robot in robots]
         self.robots = list(robots)
-        self.recorded, self.found = recorded, found
+        self.found = found
         self.tick = 0  # the tick being stepped (set by the replay before each)
-        self.kept: list[tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray,
-                              list[dict]]] = []
+        # the recorded states by (slot, tick), read once: (F, T, 3), (F, T, 3, 3), and where there is one
+        f = len(robots)
+        self.recorded_x, self.recorded_P = np.zeros((f, ticks, 3)), np.zeros((f, ticks, 3, 3))
+        self.have = np.zeros((f, ticks), dtype=bool)
+        self.messages: list[dict[int, dict]] = []
+        for j, items in enumerate(estimates):
+            items = [m for m in items if 0 <= m["tick"] < ticks]
+            at = np.array([m["tick"] for m in items], dtype=np.intp)
+            self.recorded_x[j, at] = np.array([(m["rho"], m["phi"], m["alpha"]) for m in items]).reshape(-1, 3)
+            self.recorded_P[j, at] = np.array([m["covariance"] for m in items]).reshape(-1, 3, 3)
+            self.have[j, at] = True
+            self.messages.append({m["tick"]: m for m in items})
+        self.kept: list[tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
         self.pending = 0
         self.checked = 0
 
     def step(self, rows: np.ndarray, leader_inputs: np.ndarray, follower_inputs: np.ndarray,
              measurements: np.ndarray) -> None:
         rows = np.asarray(rows, dtype=np.intp)
-        messages = [self.recorded(self.topics[j], self.tick) for j in rows.tolist()]
-        have = np.array([m is not None for m in messages], dtype=bool)
+        k = self.tick
+        have = self.have[rows, k]
         inputs = [np.asarray(a, dtype=float).reshape(-1, 2) for a in (leader_inputs, follower_inputs, measurements)]
         if not have.all():  # nothing to take: stepped here, compared as output like any other
             BatchedEstimator.step(self, rows[~have], *(a[~have] for a in inputs))
-        if not have.any():
-            return
-        rows = rows[have]
-        messages = [m for m in messages if m is not None]
-        self.kept.append((self.tick, rows, self.x[rows].copy(), self.P[rows].copy(), *(a[have] for a in inputs),
-                          messages))
-        self.x[rows] = [(m["rho"], m["phi"], m["alpha"]) for m in messages]
-        self.P[rows] = np.array([m["covariance"] for m in messages], dtype=float).reshape(-1, 3, 3)
+            if not have.any():
+                return
+            rows, inputs = rows[have], [a[have] for a in inputs]
+        self.kept.append((k, rows, self.x[rows], self.P[rows], *inputs))  # fancy indexing copies
+        self.x[rows], self.P[rows] = self.recorded_x[rows, k], self.recorded_P[rows, k]
         self.pending += len(rows)
-        if self.pending >= CHUNK:
+        if self.pending >= CHUNK or len(self.kept) >= CHUNK_TICKS:
             self.check()
 
     def check(self) -> None:
-        """Re-compute the kept steps at once and report those that differ from what was taken."""
+        """Re-compute the kept steps at once and report the first that differs from what it took."""
         if not self.kept:
             return
         ticks = np.concatenate([np.full(len(item[1]), item[0]) for item in self.kept])
         slots = np.concatenate([item[1] for item in self.kept])
         x0, P0, lead, own, measured = (np.concatenate([item[i] for item in self.kept]) for i in range(2, 7))
-        messages = [m for item in self.kept for m in item[7]]
         self.kept, self.pending = [], 0
-        x, P = self.advance(x0, P0, lead, own, measured)
-        taken_x = np.array([(m["rho"], m["phi"], m["alpha"]) for m in messages], dtype=float)
-        taken_P = np.array([m["covariance"] for m in messages], dtype=float).reshape(-1, 3, 3)
-        self.checked += len(messages)
-        differ = np.flatnonzero(~((x == taken_x).all(axis=1) & (taken_P == P).all(axis=(1, 2))))
+        x, cov = self.advance(x0, P0, lead, own, measured)
+        self.checked += len(ticks)
+        differ = np.flatnonzero(~((x == self.recorded_x[slots, ticks]).all(axis=1)
+                                  & (cov == self.recorded_P[slots, ticks]).all(axis=(1, 2))))
         if len(differ):  # the chunk's first, by tick and then robot (the replay keeps the earliest)
             robots = np.asarray(self.robots)[slots[differ]]
             r = int(differ[np.lexsort((robots, ticks[differ]))[0]])
-            replayed = {**messages[r], "rho": float(x[r, 0]), "phi": float(x[r, 1]), "alpha": float(x[r, 2]),
-                        "covariance": P[r].reshape(9).tolist()}
-            self.found(int(ticks[r]), self.robots[slots[r]], messages[r], replayed)
+            recorded = self.messages[slots[r]][int(ticks[r])]
+            replayed = {**recorded, "rho": float(x[r, 0]), "phi": float(x[r, 1]), "alpha": float(x[r, 2]),
+                        "covariance": cov[r].reshape(9).tolist()}
+            self.found(int(ticks[r]), self.robots[slots[r]], recorded, replayed)

@@ -191,3 +191,5 @@ def test_filters_checked_at_once_in_chunks_find_the_same(monkeypatch):
     assert whole[0] is None and whole == check_in_process(rec, filters_at_once=False)
     monkeypatch.setattr(replay_filters, "CHUNK", 37)
     assert check_in_process(rec) == whole
+    monkeypatch.setattr(replay_filters, "CHUNK_TICKS", 5)
+    assert check_in_process(rec) == whole
