@@ -181,15 +181,25 @@ def test_an_altered_bearing_is_caught_at_its_tick_both_ways(tmp_path):
     assert all(d is not None and d.tick == 150 and d.topic == topics.bearing(7) for d in found), found
 
 
-def test_filters_checked_at_once_in_chunks_find_the_same(monkeypatch):
+def test_filters_checked_at_once_in_chunks_find_the_same(monkeypatch, tmp_path):
     """A long run's kept steps are checked a chunk at a time: the same result, which is the
-    tick-by-tick replay's."""
+    tick-by-tick replay's, on a golden and on one with a covariance one ulp off."""
     from flowform_cli import replay_filters
 
-    rec = read_recording(ROOT / "recordings" / "cascade10-2s.mcap")
-    whole = check_in_process(rec)
-    assert whole[0] is None and whole == check_in_process(rec, filters_at_once=False)
-    monkeypatch.setattr(replay_filters, "CHUNK", 37)
-    assert check_in_process(rec) == whole
-    monkeypatch.setattr(replay_filters, "CHUNK_TICKS", 5)
-    assert check_in_process(rec) == whole
+    golden = ROOT / "recordings" / "cascade10-2s.mcap"
+    bad = tmp_path / "tampered.mcap"
+
+    def tamper(topic, payload):
+        if topic == topics.estimate(7) and payload["tick"] == 150:
+            payload["covariance"] = [_ulp(payload["covariance"][0]), *payload["covariance"][1:]]
+        return payload
+
+    rewrite(golden, bad, tamper)
+    recs = [read_recording(golden), read_recording(bad)]
+    whole = [check_in_process(rec) for rec in recs]
+    assert whole[0][0] is None and whole[0] == check_in_process(recs[0], filters_at_once=False)
+    assert (whole[1][0].tick, whole[1][0].topic) == (150, topics.estimate(7))
+    assert str(whole[1][0]) == str(check_in_process(recs[1], filters_at_once=False)[0])
+    for name, size in (("CHUNK", 37), ("CHUNK_TICKS", 5)):
+        monkeypatch.setattr(replay_filters, name, size)
+        assert [check_in_process(rec) for rec in recs] == whole
