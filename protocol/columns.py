@@ -130,7 +130,9 @@ def encode(records: list[tuple[int, Payload]]) -> bytes:
                 floats.extend(column)
             else:
                 template[name] = [None] * width
-                floats.extend(itertools.chain.from_iterable(zip(*column, strict=True)))  # element by element
+                flat = list(itertools.chain.from_iterable(column))
+                for element in range(width):  # element by element
+                    floats.extend(flat[element::width])
         templates.append(template)
     if not math.isfinite(sum(floats)) and not all(map(math.isfinite, floats)):  # (a finite sum can overflow)
         raise ValueError("Out of range float values are not JSON compliant")
