@@ -30,9 +30,10 @@ from typing import Any
 
 import numpy as np
 
-from flowform.control import linearising_command, slew, smooth_saturation
+from flowform.control import formation_command, linearising_command, slew, smooth_saturation
 from flowform.conventions import wrap
 from flowform.estimator import RHO_MIN
+from flowform.kinematics import line_of_sight_rate
 from flowform.reference import SetpointReference
 from flowform.safety import barrier_rows, safe_command
 
@@ -214,23 +215,6 @@ class BatchedFormationControl:
         arg = w * (t - started)
         return np.where(on, p.amplitude * np.sin(arg), 0.0), np.where(on, p.amplitude * w * np.cos(arg), 0.0)
 
-    def _paper_law(self, x: np.ndarray, v_lead: np.ndarray, rho_d: np.ndarray, phi_d: np.ndarray
-                   ) -> tuple[np.ndarray, np.ndarray]:
-        """control.formation_command for each row."""
-        max_speed, max_turn, min_sine = self.limits
-        rho, phi, alpha = np.maximum(x[:, 0], RHO_MIN), x[:, 1], x[:, 2]
-        c1 = -self.gains[0] * (rho - rho_d)
-        c2 = -self.gains[1] * wrap(phi - phi_d)
-        delta = phi - alpha
-        a1, a2 = -v_lead * np.sin(delta), -(v_lead * np.cos(delta)) / rho  # kinematics.leader_drift
-        r1, r2 = c1 - a1, c2 - a2
-        sin_phi = np.sin(phi)
-        sin_phi = np.where(np.abs(sin_phi) < min_sine, np.copysign(min_sine, sin_phi), sin_phi)
-        v = r1 / sin_phi
-        omega = np.cos(phi) * v / rho - r2
-        return (np.minimum(np.maximum(v, -max_speed), max_speed),
-                np.minimum(np.maximum(omega, -max_turn), max_turn))
-
     def _smooth_law(self, rows: np.ndarray, x: np.ndarray, v_lead: np.ndarray, desired: tuple[np.ndarray, np.ndarray],
                     rates: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
         """control.SmoothFormationControl.command for each row (mode state updated)."""
@@ -313,14 +297,13 @@ class BatchedFormationControl:
         offset, offset_rate = self._excitation(rows, t, x[:, 0], x[:, 1])
         v_lead = leader[:, 0]
         if self.transient is None:
-            v, omega = self._paper_law(x, v_lead, rho_d, phi_d + offset)
+            v, omega = formation_command(x.T, (v_lead, None), (rho_d, phi_d + offset), self.gains, *self.limits)
         else:
             v, omega = self._smooth_law(rows, x, v_lead, (rho_d, wrap(phi_d + offset)),
                                         (rho_rate, phi_rate + offset_rate))
         v, omega, overridden = self._safe(v, omega, proximity)
         last = self.last[rows]
-        rho, phi, alpha = x[:, 0], x[:, 1], x[:, 2]
-        observability = np.abs(last[:, 0] * np.cos(phi) - v_lead * np.cos(phi - alpha)) / rho
+        observability = line_of_sight_rate(x.T, (v_lead, None), (last[:, 0], None))
         self.last[rows, 0], self.last[rows, 1] = v, omega
         self.ticks[rows] += 1
         excitation = np.where(np.isnan(self.started[rows]), np.nan, offset)

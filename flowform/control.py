@@ -81,11 +81,12 @@ from flowform.estimator import RHO_MIN
 from flowform.kinematics import leader_drift
 
 
-def formation_command(state: tuple[float, float, float], leader_input: tuple[float, float],
-                      desired: tuple[float, float], gains: tuple[float, float],
-                      max_speed: float, max_turn_rate: float,
-                      min_bearing_sine: float) -> tuple[float, float]:
+def formation_command(state, leader_input, desired, gains: tuple[float, float], max_speed: float,
+                      max_turn_rate: float, min_bearing_sine: float):
     """The paper's (v, omega) of the follower for relative state ``state`` = (rho, phi, alpha).
+
+    Works elementwise on arrays of states (``state`` = (rho, phi, alpha) arrays, the others
+    broadcastable to them; floats for floats).
 
     Args:
         state: (estimated) relative state.
@@ -93,18 +94,19 @@ def formation_command(state: tuple[float, float, float], leader_input: tuple[flo
         desired: (rho_d, phi_d).
         gains: (k1, k2).
     """
-    rho, phi, alpha = state
-    rho = max(rho, RHO_MIN)
+    rho, phi, alpha = (np.asarray(c, dtype=float) for c in state)
+    rho = np.maximum(rho, RHO_MIN)
     c1 = -gains[0] * (rho - desired[0])
     c2 = -gains[1] * wrap(phi - desired[1])
     a1, a2 = leader_drift((rho, phi, alpha), leader_input)
     r1, r2 = c1 - a1, c2 - a2  # C - A(s) U_L
-    sin_phi = math.sin(phi)
-    if abs(sin_phi) < min_bearing_sine:
-        sin_phi = math.copysign(min_bearing_sine, sin_phi)
+    sin_phi = np.sin(phi)
+    sin_phi = np.where(np.abs(sin_phi) < min_bearing_sine, np.copysign(min_bearing_sine, sin_phi), sin_phi)
     v = r1 / sin_phi
-    omega = math.cos(phi) * v / rho - r2
-    return (min(max(v, -max_speed), max_speed), min(max(omega, -max_turn_rate), max_turn_rate))
+    omega = np.cos(phi) * v / rho - r2
+    v = np.minimum(np.maximum(v, -max_speed), max_speed)
+    omega = np.minimum(np.maximum(omega, -max_turn_rate), max_turn_rate)
+    return (float(v), float(omega)) if v.ndim == 0 else (v, omega)
 
 
 def linearising_command(state, leader_input: tuple[float, float], desired, desired_rate, gains: tuple[float, float],

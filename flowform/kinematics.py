@@ -35,8 +35,6 @@ and det B = -sin(phi): B is singular when the leader is abeam (phi = 0 or pi).
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from flowform.conventions import BEARING_REFERENCE, wrap
@@ -89,25 +87,27 @@ def relative_rates_of(rho: np.ndarray, phi: np.ndarray, alpha: np.ndarray, leade
     return v_f * np.sin(phi) - v_l * np.sin(delta), (v_f * np.cos(phi) - v_l * np.cos(delta)) / rho - w_f, w_l - w_f
 
 
-def line_of_sight_rate(state: np.ndarray, leader_input: tuple[float, float],
-                       follower_input: tuple[float, float]) -> float:
+def line_of_sight_rate(state, leader_input, follower_input):
     """|lam'| = |v_F cos(phi) - v_L cos(delta)| / rho, rad/s: how fast the line of sight turns
     in the world frame.  Bearings carry information about rho only through this term (rho
-    enters phi' only in it), so where it is ~0 the distance is unobservable.
+    enters phi' only in it), so where it is ~0 the distance is unobservable.  Elementwise on
+    arrays (a float for floats); the omegas do not enter.
     """
     rho, phi, alpha = state
     v_l, _ = leader_input
     v_f, _ = follower_input
-    return float(abs(v_f * np.cos(phi) - v_l * np.cos(phi - alpha)) / rho)
+    rate = np.abs(v_f * np.cos(phi) - v_l * np.cos(phi - alpha)) / rho
+    return float(rate) if np.ndim(rate) == 0 else rate
 
 
-def leader_drift(state: tuple[float, float, float], leader_input: tuple[float, float]) -> tuple[float, float]:
+def leader_drift(state, leader_input):
     """A(s) U_L: what the leader's motion does to (rho', phi') (Eq. 20), i.e.
-    (-v_L sin(delta), -v_L cos(delta) / rho); the leader's omega does not enter."""
+    (-v_L sin(delta), -v_L cos(delta) / rho); the leader's omega does not enter.  Elementwise
+    on arrays."""
     rho, phi, alpha = state
     v_l = leader_input[0]
     delta = phi - alpha
-    return -v_l * math.sin(delta), -(v_l * math.cos(delta)) / rho
+    return -v_l * np.sin(delta), -(v_l * np.cos(delta)) / rho
 
 
 def control_matrices(state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
