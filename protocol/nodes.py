@@ -280,11 +280,13 @@ class LeaderNode:
 class FollowerNode:
     """Robot i >= 2: receives its bearing of tick k and its leader's command of tick k-1."""
 
-    def __init__(self, scenario: Scenario, run_id: str, index: int) -> None:
+    def __init__(self, scenario: Scenario, run_id: str, index: int, stepped: bool = True) -> None:
+        """``stepped``: the node steps its agent itself (a batch of one); False for a member of a
+        FollowerGroupNode, whose batch steps it (the node then only parses its frames)."""
         if not 2 <= index <= scenario.n_robots:
             raise ValueError(f"follower index {index} outside 2..{scenario.n_robots}")
         self.agent = FollowerAgent(scenario, index)
-        self.batch = FollowerBatch([self.agent], scenario.estimator["implementation"])  # a batch of one
+        self.batch = FollowerBatch([self.agent], scenario.estimator["implementation"]) if stepped else None
         self.robot = index
         self.run_id = run_id
         self.leader = index - 1
@@ -348,7 +350,7 @@ class FollowerGroupNode:
     one input frame and one output frame per follower."""
 
     def __init__(self, scenario: Scenario, run_id: str, indices: list[int]) -> None:
-        self.nodes = [FollowerNode(scenario, run_id, i) for i in indices]
+        self.nodes = [FollowerNode(scenario, run_id, i, stepped=False) for i in indices]
         self.robots = list(indices)
         self.robot = self.robots[0]
         self.batch = FollowerBatch([node.agent for node in self.nodes], scenario.estimator["implementation"])
