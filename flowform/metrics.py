@@ -93,6 +93,11 @@ class RunRecord:
     relinks: list[tuple[int, str]] = field(default_factory=list)
     joins: dict[int, tuple[int, int]] = field(default_factory=dict)
 
+    def first_tick(self, follower: int) -> int:
+        """The tick follower ``follower``'s own series (bearings, estimates, commands, its truth)
+        begin at: its join for a late joiner, else 0."""
+        return self.joins.get(follower, (0, 0))[0]
+
 
 def relative_states(leader_poses: np.ndarray, follower_poses: np.ndarray) -> np.ndarray:
     """(T, 3) true (rho, phi, alpha) of a follower to its leader, over the ticks both have."""
@@ -114,7 +119,7 @@ def recovery_times(run: RunRecord, truth: dict[int, np.ndarray], desired: dict[i
     out: dict[int, list[dict[str, Any]]] = {}
     for tick, message in run.relinks:
         for j in (int(x) for x in re.findall(r"robot (\d+) now follows", message)):
-            start = run.joins.get(j, (0, 0))[0]  # truth[j] begins at its join
+            start = run.first_tick(j)  # truth[j] begins at its join
             # it measures its new leader from the next tick on (in tick k it still saw the lost one)
             err = np.abs(truth[j][tick + 1 - start:, 0] - desired[j][tick + 1:start + len(truth[j]), 0])
             hit = np.flatnonzero(err < RELINKED)
@@ -159,7 +164,7 @@ def compute_metrics(scenario: Scenario, run: RunRecord) -> dict[str, Any]:
         i = spec.index
         leaders = run.leaders.get(i)
         if i in run.joins:
-            truths[i] = relative_states_to(leaders, run.poses, i, run.joins[i][0])
+            truths[i] = relative_states_to(leaders, run.poses, i, run.first_tick(i))
         elif leaders is not None and len(leaders) and np.any(leaders != i - 1):
             truths[i] = relative_states_to(leaders, run.poses, i)
         else:
@@ -171,7 +176,7 @@ def compute_metrics(scenario: Scenario, run: RunRecord) -> dict[str, Any]:
         est, obs = run.estimates.get(i, np.zeros((0, 3))), run.observability.get(i, np.zeros(0))
         count = min(len(truth), len(est))
         truth, est, obs = truth[:count], est[:count], obs[:count]
-        start, lead = run.joins.get(i, (0, i - 1))  # a late joiner's messages begin at its join
+        start, lead = run.first_tick(i), run.joins.get(i, (0, i - 1))[1]
         t = np.arange(count) * tc  # since it started
         warm = t >= ESTIMATION_WARMUP
         settled = t >= FORMATION_WARMUP
