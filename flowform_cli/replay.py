@@ -8,7 +8,9 @@ In process (default): every node is fed what it received in the recording, tick 
 
 and each output is compared with the recorded one (JSON floats round-trip exactly, so equal
 payloads mean equal bits).  The first difference (earliest tick, canonical topic order) is
-reported.
+reported.  The batched filters are the exception to "tick by tick": each filter step takes
+the state the recording holds and all steps are re-computed at once at the end
+(replay_filters.py), which finds the same first tick.
 
 Over the bus (``--service leader`` or ``--service follower --index I``): the replayer plays
 the world's part on a fresh Zenoh router, starts the real service process, sends it its
