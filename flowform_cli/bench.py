@@ -306,9 +306,10 @@ def _tick_loop_cpu(scenario: Scenario, record_to: Path | None = None) -> tuple[f
     start, cpu = time.perf_counter(), time.process_time()
     while not world.done:
         tick = world.tick
-        sent, previous = step_tick(world, robots, previous)
+        packed: dict[str, bytes] | None = None if writer is None else {}  # as run_in_process records
+        sent, previous = step_tick(world, robots, previous, packed)
         if writer is not None:
-            writer.write_tick(tick, sent)
+            writer.write_tick(tick, sent, packed)
     if writer is not None:
         writer.close()
     ticks = world.tick + 1

@@ -47,22 +47,31 @@ def robots_of(node: LeaderNode | FollowerGroupNode) -> list[int]:
     return node.robots if isinstance(node, FollowerGroupNode) else [node.robot]
 
 
-def step_tick(world: WorldNode, robots: list[LeaderNode | FollowerGroupNode],
-              previous: dict[str, dict]) -> tuple[list[Message], dict[str, dict]]:
+def step_tick(world: WorldNode, robots: list[LeaderNode | FollowerGroupNode], previous: dict[str, dict],
+              packed: dict[str, bytes] | None = None) -> tuple[list[Message], dict[str, dict]]:
     """One tick of the time model (flowform.world) with every node in this process.
 
     Each robot gets the input frame the world would send it over the bus
     (nodes.input_frame); ``previous`` holds every message of the last tick by topic.
-    Returns the messages of this tick, and the same by topic (the next tick's ``previous``)."""
+    Returns the messages of this tick, and the same by topic (the next tick's ``previous``).
+
+    ``packed``: given (a dict), the followers' estimates of the one follower group are not
+    among the messages but put in it as their recording's columns message (the estimates
+    channel's topic -> bytes, nodes.estimate_columns), never having been records: nothing in
+    the tick reads them, and the recording gets the same bytes."""
     sent = world.start_tick()
     current = dict(sent)
     hosted = []
     active = set(world.active)
+    groups = sum(isinstance(node, FollowerGroupNode) for node in robots)
     for node in robots:
         if isinstance(node, FollowerGroupNode):
             frames = [input_frame(i, current, previous, world.moving, world.leader_of(i)) if i in active else None
                       for i in node.robots]
-            out = [m for part in node.on_frames(frames) if part is not None for m in part]
+            arrays = packed is not None and groups == 1
+            out = [m for part in node.on_frames(frames, estimates=not arrays) if part is not None for m in part]
+            if arrays and node.estimates is not None:
+                packed[ESTIMATES] = node.estimates
         else:
             out = node.on_inputs(input_frame(node.robot, current, previous, world.moving,
                                              world.leader_of(node.robot)))
@@ -71,6 +80,10 @@ def step_tick(world: WorldNode, robots: list[LeaderNode | FollowerGroupNode],
         hosted += [i for i in robots_of(node) if i in active]
     sent += world.finish_tick({i: current[topics.cmd(i)] for i in hosted})
     return sent, current
+
+
+#: The recording channel of the followers' estimates (one columns message a tick).
+ESTIMATES = topics.spec_columns_topic("estimate")
 
 
 def run_in_process(scenario: Scenario, out: str | Path, run_id: str | None = None,
@@ -92,8 +105,9 @@ def run_in_process(scenario: Scenario, out: str | Path, run_id: str | None = Non
             tick = world.tick
             for robot in sorted(r for r, at in arrivals.items() if at == tick):
                 world.join(robot)
-            sent, previous = step_tick(world, robots, previous)
-            writer.write_tick(tick, sent)
+            packed: dict[str, bytes] = {}
+            sent, previous = step_tick(world, robots, previous, packed)
+            writer.write_tick(tick, sent, packed)
             if progress is not None:
                 progress(tick, time.perf_counter() - start)
     finally:

@@ -150,6 +150,55 @@ def encode(records: list[tuple[int, Payload]]) -> bytes:
                      *(raw[byte::8] for byte in range(8))])  # byte-shuffled
 
 
+def encode_table(robots: list[int], common: Payload, fields: list[tuple[str, np.ndarray]],
+                 optional: Collection[str] = ()) -> bytes:
+    """:func:`encode` of records given as arrays, without building them: record r is robot
+    ``robots[r]``'s ``{**common, name: fields[name][r], ...}`` in ``fields`` order, where each
+    field is (M,) floats or (M, w) for a list of w floats, and a field named in ``optional`` is
+    left out of the records whose value is NaN (as a message leaves out a field set to None).
+    The same bytes as :func:`encode` of those records (tested); ValueError for a float that
+    is NaN (in a field not optional) or infinite."""
+    if not all(map(operator.lt, robots, itertools.islice(robots, 1, None))):
+        raise ValueError(f"columns: robots must be increasing, got {robots[:20]}")
+    if not robots:
+        return encode([])
+    values = [np.asarray(v, dtype=float) for _, v in fields]
+    if any(len(v) != len(robots) for v in values):
+        raise ValueError("columns: every field needs one value per robot")
+    # the records' shapes (which optional fields each has, as bits of a code); a template per
+    # shape, in order of the shape's first record (as encode orders them)
+    code = np.zeros(len(robots), dtype=np.int64)
+    for f, ((name, _), v) in enumerate(zip(fields, values, strict=True)):
+        if name in optional:
+            code |= (~np.isnan(v)).astype(np.int64) << f
+    codes, firsts, use = np.unique(code, return_index=True, return_inverse=True)
+    order = np.argsort(firsts)
+    rank = np.empty(len(order), dtype=np.intp)
+    rank[order] = np.arange(len(order))
+    use = rank[use.reshape(-1)]
+    templates, blocks = [], []
+    for t in order.tolist():
+        rows = slice(None) if len(codes) == 1 else np.flatnonzero(use == rank[t])
+        template: Payload = {}
+        for f, ((name, _), v) in enumerate(zip(fields, values, strict=True)):
+            if name in optional and not (int(codes[t]) >> f) & 1:
+                continue
+            part = v[rows]
+            if part.ndim == 1:
+                template[name] = None
+                blocks.append(part)
+            else:
+                template[name] = [None] * part.shape[1]
+                blocks.append(part.T.reshape(-1))  # element by element, robot by robot
+        templates.append(template)
+    floats = np.concatenate(blocks) if blocks else np.zeros(0)
+    if not np.isfinite(floats).all():
+        raise ValueError("Out of range float values are not JSON compliant")
+    shuffled = np.ascontiguousarray(floats.astype("<f8").view(np.uint8).reshape(-1, 8).T).tobytes()
+    return b"".join([codec.encode(dict(common)), b"\n", _second_line(list(robots), templates, use.tolist()), b"\n",
+                     shuffled])
+
+
 #: The second lines made lately, by (robots, templates, use): a run's rarely change.
 _SECOND_LINES: dict[tuple[tuple[int, ...], bytes, tuple[int, ...]], bytes] = {}
 

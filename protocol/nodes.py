@@ -22,7 +22,7 @@ from flowform.follower_batch import BatchOutput, FollowerBatch, FollowerInputs
 from flowform.navigation import Status
 from flowform.scenario import Scenario
 from flowform.world import Outcome, World
-from flowform_protocol import topics
+from flowform_protocol import columns, topics
 from flowform_protocol.codec import MessageError
 from flowform_protocol.messages import (
     Bearing,
@@ -326,19 +326,33 @@ class FollowerNode:
         return k, ((bearing["phi"], bearing["alpha"]), u_lead, _proximity(messages.get(self._near)))
 
 
-def output_frames(out: BatchOutput, robots: list[int], run_id: str, k: int) -> list[list[Message]]:
+def output_frames(out: BatchOutput, robots: list[int], run_id: str, k: int, estimates: bool = True
+                  ) -> list[list[Message]]:
     """Each follower's output frame of tick k, [cmd, estimate], for a FollowerBatch's outputs
     (rows of ``out`` are robots ``robots``): what a FollowerNode sends, built from the arrays at
-    once."""
+    once.  ``estimates=False``: [cmd] only (the in-process runner records the estimates
+    straight from the arrays, :func:`estimate_columns`)."""
     commands = zip(out.v.tolist(), out.omega.tolist(), strict=True)
     cmds = records(Command, robots, [(run_id, k, v, w) for v, w in commands])
-    ests = records(Estimate, robots, [(run_id, k, *x, c, o) for x, c, o in zip(
-        out.estimate.tolist(), out.covariance.reshape(-1, 9).tolist(), out.observability.tolist(), strict=True)])
     for r in np.flatnonzero(out.safety).tolist():
         cmds[r][1]["safety"] = True
+    if not estimates:
+        return [[c] for c in cmds]
+    ests = records(Estimate, robots, [(run_id, k, *x, c, o) for x, c, o in zip(
+        out.estimate.tolist(), out.covariance.reshape(-1, 9).tolist(), out.observability.tolist(), strict=True)])
     for r in np.flatnonzero(~np.isnan(out.excitation)).tolist():  # NaN: the excitation does not run
         ests[r][1]["excitation"] = float(out.excitation[r])
     return [[c, e] for c, e in zip(cmds, ests, strict=True)]
+
+
+def estimate_columns(out: BatchOutput, robots: list[int], run_id: str, k: int) -> bytes:
+    """The estimates of :func:`output_frames` (robots increasing) as the recording's columns
+    message of tick k, made from the arrays without building the records: the same bytes."""
+    return columns.encode_table(robots, {"run_id": run_id, "tick": k},
+                                [("rho", out.estimate[:, 0]), ("phi", out.estimate[:, 1]),
+                                 ("alpha", out.estimate[:, 2]), ("covariance", out.covariance.reshape(-1, 9)),
+                                 ("observability", out.observability), ("excitation", out.excitation)],
+                                optional=("excitation",))
 
 
 class FollowerGroupNode:
@@ -354,20 +368,26 @@ class FollowerGroupNode:
         self.robots = list(indices)
         self.robot = self.robots[0]
         self.batch = FollowerBatch([node.agent for node in self.nodes], scenario.estimator["implementation"])
+        self.estimates: bytes | None = None  # on_frames(..., estimates=False)
 
-    def on_frames(self, frames: list[dict[str, dict[str, Any]] | None]) -> list[list[Message] | None]:
+    def on_frames(self, frames: list[dict[str, dict[str, Any]] | None], estimates: bool = True
+                  ) -> list[list[Message] | None]:
         """One output frame per follower for one input frame per follower (in ``robots`` order);
-        a follower without a frame (lost, in replay) is not stepped and gets None."""
+        a follower without a frame (lost, in replay) is not stepped and gets None.
+        ``estimates=False``: the frames hold the commands only, and :attr:`estimates` the
+        estimates' columns message (estimate_columns; None if no follower was stepped)."""
         parsed = [None if frame is None else node.parse(frame) for node, frame in zip(self.nodes, frames, strict=True)]
         ticks = {p[0] for p in parsed if p is not None}
         if len(ticks) != 1:
             raise MessageError(f"a group's input frames are of different ticks {sorted(ticks)}")
         k = ticks.pop()
         out = self.batch.step_arrays([None if p is None else p[1] for p in parsed], k)
+        robots, run_id = [self.robots[j] for j in out.rows], self.nodes[0].run_id
         frames_out: list[list[Message] | None] = [None] * len(self.nodes)
-        for j, frame in zip(out.rows, output_frames(out, [self.robots[j] for j in out.rows], self.nodes[0].run_id, k),
-                            strict=True):
+        for j, frame in zip(out.rows, output_frames(out, robots, run_id, k, estimates), strict=True):
             frames_out[j] = frame
+        if not estimates:
+            self.estimates = estimate_columns(out, robots, run_id, k) if robots else None
         return frames_out
 
     def on_inputs(self, messages: dict[str, dict[str, Any]]) -> list[Message]:

@@ -96,13 +96,21 @@ class RecordingWriter:
         self.ticks_written = 0
         self.closed = False
 
-    def write_tick(self, tick: int, messages: list[tuple[str, dict[str, Any]]]) -> None:
-        """Write one tick's messages in canonical order (events keep their relative order)."""
-        buckets: dict[int, list[Any]] = defaultdict(list)
+    def write_tick(self, tick: int, messages: list[tuple[str, dict[str, Any]]],
+                   packed: dict[str, bytes] | None = None) -> None:
+        """Write one tick's messages in canonical order (events keep their relative order).
+        ``packed``: columns channels (their topic, ``/robot/*/estimate``) whose message of the
+        tick is already made (columns.encode_table); none of ``messages`` may be of those."""
+        buckets: dict[int, Any] = defaultdict(list)
         route = self.route
         for topic, payload in messages:
             channel, index = route[topic]
             buckets[channel].append((index, payload) if index is not None else codec.encode(payload))
+        for topic, data in (packed or {}).items():
+            channel = self.channels[topic]
+            if channel not in self.packed or buckets.get(channel):
+                raise ValueError(f"{topic}: not a columns channel, or also given as messages")
+            buckets[channel] = data
         self._write(tick, buckets)
 
     def write_encoded(self, tick: int, messages: list[tuple[str, bytes, dict[str, Any]]]) -> None:
@@ -123,7 +131,9 @@ class RecordingWriter:
         add = self._writer.add_message
         for channel in sorted(buckets):
             items = buckets[channel]
-            if channel in self.packed:
+            if isinstance(items, bytes):  # a columns message made already
+                add(channel, log_time, items, log_time, tick)
+            elif channel in self.packed:
                 items.sort(key=lambda item: item[0])
                 add(channel, log_time, columns.encode(items), log_time, tick)
             else:

@@ -107,3 +107,34 @@ def test_a_recording_with_one_json_channel_per_topic_reads_the_same(tmp_path):
     with open(old, "rb") as stream:
         assert {c.message_encoding for c in make_reader(stream).get_summary().channels.values()} == {"json"}
     assert read_recording(old).messages == rec.messages
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_a_table_of_arrays_encodes_to_the_bytes_of_its_records(seed):
+    """encode_table (the followers' estimates straight from the batch's arrays) gives the
+    bytes encode gives for the records built from the same arrays, whatever optional fields
+    are present where, including none, all, one robot, signed zeros and subnormals."""
+    rng = np.random.default_rng(seed)
+    m = [1, 2, 7, 99, 150, 3][seed]
+    robots = sorted(rng.choice(np.arange(2, 400), size=m, replace=False).tolist())
+    x, cov, obs = rng.normal(size=(m, 3)), rng.normal(size=(m, 3, 3)), rng.uniform(0, 2, m)
+    x[0, 1], obs[-1] = -0.0, 5e-324
+    excitation = np.where(rng.uniform(size=m) < [0.5, 0.0, 1.0, 0.3, 0.9, 0.5][seed], rng.normal(size=m), np.nan)
+    records = [(robot, Estimate(robot, "run-1", 42, *x[r].tolist(), cov[r].reshape(9).tolist(), float(obs[r]),
+                                None if np.isnan(excitation[r]) else float(excitation[r])).record()[1])
+               for r, robot in enumerate(robots)]
+    table = columns.encode_table(robots, {"run_id": "run-1", "tick": 42},
+                                 [("rho", x[:, 0]), ("phi", x[:, 1]), ("alpha", x[:, 2]),
+                                  ("covariance", cov.reshape(m, 9)), ("observability", obs),
+                                  ("excitation", excitation)], optional=("excitation",))
+    assert table == columns.encode(records)
+    assert columns.decode(table, "estimate", range(1, 400)) == records
+
+
+def test_a_table_with_a_float_that_is_not_json_is_refused():
+    with pytest.raises(ValueError, match="not JSON compliant"):
+        columns.encode_table([2, 3], {"run_id": "r", "tick": 0}, [("v", np.array([1.0, np.inf]))])
+    with pytest.raises(ValueError, match="not JSON compliant"):
+        columns.encode_table([2, 3], {"run_id": "r", "tick": 0}, [("v", np.array([np.nan, 1.0]))])
+    with pytest.raises(ValueError, match="increasing"):
+        columns.encode_table([3, 2], {"run_id": "r", "tick": 0}, [("v", np.array([1.0, 2.0]))])
