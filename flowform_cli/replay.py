@@ -195,6 +195,11 @@ def check_in_process(recording: Recording, filters_at_once: bool = True) -> tupl
         return k >= lost_at.get(robot, ticks) and checker.recorded_one(topics.cmd(robot), k) is None
 
     def filter_differs(k: int, robot: int, recorded: dict, replayed: dict) -> None:
+        # what the command half made from this recorded state (its command, observability)
+        # differs because the state does: name the state, as the tick-by-tick replay does
+        first = checker.first
+        if first is not None and first.tick == k and first.topic in (topics.cmd(robot), topics.estimate(robot)):
+            checker.first = None
         checker._found(Difference(k, topics.estimate(robot), _describe(recorded, replayed)))
 
     for node in robot_nodes(scenario, run_id):
@@ -219,6 +224,8 @@ def check_in_process(recording: Recording, filters_at_once: bool = True) -> tupl
             for i, out in zip(node.robots, node.on_frames(frames_k), strict=True):  # type: ignore[arg-type]
                 if out is not None:
                     checker.compare(k, out, topics.expected_outputs(i, k))
+            if filters is not None:
+                filters.tick_done()
         if filters is not None:
             filters.check()
     return checker.first, checker.compared

@@ -25,6 +25,7 @@ are replayed tick by tick.
 
 from __future__ import annotations
 
+import contextlib
 from collections.abc import Callable
 
 import numpy as np
@@ -85,8 +86,34 @@ class RecordedFilters(BatchedEstimator):
         self.kept.append((k, rows, self.x[rows], self.P[rows], *inputs))  # fancy indexing copies
         self.x[rows], self.P[rows] = self.recorded_x[rows, k], self.recorded_P[rows, k]
         self.pending += len(rows)
+
+    def tick_done(self) -> None:
+        """The replay compared the tick's outputs: check the kept steps if there are enough.
+        (After the comparisons, so that a state's difference is found after what the command
+        half made from it, whatever the chunks: see the replay's filter_differs.)"""
         if self.pending >= CHUNK or len(self.kept) >= CHUNK_TICKS:
             self.check()
+
+    def _advance_valid(self, *arrays: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """advance() of the kept steps; a step whose filter fails from the state it was given
+        (a covariance no longer positive definite: only a tampered recording has one) comes out
+        NaN, so it differs from what it took.  The tick that recorded that state already
+        differs (its own step, or its start, computed something else), and is earlier."""
+        try:
+            return self.advance(*arrays)
+        except np.linalg.LinAlgError:
+            pass
+        x, cov = np.full((len(arrays[0]), 3), np.nan), np.full((len(arrays[0]), 3, 3), np.nan)
+        with np.errstate(invalid="ignore"):
+            ok = np.linalg.eigvalsh(arrays[1]).min(axis=1) > 0.0  # NaN compares False
+        rows = np.flatnonzero(ok)
+        try:
+            x[rows], cov[rows] = self.advance(*(a[rows] for a in arrays))
+        except np.linalg.LinAlgError:  # the rarer failure after the predict: one step at a time
+            for r in rows.tolist():
+                with contextlib.suppress(np.linalg.LinAlgError):
+                    x[r], cov[r] = (a[0] for a in self.advance(*(a[r:r + 1] for a in arrays)))
+        return x, cov
 
     def check(self) -> None:
         """Re-compute the kept steps at once and report the first that differs from what it took."""
@@ -96,7 +123,7 @@ class RecordedFilters(BatchedEstimator):
         slots = np.concatenate([item[1] for item in self.kept])
         x0, P0, lead, own, measured = (np.concatenate([item[i] for item in self.kept]) for i in range(2, 7))
         self.kept, self.pending = [], 0
-        x, cov = self.advance(x0, P0, lead, own, measured)
+        x, cov = self._advance_valid(x0, P0, lead, own, measured)
         self.checked += len(ticks)
         differ = np.flatnonzero(~((x == self.recorded_x[slots, ticks]).all(axis=1)
                                   & (cov == self.recorded_P[slots, ticks]).all(axis=(1, 2))))

@@ -20,16 +20,19 @@ from flowform_protocol.recording import RecordingWriter, read_recording
 GOLDEN = sorted((ROOT / "recordings").glob("*.mcap"))
 
 
-def rewrite(src: Path, dst: Path, tamper=None) -> None:
-    """Copy a recording message by message, letting ``tamper(topic, payload)`` edit payloads."""
+def rewrite(src: Path, dst: Path, tamper=None, scenario=None) -> None:
+    """Copy a recording message by message, letting ``tamper(topic, payload)`` edit payloads
+    (or drop one: None); ``scenario``: embed this one instead."""
     rec = read_recording(src)
     ticks: dict[int, list] = defaultdict(list)
     for topic, msgs in rec.messages.items():
         for payload in msgs:
             if tamper is not None:
                 payload = tamper(topic, dict(payload))
+                if payload is None:  # dropped
+                    continue
             ticks[payload["tick"]].append((topic, payload))
-    writer = RecordingWriter(dst, rec.scenario, rec.run_id)
+    writer = RecordingWriter(dst, rec.scenario if scenario is None else scenario, rec.run_id)
     for tick in sorted(ticks):
         writer.write_tick(tick, ticks[tick])
     writer.close()
@@ -131,6 +134,23 @@ def test_a_recording_from_before_the_implementation_key_replays_with_filterpy():
     assert recorded_scenario(rec)["estimator"]["implementation"] == "batched"
 
 
+def test_a_filterpy_recording_replays_with_filterpy(tmp_path):
+    """A run made with filterpy's UKF replays clean (its filters tick by tick), and the same
+    inputs replayed with the batched filter differ at the first tick a filter steps: the replay
+    runs the recorded implementation, not merely the default."""
+    rec = read_recording(GOLDEN[0])
+    data = rec.scenario
+    data["estimator"]["implementation"] = "filterpy"
+    path = tmp_path / "filterpy.mcap"
+    run_in_process(scenario_from_dict(data, "filterpy"), path, rec.run_id)
+    diff, compared = check_in_process(read_recording(path))
+    assert diff is None and compared > 0
+    relabelled = tmp_path / "relabelled.mcap"
+    rewrite(path, relabelled, scenario={**data, "estimator": {**data["estimator"], "implementation": "batched"}})
+    diff, _ = check_in_process(read_recording(relabelled))
+    assert diff is not None and diff.tick == 1 and "/estimate" in diff.topic
+
+
 def _ulp(value: float) -> float:
     return float.fromhex(value.hex()) * (1 + 2 ** -52)
 
@@ -158,12 +178,37 @@ def test_a_filter_state_altered_by_one_ulp_is_caught_at_its_tick(tmp_path, robot
     tick_by_tick, _ = check_in_process(rec, filters_at_once=False)
     assert at_once is not None and tick_by_tick is not None
     assert at_once.tick == tick_by_tick.tick == tick
-    # tick by tick the replayed state differs; at once what the command half made from the
-    # altered state (the one the recording holds: command, observability) may differ first
+    # tick by tick the replayed state differs; at once the command half made its command and
+    # observability from the altered state, and those differ too: the state is named all the same
     assert tick_by_tick.topic == topics.estimate(robot) and f"field '{field}'" in tick_by_tick.detail
-    assert at_once.topic in (topics.cmd(robot), topics.estimate(robot))
-    if field == "covariance":  # only the filter uses it: found by the check of the steps alone
-        assert str(at_once) == str(tick_by_tick)
+    assert str(at_once) == str(tick_by_tick)
+
+
+@pytest.mark.parametrize("change", ["negated", "zero", "dropped"])
+def test_a_recorded_filter_state_the_filter_cannot_step_from_is_named_not_a_crash(tmp_path, change):
+    """A covariance that is not positive definite (or an estimate missing) at tick 100: the
+    filters checked at once step from it at tick 101 and fail; the difference is at tick 100,
+    as tick by tick, and the command line says so in one line."""
+    golden = ROOT / "recordings" / "paper-5s.mcap"
+    bad = tmp_path / "tampered.mcap"
+
+    def tamper(topic, payload):
+        if topic == topics.estimate(3) and payload["tick"] == 100:
+            if change == "dropped":
+                return None
+            payload["covariance"] = ([-payload["covariance"][0], *payload["covariance"][1:]] if change == "negated"
+                                     else [0.0] * 9)
+        return payload
+
+    rewrite(golden, bad, tamper)
+    rec = read_recording(bad)
+    found = [check_in_process(rec, filters_at_once=once)[0] for once in (True, False)]
+    assert found[0] is not None and str(found[0]) == str(found[1])
+    assert (found[0].tick, found[0].topic) == (100, topics.estimate(3))
+    out = subprocess.run([sys.executable, "-m", "flowform_cli.main", "replay", str(bad), "--check"],
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 1 and "internal" not in out.stderr and "Traceback" not in out.stderr
+    assert out.stderr.strip().count("\n") == 0 and "tick 100" in out.stderr
 
 
 def test_an_altered_bearing_is_caught_at_its_tick_both_ways(tmp_path):
@@ -195,11 +240,15 @@ def test_filters_checked_at_once_in_chunks_find_the_same(monkeypatch, tmp_path):
         return payload
 
     rewrite(golden, bad, tamper)
-    recs = [read_recording(golden), read_recording(bad)]
+    near = tmp_path / "rho.mcap"  # a state whose command differs too: the same name whatever the chunks
+    rewrite(golden, near, lambda t, p: {**p, "rho": _ulp(p["rho"])} if t == topics.estimate(5) and p["tick"] == 20 else p)
+    recs = [read_recording(golden), read_recording(bad), read_recording(near)]
     whole = [check_in_process(rec) for rec in recs]
     assert whole[0][0] is None and whole[0] == check_in_process(recs[0], filters_at_once=False)
     assert (whole[1][0].tick, whole[1][0].topic) == (150, topics.estimate(7))
-    assert str(whole[1][0]) == str(check_in_process(recs[1], filters_at_once=False)[0])
-    for name, size in (("CHUNK", 37), ("CHUNK_TICKS", 5)):
-        monkeypatch.setattr(replay_filters, name, size)
-        assert [check_in_process(rec) for rec in recs] == whole
+    for rec, (diff, _) in zip(recs[1:], whole[1:], strict=True):
+        assert str(diff) == str(check_in_process(rec, filters_at_once=False)[0])
+    for name, size in (("CHUNK", 37), ("CHUNK_TICKS", 5), ("CHUNK_TICKS", 20), ("CHUNK_TICKS", 21)):
+        with monkeypatch.context() as patch:
+            patch.setattr(replay_filters, name, size)
+            assert [check_in_process(rec) for rec in recs] == whole
