@@ -241,7 +241,8 @@ def test_filters_checked_at_once_in_chunks_find_the_same(monkeypatch, tmp_path):
 
     rewrite(golden, bad, tamper)
     near = tmp_path / "rho.mcap"  # a state whose command differs too: the same name whatever the chunks
-    rewrite(golden, near, lambda t, p: {**p, "rho": _ulp(p["rho"])} if (t, p["tick"]) == (topics.estimate(5), 20) else p)
+    rewrite(golden, near, lambda t, p: {**p, "rho": _ulp(p["rho"])} if (t, p["tick"]) == (topics.estimate(5), 20)
+            else p)
     recs = [read_recording(golden), read_recording(bad), read_recording(near)]
     whole = [check_in_process(rec) for rec in recs]
     assert whole[0][0] is None and whole[0] == check_in_process(recs[0], filters_at_once=False)
