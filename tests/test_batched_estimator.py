@@ -174,6 +174,28 @@ def test_results_do_not_depend_on_grouping_or_order():
         assert np.array_equal(x, want_x) and np.array_equal(p, want_p), name
 
 
+def test_a_step_of_many_filters_at_once_is_each_ones_bit_for_bit():
+    """advance() over 30 000 states at once (what replay --check does with a recording's
+    states, replay_filters.py) gives each one's bits as stepping it alone: sizes far beyond
+    any group's leave no mark on the arithmetic (no size-dependent reduction or SIMD path)."""
+    rng = np.random.default_rng(4)
+    m = 30_000
+    x = np.column_stack([rng.uniform(0.2, 5.0, m), rng.uniform(-np.pi, np.pi, m), rng.uniform(-np.pi, np.pi, m)])
+    root = rng.normal(0.0, 0.3, (m, 3, 3))
+    cov = root @ root.transpose(0, 2, 1) + 1e-3 * np.eye(3)
+    lead, own = rng.uniform([0.0, -1.5], [1.5, 1.5], (m, 2)), rng.uniform([0.0, -1.5], [1.5, 1.5], (m, 2))
+    measured = wrap(x[:, 1:] + rng.normal(0.0, 0.05, (m, 2)))
+    filters = BatchedEstimator(TC, PARAMS, 1)
+    x_all, p_all = filters.advance(x, cov, lead, own, measured)
+    for r in rng.choice(m, 300, replace=False).tolist():
+        x_one, p_one = filters.advance(x[r:r + 1], cov[r:r + 1], lead[r:r + 1], own[r:r + 1], measured[r:r + 1])
+        assert np.array_equal(x_one[0].view(np.int64), x_all[r].view(np.int64)), r
+        assert np.array_equal(p_one[0].view(np.int64), p_all[r].view(np.int64)), r
+    chunks = [filters.advance(*(a[i:i + 4097] for a in (x, cov, lead, own, measured))) for i in range(0, m, 4097)]
+    assert np.array_equal(np.concatenate([c[0] for c in chunks]), x_all)
+    assert np.array_equal(np.concatenate([c[1] for c in chunks]), p_all)
+
+
 def test_stepping_some_slots_leaves_the_others_untouched():
     pairs = RandomPairs(3, seed=2)
     batch = BatchedEstimator(TC, PARAMS, 3)
