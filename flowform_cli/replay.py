@@ -90,14 +90,25 @@ class Checker:
             return dense[tick:tick + 1] if tick >= 0 else []
         return self.recorded.get(topic, {}).get(tick, [])
 
-    def compare(self, tick: int, produced: list[Message], topics_expected: list[str]) -> None:
+    def compare(self, tick: int, produced: list[Message], topics_expected: tuple[str, ...] | list[str]) -> None:
         seen: set[str] = set()
+        dense = self.dense
         for topic, payload in produced:  # the usual case first: one message a topic, each as recorded
-            recorded = self.at(topic, tick)
-            if topic in seen or len(recorded) != 1 or recorded[0] != payload:
+            if topic in seen:
                 break
+            recorded = dense.get(topic)  # (a dense topic has one message a tick)
+            if recorded is not None:
+                if not 0 <= tick < len(recorded) or recorded[tick] != payload:
+                    break
+            else:
+                recorded = self.at(topic, tick)
+                if len(recorded) != 1 or recorded[0] != payload:
+                    break
             seen.add(topic)
-        else:
+        else:  # and nothing recorded that was not produced
+            if seen.issuperset(topics_expected):
+                self.compared += len(seen)
+                return
             if not any(topic not in seen and self.at(topic, tick) for topic in topics_expected):
                 self.compared += len(seen.union(topics_expected))
                 return
@@ -116,7 +127,11 @@ class Checker:
                     return
 
     def recorded_one(self, topic: str, tick: int) -> dict | None:
-        items = self.at(topic, tick)
+        """The (first) recorded message of ``topic`` at ``tick``, None if none."""
+        dense = self.dense.get(topic)
+        if dense is not None:
+            return dense[tick] if 0 <= tick < len(dense) else None
+        items = self.recorded.get(topic, {}).get(tick)
         return items[0] if items else None
 
     def input_frame(self, robot: int, tick: int) -> dict[str, dict] | None:

@@ -145,9 +145,14 @@ def outputs_of(robot: int) -> tuple[str, ...]:
     return tuple(topic(spec.kind, robot) for spec in _sent_by(robot))
 
 
-def expected_outputs(robot: int, tick: int) -> list[str]:
+def expected_outputs(robot: int, tick: int) -> tuple[str, ...]:
     """Topics ``robot`` sends in its output frame of ``tick`` (the plan only at tick 0)."""
-    return [topic(spec.kind, robot) for spec in _sent_by(robot) if spec.ticks != "first" or tick == 0]
+    return _expected_outputs(robot, tick == 0)
+
+
+@functools.lru_cache(maxsize=4096)
+def _expected_outputs(robot: int, first: bool) -> tuple[str, ...]:
+    return tuple(topic(spec.kind, robot) for spec in _sent_by(robot) if spec.ticks != "first" or first)
 
 
 def world_outputs(n_robots: int, moving: tuple[int, ...] = ()) -> list[str]:

@@ -29,8 +29,8 @@ def test_input_and_output_frames_follow_the_cascade():
         assert topics.inputs_of(i, (0, 3)) == topics.inputs_of(i)
     assert topics.outputs_of(1) == (topics.cmd(1), topics.PLAN)
     assert topics.outputs_of(5) == (topics.cmd(5), topics.estimate(5))
-    assert topics.expected_outputs(1, 0) == [topics.cmd(1), topics.PLAN]
-    assert topics.expected_outputs(1, 1) == [topics.cmd(1)]
+    assert topics.expected_outputs(1, 0) == (topics.cmd(1), topics.PLAN)
+    assert topics.expected_outputs(1, 1) == (topics.cmd(1),)
     assert topics.world_outputs(3) == [topics.CLOCK, topics.FORMATION, topics.pose(1), topics.pose(2), topics.pose(3),
                                        *near[:3], topics.bearing(2), topics.bearing(3), topics.EVENTS]
     assert not topics.every_tick(near[0]) and topics.every_tick(topics.bearing(2))
