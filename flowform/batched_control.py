@@ -112,6 +112,7 @@ class BatchedFormationControl:
         # per slot: command, tick, transient, excitation, reference
         self.last = np.array([a.last_command for a in agents], dtype=float).reshape(f, 2)
         self.ticks = np.array([a.tick for a in agents], dtype=np.int64)
+        self._slots = np.arange(f)
         smooth = [a.smooth for a in agents]
         self.mode = np.array([UNDECIDED if s is None or s.mode is None else (TURN if s.mode == "turn" else TRACK)
                               for s in smooth], dtype=np.int8)
@@ -157,9 +158,9 @@ class BatchedFormationControl:
         self.bound[slot] = np.inf
         self.ticks[slot] = tick
 
-    # -- the parts of the law, each element-wise over the rows --------------------------------
+    # -- the parts of the law, each element-wise over the rows (slot indices, or a slice of all) --
 
-    def _reference(self, rows: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, ...]:
+    def _reference(self, rows: np.ndarray | slice, t: np.ndarray) -> tuple[np.ndarray, ...]:
         """reference.SetpointReference.at for each row: (rho_d, phi_d, rho_d', phi_d')."""
         duration = self.ref_duration[rows]
         start, target = self.ref_start[rows], self.ref_target[rows]
@@ -173,7 +174,7 @@ class BatchedFormationControl:
         rate = ds / duration
         return start[:, 0] + s * d_rho, wrap(start[:, 1] + s * d_phi), rate * d_rho, rate * d_phi
 
-    def _excitation(self, rows: np.ndarray, t: np.ndarray, rho: np.ndarray, phi: np.ndarray
+    def _excitation(self, rows: np.ndarray | slice, t: np.ndarray, rho: np.ndarray, phi: np.ndarray
                     ) -> tuple[np.ndarray, np.ndarray]:
         """excitation.BearingExcitation.offset for each row: (a(t), a'(t)), state updated."""
         p = self.excite
@@ -187,7 +188,7 @@ class BatchedFormationControl:
         count = self.count[rows] + 1  # after this push
         slot = (count - 1) % self.window
         full = count > self.window
-        cells = (rows, slot)  # each row's cell of its window
+        cells = (self._slots if isinstance(rows, slice) else rows, slot)  # each row's cell of its window
         total_re = np.where(full, self.total_re[rows] - self.win_re[cells], self.total_re[rows]) + z_re
         total_im = np.where(full, self.total_im[rows] - self.win_im[cells], self.total_im[rows]) + z_im
         self.win_re[cells], self.win_im[cells] = z_re, z_im
@@ -215,7 +216,8 @@ class BatchedFormationControl:
         arg = w * (t - started)
         return np.where(on, p.amplitude * np.sin(arg), 0.0), np.where(on, p.amplitude * w * np.cos(arg), 0.0)
 
-    def _smooth_law(self, rows: np.ndarray, x: np.ndarray, v_lead: np.ndarray, desired: tuple[np.ndarray, np.ndarray],
+    def _smooth_law(self, rows: np.ndarray | slice, x: np.ndarray, v_lead: np.ndarray,
+                    desired: tuple[np.ndarray, np.ndarray],
                     rates: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
         """control.SmoothFormationControl.command for each row (mode state updated)."""
         p = self.transient
@@ -289,6 +291,9 @@ class BatchedFormationControl:
             proximity: M range-sensor readings (agents.Proximity) or None.
         """
         rows = np.asarray(rows, dtype=np.intp)
+        slots = rows
+        if len(rows) == len(self._slots) and (rows == self._slots).all():
+            rows = slice(None)  # every slot in order (the usual case): views instead of fancy indexing
         x, leader = np.asarray(x, dtype=float), np.asarray(leader, dtype=float)
         if tick is not None:
             self.ticks[rows] = tick
@@ -307,4 +312,4 @@ class BatchedFormationControl:
         self.last[rows, 0], self.last[rows, 1] = v, omega
         self.ticks[rows] += 1
         excitation = np.where(np.isnan(self.started[rows]), np.nan, offset)
-        return Commands(rows, v, omega, observability, overridden, excitation, np.stack([rho_d, phi_d], axis=1))
+        return Commands(slots, v, omega, observability, overridden, excitation, np.stack([rho_d, phi_d], axis=1))
