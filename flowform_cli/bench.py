@@ -403,8 +403,7 @@ def bench_recording(tmp: str | None = None) -> None:
         start = time.process_time()
         rec = read_recording(path)
         read_cpu = time.process_time() - start
-        diff, compared, _, replay_cpu = _timed_replay(path)
-        _, _, _, stepwise_cpu = _timed_replay(path, filters_at_once=False)
+        diff, compared, replay_cpu, _, stepwise_cpu = _replays_side_by_side(path)
         scenario = _scaled(100, 5.0, "batched")
         _, loop_cpu = _tick_loop_cpu(scenario)
         print(f"replay --check, n = 100, 5 s: {replay_cpu:.2f} s CPU (reading {read_cpu:.2f} s), "
@@ -418,8 +417,7 @@ def bench_recording(tmp: str | None = None) -> None:
         result = run_cosim(cmds)
         cosim_cpu = children_cpu() - before
         if result.ok:
-            diff, _, replay, replay_cpu = _timed_replay(work / "paper.mcap")
-            _, _, _, stepwise_cpu = _timed_replay(work / "paper.mcap", filters_at_once=False)
+            diff, _, replay_cpu, replay, stepwise_cpu = _replays_side_by_side(work / "paper.mcap")
             print(f"replay --check of the paper run over the bus ({result.summary['ticks']} ticks, 3 robots): "
                   f"{replay_cpu:.2f} s CPU ({replay:.2f} s wall), {'ok' if diff is None else diff}; the "
                   f"co-simulation {cosim_cpu:.2f} s CPU in its processes ({result.wall_time:.2f} s wall): "
@@ -467,6 +465,18 @@ def _timed_replay(path: Path, filters_at_once: bool = True) -> tuple[object, int
     start, cpu = time.perf_counter(), time.process_time()
     diff, compared = check_in_process(read_recording(path), filters_at_once)
     return diff, compared, time.perf_counter() - start, time.process_time() - cpu
+
+
+def _replays_side_by_side(path: Path, rounds: int = 2) -> tuple[object, int, float, float, float]:
+    """``replay --check`` of ``path`` with the filters checked at once and tick by tick, in
+    alternating rounds (the best of each): (first difference or None, comparisons, CPU s and
+    wall s at once, CPU s tick by tick)."""
+    best = {True: (np.inf, np.inf), False: (np.inf, np.inf)}
+    for _ in range(rounds):
+        for once in (False, True):
+            diff, compared, wall, cpu = _timed_replay(path, once)
+            best[once] = min(best[once], (cpu, wall))
+    return diff, compared, best[True][0], best[True][1], best[False][0]
 
 
 def _rss_sampler(run_id: str, service: str, samples: list[tuple[float, float]]):
