@@ -153,13 +153,16 @@ def encode(records: list[tuple[int, Payload]]) -> bytes:
 def encode_table(robots: list[int], common: Payload, fields: list[tuple[str, np.ndarray]],
                  optional: Collection[str] = ()) -> bytes:
     """:func:`encode` of records given as arrays, without building them: record r is robot
-    ``robots[r]``'s ``{**common, name: fields[name][r], ...}`` in ``fields`` order, where each
+    ``robots[r]``'s ``{**common, name: fields[name][r], ...}`` in ``fields`` order (``common``:
+    the message's ``run_id`` and ``tick``, in that order, or nothing), where each
     field is (M,) floats or (M, w) for a list of w floats, and a field named in ``optional`` is
     left out of the records whose value is NaN (as a message leaves out a field set to None).
     The same bytes as :func:`encode` of those records (tested); ValueError for a float that
     is NaN (in a field not optional) or infinite."""
     if not all(map(operator.lt, robots, itertools.islice(robots, 1, None))):
         raise ValueError(f"columns: robots must be increasing, got {robots[:20]}")
+    if tuple(common) not in ((), COMMON):
+        raise ValueError(f"columns: common must be {{}} or {{{', '.join(COMMON)}}} in that order, got {list(common)}")
     if not robots:
         return encode([])
     values = [np.asarray(v, dtype=float) for _, v in fields]

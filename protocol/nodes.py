@@ -378,6 +378,9 @@ class FollowerGroupNode:
         estimates' columns message (estimate_columns; None if no follower was stepped)."""
         parsed = [None if frame is None else node.parse(frame) for node, frame in zip(self.nodes, frames, strict=True)]
         ticks = {p[0] for p in parsed if p is not None}
+        if not ticks:  # no member in the run this tick (all waiting to join, or lost)
+            self.estimates = None
+            return [None] * len(self.nodes)
         if len(ticks) != 1:
             raise MessageError(f"a group's input frames are of different ticks {sorted(ticks)}")
         k = ticks.pop()

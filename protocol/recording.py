@@ -107,7 +107,7 @@ class RecordingWriter:
             channel, index = route[topic]
             buckets[channel].append((index, payload) if index is not None else codec.encode(payload))
         for topic, data in (packed or {}).items():
-            channel = self.channels[topic]
+            channel = self.channels.get(topic)
             if channel not in self.packed or buckets.get(channel):
                 raise ValueError(f"{topic}: not a columns channel, or also given as messages")
             buckets[channel] = data

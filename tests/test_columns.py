@@ -138,3 +138,5 @@ def test_a_table_with_a_float_that_is_not_json_is_refused():
         columns.encode_table([2, 3], {"run_id": "r", "tick": 0}, [("v", np.array([np.nan, 1.0]))])
     with pytest.raises(ValueError, match="increasing"):
         columns.encode_table([3, 2], {"run_id": "r", "tick": 0}, [("v", np.array([1.0, 2.0]))])
+    with pytest.raises(ValueError, match="common must be"):  # encode would keep them in the template
+        columns.encode_table([2, 3], {"tick": 0, "run_id": "r"}, [("v", np.array([1.0, 2.0]))])

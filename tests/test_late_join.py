@@ -108,6 +108,19 @@ def test_an_in_process_late_join_converges_and_replays(tmp_path):
     assert difference is None, difference
 
 
+def test_a_run_whose_followers_all_join_late_runs_and_replays(tmp_path):
+    """Until the first joiner turns up the follower group has nobody to step: nothing is
+    sent for them, and the run goes on (it used to stop on "input frames of different ticks")."""
+    scenario = late_scenario(late=2, followers=2).with_overrides(duration=3.0)
+    out = tmp_path / "all-late.mcap"
+    run_in_process(scenario, out, "all-late", joins={2: 10, 3: 20})
+    rec = read_recording(out)
+    assert [(e["tick"], e["follower"]) for e in joins(rec.messages)] == [(10, 2), (20, 3)]
+    assert rec.messages[topics.estimate(2)][0]["tick"] == 10 and rec.messages[topics.estimate(3)][0]["tick"] == 20
+    difference, _ = check_in_process(rec)
+    assert difference is None, difference
+
+
 def _follower(endpoint: str, run_id: str) -> list[str]:
     return [sys.executable, "-m", "flowform_services.follower", "--connect", endpoint, "--run-id", run_id,
             "--tick-timeout", "5.0"]
