@@ -29,6 +29,8 @@ from collections import defaultdict
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
+
 from flowform.scenario import scenario_from_dict
 from flowform_cli.replay_filters import RecordedFilters
 from flowform_cli.runner import robot_nodes
@@ -150,6 +152,19 @@ class Checker:
                 return None
         return frame
 
+    def state_differs(self, tick: int, robot: int, x: np.ndarray, cov: np.ndarray) -> None:
+        """Follower ``robot``'s filter, stepped from its recorded state of tick-1, gives (x, cov)
+        at ``tick``, not its recorded estimate (replay_filters.py).  What the command half made
+        from the recorded state (its command, observability) differs because the state does:
+        the state is named, as the tick-by-tick replay names it."""
+        first, topic = self.first, topics.estimate(robot)
+        if first is not None and first.tick == tick and first.topic in (topics.cmd(robot), topic):
+            self.first = None
+        recorded = self.recorded_one(topic, tick)
+        replayed = {**recorded, "rho": float(x[0]), "phi": float(x[1]), "alpha": float(x[2]),
+                    "covariance": cov.reshape(9).tolist()}
+        self._found(Difference(tick, topic, _describe(recorded, replayed)))
+
     def _found(self, diff: Difference) -> None:
         if self.first is None or (diff.tick, self.rank.get(diff.topic, 0)) < (
                 self.first.tick, self.rank.get(self.first.topic, 0)):
@@ -209,14 +224,6 @@ def check_in_process(recording: Recording, filters_at_once: bool = True) -> tupl
     def dead(robot: int, k: int) -> bool:
         return k >= lost_at.get(robot, ticks) and checker.recorded_one(topics.cmd(robot), k) is None
 
-    def filter_differs(k: int, robot: int, recorded: dict, replayed: dict) -> None:
-        # what the command half made from this recorded state (its command, observability)
-        # differs because the state does: name the state, as the tick-by-tick replay does
-        first = checker.first
-        if first is not None and first.tick == k and first.topic in (topics.cmd(robot), topics.estimate(robot)):
-            checker.first = None
-        checker._found(Difference(k, topics.estimate(robot), _describe(recorded, replayed)))
-
     for node in robot_nodes(scenario, run_id):
         if not isinstance(node, FollowerGroupNode):
             for k in range(ticks):
@@ -229,7 +236,7 @@ def check_in_process(recording: Recording, filters_at_once: bool = True) -> tupl
         if filters_at_once and node.batch.filters is not None:
             estimates = [recording.messages.get(topics.estimate(i), []) for i in node.robots]
             filters = node.batch.filters = RecordedFilters(node.batch.filters, node.robots, estimates, ticks,
-                                                           filter_differs)
+                                                           checker.state_differs)
         for k in range(ticks):
             frames_k = [None if dead(i, k) else checker.input_frame(i, k) for i in node.robots]
             if all(f is None for f in frames_k):

@@ -35,8 +35,8 @@ from flowform.batched_estimator import BatchedEstimator
 #: Kept steps (filters, and ticks) checked together: bounds the replay's memory on long runs.
 CHUNK, CHUNK_TICKS = 1 << 16, 1 << 12
 
-#: A difference found: (tick, robot, recorded estimate, the replayed one).
-Found = Callable[[int, int, dict, dict], None]
+#: A step that differs from the recording: (tick, robot, its replayed x (3,) and P (3, 3)).
+Found = Callable[[int, int, np.ndarray, np.ndarray], None]
 
 
 class RecordedFilters(BatchedEstimator):
@@ -60,17 +60,14 @@ class RecordedFilters(BatchedEstimator):
         f = len(robots)
         self.recorded_x, self.recorded_P = np.zeros((f, ticks, 3)), np.zeros((f, ticks, 3, 3))
         self.have = np.zeros((f, ticks), dtype=bool)
-        self.messages: list[dict[int, dict]] = []
         for j, items in enumerate(estimates):
             items = [m for m in items if 0 <= m["tick"] < ticks]
             at = np.array([m["tick"] for m in items], dtype=np.intp)
             self.recorded_x[j, at] = np.array([(m["rho"], m["phi"], m["alpha"]) for m in items]).reshape(-1, 3)
             self.recorded_P[j, at] = np.array([m["covariance"] for m in items]).reshape(-1, 3, 3)
             self.have[j, at] = True
-            self.messages.append({m["tick"]: m for m in items})
         self.kept: list[tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
         self.pending = 0
-        self.checked = 0
 
     def step(self, rows: np.ndarray, leader_inputs: np.ndarray, follower_inputs: np.ndarray,
              measurements: np.ndarray) -> None:
@@ -90,7 +87,7 @@ class RecordedFilters(BatchedEstimator):
     def tick_done(self) -> None:
         """The replay compared the tick's outputs: check the kept steps if there are enough.
         (After the comparisons, so that a state's difference is found after what the command
-        half made from it, whatever the chunks: see the replay's filter_differs.)"""
+        half made from it, whatever the chunks: see Checker.state_differs.)"""
         if self.pending >= CHUNK or len(self.kept) >= CHUNK_TICKS:
             self.check()
 
@@ -124,13 +121,9 @@ class RecordedFilters(BatchedEstimator):
         x0, P0, lead, own, measured = (np.concatenate([item[i] for item in self.kept]) for i in range(2, 7))
         self.kept, self.pending = [], 0
         x, cov = self._advance_valid(x0, P0, lead, own, measured)
-        self.checked += len(ticks)
         differ = np.flatnonzero(~((x == self.recorded_x[slots, ticks]).all(axis=1)
                                   & (cov == self.recorded_P[slots, ticks]).all(axis=(1, 2))))
         if len(differ):  # the chunk's first, by tick and then robot (the replay keeps the earliest)
             robots = np.asarray(self.robots)[slots[differ]]
             r = int(differ[np.lexsort((robots, ticks[differ]))[0]])
-            recorded = self.messages[slots[r]][int(ticks[r])]
-            replayed = {**recorded, "rho": float(x[r, 0]), "phi": float(x[r, 1]), "alpha": float(x[r, 2]),
-                        "covariance": cov[r].reshape(9).tolist()}
-            self.found(int(ticks[r]), self.robots[slots[r]], recorded, replayed)
+            self.found(int(ticks[r]), self.robots[slots[r]], x[r], cov[r])

@@ -47,6 +47,10 @@ def robots_of(node: LeaderNode | FollowerGroupNode) -> list[int]:
     return node.robots if isinstance(node, FollowerGroupNode) else [node.robot]
 
 
+#: The recording channel of the followers' estimates (one columns message a tick).
+ESTIMATES = topics.spec_columns_topic("estimate")
+
+
 def step_tick(world: WorldNode, robots: list[LeaderNode | FollowerGroupNode], previous: dict[str, dict],
               packed: dict[str, bytes] | None = None) -> tuple[list[Message], dict[str, dict]]:
     """One tick of the time model (flowform.world) with every node in this process.
@@ -63,12 +67,12 @@ def step_tick(world: WorldNode, robots: list[LeaderNode | FollowerGroupNode], pr
     current = dict(sent)
     hosted = []
     active = set(world.active)
-    groups = sum(isinstance(node, FollowerGroupNode) for node in robots)
+    # (with several groups their estimates would be one columns message: they go as records)
+    arrays = packed is not None and sum(isinstance(node, FollowerGroupNode) for node in robots) == 1
     for node in robots:
         if isinstance(node, FollowerGroupNode):
             frames = [input_frame(i, current, previous, world.moving, world.leader_of(i)) if i in active else None
                       for i in node.robots]
-            arrays = packed is not None and groups == 1
             out = [m for part in node.on_frames(frames, estimates=not arrays) if part is not None for m in part]
             if arrays and node.estimates is not None:
                 packed[ESTIMATES] = node.estimates
@@ -80,10 +84,6 @@ def step_tick(world: WorldNode, robots: list[LeaderNode | FollowerGroupNode], pr
         hosted += [i for i in robots_of(node) if i in active]
     sent += world.finish_tick({i: current[topics.cmd(i)] for i in hosted})
     return sent, current
-
-
-#: The recording channel of the followers' estimates (one columns message a tick).
-ESTIMATES = topics.spec_columns_topic("estimate")
 
 
 def run_in_process(scenario: Scenario, out: str | Path, run_id: str | None = None,

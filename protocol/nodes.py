@@ -11,6 +11,7 @@ Time model: see :mod:`flowform.world`.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from collections.abc import Callable
 from typing import Any, TypeVar
@@ -345,14 +346,18 @@ def output_frames(out: BatchOutput, robots: list[int], run_id: str, k: int, esti
     return [[c, e] for c, e in zip(cmds, ests, strict=True)]
 
 
+#: An estimate's payload fields after run_id and tick (messages.Estimate), and those it may leave out.
+_ESTIMATE_FIELDS = Estimate._FIELDS[len(columns.COMMON):]
+_ESTIMATE_OPTIONAL = tuple(f.name for f in dataclasses.fields(Estimate) if f.default is None)
+
+
 def estimate_columns(out: BatchOutput, robots: list[int], run_id: str, k: int) -> bytes:
     """The estimates of :func:`output_frames` (robots increasing) as the recording's columns
     message of tick k, made from the arrays without building the records: the same bytes."""
+    values = (out.estimate[:, 0], out.estimate[:, 1], out.estimate[:, 2], out.covariance.reshape(-1, 9),
+              out.observability, out.excitation)  # as output_frames lays its records out
     return columns.encode_table(robots, {"run_id": run_id, "tick": k},
-                                [("rho", out.estimate[:, 0]), ("phi", out.estimate[:, 1]),
-                                 ("alpha", out.estimate[:, 2]), ("covariance", out.covariance.reshape(-1, 9)),
-                                 ("observability", out.observability), ("excitation", out.excitation)],
-                                optional=("excitation",))
+                                list(zip(_ESTIMATE_FIELDS, values, strict=True)), optional=_ESTIMATE_OPTIONAL)
 
 
 class FollowerGroupNode:
