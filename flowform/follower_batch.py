@@ -98,15 +98,25 @@ class FollowerBatch:
     def step_arrays(self, inputs: Sequence[FollowerInputs | None], tick: int | None = None) -> BatchOutput:
         """:meth:`step` with the outputs as arrays (for the agents whose inputs are not None)."""
         present = [j for j, item in enumerate(inputs) if item is not None]
+        measurements = np.array([inputs[j][0] for j in present], dtype=float).reshape(-1, 2)
+        leaders = np.array([inputs[j][1] for j in present], dtype=float).reshape(-1, 2)
+        return self.step_rows(present, measurements, leaders, [inputs[j][2] for j in present], tick)
+
+    def step_rows(self, present: list[int], measurements: np.ndarray, leaders: np.ndarray,
+                  proximity: Sequence[Proximity | None], tick: int | None = None) -> BatchOutput:
+        """:meth:`step_arrays` of the agents ``present`` (indices, increasing) given their
+        inputs as arrays, row by row: measured (phi, alpha) (M, 2), their leaders' (v, omega)
+        of the last tick (M, 2), their range sensors' readings (M)."""
         if not present:
             empty = np.zeros(0)
             return BatchOutput([], empty, empty, np.zeros((0, 3)), np.zeros((0, 3, 3)), empty, np.zeros(0, bool),
                                empty, np.zeros((0, 2)))
         control, filters = self.control, self.filters
-        running = []
-        for j in present:
-            agent, measurement = self.agents[j], inputs[j][0]
+        running = []  # positions in present
+        for r, j in enumerate(present):
+            agent = self.agents[j]
             if agent.filter is None:  # tick 0 or a re-link: the follower starts anew
+                measurement = tuple(measurements[r].tolist())
                 control.restart(j, agent.tick)
                 if filters is None:
                     agent.filter = RelativeStateEstimator(agent.tc, measurement, agent.initial_distance, agent.params)
@@ -114,20 +124,20 @@ class FollowerBatch:
                     filters.start(j, measurement, agent.initial_distance)
                     agent.filter = _Slot(filters, j)
             else:
-                running.append(j)
-        leaders = np.array([inputs[j][1] for j in present], dtype=float).reshape(-1, 2)
+                running.append(r)
+        slots = np.array(present, dtype=np.intp)
         if filters is not None:
             if running:
-                filters.step(np.array(running), [inputs[j][1] for j in running], control.last[running],
-                             [inputs[j][0] for j in running])
-            x, P = filters.x[present], filters.P[present]
+                stepped = slots if len(running) == len(present) else slots[running]
+                filters.step(stepped, leaders[running], control.last[stepped], measurements[running])
+            x, P = filters.x[slots], filters.P[slots]
         else:
-            for j in running:
-                agent = self.agents[j]
-                agent.filter.predict(inputs[j][1], tuple(control.last[j].tolist()))
-                agent.filter.update(inputs[j][0])
+            for r in running:
+                agent = self.agents[present[r]]
+                agent.filter.predict(tuple(leaders[r].tolist()), tuple(control.last[present[r]].tolist()))
+                agent.filter.update(tuple(measurements[r].tolist()))
             x = np.array([self.agents[j].filter.x for j in present], dtype=float)
             P = np.array([self.agents[j].filter.P for j in present], dtype=float)
-        cmd = control.command(present, x, leaders, [inputs[j][2] for j in present], tick)
+        cmd = control.command(present, x, leaders, proximity, tick)
         return BatchOutput(present, cmd.v, cmd.omega, x, P, cmd.observability, cmd.safety, cmd.excitation,
                            cmd.desired)

@@ -85,8 +85,13 @@ class World:
     def measure(self) -> list[tuple[int, float, float]]:
         """Noisy (i, phi, alpha) for the followers 2..n in the run (not lost, not waiting to
         join), in that order (step 1)."""
+        robots, phi, alpha = self.measure_arrays()
+        return list(zip(robots.tolist(), phi.tolist(), alpha.tolist(), strict=True))
+
+    def measure_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`measure` as arrays: the robots i, phi and alpha, each (M,)."""
         if self.n < 2:
-            return []
+            return np.zeros(0, dtype=np.intp), np.zeros(0), np.zeros(0)
         # every follower's true state to its current leader at once (relative_state on arrays),
         # its noise from its own stream
         leaders = [self.leader_of[i] - 1 for i in range(2, self.n + 1)]
@@ -95,7 +100,7 @@ class World:
         present = np.array([k for k in range(self.n - 1) if k + 2 not in absent], dtype=np.intp)
         noise = self._draw_noise(present) * self._noise_std
         phi, alpha = wrap(phis[present] + noise[:, 0]), wrap(alphas[present] + noise[:, 1])
-        return list(zip((present + 2).tolist(), phi.tolist(), alpha.tolist(), strict=True))
+        return present + 2, np.asarray(phi, dtype=float).reshape(-1), np.asarray(alpha, dtype=float).reshape(-1)
 
     def _draw_noise(self, followers: np.ndarray) -> np.ndarray:
         """(len(followers), 2) standard normals: the next draw of each one's stream (followers

@@ -10,13 +10,24 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
+
+import numpy as np
 
 from flowform.agents import NavigationPlan
+from flowform.navigation import Status
 from flowform.scenario import Scenario
 from flowform.world import Outcome
 from flowform_protocol import topics
 from flowform_protocol.messages import Message
-from flowform_protocol.nodes import FollowerGroupNode, LeaderNode, WorldNode, input_frame
+from flowform_protocol.nodes import (
+    FollowerGroupNode,
+    LeaderNode,
+    WorldNode,
+    command_table,
+    estimate_columns,
+    input_frame,
+)
 from flowform_protocol.recording import RecordingWriter
 
 
@@ -47,35 +58,37 @@ def robots_of(node: LeaderNode | FollowerGroupNode) -> list[int]:
     return node.robots if isinstance(node, FollowerGroupNode) else [node.robot]
 
 
-#: The recording channel of the followers' estimates (one columns message a tick).
-ESTIMATES = topics.spec_columns_topic("estimate")
+#: The recording channels of the kinds the tables path packs (one columns message a tick each).
+POSES, BEARINGS, COMMANDS, ESTIMATES = (topics.spec_columns_topic(kind)
+                                        for kind in ("pose", "bearing", "cmd", "estimate"))
 
 
-def step_tick(world: WorldNode, robots: list[LeaderNode | FollowerGroupNode], previous: dict[str, dict],
-              packed: dict[str, bytes] | None = None) -> tuple[list[Message], dict[str, dict]]:
+def step_tick(world: WorldNode, robots: list[LeaderNode | FollowerGroupNode], previous: dict[str, Any],
+              packed: dict[str, bytes] | None = None) -> tuple[list[Message], dict[str, Any]]:
     """One tick of the time model (flowform.world) with every node in this process.
 
     Each robot gets the input frame the world would send it over the bus
     (nodes.input_frame); ``previous`` holds every message of the last tick by topic.
     Returns the messages of this tick, and the same by topic (the next tick's ``previous``).
 
-    ``packed``: given (a dict), the followers' estimates of the one follower group are not
-    among the messages but put in it as their recording's columns message (the estimates
-    channel's topic -> bytes, nodes.estimate_columns), never having been records: nothing in
-    the tick reads them, and the recording gets the same bytes."""
+    ``packed``: given (a dict) and the robots being the leader and one follower group (as
+    robot_nodes makes them), the poses, bearings, commands and estimates go from node to
+    node as arrays (columns.Table, :func:`_step_tables`) and into ``packed`` as their
+    recording's columns messages (channel topic -> bytes), not among the messages: the same
+    bytes as the records would give, without building a record per robot."""
+    groups = [node for node in robots if isinstance(node, FollowerGroupNode)]
+    if packed is not None and len(robots) == 2 and len(groups) == 1 and isinstance(robots[0], LeaderNode):
+        return _step_tables(world, robots[0], groups[0], previous, packed)
+    previous = _records_of(previous)
     sent = world.start_tick()
     current = dict(sent)
     hosted = []
     active = set(world.active)
-    # (with several groups their estimates would be one columns message: they go as records)
-    arrays = packed is not None and sum(isinstance(node, FollowerGroupNode) for node in robots) == 1
     for node in robots:
         if isinstance(node, FollowerGroupNode):
             frames = [input_frame(i, current, previous, world.moving, world.leader_of(i)) if i in active else None
                       for i in node.robots]
-            out = [m for part in node.on_frames(frames, estimates=not arrays) if part is not None for m in part]
-            if arrays and node.estimates is not None:
-                packed[ESTIMATES] = node.estimates
+            out = [m for part in node.on_frames(frames) if part is not None for m in part]
         else:
             out = node.on_inputs(input_frame(node.robot, current, previous, world.moving,
                                              world.leader_of(node.robot)))
@@ -84,6 +97,53 @@ def step_tick(world: WorldNode, robots: list[LeaderNode | FollowerGroupNode], pr
         hosted += [i for i in robots_of(node) if i in active]
     sent += world.finish_tick({i: current[topics.cmd(i)] for i in hosted})
     return sent, current
+
+
+def _records_of(messages: dict[str, Any]) -> dict[str, Any]:
+    """Messages by topic with a tick's commands table (the tables path's) as its records."""
+    table = messages.get(COMMANDS)
+    return messages if table is None else {**messages, **dict(table.records())}
+
+
+def _step_tables(world: WorldNode, leader: LeaderNode, group: FollowerGroupNode, previous: dict[str, Any],
+                 packed: dict[str, bytes]) -> tuple[list[Message], dict[str, Any]]:
+    """step_tick with the per-robot kinds as tables: the leader reads its pose from the poses
+    table; the group steps from the bearings table and the last tick's commands table
+    (FollowerGroupNode.step_tables), or, on a tick that changes a member's state otherwise
+    (a start, a re-link, a join, a formation change), from the frames of those tables'
+    records, as step_tick does; the world integrates the commands table.  ``previous``
+    holds the last tick's commands table at COMMANDS."""
+    k, run_id = world.tick, world.run_id
+    sent, poses, bearings = world.start_tick_tables()
+    current = dict(sent)
+    current[topics.pose(1)] = poses.row(0)
+    lead_out = leader.on_inputs(input_frame(1, current, previous, world.moving))
+    lead = lead_out[0][1]  # its command first (LeaderNode.on_inputs), then its plan at tick 0
+    sent += lead_out[1:]
+    last = previous.get(COMMANDS)
+    lead_commands = np.full((world.n + 1, 2), np.nan)
+    if last is not None:
+        lead_commands[last.robots] = np.column_stack([last.fields[0][1], last.fields[1][1]])
+    out = group.step_tables(k, bearings, lead_commands, current)
+    if out is None:
+        frame_of, last_tick = {**current, **dict(bearings.records())}, _records_of(previous)
+        active = set(world.active)
+        frames = [input_frame(i, frame_of, last_tick, world.moving, world.leader_of(i)) if i in active else None
+                  for i in group.robots]
+        stepped = group.step_frames(frames)
+        out = stepped[1] if stepped is not None else group.batch.step_rows([], np.zeros((0, 2)), np.zeros((0, 2)), [])
+    followers = [group.robots[j] for j in out.rows]
+    commands = command_table(run_id, k, lead, followers, out)
+    for topic, table in ((POSES, poses), (BEARINGS, bearings), (COMMANDS, commands)):
+        if table.robots:
+            packed[topic] = table.encode()
+    if followers:
+        packed[ESTIMATES] = estimate_columns(out, followers, run_id, k)
+    vw = np.zeros((world.n, 2))
+    vw[np.array(commands.robots) - 1] = np.column_stack([commands.fields[0][1], commands.fields[1][1]])
+    overridden = {commands.robots[r] for r in commands.fields[4][1]}
+    sent += world.finish_tick_arrays(vw, overridden, Status(lead.get("status", "running")))
+    return sent, {COMMANDS: commands}
 
 
 def run_in_process(scenario: Scenario, out: str | Path, run_id: str | None = None,

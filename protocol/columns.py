@@ -33,16 +33,18 @@ from __future__ import annotations
 
 import array
 import copy
+import functools
 import itertools
 import math
 import operator
 import sys
-from collections.abc import Collection
+from collections.abc import Callable, Collection, Iterable
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from flowform_protocol import codec
+from flowform_protocol import codec, topics
 from flowform_protocol.codec import MessageError
 
 Payload = dict[str, Any]
@@ -150,13 +152,17 @@ def encode(records: list[tuple[int, Payload]]) -> bytes:
                      *(raw[byte::8] for byte in range(8))])  # byte-shuffled
 
 
-def encode_table(robots: list[int], common: Payload, fields: list[tuple[str, np.ndarray]],
+def encode_table(robots: list[int], common: Payload, fields: list[tuple[str, np.ndarray | dict[int, Any]]],
                  optional: Collection[str] = ()) -> bytes:
     """:func:`encode` of records given as arrays, without building them: record r is robot
     ``robots[r]``'s ``{**common, name: fields[name][r], ...}`` in ``fields`` order (``common``:
-    the message's ``run_id`` and ``tick``, in that order, or nothing), where each
-    field is (M,) floats or (M, w) for a list of w floats, and a field named in ``optional`` is
-    left out of the records whose value is NaN (as a message leaves out a field set to None).
+    the message's ``run_id`` and ``tick``, in that order, or nothing), where each field is
+
+    * (M,) floats, or (M, w) for a list of w floats; one named in ``optional`` is left out of
+      the records whose value is NaN (as a message leaves out a field set to None);
+    * or a dict {r: value} of a field that is not a float (a status, a leader's index, a
+      flag): in record r with that value, left out of the records not in the dict.
+
     The same bytes as :func:`encode` of those records (tested); ValueError for a float that
     is NaN (in a field not optional) or infinite."""
     if not all(map(operator.lt, robots, itertools.islice(robots, 1, None))):
@@ -165,26 +171,48 @@ def encode_table(robots: list[int], common: Payload, fields: list[tuple[str, np.
         raise ValueError(f"columns: common must be {{}} or {{{', '.join(COMMON)}}} in that order, got {list(common)}")
     if not robots:
         return encode([])
-    values = [np.asarray(v, dtype=float) for _, v in fields]
-    if any(len(v) != len(robots) for v in values):
+    m = len(robots)
+    values = [v if isinstance(v, dict) else np.asarray(v, dtype=float) for _, v in fields]
+    if any(len(v) != m for v in values if not isinstance(v, dict)):
         raise ValueError("columns: every field needs one value per robot")
-    # the records' shapes (which optional fields each has, as bits of a code); a template per
-    # shape, in order of the shape's first record (as encode orders them)
-    code = np.zeros(len(robots), dtype=np.int64)
+    # the records' shapes: which optional floats each has (bits of a code), and its values of
+    # the dict fields; a template per shape, in order of the shape's first record (as encode
+    # orders them)
+    code = np.zeros(m, dtype=np.int64)
     for f, ((name, _), v) in enumerate(zip(fields, values, strict=True)):
-        if name in optional:
+        if name in optional and not isinstance(v, dict):
             code |= (~np.isnan(v)).astype(np.int64) << f
-    codes, firsts, use = np.unique(code, return_index=True, return_inverse=True)
-    order = np.argsort(firsts)
-    rank = np.empty(len(order), dtype=np.intp)
-    rank[order] = np.arange(len(order))
-    use = rank[use.reshape(-1)]
+    sparse: dict[int, list[tuple[int, Any]]] = {}  # record -> its (field, value) of the dict fields
+    for f, v in enumerate(values):
+        if isinstance(v, dict):
+            for r, value in v.items():
+                if not 0 <= r < m or isinstance(value, float):
+                    raise ValueError(f"columns: field '{fields[f][0]}' has a float or a record {r} out of range")
+                sparse.setdefault(r, []).append((f, value))
+    groups: list[tuple[int, dict[int, Any], slice | np.ndarray]] = []  # (code, dict fields' values, records)
+    if not sparse and code.min() == code.max():  # the common case: one shape
+        groups.append((int(code[0]), {}, slice(None)))
+    else:
+        keys: list[Any] = code.tolist()
+        for r, items in sparse.items():  # a value's type too: 1 and true are different JSON
+            keys[r] = (keys[r], tuple((f, type(value), value if isinstance(value, (str, int)) else codec.encode(value))
+                                      for f, value in items))
+        members: dict[Any, list[int]] = {}
+        for r, key in enumerate(keys):
+            members.setdefault(key, []).append(r)
+        groups += [(key if type(key) is int else key[0], dict(sparse.get(rows[0], ())), np.array(rows))
+                   for key, rows in members.items()]
+    use = np.zeros(m, dtype=np.int64)
     templates, blocks = [], []
-    for t in order.tolist():
-        rows = slice(None) if len(codes) == 1 else np.flatnonzero(use == rank[t])
+    for t, (bits, constants, rows) in enumerate(groups):
+        use[rows] = t
         template: Payload = {}
         for f, ((name, _), v) in enumerate(zip(fields, values, strict=True)):
-            if name in optional and not (int(codes[t]) >> f) & 1:
+            if isinstance(v, dict):
+                if f in constants:
+                    template[name] = constants[f]
+                continue
+            if name in optional and not (bits >> f) & 1:
                 continue
             part = v[rows]
             if part.ndim == 1:
@@ -200,6 +228,73 @@ def encode_table(robots: list[int], common: Payload, fields: list[tuple[str, np.
     shuffled = np.ascontiguousarray(floats.astype("<f8").view(np.uint8).reshape(-1, 8).T).tobytes()
     return b"".join([codec.encode(dict(common)), b"\n", _second_line(list(robots), templates, use.tolist()), b"\n",
                      shuffled])
+
+
+@functools.cache
+def payloads_of(fields: tuple[str, ...]) -> Callable[[Iterable[tuple]], list[Payload]]:
+    """rows -> payloads {fields[0]: row[0], ...}: a comprehension of dict displays made from the
+    field names (what dataclasses does for its methods), about twice as fast as dict(zip(...))
+    per row (the per-robot records of a tick)."""
+    if not fields or not all(f.isidentifier() for f in fields):
+        raise ValueError(f"payload fields must be identifiers, got {fields}")
+    names = [f"v{j}" for j in range(len(fields))]
+    body = ", ".join(f"{field!r}: {v}" for field, v in zip(fields, names, strict=True))
+    return eval(f"lambda rows: [{{{body}}} for {', '.join(names)}, in rows]")  # the names are identifiers (checked)
+
+
+@dataclass(frozen=True)
+class Table:
+    """The records of one per-robot kind in one tick as arrays (:func:`encode_table`'s
+    arguments): how the in-process runner passes poses, bearings and commands from node to
+    node and into the recording without building a record per robot.  ``records()`` gives
+    the records it stands for (what a node would have sent)."""
+
+    kind: str
+    robots: list[int]
+    common: Payload
+    fields: list[tuple[str, np.ndarray | dict[int, Any]]]
+    optional: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        optional = [isinstance(v, dict) or name in self.optional for name, v in self.fields]
+        if optional != sorted(optional) or any(np.ndim(v) != 1 for name, v in self.fields
+                                               if name in self.optional and not isinstance(v, dict)):
+            raise ValueError(f"{self.kind} table: the optional fields (one float or a dict each) must come last")
+
+    def encode(self) -> bytes:
+        """The recording's columns message of these records."""
+        return encode_table(self.robots, self.common, self.fields, self.optional)
+
+    def row(self, r: int) -> Payload:
+        """The payload of record r (robot ``robots[r]``)."""
+        payload = dict(self.common)
+        for name, v in self.fields:
+            value = v.get(r) if isinstance(v, dict) else v[r]
+            if isinstance(value, np.ndarray):
+                payload[name] = value.tolist()
+            elif isinstance(value, np.floating):
+                if not (name in self.optional and np.isnan(value)):
+                    payload[name] = float(value)
+            elif value is not None:
+                payload[name] = value
+        return payload
+
+    def records(self) -> list[tuple[str, Payload]]:
+        """(topic, payload) of every record, robot by robot (as messages.py builds them: the
+        optional fields, a message's last ones, added in order where present)."""
+        m = len(self.robots)
+        required = [(name, v) for name, v in self.fields if not isinstance(v, dict) and name not in self.optional]
+        names = tuple(self.common) + tuple(name for name, _ in required)
+        values = [[v] * m for v in self.common.values()] + [v.tolist() for _, v in required]
+        payloads = payloads_of(names)(zip(*values, strict=True)) if names else [{} for _ in range(m)]
+        for name, v in self.fields[len(required):]:
+            if isinstance(v, dict):
+                for r, value in v.items():
+                    payloads[r][name] = value
+            else:
+                for r in np.flatnonzero(~np.isnan(v)).tolist():
+                    payloads[r][name] = float(v[r])
+        return list(zip([topics.topic(self.kind, robot) for robot in self.robots], payloads, strict=True))
 
 
 #: The second lines made lately, by (robots, templates, use): a run's rarely change.

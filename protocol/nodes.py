@@ -12,7 +12,6 @@ Time model: see :mod:`flowform.world`.
 from __future__ import annotations
 
 import dataclasses
-import functools
 from collections.abc import Callable
 from typing import Any, TypeVar
 
@@ -26,7 +25,6 @@ from flowform.world import Outcome, World
 from flowform_protocol import columns, topics
 from flowform_protocol.codec import MessageError
 from flowform_protocol.messages import (
-    Bearing,
     Clock,
     Command,
     Estimate,
@@ -35,7 +33,6 @@ from flowform_protocol.messages import (
     Message,
     ObstaclePose,
     Plan,
-    Pose,
     Proximity,
 )
 
@@ -54,17 +51,11 @@ def records(kind: type, indices: list[int], rows: list[tuple]) -> list[Message]:
     return list(zip([topics.topic(name, i) for i in indices], _payloads(kind, len(rows[0]))(rows), strict=True))
 
 
-@functools.cache
 def _payloads(kind: type, count: int) -> Callable[[list[tuple]], list[dict[str, Any]]]:
-    """rows -> payloads with kind's first ``count`` fields: a comprehension of dict displays
-    made from the field names (what dataclasses does for its methods), about twice as fast as
-    dict(zip(...)) per row."""
-    fields = kind._FIELDS[:count]
-    if not all(f.isidentifier() for f in fields) or len(fields) != count:
+    """rows -> payloads with kind's first ``count`` fields (columns.payloads_of)."""
+    if len(kind._FIELDS) < count:
         raise ValueError(f"{kind.__name__} has no {count} payload fields")
-    names = [f"v{j}" for j in range(count)]
-    body = ", ".join(f"{field!r}: {v}" for field, v in zip(fields, names, strict=True))
-    return eval(f"lambda rows: [{{{body}}} for {', '.join(names)}, in rows]")  # the names are identifiers (checked)
+    return columns.payloads_of(kind._FIELDS[:count])
 
 
 class WorldNode:
@@ -157,6 +148,12 @@ class WorldNode:
 
     def start_tick(self) -> list[Message]:
         """Step 1 of tick k: clock, true poses, noisy bearings (plus a start event at k=0)."""
+        out, poses, bearings = self.start_tick_tables()
+        return out + poses.records() + bearings.records()
+
+    def start_tick_tables(self) -> tuple[list[Message], columns.Table, columns.Table]:
+        """:meth:`start_tick` with the poses and the bearings as tables (columns.Table), not
+        among the messages."""
         k, t, rid = self.tick, self.tick * self.tc, self.run_id
         out: list[Message] = [Clock(rid, k, t).record()]
         joins = self._joins() if self.joining else []
@@ -171,41 +168,48 @@ class WorldNode:
             text = ", ".join(f"R{c['robot']} to rho_d {c['distance']:g} m, phi_d {c['bearing']:.4f} rad"
                              for c in changes)
             out.append(self.event("info", "formation", f"formation change: {text} over {self.transition:g} s"))
-        poses = self.world.poses.tolist()
-        out += records(Pose, list(range(1, self.n + 1)), [(rid, k, t, x, y, th) for x, y, th in poses])
+        common = {"run_id": rid, "tick": k}
+        xyt = self.world.poses
+        poses = columns.Table("pose", list(range(1, self.n + 1)), common,
+                              [("t", np.full(self.n, t)), ("x", xyt[:, 0]), ("y", xyt[:, 1]), ("theta", xyt[:, 2])])
         for j, (x, y, u, v) in self.world.obstacle_states().items():
             out.append(ObstaclePose(j, rid, k, t, x, y, 0.0, u, v).record())
         for i, (points, velocities) in self.world.proximity().items():
             out.append(Proximity(i, rid, k, points.tolist(), velocities.tolist()).record())
-        measured, leader_of = self.world.measure(), self.world.leader_of
-        bearings = records(Bearing, [i for i, _, _ in measured], [(rid, k, phi, alpha) for _, phi, alpha in measured])
-        for (i, _, _), (_, payload) in zip(measured, bearings, strict=True):
-            if leader_of[i] != i - 1:
-                payload["leader"] = leader_of[i]  # re-linked: the robot it follows now
-        out += bearings
+        measured, phi, alpha = self.world.measure_arrays()
+        leader_of = self.world.leader_of
+        robots = measured.tolist()
+        relinked = {r: leader_of[i] for r, i in enumerate(robots) if leader_of[i] != i - 1}  # the robot it follows now
+        bearings = columns.Table("bearing", robots, common, [("phi", phi), ("alpha", alpha), ("leader", relinked)])
         if k == 0:
             out.append(self.event("info", "start", f"{self.n} robots, tc={self.tc:g} s"))
-        return out + joins
+        return out + joins, poses, bearings
 
     def finish_tick(self, commands: dict[int, dict[str, Any]]) -> list[Message]:
         """Step 3 of tick k, given every robot's command payload: end or integrate (with an
         event when a robot's safety layer starts to override its command)."""
-        out, self.loss_events = self.loss_events, []
-        stopped = {"v": 0.0, "omega": 0.0}  # a lost or waiting robot stands where it is
         absent = self.world.lost | self.world.waiting
-        commands = {i: commands.get(i, stopped) if i not in absent else stopped for i in range(1, self.n + 1)}
-        for i in range(1, self.n + 1):
-            if commands[i].get("safety") and i not in self.overridden:
-                clear = float(self.world.clearances()[i - 1])
-                out.append(self.event("warning", "safety", f"robot {i}: the safety layer overrides its command "
-                                      f"({clear:.2f} m from the nearest obstacle)"))
-        self.overridden = {i for i in range(1, self.n + 1) if commands[i].get("safety")}
-        lead = commands[1]
-        self.outcome = self.world.check(self.tick, Status(lead.get("status", "running")))
+        given = [commands.get(i) if i not in absent else None for i in range(1, self.n + 1)]
+        vw = np.array([(0.0, 0.0) if c is None else (c["v"], c["omega"]) for c in given], dtype=float)
+        overridden = {i for i, c in enumerate(given, start=1) if c is not None and c.get("safety")}
+        lead = given[0] or {}
+        return self.finish_tick_arrays(vw, overridden, Status(lead.get("status", "running")))
+
+    def finish_tick_arrays(self, commands: np.ndarray, overridden: set[int], leader_status: Status) -> list[Message]:
+        """:meth:`finish_tick` given every robot's (v, omega) as (n, 2) (zero for a robot not in
+        the run: it stands where it is), the robots whose safety layer acted and the leader's
+        status."""
+        out, self.loss_events = self.loss_events, []
+        for i in sorted(overridden - self.overridden):
+            clear = float(self.world.clearances()[i - 1])
+            out.append(self.event("warning", "safety", f"robot {i}: the safety layer overrides its command "
+                                  f"({clear:.2f} m from the nearest obstacle)"))
+        self.overridden = set(overridden)
+        self.outcome = self.world.check(self.tick, leader_status)
         if self.outcome.status != Status.RUNNING:
             level = "info" if self.outcome.status == Status.ARRIVED else "error"
             return out + [self.event(level, self.outcome.status.value, self.outcome.message)]
-        self.world.advance([(commands[i]["v"], commands[i]["omega"]) for i in range(1, self.n + 1)])
+        self.world.advance(commands)
         self.tick += 1
         return out
 
@@ -360,6 +364,34 @@ def estimate_columns(out: BatchOutput, robots: list[int], run_id: str, k: int) -
                                 list(zip(_ESTIMATE_FIELDS, values, strict=True)), optional=_ESTIMATE_OPTIONAL)
 
 
+def command_table(run_id: str, k: int, lead: dict[str, Any] | None, robots: list[int], out: BatchOutput
+                  ) -> columns.Table:
+    """The commands of tick k as a table: the leader's (its payload ``lead``, or None) and
+    those of a FollowerBatch's outputs ``out`` (rows: followers ``robots``), the records
+    output_frames and LeaderNode would make."""
+    v, omega = out.v, out.omega
+    optional: dict[str, Any] = {name: {} for name in Command._FIELDS[4:]}  # after run_id, tick, v, omega
+    shift = 0
+    if lead is not None:
+        robots, shift = [1, *robots], 1
+        v, omega = np.concatenate([[lead["v"]], v]), np.concatenate([[lead["omega"]], omega])
+        for name in optional:
+            if name in lead:
+                optional[name] = {0: lead[name]}
+    optional["safety"].update((r + shift, True) for r in np.flatnonzero(out.safety).tolist())
+    fields: list[tuple[str, Any]] = [("v", v), ("omega", omega)]
+    floats = []
+    for name, values in optional.items():
+        if values and isinstance(next(iter(values.values())), float):  # the leader's flow speed
+            column = np.full(len(robots), np.nan)
+            column[list(values)] = list(values.values())
+            fields.append((name, column))
+            floats.append(name)
+        else:
+            fields.append((name, values))
+    return columns.Table("cmd", robots, {"run_id": run_id, "tick": k}, fields, tuple(floats))
+
+
 class FollowerGroupNode:
     """Followers ``indices`` hosted together: their filters run as one batch (FollowerBatch,
     the scenario's estimator.implementation), their messages are those of a FollowerNode each.
@@ -374,6 +406,54 @@ class FollowerGroupNode:
         self.robot = self.robots[0]
         self.batch = FollowerBatch([node.agent for node in self.nodes], scenario.estimator["implementation"])
         self.estimates: bytes | None = None  # on_frames(..., estimates=False)
+        self._near = [node._near for node in self.nodes]
+        self._all = list(range(len(self.robots)))
+        self._position = {robot: j for j, robot in enumerate(self.robots)}
+        self._steady: tuple[list[bool], list[int]] | None = None  # step_tables' view: started, leader of each
+
+    def step_frames(self, frames: list[dict[str, dict[str, Any]] | None]) -> tuple[int, BatchOutput] | None:
+        """(tick k, the batch's outputs) for one input frame per follower (None: not stepped);
+        None if no follower has a frame."""
+        parsed = [None if frame is None else node.parse(frame) for node, frame in zip(self.nodes, frames, strict=True)]
+        ticks = {p[0] for p in parsed if p is not None}
+        if not ticks:  # no member in the run this tick (all waiting to join, or lost)
+            return None
+        if len(ticks) != 1:
+            raise MessageError(f"a group's input frames are of different ticks {sorted(ticks)}")
+        k = ticks.pop()
+        out = self.batch.step_arrays([None if p is None else p[1] for p in parsed], k)
+        self._steady = None
+        return k, out
+
+    def step_tables(self, k: int, bearings: columns.Table, lead_commands: np.ndarray,
+                    messages: dict[str, dict[str, Any]]) -> BatchOutput | None:
+        """The batch's outputs of tick k taken from the tick's tables instead of the members'
+        frames, in the steady case: every member in the run and started, none re-linked
+        since the last tick, no formation message (then parsing the frames would change no
+        member's state: the same outputs).  None otherwise: use :meth:`step_frames`.
+
+        ``lead_commands``: (n + 1, 2) every robot's (v, omega) of tick k-1 by index (NaN
+        for none); ``messages``: the tick's other records by topic (the proximity readings)."""
+        if self._steady is None:  # after a step from frames: what the members' state is now
+            self._steady = ([node.started for node in self.nodes], [node.leader for node in self.nodes])
+        started, leaders = self._steady
+        if k == 0 or topics.FORMATION in messages:
+            return None
+        if bearings.robots == self.robots:  # the usual case: every member in the run
+            present = self._all
+        else:  # some lost, or waiting to join
+            present = [self._position.get(i, -1) for i in bearings.robots]
+            if -1 in present:
+                return None
+        relinked = {r: leaders[j] for r, j in enumerate(present) if leaders[j] != self.robots[j] - 1}
+        if bearings.fields[2][1] != relinked or not all(started[j] for j in present):
+            return None
+        lead = lead_commands[[leaders[j] for j in present]]
+        if np.isnan(lead).any():
+            return None
+        measured = np.column_stack([bearings.fields[0][1], bearings.fields[1][1]])
+        near = [_proximity(messages.get(self._near[j])) for j in present]
+        return self.batch.step_rows(present, measured, lead, near, k)
 
     def on_frames(self, frames: list[dict[str, dict[str, Any]] | None], estimates: bool = True
                   ) -> list[list[Message] | None]:
@@ -381,15 +461,11 @@ class FollowerGroupNode:
         a follower without a frame (lost, in replay) is not stepped and gets None.
         ``estimates=False``: the frames hold the commands only, and :attr:`estimates` the
         estimates' columns message (estimate_columns; None if no follower was stepped)."""
-        parsed = [None if frame is None else node.parse(frame) for node, frame in zip(self.nodes, frames, strict=True)]
-        ticks = {p[0] for p in parsed if p is not None}
-        if not ticks:  # no member in the run this tick (all waiting to join, or lost)
+        stepped = self.step_frames(frames)
+        if stepped is None:
             self.estimates = None
             return [None] * len(self.nodes)
-        if len(ticks) != 1:
-            raise MessageError(f"a group's input frames are of different ticks {sorted(ticks)}")
-        k = ticks.pop()
-        out = self.batch.step_arrays([None if p is None else p[1] for p in parsed], k)
+        k, out = stepped
         robots, run_id = [self.robots[j] for j in out.rows], self.nodes[0].run_id
         frames_out: list[list[Message] | None] = [None] * len(self.nodes)
         for j, frame in zip(out.rows, output_frames(out, robots, run_id, k, estimates), strict=True):
