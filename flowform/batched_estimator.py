@@ -45,17 +45,20 @@ def _lower_factor(a: np.ndarray) -> tuple[np.ndarray, ...]:
     """(l00, l10, l20, l11, l21, l22) of L L^T = a for symmetric positive-definite a (3, 3, M),
     each (M,): the closed form, row by row.  numpy.linalg.LinAlgError if some a is not
     positive definite (a pivot <= 0 or not a number), as numpy.linalg.cholesky raises."""
-    with np.errstate(invalid="ignore", divide="ignore"):
-        l00 = np.sqrt(a[0, 0])
-        l10, l20 = a[1, 0] / l00, a[2, 0] / l00
-        d1 = a[1, 1] - l10 * l10
-        l11 = np.sqrt(d1)
-        l21 = (a[2, 1] - l20 * l10) / l11
-        d2 = a[2, 2] - l20 * l20 - l21 * l21
-        l22 = np.sqrt(d2)
-    if not (np.minimum(np.minimum(a[0, 0], d1), d2) > 0.0).all():  # NaN compares False
+    # each pivot checked before its square root (NaN compares False), which then never warns
+    if not (a[0, 0] > 0.0).all():
         raise np.linalg.LinAlgError("Matrix is not positive definite")
-    return l00, l10, l20, l11, l21, l22
+    l00 = np.sqrt(a[0, 0])
+    l10, l20 = a[1, 0] / l00, a[2, 0] / l00
+    d1 = a[1, 1] - l10 * l10
+    if not (d1 > 0.0).all():
+        raise np.linalg.LinAlgError("Matrix is not positive definite")
+    l11 = np.sqrt(d1)
+    l21 = (a[2, 1] - l20 * l10) / l11
+    d2 = a[2, 2] - l20 * l20 - l21 * l21
+    if not (d2 > 0.0).all():
+        raise np.linalg.LinAlgError("Matrix is not positive definite")
+    return l00, l10, l20, l11, l21, np.sqrt(d2)
 
 
 def cholesky3(m: np.ndarray) -> np.ndarray:

@@ -190,13 +190,24 @@ def encode_table(robots: list[int], common: Payload, fields: list[tuple[str, np.
                     raise ValueError(f"columns: field '{fields[f][0]}' has a float or a record {r} out of range")
                 sparse.setdefault(r, []).append((f, value))
     groups: list[tuple[int, dict[int, Any], slice | np.ndarray]] = []  # (code, dict fields' values, records)
-    if not sparse and code.min() == code.max():  # the common case: one shape
+    one_code = bool(code.min() == code.max())
+    if not sparse and one_code:  # the common case: one shape
         groups.append((int(code[0]), {}, slice(None)))
+    elif one_code and len(sparse) < m // 2:  # a few records with a flag (the leader's status, safety)
+        plain = np.ones(m, dtype=bool)
+        plain[list(sparse)] = False
+        members_of: dict[Any, list[int]] = {}
+        for r in sorted(sparse):
+            members_of.setdefault(_shape_key(sparse[r]), []).append(r)
+        firsts = [(rows[0], key, np.array(rows)) for key, rows in members_of.items()]
+        if plain.any():
+            firsts.append((int(np.argmax(plain)), None, np.flatnonzero(plain)))
+        groups += [(int(code[0]), {} if key is None else dict(sparse[rows[0]]), rows)
+                   for _, key, rows in sorted(firsts, key=lambda item: item[0])]
     else:
         keys: list[Any] = code.tolist()
-        for r, items in sparse.items():  # a value's type too: 1 and true are different JSON
-            keys[r] = (keys[r], tuple((f, type(value), value if isinstance(value, (str, int)) else codec.encode(value))
-                                      for f, value in items))
+        for r, items in sparse.items():
+            keys[r] = (keys[r], _shape_key(items))
         members: dict[Any, list[int]] = {}
         for r, key in enumerate(keys):
             members.setdefault(key, []).append(r)
@@ -225,9 +236,16 @@ def encode_table(robots: list[int], common: Payload, fields: list[tuple[str, np.
     floats = np.concatenate(blocks) if blocks else np.zeros(0)
     if not np.isfinite(floats).all():
         raise ValueError("Out of range float values are not JSON compliant")
-    shuffled = np.ascontiguousarray(floats.astype("<f8").view(np.uint8).reshape(-1, 8).T).tobytes()
+    shuffled = np.ascontiguousarray(floats.astype("<f8", copy=False).view(np.uint8).reshape(-1, 8).T).tobytes()
     return b"".join([codec.encode(dict(common)), b"\n", _second_line(list(robots), templates, use.tolist()), b"\n",
                      shuffled])
+
+
+def _shape_key(items: list[tuple[int, Any]]) -> tuple:
+    """A record's (field, value) of encode_table's dict fields as a key: with each value's type,
+    since 1 and true are different JSON (a list or object as its JSON)."""
+    return tuple((f, type(value), value if isinstance(value, (str, int)) else codec.encode(value))
+                 for f, value in items)
 
 
 @functools.cache
@@ -304,7 +322,7 @@ _SECOND_LINES: dict[tuple[tuple[int, ...], bytes, tuple[int, ...]], bytes] = {}
 def _second_line(robots: list[int], templates: list[Payload], use: list[int]) -> bytes:
     """codec.encode({"robots": robots, "records": templates, "use": use}), from a small cache:
     the two lists of robot length are most of its cost, and they repeat from tick to tick."""
-    key = (tuple(robots), codec.encode({"t": templates}), tuple(use))
+    key = (tuple(robots), repr(templates), tuple(use))  # (repr tells 1, 1.0 and True apart)
     line = _SECOND_LINES.get(key)
     if line is None:
         if len(_SECOND_LINES) >= 64:

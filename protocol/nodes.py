@@ -406,10 +406,10 @@ class FollowerGroupNode:
         self.robot = self.robots[0]
         self.batch = FollowerBatch([node.agent for node in self.nodes], scenario.estimator["implementation"])
         self.estimates: bytes | None = None  # on_frames(..., estimates=False)
-        self._near = [node._near for node in self.nodes]
+        self._near_position = {node._near: j for j, node in enumerate(self.nodes)}
         self._all = list(range(len(self.robots)))
         self._position = {robot: j for j, robot in enumerate(self.robots)}
-        self._steady: tuple[list[bool], list[int]] | None = None  # step_tables' view: started, leader of each
+        self._steady: tuple | None = None  # step_tables' view of the members (started, leaders, ...)
 
     def step_frames(self, frames: list[dict[str, dict[str, Any]] | None]) -> tuple[int, BatchOutput] | None:
         """(tick k, the batch's outputs) for one input frame per follower (None: not stepped);
@@ -435,24 +435,35 @@ class FollowerGroupNode:
         ``lead_commands``: (n + 1, 2) every robot's (v, omega) of tick k-1 by index (NaN
         for none); ``messages``: the tick's other records by topic (the proximity readings)."""
         if self._steady is None:  # after a step from frames: what the members' state is now
-            self._steady = ([node.started for node in self.nodes], [node.leader for node in self.nodes])
-        started, leaders = self._steady
+            started, leaders = [node.started for node in self.nodes], [node.leader for node in self.nodes]
+            relinked = {j: lead for j, lead in enumerate(leaders) if lead != self.robots[j] - 1}
+            self._steady = (started, leaders, all(started), relinked, np.array(leaders, dtype=np.intp))
+        started, leaders, all_started, relinked, lead_index = self._steady
         if k == 0 or topics.FORMATION in messages:
             return None
         if bearings.robots == self.robots:  # the usual case: every member in the run
             present = self._all
+            if not all_started:
+                return None
         else:  # some lost, or waiting to join
             present = [self._position.get(i, -1) for i in bearings.robots]
-            if -1 in present:
+            if -1 in present or not all(started[j] for j in present):
                 return None
-        relinked = {r: leaders[j] for r, j in enumerate(present) if leaders[j] != self.robots[j] - 1}
-        if bearings.fields[2][1] != relinked or not all(started[j] for j in present):
+            relinked = {r: leaders[j] for r, j in enumerate(present) if leaders[j] != self.robots[j] - 1}
+            lead_index = lead_index[present]
+        if bearings.fields[2][1] != relinked:
             return None
-        lead = lead_commands[[leaders[j] for j in present]]
+        lead = lead_commands[lead_index]
         if np.isnan(lead).any():
             return None
         measured = np.column_stack([bearings.fields[0][1], bearings.fields[1][1]])
-        near = [_proximity(messages.get(self._near[j])) for j in present]
+        near: list = [None] * len(present)
+        for topic, message in messages.items():  # the few readings of this tick
+            j = self._near_position.get(topic)
+            if j is not None:
+                r = j if present is self._all else present.index(j) if j in present else -1
+                if r >= 0:
+                    near[r] = _proximity(message)
         return self.batch.step_rows(present, measured, lead, near, k)
 
     def on_frames(self, frames: list[dict[str, dict[str, Any]] | None], estimates: bool = True

@@ -140,3 +140,48 @@ def test_a_table_with_a_float_that_is_not_json_is_refused():
         columns.encode_table([3, 2], {"run_id": "r", "tick": 0}, [("v", np.array([1.0, 2.0]))])
     with pytest.raises(ValueError, match="common must be"):  # encode would keep them in the template
         columns.encode_table([2, 3], {"tick": 0, "run_id": "r"}, [("v", np.array([1.0, 2.0]))])
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_a_table_with_fields_on_some_records_encodes_to_the_bytes_of_its_records(seed):
+    """encode_table and columns.Table with non-float fields present on some records (a status,
+    a re-linked leader's index, a safety flag) and an optional float, on few or many of the
+    records, give the records messages.py would build and the bytes encode gives for them."""
+    rng = np.random.default_rng(seed)
+    m = [1, 2, 5, 40, 99, 3, 60, 7][seed]
+    robots = sorted(rng.choice(np.arange(1, 300), size=m, replace=False).tolist())
+    share = [0.0, 0.5, 1.0, 0.05, 0.02, 0.7, 0.3, 0.1][seed]
+    v, w = rng.normal(size=m), rng.normal(size=m)
+    flow = np.where(rng.uniform(size=m) < share, rng.normal(size=m), np.nan)
+    status = {r: str(rng.choice(["running", "arrived"])) for r in range(m) if rng.uniform() < share}
+    leader = {r: int(rng.integers(1, 3)) for r in range(m) if rng.uniform() < share}
+    safety = {r: True for r in range(m) if rng.uniform() < share}
+    fields = [("v", v), ("omega", w), ("status", status), ("flow_speed", flow), ("leader", leader), ("safety", safety)]
+    records = []
+    for r, robot in enumerate(robots):
+        payload = {"run_id": "run-2", "tick": 7, "v": float(v[r]), "omega": float(w[r])}
+        for name, column in fields[2:]:
+            value = column.get(r) if isinstance(column, dict) else None if np.isnan(column[r]) else float(column[r])
+            if value is not None:
+                payload[name] = value
+        records.append((robot, payload))
+    table = columns.Table("cmd", robots, {"run_id": "run-2", "tick": 7}, fields, ("flow_speed",))
+    assert [p for _, p in table.records()] == [p for _, p in records]
+    assert [table.row(r) for r in range(m)] == [p for _, p in records]
+    assert table.encode() == columns.encode(records)
+    with pytest.raises(ValueError, match="float or a record"):
+        columns.encode_table([1], {}, [("v", np.zeros(1)), ("status", {0: 1.5})])
+
+
+def test_a_table_with_a_few_flagged_records_encodes_to_the_bytes_of_its_records():
+    """The common commands table (one optional float shape, a few flagged records: the path
+    that groups only those) against encode of the records."""
+    v = np.linspace(-1.0, 1.0, 20)
+    for flagged in ({0: True}, {3: True, 7: True}, {0: True, 19: True}, {5: True, 6: True, 8: True}):
+        fields = [("v", v), ("omega", -v), ("status", {0: "running"} if 0 in flagged else {}), ("safety", flagged)]
+        records = [(r + 1, {"run_id": "r", "tick": 1, "v": float(v[r]), "omega": float(-v[r]),
+                            **({"status": "running"} if r == 0 and 0 in flagged else {}),
+                            **({"safety": True} if r in flagged else {})}) for r in range(20)]
+        table = columns.Table("cmd", list(range(1, 21)), {"run_id": "r", "tick": 1}, fields)
+        assert table.encode() == columns.encode(records)
+        assert [p for _, p in table.records()] == [p for _, p in records]

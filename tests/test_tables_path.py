@@ -110,7 +110,9 @@ def test_a_group_steps_from_frames_on_a_tick_that_changes_a_member():
     _, _, bearings = world.start_tick_tables()
     lead = np.zeros((world.n + 1, 2))
     assert group.step_tables(0, bearings, lead, {}) is None  # tick 0: every filter starts
-    group._steady = ([True] * len(group.robots), [r - 1 for r in group.robots])
+    for node in group.nodes:  # as after their first frames
+        node.started = True
+    group._steady = None
     present = np.isin(group.robots, bearings.robots)
     assert not present.all()  # robot 6 waits to join: the others step from the tables
     out = group.step_tables(1, bearings, lead, {})
