@@ -31,7 +31,6 @@ the implementation (``estimator.implementation``).
 from __future__ import annotations
 
 import numpy as np
-from filterpy.kalman import MerweScaledSigmaPoints
 
 from flowform.conventions import wrap
 from flowform.estimator import RHO_MIN
@@ -39,6 +38,20 @@ from flowform.kinematics import relative_rates_of
 
 N_STATE = 3
 N_SIGMA = 2 * N_STATE + 1
+
+
+def merwe_weights(n: int, alpha: float, beta: float, kappa: float) -> tuple[np.ndarray, np.ndarray]:
+    """Van der Merwe's scaled sigma-point weights (Wm, Wc) for an n-dimensional state, with
+    lambda = alpha^2 (n + kappa) - n: written as filterpy's MerweScaledSigmaPoints computes
+    them (the same expressions, so the same bits; tested), so that this filter does not
+    import filterpy, which with scipy.stats takes about a second to import."""
+    lambda_ = alpha**2 * (n + kappa) - n
+    c = .5 / (n + lambda_)
+    Wc = np.full(2 * n + 1, c)
+    Wm = np.full(2 * n + 1, c)
+    Wc[0] = lambda_ / (n + lambda_) + (1 - alpha**2 + beta)
+    Wm[0] = lambda_ / (n + lambda_)
+    return Wm, Wc
 
 
 def _lower_factor(a: np.ndarray) -> tuple[np.ndarray, ...]:
@@ -112,10 +125,9 @@ class BatchedEstimator:
     """
 
     def __init__(self, tc: float, params: dict, slots: int) -> None:
-        points = MerweScaledSigmaPoints(N_STATE, alpha=params["sigma_alpha"], beta=params["sigma_beta"],
-                                        kappa=params["sigma_kappa"])
-        self.Wm, self.Wc = np.asarray(points.Wm, dtype=float), np.asarray(points.Wc, dtype=float)
-        self.scale = points.alpha ** 2 * (N_STATE + points.kappa)  # lambda + n
+        alpha, kappa = params["sigma_alpha"], params["sigma_kappa"]
+        self.Wm, self.Wc = merwe_weights(N_STATE, alpha, params["sigma_beta"], kappa)
+        self.scale = alpha ** 2 * (N_STATE + kappa)  # lambda + n
         self.tc = tc
         self.initial_P = np.diag(np.square(params["initial_std"]))
         self.Q = np.diag(np.square(params["process_std"])) * tc

@@ -24,8 +24,9 @@ sigma points (17 % off a follower's step; equal to filterpy's own to rounding).
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
-from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
 
 from flowform.conventions import wrap
 from flowform.kinematics import relative_rates
@@ -114,13 +115,22 @@ def measurement_model(s: np.ndarray) -> np.ndarray:
     return s[1:].copy()
 
 
-class _VectorisedUKF(UnscentedKalmanFilter):
-    """filterpy's UKF with the process model applied to all sigma points in one call (the
-    model is vectorised; filterpy calls ``fx`` once per point)."""
+@functools.cache
+def _filterpy() -> tuple[type, type]:
+    """(MerweScaledSigmaPoints, the UKF class) from filterpy, imported on the first filterpy
+    filter: filterpy imports scipy.stats, about a second of every process's start otherwise
+    (the batched filter does not need it)."""
+    from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
 
-    def compute_process_sigmas(self, dt, fx=None, **fx_args):
-        sigmas = self.points_fn.sigma_points(self.x, self.P)
-        self.sigmas_f[:] = (fx or self.fx)(sigmas, dt, **fx_args)
+    class VectorisedUKF(UnscentedKalmanFilter):
+        """filterpy's UKF with the process model applied to all sigma points in one call (the
+        model is vectorised; filterpy calls ``fx`` once per point)."""
+
+        def compute_process_sigmas(self, dt, fx=None, **fx_args):
+            sigmas = self.points_fn.sigma_points(self.x, self.P)
+            self.sigmas_f[:] = (fx or self.fx)(sigmas, dt, **fx_args)
+
+    return MerweScaledSigmaPoints, VectorisedUKF
 
 
 class RelativeStateEstimator:
@@ -135,12 +145,12 @@ class RelativeStateEstimator:
 
     def __init__(self, tc: float, first_measurement: tuple[float, float], initial_distance: float,
                  params: dict) -> None:
-        points = MerweScaledSigmaPoints(3, alpha=params["sigma_alpha"], beta=params["sigma_beta"],
-                                        kappa=params["sigma_kappa"], subtract=residual_x,
-                                        sqrt_method=_cholesky_upper)
-        ukf = _VectorisedUKF(dim_x=3, dim_z=2, dt=tc, hx=measurement_model, fx=process_model,
-                                    points=points, x_mean_fn=mean_x, z_mean_fn=mean_z,
-                                    residual_x=residual_x, residual_z=residual_z)
+        merwe_points, vectorised_ukf = _filterpy()
+        points = merwe_points(3, alpha=params["sigma_alpha"], beta=params["sigma_beta"],
+                              kappa=params["sigma_kappa"], subtract=residual_x, sqrt_method=_cholesky_upper)
+        ukf = vectorised_ukf(dim_x=3, dim_z=2, dt=tc, hx=measurement_model, fx=process_model,
+                             points=points, x_mean_fn=mean_x, z_mean_fn=mean_z,
+                             residual_x=residual_x, residual_z=residual_z)
         ukf.x = np.array([initial_distance, wrap(first_measurement[0]), wrap(first_measurement[1])])
         ukf.P = np.diag(np.square(params["initial_std"]))
         ukf.Q = np.diag(np.square(params["process_std"])) * tc

@@ -197,6 +197,7 @@ class World:
         gaps = np.hypot(self.poses[:, None, 0] - centers[None, :, 0], self.poses[:, None, 1] - centers[None, :, 1])
         near_any = gaps - radii <= reach
         standing = sorted(self.lost | self.waiting)
+        outline_of = {j: self.standing_outline(j) for j in standing}  # once a tick, whoever sees it
         near_standing = {}
         for j in standing:
             close = np.hypot(*(self.poses[:, :2] - self.poses[j - 1, :2]).T) - self.radius <= reach
@@ -210,7 +211,7 @@ class World:
             ks = np.flatnonzero(near_any[i])
             bodies = [j for j in standing if near_standing[j][i]]
             velocities = np.array([moving[k] for k in ks] + [(0.0, 0.0)] * len(bodies)).reshape(-1, 2)
-            outlines = [self._outlines[k][0] + shifts[k] for k in ks] + [self.standing_outline(j) for j in bodies]
+            outlines = [self._outlines[k][0] + shifts[k] for k in ks] + [outline_of[j] for j in bodies]
             points, vel = measure_obstacles(self.poses[i], outlines,
                                             self.safety.sensing_range,
                                             closed=[self._outlines[k][1] for k in ks] + [True] * len(bodies),

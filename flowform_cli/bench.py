@@ -292,9 +292,10 @@ def _scaled(n: int, seconds: float, implementation: str) -> Scenario:
 
 
 def _tick_loop_cpu(scenario: Scenario, record_to: Path | None = None) -> tuple[float, float]:
-    """(wall, CPU) seconds per tick of the in-process runner's tick loop (start-up excluded);
-    with ``record_to`` the loop also records every tick there, as run_in_process does (the
-    writer's close included).  On a shared machine the CPU time is the steadier figure: it
+    """(wall, CPU) seconds per tick of the in-process runner's tick loop (start-up excluded),
+    on the tables path run_in_process takes (its columns messages made); with ``record_to``
+    the loop also writes every tick there, as run_in_process does (the writer's close
+    included).  On a shared machine the CPU time is the steadier figure: it
     leaves out the time other work takes the core."""
     from flowform_cli.runner import robot_nodes, step_tick
     from flowform_protocol.nodes import WorldNode
@@ -306,7 +307,7 @@ def _tick_loop_cpu(scenario: Scenario, record_to: Path | None = None) -> tuple[f
     start, cpu = time.perf_counter(), time.process_time()
     while not world.done:
         tick = world.tick
-        packed: dict[str, bytes] | None = None if writer is None else {}  # as run_in_process records
+        packed: dict[str, bytes] = {}  # the tables path, as run_in_process (the bytes made, not written)
         sent, previous = step_tick(world, robots, previous, packed)
         if writer is not None:
             writer.write_tick(tick, sent, packed)
@@ -522,8 +523,8 @@ def bench_scale_in_process(repeats: int, seconds: float = 2.0) -> None:
 
     tc = load_scenario(PAPER).tc
     print(f"scale, in process: CPU us per tick, {seconds:g} s of the paper scenario per run (median of {repeats}); "
-          "start-up excluded; stepping = world, leader, followers and messages; recording = the same loop "
-          "writing the MCAP file")
+          "start-up excluded; stepping = world, leader, followers and their messages (as tables, encoded); "
+          "recording = the same loop writing the MCAP file")
     print("  robots  filterpy  batched  us/follower  x real time   batched+recording  us/follower  x real time  "
           "recording share")
     with tempfile.TemporaryDirectory() as tmp:

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from conftest import paper_scenario
 
-from flowform.batched_estimator import BatchedEstimator, cholesky3
+from flowform.batched_estimator import BatchedEstimator, cholesky3, merwe_weights
 from flowform.conventions import wrap
 from flowform.estimator import RelativeStateEstimator
 from flowform.kinematics import relative_state, step_pose
@@ -218,3 +218,31 @@ def test_estimator_implementation_is_validated():
     data["estimator"]["implementation"] = 3
     with pytest.raises(ScenarioError, match=r"estimator\.implementation: expected one of filterpy, batched, got "):
         scenario_from_dict(data, "bad")
+
+
+@pytest.mark.parametrize(("alpha", "beta", "kappa"),
+                         [(0.5, 2.0, 0.0), (1e-3, 2.0, 0.0), (1.0, 0.0, 3.0), (0.3, 1.5, -1.0)])
+def test_the_sigma_point_weights_are_filterpys_bit_for_bit(alpha, beta, kappa):
+    """merwe_weights (so that the batched filter needs no filterpy) equals filterpy's
+    MerweScaledSigmaPoints weights exactly."""
+    from filterpy.kalman import MerweScaledSigmaPoints
+
+    points = MerweScaledSigmaPoints(3, alpha=alpha, beta=beta, kappa=kappa)
+    wm, wc = merwe_weights(3, alpha, beta, kappa)
+    assert np.array_equal(wm, points.Wm) and np.array_equal(wc, points.Wc)
+
+
+def test_the_command_line_starts_without_importing_filterpy():
+    """filterpy (with scipy.stats) takes about a second to import: a process imports it only
+    when it runs a filterpy filter."""
+    import subprocess
+    import sys
+
+    code = ("import sys, flowform_cli.main, flowform_services.world, flowform_services.follower; "
+            "from flowform.follower_batch import FollowerBatch; print('filterpy' in sys.modules)")
+    assert subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip() \
+        == "False"
+    data = paper_scenario().to_dict()
+    data["estimator"]["implementation"] = "filterpy"
+    scenario = scenario_from_dict(data, "filterpy")
+    assert RelativeStateEstimator(scenario.tc, (0.1, 0.2), 1.0, scenario.estimator).x[0] == 1.0
