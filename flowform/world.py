@@ -266,8 +266,8 @@ class World:
             return Outcome(Status.TIMEOUT, tick, f"time-out: goal not reached within {self.scenario.duration:g} s")
         return Outcome(Status.RUNNING, tick, "")
 
-    def advance(self, commands: list[tuple[float, float]]) -> None:
-        """Step 3b: integrate every robot over one tick with its command."""
+    def advance(self, commands: np.ndarray | list[tuple[float, float]]) -> None:
+        """Step 3b: integrate every robot over one tick with its command ((n, 2) v, omega)."""
         # kinematics.step_pose for every robot at once (the same arithmetic, element-wise)
         v, omega = np.array(commands, dtype=float).reshape(-1, 2).T
         x, y, theta = self.poses.T

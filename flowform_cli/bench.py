@@ -303,7 +303,7 @@ def _tick_loop_cpu(scenario: Scenario, record_to: Path | None = None) -> tuple[f
 
     world, robots = WorldNode(scenario, "bench"), robot_nodes(scenario, "bench")
     writer = None if record_to is None else RecordingWriter(record_to, scenario.to_dict(), "bench")
-    previous: dict[str, dict] = {}
+    previous: dict = {}
     start, cpu = time.perf_counter(), time.process_time()
     while not world.done:
         tick = world.tick

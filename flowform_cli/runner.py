@@ -68,8 +68,9 @@ def step_tick(world: WorldNode, robots: list[LeaderNode | FollowerGroupNode], pr
     """One tick of the time model (flowform.world) with every node in this process.
 
     Each robot gets the input frame the world would send it over the bus
-    (nodes.input_frame); ``previous`` holds every message of the last tick by topic.
-    Returns the messages of this tick, and the same by topic (the next tick's ``previous``).
+    (nodes.input_frame); ``previous`` is what the last tick returned: its messages by topic
+    (on the tables path, its commands table at COMMANDS).  Returns the messages of this tick,
+    and the next tick's ``previous``.
 
     ``packed``: given (a dict) and the robots being the leader and one follower group (as
     robot_nodes makes them), the poses, bearings, commands and estimates go from node to
@@ -100,7 +101,9 @@ def step_tick(world: WorldNode, robots: list[LeaderNode | FollowerGroupNode], pr
 
 
 def _records_of(messages: dict[str, Any]) -> dict[str, Any]:
-    """Messages by topic with a tick's commands table (the tables path's) as its records."""
+    """Messages by topic with a tick's commands table (the tables path's) as its records: the
+    records path after a tick of the tables path (a caller may change paths between ticks),
+    and the tables path's fallback to frames."""
     table = messages.get(COMMANDS)
     return messages if table is None else {**messages, **dict(table.records())}
 
@@ -159,7 +162,7 @@ def run_in_process(scenario: Scenario, out: str | Path, run_id: str | None = Non
     arrivals = {robot: 0 for robot in world.waiting} if joins is None else dict(joins)
     robots = robot_nodes(scenario, run_id, plan)
     writer = RecordingWriter(out, scenario.to_dict(), run_id)
-    previous: dict[str, dict] = {}
+    previous: dict[str, Any] = {}
     try:
         while not world.done:
             tick = world.tick

@@ -186,8 +186,9 @@ def encode_table(robots: list[int], common: Payload, fields: list[tuple[str, np.
     for f, v in enumerate(values):
         if isinstance(v, dict):
             for r, value in v.items():
-                if not 0 <= r < m or isinstance(value, float):
-                    raise ValueError(f"columns: field '{fields[f][0]}' has a float or a record {r} out of range")
+                if not 0 <= r < m or value is None or isinstance(value, float):
+                    raise ValueError(f"columns: field '{fields[f][0]}' has a float, a null or a record {r} "
+                                     "out of range")
                 sparse.setdefault(r, []).append((f, value))
     groups: list[tuple[int, dict[int, Any], slice | np.ndarray]] = []  # (code, dict fields' values, records)
     one_code = bool(code.min() == code.max())

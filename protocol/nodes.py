@@ -331,18 +331,14 @@ class FollowerNode:
         return k, ((bearing["phi"], bearing["alpha"]), u_lead, _proximity(messages.get(self._near)))
 
 
-def output_frames(out: BatchOutput, robots: list[int], run_id: str, k: int, estimates: bool = True
-                  ) -> list[list[Message]]:
+def output_frames(out: BatchOutput, robots: list[int], run_id: str, k: int) -> list[list[Message]]:
     """Each follower's output frame of tick k, [cmd, estimate], for a FollowerBatch's outputs
     (rows of ``out`` are robots ``robots``): what a FollowerNode sends, built from the arrays at
-    once.  ``estimates=False``: [cmd] only (the in-process runner records the estimates
-    straight from the arrays, :func:`estimate_columns`)."""
+    once."""
     commands = zip(out.v.tolist(), out.omega.tolist(), strict=True)
     cmds = records(Command, robots, [(run_id, k, v, w) for v, w in commands])
     for r in np.flatnonzero(out.safety).tolist():
         cmds[r][1]["safety"] = True
-    if not estimates:
-        return [[c] for c in cmds]
     ests = records(Estimate, robots, [(run_id, k, *x, c, o) for x, c, o in zip(
         out.estimate.tolist(), out.covariance.reshape(-1, 9).tolist(), out.observability.tolist(), strict=True)])
     for r in np.flatnonzero(~np.isnan(out.excitation)).tolist():  # NaN: the excitation does not run
@@ -405,7 +401,6 @@ class FollowerGroupNode:
         self.robots = list(indices)
         self.robot = self.robots[0]
         self.batch = FollowerBatch([node.agent for node in self.nodes], scenario.estimator["implementation"])
-        self.estimates: bytes | None = None  # on_frames(..., estimates=False)
         self._near_position = {node._near: j for j, node in enumerate(self.nodes)}
         self._all = list(range(len(self.robots)))
         self._position = {robot: j for j, robot in enumerate(self.robots)}
@@ -428,9 +423,10 @@ class FollowerGroupNode:
     def step_tables(self, k: int, bearings: columns.Table, lead_commands: np.ndarray,
                     messages: dict[str, dict[str, Any]]) -> BatchOutput | None:
         """The batch's outputs of tick k taken from the tick's tables instead of the members'
-        frames, in the steady case: every member in the run and started, none re-linked
-        since the last tick, no formation message (then parsing the frames would change no
-        member's state: the same outputs).  None otherwise: use :meth:`step_frames`.
+        frames, in the steady case: every member in the run (those in the bearings table)
+        started, none re-linked since the last tick, no formation message, every leader's
+        command of the last tick there (then parsing the frames would change no member's
+        state: the same outputs).  None otherwise: use :meth:`step_frames`.
 
         ``lead_commands``: (n + 1, 2) every robot's (v, omega) of tick k-1 by index (NaN
         for none); ``messages``: the tick's other records by topic (the proximity readings)."""
@@ -466,23 +462,17 @@ class FollowerGroupNode:
                     near[r] = _proximity(message)
         return self.batch.step_rows(present, measured, lead, near, k)
 
-    def on_frames(self, frames: list[dict[str, dict[str, Any]] | None], estimates: bool = True
-                  ) -> list[list[Message] | None]:
+    def on_frames(self, frames: list[dict[str, dict[str, Any]] | None]) -> list[list[Message] | None]:
         """One output frame per follower for one input frame per follower (in ``robots`` order);
-        a follower without a frame (lost, in replay) is not stepped and gets None.
-        ``estimates=False``: the frames hold the commands only, and :attr:`estimates` the
-        estimates' columns message (estimate_columns; None if no follower was stepped)."""
+        a follower without a frame (lost, in replay) is not stepped and gets None."""
         stepped = self.step_frames(frames)
         if stepped is None:
-            self.estimates = None
             return [None] * len(self.nodes)
         k, out = stepped
         robots, run_id = [self.robots[j] for j in out.rows], self.nodes[0].run_id
         frames_out: list[list[Message] | None] = [None] * len(self.nodes)
-        for j, frame in zip(out.rows, output_frames(out, robots, run_id, k, estimates), strict=True):
+        for j, frame in zip(out.rows, output_frames(out, robots, run_id, k), strict=True):
             frames_out[j] = frame
-        if not estimates:
-            self.estimates = estimate_columns(out, robots, run_id, k) if robots else None
         return frames_out
 
     def on_inputs(self, messages: dict[str, dict[str, Any]]) -> list[Message]:

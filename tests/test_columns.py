@@ -169,8 +169,10 @@ def test_a_table_with_fields_on_some_records_encodes_to_the_bytes_of_its_records
     assert [p for _, p in table.records()] == [p for _, p in records]
     assert [table.row(r) for r in range(m)] == [p for _, p in records]
     assert table.encode() == columns.encode(records)
-    with pytest.raises(ValueError, match="float or a record"):
+    with pytest.raises(ValueError, match="a float, a null or a record"):
         columns.encode_table([1], {}, [("v", np.zeros(1)), ("status", {0: 1.5})])
+    with pytest.raises(ValueError, match="a float, a null or a record"):  # a template slot with no float
+        columns.encode_table([1], {}, [("v", np.zeros(1)), ("status", {0: None})])
 
 
 def test_a_table_with_a_few_flagged_records_encodes_to_the_bytes_of_its_records():
