@@ -126,7 +126,7 @@ def _step_tables(world: WorldNode, leader: LeaderNode, group: FollowerGroupNode,
     last = previous.get(COMMANDS)
     lead_commands = np.full((world.n + 1, 2), np.nan)
     if last is not None:
-        lead_commands[last.robots] = np.column_stack([last.fields[0][1], last.fields[1][1]])
+        lead_commands[last.robots] = np.column_stack([last.column("v"), last.column("omega")])
     out = group.step_tables(k, bearings, lead_commands, current)
     if out is None:
         frame_of, last_tick = {**current, **dict(bearings.records())}, _records_of(previous)
@@ -143,8 +143,8 @@ def _step_tables(world: WorldNode, leader: LeaderNode, group: FollowerGroupNode,
     if followers:
         packed[ESTIMATES] = estimate_columns(out, followers, run_id, k)
     vw = np.zeros((world.n, 2))
-    vw[np.array(commands.robots) - 1] = np.column_stack([commands.fields[0][1], commands.fields[1][1]])
-    overridden = {commands.robots[r] for r in commands.fields[4][1]}
+    vw[np.array(commands.robots) - 1] = np.column_stack([commands.column("v"), commands.column("omega")])
+    overridden = {commands.robots[r] for r in commands.column("safety")}
     sent += world.finish_tick_arrays(vw, overridden, Status(lead.get("status", "running")))
     return sent, {COMMANDS: commands}
 

@@ -280,6 +280,10 @@ class Table:
                                                if name in self.optional and not isinstance(v, dict)):
             raise ValueError(f"{self.kind} table: the optional fields (one float or a dict each) must come last")
 
+    def column(self, name: str) -> np.ndarray | dict[int, Any]:
+        """The values of field ``name`` (an array, or the dict of a field on some records)."""
+        return next(v for field, v in self.fields if field == name)
+
     def encode(self) -> bytes:
         """The recording's columns message of these records."""
         return encode_table(self.robots, self.common, self.fields, self.optional)

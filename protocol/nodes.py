@@ -447,12 +447,12 @@ class FollowerGroupNode:
                 return None
             relinked = {r: leaders[j] for r, j in enumerate(present) if leaders[j] != self.robots[j] - 1}
             lead_index = lead_index[present]
-        if bearings.fields[2][1] != relinked:
+        if bearings.column("leader") != relinked:
             return None
         lead = lead_commands[lead_index]
         if np.isnan(lead).any():
             return None
-        measured = np.column_stack([bearings.fields[0][1], bearings.fields[1][1]])
+        measured = np.column_stack([bearings.column("phi"), bearings.column("alpha")])
         near: list = [None] * len(present)
         for topic, message in messages.items():  # the few readings of this tick
             j = self._near_position.get(topic)
