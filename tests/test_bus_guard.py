@@ -37,6 +37,11 @@ def test_non_finite_numbers_never_enter_a_frame():
     with pytest.raises(MessageError, match=r"covariance\.4 is not finite"):
         codec.encode({"covariance": [0.0, 1.0, 2.0, 3.0, math.inf]})
     assert codec.encode({"v": 1e15}) == b'{"v":1000000000000000.0}'
+    with pytest.raises(MessageError, match=r"^x\.1 is not finite"):
+        codec.encode({"name": "NaN", "x": [1.0, -math.inf]})
+    # text that only says NaN or Infinity is not a number: the same bytes as the strict encoder's
+    text = {"run_id": "NaN-Infinity", "message": "phi is NaN", "v": -0.0, "w": 5e-324}
+    assert codec.encode(text) == json.dumps(text, separators=(",", ":"), allow_nan=False).encode()
 
 
 def test_the_world_refuses_an_output_frame_of_another_run_robot_or_tick():
