@@ -61,6 +61,13 @@ class BatchOutput:
     excitation: np.ndarray     # (M,) rad, NaN while it does not run
     desired: np.ndarray        # (M, 2)
 
+    @classmethod
+    def empty(cls) -> BatchOutput:
+        """The outputs of a tick that stepped no follower."""
+        none = np.zeros(0)
+        return cls([], none, none, np.zeros((0, 3)), np.zeros((0, 3, 3)), none, np.zeros(0, bool), none,
+                   np.zeros((0, 2)))
+
 
 class FollowerBatch:
     """The followers ``agents`` (any subset, any order) of one scenario stepped together.
@@ -108,9 +115,7 @@ class FollowerBatch:
         inputs as arrays, row by row: measured (phi, alpha) (M, 2), their leaders' (v, omega)
         of the last tick (M, 2), their range sensors' readings (M)."""
         if not present:
-            empty = np.zeros(0)
-            return BatchOutput([], empty, empty, np.zeros((0, 3)), np.zeros((0, 3, 3)), empty, np.zeros(0, bool),
-                               empty, np.zeros((0, 2)))
+            return BatchOutput.empty()
         control, filters = self.control, self.filters
         running = []  # positions in present
         for r, j in enumerate(present):

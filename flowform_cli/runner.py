@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from flowform.agents import NavigationPlan
+from flowform.follower_batch import BatchOutput
 from flowform.navigation import Status
 from flowform.scenario import Scenario
 from flowform.world import Outcome
@@ -25,7 +26,7 @@ from flowform_protocol.nodes import (
     LeaderNode,
     WorldNode,
     command_table,
-    estimate_columns,
+    estimate_table,
     input_frame,
 )
 from flowform_protocol.recording import RecordingWriter
@@ -134,14 +135,14 @@ def _step_tables(world: WorldNode, leader: LeaderNode, group: FollowerGroupNode,
         frames = [input_frame(i, frame_of, last_tick, world.moving, world.leader_of(i)) if i in active else None
                   for i in group.robots]
         stepped = group.step_frames(frames)
-        out = stepped[1] if stepped is not None else group.batch.step_rows([], np.zeros((0, 2)), np.zeros((0, 2)), [])
+        out = stepped[1] if stepped is not None else BatchOutput.empty()
     followers = [group.robots[j] for j in out.rows]
     commands = command_table(run_id, k, lead, followers, out)
     for topic, table in ((POSES, poses), (BEARINGS, bearings), (COMMANDS, commands)):
         if table.robots:
             packed[topic] = table.encode()
     if followers:
-        packed[ESTIMATES] = estimate_columns(out, followers, run_id, k)
+        packed[ESTIMATES] = estimate_table(out, followers, run_id, k).encode()
     vw = np.zeros((world.n, 2))
     vw[np.array(commands.robots) - 1] = np.column_stack([commands.column("v"), commands.column("omega")])
     overridden = {commands.robots[r] for r in commands.column("safety")}

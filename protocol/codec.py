@@ -153,7 +153,7 @@ def _object_test(rule: dict[str, Any]) -> Callable[[Any], bool]:
     required keys, no other keys than its properties, each of them fitting its property
     (type, enum, integer minimum, number lower bound, array length; not a string's pattern:
     run ids are compared where they are read), written out as one function, a line per field,
-    as nodes._payloads does for its dict displays.  Stricter than JSON Schema on two points:
+    as columns.payloads_of does for its dict displays.  Stricter than JSON Schema on two points:
     an integer is never a float (JSON ``1.0``), and a number's magnitude is at most
     limits.MAX_WIRE_NUMBER."""
     properties = rule["properties"]

@@ -12,7 +12,6 @@ Time model: see :mod:`flowform.world`.
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable
 from typing import Any, TypeVar
 
 import numpy as np
@@ -37,25 +36,6 @@ from flowform_protocol.messages import (
 )
 
 T = TypeVar("T")
-
-
-def records(kind: type, indices: list[int], rows: list[tuple]) -> list[Message]:
-    """``kind(i, *values).record()`` for each index i and the values of kind's first payload
-    fields (the same length for every row; the optional fields after them left out), without
-    building the typed objects: the same (topic, payload) pairs, for the per-robot messages of
-    a tick.  Set a later optional field on a payload afterwards (``payload[name] = value``,
-    in field order) to include it."""
-    if not rows:
-        return []
-    name = kind.KIND
-    return list(zip([topics.topic(name, i) for i in indices], _payloads(kind, len(rows[0]))(rows), strict=True))
-
-
-def _payloads(kind: type, count: int) -> Callable[[list[tuple]], list[dict[str, Any]]]:
-    """rows -> payloads with kind's first ``count`` fields (columns.payloads_of)."""
-    if len(kind._FIELDS) < count:
-        raise ValueError(f"{kind.__name__} has no {count} payload fields")
-    return columns.payloads_of(kind._FIELDS[:count])
 
 
 class WorldNode:
@@ -333,16 +313,10 @@ class FollowerNode:
 
 def output_frames(out: BatchOutput, robots: list[int], run_id: str, k: int) -> list[list[Message]]:
     """Each follower's output frame of tick k, [cmd, estimate], for a FollowerBatch's outputs
-    (rows of ``out`` are robots ``robots``): what a FollowerNode sends, built from the arrays at
-    once."""
-    commands = zip(out.v.tolist(), out.omega.tolist(), strict=True)
-    cmds = records(Command, robots, [(run_id, k, v, w) for v, w in commands])
-    for r in np.flatnonzero(out.safety).tolist():
-        cmds[r][1]["safety"] = True
-    ests = records(Estimate, robots, [(run_id, k, *x, c, o) for x, c, o in zip(
-        out.estimate.tolist(), out.covariance.reshape(-1, 9).tolist(), out.observability.tolist(), strict=True)])
-    for r in np.flatnonzero(~np.isnan(out.excitation)).tolist():  # NaN: the excitation does not run
-        ests[r][1]["excitation"] = float(out.excitation[r])
+    (rows of ``out`` are robots ``robots``): what a FollowerNode sends, the records of
+    :func:`command_table` and :func:`estimate_table`."""
+    cmds = command_table(run_id, k, None, robots, out).records()
+    ests = estimate_table(out, robots, run_id, k).records()
     return [[c, e] for c, e in zip(cmds, ests, strict=True)]
 
 
@@ -351,20 +325,20 @@ _ESTIMATE_FIELDS = Estimate._FIELDS[len(columns.COMMON):]
 _ESTIMATE_OPTIONAL = tuple(f.name for f in dataclasses.fields(Estimate) if f.default is None)
 
 
-def estimate_columns(out: BatchOutput, robots: list[int], run_id: str, k: int) -> bytes:
-    """The estimates of :func:`output_frames` (robots increasing) as the recording's columns
-    message of tick k, made from the arrays without building the records: the same bytes."""
+def estimate_table(out: BatchOutput, robots: list[int], run_id: str, k: int) -> columns.Table:
+    """The estimates of tick k of a FollowerBatch's outputs ``out`` (rows: robots ``robots``,
+    increasing) as a table (NaN excitation: the excitation does not run, left out)."""
     values = (out.estimate[:, 0], out.estimate[:, 1], out.estimate[:, 2], out.covariance.reshape(-1, 9),
-              out.observability, out.excitation)  # as output_frames lays its records out
-    return columns.encode_table(robots, {"run_id": run_id, "tick": k},
-                                list(zip(_ESTIMATE_FIELDS, values, strict=True)), optional=_ESTIMATE_OPTIONAL)
+              out.observability, out.excitation)
+    return columns.Table("estimate", robots, {"run_id": run_id, "tick": k},
+                         list(zip(_ESTIMATE_FIELDS, values, strict=True)), _ESTIMATE_OPTIONAL)
 
 
 def command_table(run_id: str, k: int, lead: dict[str, Any] | None, robots: list[int], out: BatchOutput
                   ) -> columns.Table:
     """The commands of tick k as a table: the leader's (its payload ``lead``, or None) and
     those of a FollowerBatch's outputs ``out`` (rows: followers ``robots``), the records
-    output_frames and LeaderNode would make."""
+    LeaderNode and output_frames send."""
     v, omega = out.v, out.omega
     optional: dict[str, Any] = {name: {} for name in Command._FIELDS[4:]}  # after run_id, tick, v, omega
     shift = 0

@@ -99,8 +99,8 @@ class RecordingWriter:
     def write_tick(self, tick: int, messages: list[tuple[str, dict[str, Any]]],
                    packed: dict[str, bytes] | None = None) -> None:
         """Write one tick's messages in canonical order (events keep their relative order).
-        ``packed``: columns channels (their topic, ``/robot/*/estimate``) whose message of the
-        tick is already made (columns.encode_table); none of ``messages`` may be of those."""
+        ``packed``: columns channels (their topic, e.g. ``/robot/*/pose``) whose message of the
+        tick is already made (columns.Table.encode); none of ``messages`` may be of those."""
         buckets: dict[int, Any] = defaultdict(list)
         route = self.route
         for topic, payload in messages:
