@@ -15,7 +15,6 @@ from typing import Any
 import numpy as np
 
 from flowform.agents import NavigationPlan
-from flowform.follower_batch import BatchOutput
 from flowform.navigation import Status
 from flowform.scenario import Scenario
 from flowform.world import Outcome
@@ -60,8 +59,7 @@ def robots_of(node: LeaderNode | FollowerGroupNode) -> list[int]:
 
 
 #: The recording channels of the kinds the tables path packs (one columns message a tick each).
-POSES, BEARINGS, COMMANDS, ESTIMATES = (topics.spec_columns_topic(kind)
-                                        for kind in ("pose", "bearing", "cmd", "estimate"))
+POSES, BEARINGS, COMMANDS, ESTIMATES = topics.POSES, topics.BEARINGS, topics.COMMANDS, topics.ESTIMATES
 
 
 def step_tick(world: WorldNode, robots: list[LeaderNode | FollowerGroupNode], previous: dict[str, Any],
@@ -124,18 +122,7 @@ def _step_tables(world: WorldNode, leader: LeaderNode, group: FollowerGroupNode,
     lead_out = leader.on_inputs(input_frame(1, current, previous, world.moving))
     lead = lead_out[0][1]  # its command first (LeaderNode.on_inputs), then its plan at tick 0
     sent += lead_out[1:]
-    last = previous.get(COMMANDS)
-    lead_commands = np.full((world.n + 1, 2), np.nan)
-    if last is not None:
-        lead_commands[last.robots] = np.column_stack([last.column("v"), last.column("omega")])
-    out = group.step_tables(k, bearings, lead_commands, current)
-    if out is None:
-        frame_of, last_tick = {**current, **dict(bearings.records())}, _records_of(previous)
-        active = set(world.active)
-        frames = [input_frame(i, frame_of, last_tick, world.moving, world.leader_of(i)) if i in active else None
-                  for i in group.robots]
-        stepped = group.step_frames(frames)
-        out = stepped[1] if stepped is not None else BatchOutput.empty()
+    out = group.step_input_tables(k, bearings, previous.get(COMMANDS), current)
     followers = [group.robots[j] for j in out.rows]
     commands = command_table(run_id, k, lead, followers, out)
     for topic, table in ((POSES, poses), (BEARINGS, bearings), (COMMANDS, commands)):
@@ -145,7 +132,7 @@ def _step_tables(world: WorldNode, leader: LeaderNode, group: FollowerGroupNode,
         packed[ESTIMATES] = estimate_table(out, followers, run_id, k).encode()
     vw = np.zeros((world.n, 2))
     vw[np.array(commands.robots) - 1] = np.column_stack([commands.column("v"), commands.column("omega")])
-    overridden = {commands.robots[r] for r in commands.column("safety")}
+    overridden = {commands.robots[r] for r in commands.flags("safety")}
     sent += world.finish_tick_arrays(vw, overridden, Status(lead.get("status", "running")))
     return sent, {COMMANDS: commands}
 

@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import array
 import copy
+import dataclasses
 import functools
 import itertools
 import math
@@ -46,6 +47,7 @@ import numpy as np
 
 from flowform_protocol import codec, topics
 from flowform_protocol.codec import MessageError
+from flowform_protocol.messages import BY_KIND
 
 Payload = dict[str, Any]
 
@@ -284,9 +286,25 @@ class Table:
         """The values of field ``name`` (an array, or the dict of a field on some records)."""
         return next(v for field, v in self.fields if field == name)
 
+    def flags(self, name: str) -> dict[int, Any]:
+        """{record: value} of a field that is not a float (a status, a re-linked leader, a
+        safety flag): the records that have it; {} if none has (a decoded table leaves it out)."""
+        values = next((v for field, v in self.fields if field == name), {})
+        if not isinstance(values, dict):
+            raise ValueError(f"{self.kind} table: '{name}' is a float field")
+        return values
+
     def encode(self) -> bytes:
         """The recording's columns message of these records."""
         return encode_table(self.robots, self.common, self.fields, self.optional)
+
+    def take(self, rows: list[int]) -> Table:
+        """The table of records ``rows`` (increasing positions) only."""
+        index = np.asarray(rows, dtype=np.intp)
+        new = {old: r for r, old in enumerate(rows)}
+        fields = [(name, {new[r]: v for r, v in col.items() if r in new} if isinstance(col, dict) else col[index])
+                  for name, col in self.fields]
+        return Table(self.kind, [self.robots[r] for r in rows], self.common, fields, self.optional)
 
     def row(self, r: int) -> Payload:
         """The payload of record r (robot ``robots[r]``)."""
@@ -378,12 +396,10 @@ def _parse_shape(text: bytes, robots_allowed: Collection[int]) -> Shape:
     return robots, parts, at
 
 
-def decode(data: bytes, kind: str, robots_allowed: Collection[int],
-           shapes: dict[tuple[bool, bytes], Shape] | None = None) -> list[tuple[int, Payload]]:
-    """The (robot, payload) records of a columns message of ``kind``, in robot order, each
-    payload checked against the kind's schema; MessageError (one line) for anything malformed.
-    ``shapes``: parsed second lines by their bytes, kept across the messages of one channel (a
-    run's shape rarely changes from tick to tick)."""
+def _parse(data: bytes, kind: str, robots_allowed: Collection[int], shapes: dict[tuple[bool, bytes], Shape] | None
+           ) -> tuple[Payload, Shape, np.ndarray]:
+    """The first line's fields, the parsed second line and the floats of a columns message, all
+    checked (each template against the kind's schema); MessageError for anything malformed."""
     first, sep1, rest = bytes(data).partition(b"\n")
     text, sep2, block = rest.partition(b"\n")
     if not (sep1 and sep2):
@@ -398,17 +414,28 @@ def decode(data: bytes, kind: str, robots_allowed: Collection[int],
     if shape is None:
         if len(shapes) > 1000:  # a shape per tick: not the common case, keep memory bounded
             shapes.clear()
-        shape = shapes[key] = _parse_shape(text, robots_allowed)
+        shape = _parse_shape(text, robots_allowed)
         for template, slots, _, _ in shape[1]:  # each template once: its records differ only in
             # finite floats (checked below) and in the first line's run_id and tick (checked above)
             codec.check(kind, {**common, **{name: template[name] if w is None else 0.0 if w == 0 else [0.0] * w
                                             for name, w in slots}})
-    _, parts, need = shape
+        shapes[key] = shape  # cached once checked: a refused shape is refused again next time
+    need = shape[2]
     if len(block) != 8 * need:
         raise MessageError(f"columns: the float block holds {len(block)} bytes, the templates need {8 * need}")
     floats = np.frombuffer(block, dtype=np.uint8).reshape(8, need).T.copy().view("<f8").ravel()
     if not np.isfinite(floats).all():
         raise MessageError("columns: a float is NaN or infinite (not a JSON number)")
+    return common, shape, floats
+
+
+def decode(data: bytes, kind: str, robots_allowed: Collection[int],
+           shapes: dict[tuple[bool, bytes], Shape] | None = None) -> list[tuple[int, Payload]]:
+    """The (robot, payload) records of a columns message of ``kind``, in robot order, each
+    payload checked against the kind's schema; MessageError (one line) for anything malformed.
+    ``shapes``: parsed second lines by their bytes, kept across the messages of one channel (a
+    run's shape rarely changes from tick to tick)."""
+    common, (_, parts, _), floats = _parse(data, kind, robots_allowed, shapes)
     out: list[tuple[int, Payload]] = []
     for template, slots, members, at in parts:
         count = len(members)
@@ -432,3 +459,112 @@ def decode(data: bytes, kind: str, robots_allowed: Collection[int],
     if len(parts) > 1:
         out.sort(key=lambda rec: rec[0])
     return out
+
+
+def decode_table(data: bytes, kind: str, robots_allowed: Collection[int],
+                 shapes: dict[tuple[bool, bytes], Shape] | None = None) -> Table:
+    """:func:`decode` as a :class:`Table` (arrays, no record per robot): what a bus peer does
+    with a columns record (protocol/frames.py).  The fields are in the kind's message order;
+    a field on only some records is an optional float (NaN elsewhere) or, if not a float, a
+    dict field.  MessageError also for a field that is a float on some records and not on
+    others, or a list of floats on only some (no message of the protocol does either)."""
+    common, (robots, parts, _), floats = _parse(data, kind, robots_allowed, shapes)
+    m = len(robots)
+    row_of = {robot: r for r, robot in enumerate(robots)}
+    widths: dict[str, set[int | None]] = {}  # field -> its widths over the templates (None: a constant)
+    for _, slots, _, _ in parts:
+        for name, width in slots:
+            widths.setdefault(name, set()).add(width)
+    order = [name for name in BY_KIND[kind]._FIELDS if name in widths]
+    if len(order) < len(widths):
+        raise MessageError(f"columns: a template has a field that is not a {kind} field")
+    arrays: dict[str, np.ndarray] = {}
+    sparse: dict[str, dict[int, Any]] = {}
+    optional = []
+    for name in order:
+        kinds = widths[name]
+        if kinds == {None}:
+            sparse[name] = {}
+            continue
+        if None in kinds or len(kinds) > 1:
+            raise MessageError(f"columns: field '{name}' is floats on some records and not on others")
+        width = next(iter(kinds))
+        present = sum(len(members) for _, slots, members, _ in parts if (name, width) in slots)
+        if present < m or name in _optional_fields(kind):
+            if present < m and width:
+                raise MessageError(f"columns: the list of floats '{name}' is on some records only")
+            optional.append(name)
+        arrays[name] = np.full((m, width) if width else m, np.nan)
+    for template, slots, members, at in parts:
+        rows = [row_of[robot] for robot in members]
+        count = len(rows)
+        for name, width in slots:
+            if width is None:
+                value = template[name]
+                sparse[name].update((r, copy.deepcopy(value) if isinstance(value, (list, dict)) else value)
+                                    for r in rows)
+            elif width == 0:
+                arrays[name][rows] = floats[at:at + count]
+                at += count
+            else:
+                arrays[name][rows] = floats[at:at + width * count].reshape(width, count).T
+                at += width * count
+    fields = [(name, arrays[name] if name in arrays else sparse[name]) for name in order]
+    try:
+        return Table(kind, list(robots), common, fields, tuple(optional))
+    except ValueError as exc:  # e.g. a float field given as a constant on every record
+        raise MessageError(f"columns: {exc}") from None
+
+
+@functools.cache
+def _optional_fields(kind: str) -> frozenset[str]:
+    """The fields a message of ``kind`` may leave out (messages.py: those defaulting to None)."""
+    return frozenset(f.name for f in dataclasses.fields(BY_KIND[kind]) if f.default is None)
+
+
+def table_of(kind: str, records: list[tuple[int, Payload]]) -> Table:
+    """The table of (robot, payload) records of ``kind`` (robots increasing), payloads already
+    checked: for the few records that come one by one (a single follower's)."""
+    try:
+        data = encode(records)
+    except ValueError as exc:
+        raise MessageError(f"columns: {exc}") from None
+    return decode_table(data, kind, [robot for robot, _ in records])
+
+
+def concat(tables: list[Table]) -> Table:
+    """One table of the records of ``tables`` (one kind, one run and tick, no robot twice), in
+    robot order: the commands of the leader and of every follower group, as one tick's.
+    A field missing from some tables is an optional float (NaN) or a dict field there."""
+    if len(tables) == 1:
+        return tables[0]
+    kind, common = tables[0].kind, tables[0].common
+    if any(t.kind != kind or t.common != common for t in tables):
+        raise ValueError("columns: concat of tables of different kinds, runs or ticks")
+    robots = [robot for t in tables for robot in t.robots]
+    if len(set(robots)) < len(robots):
+        raise ValueError(f"columns: concat of tables that share a robot ({kind})")
+    names = {name for t in tables for name, _ in t.fields}
+    fields: list[tuple[str, np.ndarray | dict[int, Any]]] = []
+    optional = []
+    for name in (n for n in BY_KIND[kind]._FIELDS if n in names):
+        parts = [dict(t.fields).get(name) for t in tables]
+        if all(p is None or isinstance(p, dict) for p in parts):
+            merged: dict[int, Any] = {}
+            offset = 0
+            for t, p in zip(tables, parts, strict=True):
+                merged.update((offset + r, v) for r, v in (p or {}).items())
+                offset += len(t.robots)
+            fields.append((name, merged))
+            continue
+        missing = any(p is None for p in parts)
+        if any(isinstance(p, dict) for p in parts) or (missing and any(np.ndim(p) != 1 for p in parts
+                                                                       if p is not None)):
+            raise ValueError(f"columns: field '{name}' is floats in one table and not in another")
+        if missing or name in _optional_fields(kind):
+            optional.append(name)
+        fields.append((name, np.concatenate([np.full(len(t.robots), np.nan) if p is None else p
+                                             for t, p in zip(tables, parts, strict=True)])))
+    table = Table(kind, robots, common, fields, tuple(optional))
+    order = np.argsort(robots, kind="stable")
+    return table if bool((np.diff(robots) > 0).all()) else table.take(order.tolist())

@@ -5,19 +5,67 @@ A frame is a sequence of records, each ``<topic> <message JSON>\\n``: the topic 
 JSON escapes control characters), a newline.  A bus sample costs far more than its bytes
 (see protocol/README.md, "Why frames"), so each participant sends one frame per tick; the
 message bytes inside are untouched, so a recording holds exactly what its publisher encoded.
+
+A **columns record** carries the messages of one per-robot kind of several robots at once:
+its topic is the kind's columns channel (``/robot/*/cmd``), its data the columns message
+(protocol/columns.py) in base64, so a frame still splits on newlines.  A follower group's
+frames and world/log carry the per-robot kinds this way: at n = 100 decoding, checking and
+encoding a JSON record per robot was most of the bus's CPU.  A columns record is checked as
+the records it stands for would be (every template against the kind's schema, every float
+finite), and decodes to a :class:`columns.Table`.
 """
 
 from __future__ import annotations
 
+import base64
+import binascii
 from collections.abc import Iterable
 from typing import Any
 
-from flowform_protocol import codec
+from flowform_protocol import codec, topics
 from flowform_protocol.codec import MessageError
+from flowform_protocol.columns import Shape, Table, decode_table
 from flowform_protocol.topics import kind_of
 
 Record = tuple[str, bytes]
-Checked = tuple[str, bytes, dict[str, Any]]
+#: (topic, message bytes, message): for a columns record the columns message and its Table
+Checked = tuple[str, bytes, "dict[str, Any] | Table"]
+
+#: Any robot index: the receiver checks a record's robots against the ones it expects.
+_ANY_ROBOT = range(1, 1 << 31)
+#: Parsed second lines of the columns records received, per kind (columns.decode's ``shapes``).
+_SHAPES: dict[str, dict[tuple[bool, bytes], Shape]] = {kind: {} for kind in topics.COLUMNS.values()}
+
+
+def columns_record(table: Table) -> Record:
+    """A table as one columns record; MessageError for a float that is not finite."""
+    try:
+        data = table.encode()
+    except ValueError as exc:
+        raise MessageError(f"{table.kind} columns: {exc}") from None
+    return topics.spec_columns_topic(table.kind), base64.b64encode(data)
+
+
+def record(topic: str, payload: dict[str, Any] | Table) -> Record:
+    """The record of a message (or of a table: :func:`columns_record`); MessageError for a
+    number that is not finite."""
+    return columns_record(payload) if isinstance(payload, Table) else (topic, codec.encode(payload))
+
+
+def header(payload: dict[str, Any] | Table) -> dict[str, Any]:
+    """A checked message's fields, or a table's ``run_id`` and ``tick``."""
+    return payload.common if isinstance(payload, Table) else payload
+
+
+def messages_of(checked: Iterable[Checked]) -> list[tuple[str, dict[str, Any]]]:
+    """(topic, message) of every message of checked records, a columns record's robot by robot."""
+    out: list[tuple[str, dict[str, Any]]] = []
+    for topic, _, payload in checked:
+        if isinstance(payload, Table):
+            out += payload.records()
+        else:
+            out.append((topic, payload))
+    return out
 
 
 def encode(records: Iterable[Record]) -> bytes:
@@ -35,11 +83,25 @@ def decode(frame: bytes) -> list[Record]:
             raise MessageError(f"frame: record {number} has no '<topic> <json>' form")
         try:
             name = topic.decode()
-            kind_of(name)
+            if name not in topics.COLUMNS:
+                kind_of(name)
         except (UnicodeDecodeError, ValueError):
             raise MessageError(f"frame: record {number}: unknown topic {topic[:60]!r}") from None
         records.append((name, data))
     return records
+
+
+def tick_of(record: Record) -> int | None:
+    """The tick a record says it is of (a columns record's first line), unchecked; None if it
+    does not say; MessageError if it does not decode."""
+    topic, data = record
+    if topic in topics.COLUMNS:
+        try:
+            data = base64.b64decode(data, validate=True).partition(b"\n")[0]
+        except binascii.Error:
+            raise MessageError(f"{topic}: not base64") from None
+    tick = codec.decode(data).get("tick")
+    return tick if type(tick) is int else None
 
 
 def decode_checked(frame: bytes) -> list[Checked]:
@@ -49,5 +111,32 @@ def decode_checked(frame: bytes) -> list[Checked]:
 
 
 def check(records: list[Record]) -> list[Checked]:
-    """decode_checked of a frame already split into its records (decode)."""
-    return [(topic, data, codec.check(kind_of(topic), codec.decode(data))) for topic, data in records]
+    """decode_checked of a frame already split into its records (decode).  A frame may not
+    hold a robot's message of one kind twice (as a record and in a columns record, or in
+    two columns records)."""
+    out: list[Checked] = []
+    tables: dict[str, Table] = {}
+    for topic, data in records:
+        kind = topics.COLUMNS.get(topic)
+        if kind is None:
+            out.append((topic, data, codec.check(kind_of(topic), codec.decode(data))))
+            continue
+        if kind in tables:
+            raise MessageError(f"{topic} twice in one frame")
+        try:
+            raw = base64.b64decode(data, validate=True)
+        except binascii.Error:
+            raise MessageError(f"{topic}: not base64") from None
+        try:
+            table = tables[kind] = decode_table(raw, kind, _ANY_ROBOT, _SHAPES[kind])
+        except MessageError as exc:
+            raise MessageError(f"{topic}: {exc}") from None
+        if not table.robots or not table.common:
+            raise MessageError(f"{topic}: no records, or no run_id and tick")
+        out.append((topic, raw, table))
+    if tables:
+        for topic, *_ in out:
+            table = tables.get(kind_of(topic)) if topic not in topics.COLUMNS else None
+            if table is not None and topics.robot_of(topic) in table.robots:
+                raise MessageError(f"{topic} twice in one frame (also in its columns record)")
+    return out

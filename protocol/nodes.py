@@ -421,7 +421,7 @@ class FollowerGroupNode:
                 return None
             relinked = {r: leaders[j] for r, j in enumerate(present) if leaders[j] != self.robots[j] - 1}
             lead_index = lead_index[present]
-        if bearings.column("leader") != relinked:
+        if bearings.flags("leader") != relinked:
             return None
         lead = lead_commands[lead_index]
         if np.isnan(lead).any():
@@ -436,6 +436,38 @@ class FollowerGroupNode:
                     near[r] = _proximity(message)
         return self.batch.step_rows(present, measured, lead, near, k)
 
+    def step_input_tables(self, k: int, bearings: columns.Table, last_commands: columns.Table | None,
+                          messages: dict[str, dict[str, Any]]) -> BatchOutput:
+        """The batch's outputs of tick k for the members in ``bearings`` (the tick's bearings
+        of this group's members in the run), given the commands of tick k-1 (a table holding
+        at least the members' leaders', None at k = 0) and the tick's other records by topic
+        (formation, proximity): :meth:`step_tables`, or on a tick it declines, the members'
+        frames made of the tables' records (:meth:`step_frames`)."""
+        top = max([self.robots[-1], *(last_commands.robots if last_commands is not None else ())])
+        lead_commands = np.full((top + 1, 2), np.nan)
+        if last_commands is not None:
+            lead_commands[last_commands.robots] = np.column_stack([last_commands.column("v"),
+                                                                   last_commands.column("omega")])
+        out = self.step_tables(k, bearings, lead_commands, messages)
+        if out is not None:
+            return out
+        frame = {**messages, **dict(bearings.records()), **dict(last_commands.records() if last_commands else ())}
+        stepped = self.step_frames([frame if node._bearing in frame else None for node in self.nodes])
+        return stepped[1] if stepped is not None else BatchOutput.empty()
+
+    def on_tables(self, k: int, bearings: columns.Table, last_commands: columns.Table | None,
+                  messages: dict[str, dict[str, Any]]) -> list[tuple[str, columns.Table]]:
+        """The group's outputs of tick k as its commands and estimates tables
+        (:meth:`step_input_tables`); MessageError for a bearing of a robot not in the group."""
+        if not set(bearings.robots) <= set(self.robots):
+            raise MessageError(f"bearings of robots outside the group {topics.group_stream(self.robots)}")
+        out = self.step_input_tables(k, bearings, last_commands, messages)
+        robots, run_id = [self.robots[j] for j in out.rows], self.nodes[0].run_id
+        if not robots:
+            return []
+        return [(topics.COMMANDS, command_table(run_id, k, None, robots, out)),
+                (topics.ESTIMATES, estimate_table(out, robots, run_id, k))]
+
     def on_frames(self, frames: list[dict[str, dict[str, Any]] | None]) -> list[list[Message] | None]:
         """One output frame per follower for one input frame per follower (in ``robots`` order);
         a follower without a frame (lost, in replay) is not stepped and gets None."""
@@ -449,8 +481,20 @@ class FollowerGroupNode:
             frames_out[j] = frame
         return frames_out
 
-    def on_inputs(self, messages: dict[str, dict[str, Any]]) -> list[Message]:
+    def on_inputs(self, messages: dict[str, Any]) -> list[Message] | list[tuple[str, columns.Table]]:
         """The group's output frame (every follower's records, robot order) for its input frame;
-        a member without a bearing in it (not in the run yet) is not stepped."""
+        a member without a bearing in it (not in the run yet) is not stepped.  An input frame
+        with the bearings as a table (topics.BEARINGS, a columns record) gets the outputs as
+        tables (:meth:`on_tables`)."""
+        bearings = messages.get(topics.BEARINGS)
+        if bearings is not None:
+            others = {topic: m for topic, m in messages.items() if topic not in topics.COLUMNS}
+            last = messages.get(topics.COMMANDS)
+            if set(messages) - set(others) - {topics.BEARINGS, topics.COMMANDS}:
+                raise MessageError("a group's input frame holds only bearings and commands as columns")
+            if last is not None and last.common["tick"] != bearings.common["tick"] - 1:
+                raise MessageError(f"tick {bearings.common['tick']} needs the commands of tick "
+                                   f"{bearings.common['tick'] - 1}")
+            return self.on_tables(bearings.common["tick"], bearings, last, others)
         frames = [messages if node._bearing in messages else None for node in self.nodes]
         return [m for out in self.on_frames(frames) if out is not None for m in out]

@@ -41,7 +41,7 @@ from zstandard import ZstdError
 
 from flowform import limits
 from flowform.scenario import ScenarioError, scenario_from_dict
-from flowform_protocol import codec, columns, topics
+from flowform_protocol import codec, columns, frames, topics
 from flowform_protocol.spec import TABLE, robots_of
 
 LIBRARY = "flowform"
@@ -84,10 +84,14 @@ class RecordingWriter:
                          for name, kind, packed in channels}
         # the topic of every message -> (its channel, its index if the channel holds columns, else None)
         self.packed = {self.channels[name] for name, _, packed in channels if packed}
+        # the indices each columns channel holds (a columns record of others is refused)
+        self.indices = {self.channels[topics.spec_columns_topic(kind)]: set() for _, kind, packed in channels if packed}
         self.route: dict[str, tuple[int, int | None]] = {}
         for name, kind in topics.channel_topics(self.n, moving):
             packed = topics.spec_columns_topic(kind)
             self.route[name] = (self.channels[packed], topics.robot_of(name)) if packed else (self.channels[name], None)
+            if packed:
+                self.indices[self.channels[packed]].add(topics.robot_of(name))
         text = scenario_json(scenario_dict)
         self._writer.add_metadata("scenario", {"json": text})
         self._writer.add_metadata("run", {"run_id": run_id, "n_robots": str(self.n), "tc": repr(tc)})
@@ -113,14 +117,25 @@ class RecordingWriter:
             buckets[channel] = data
         self._write(tick, buckets)
 
-    def write_encoded(self, tick: int, messages: list[tuple[str, bytes, dict[str, Any]]]) -> None:
+    def write_encoded(self, tick: int, messages: list[frames.Checked]) -> None:
         """As :meth:`write_tick` for messages already encoded and decoded (the logger's bus
-        samples): the JSON channels get the bytes as received."""
-        buckets: dict[int, list[Any]] = defaultdict(list)
+        samples, frames.Checked): the JSON channels get the bytes as received, and so do the
+        columns channels given as a columns record.  ValueError for a columns record of a
+        channel the run does not have or also given as messages (nothing is written then)."""
+        buckets: dict[int, Any] = defaultdict(list)
         route = self.route
+        packed = []
         for topic, data, payload in messages:
+            if isinstance(payload, columns.Table):
+                packed.append((topic, data, payload))
+                continue
             channel, index = route[topic]
             buckets[channel].append((index, payload) if index is not None else data)
+        for topic, data, table in packed:
+            channel = self.channels.get(topic)
+            if channel not in self.packed or buckets.get(channel) or not set(table.robots) <= self.indices[channel]:
+                raise ValueError(f"{topic}: not a columns channel of this run, or also given as messages")
+            buckets[channel] = data
         self._write(tick, buckets)
 
     def _write(self, tick: int, buckets: dict[int, list[Any]]) -> None:

@@ -189,6 +189,11 @@ def spec_columns_topic(kind: str) -> str | None:
     return columns_topic(_SPEC[kind]) if in_columns(_SPEC[kind]) else None
 
 
+#: The columns channels of the per-robot kinds of every tick (also the topics of their
+#: columns records on the bus, protocol/frames.py).
+POSES, BEARINGS, COMMANDS, ESTIMATES = (columns_topic(_SPEC[kind]) for kind in ("pose", "bearing", "cmd", "estimate"))
+
+
 def _pattern(spec: MessageSpec) -> str:
     return "^" + re.escape(spec.topic).replace(re.escape("{i}"), r"(?P<i>\d+)") + "$"
 

@@ -60,9 +60,10 @@ def shutdown_problem(value: str, last_tick: int) -> str | None:
 
 
 def decoded_records(item: Inbound, service: str) -> list[tuple[str, dict]]:
-    """The (topic, message) records of a frame, each checked against its schema."""
+    """The (topic, message) records of a frame, each checked against its schema (a columns
+    record's robot by robot)."""
     try:
-        return [(topic, message) for topic, _, message in frames.decode_checked(item.data)]
+        return frames.messages_of(frames.decode_checked(item.data))
     except MessageError as exc:
         raise ServiceError(f"{service}: bad message on {item.topic}: {exc}") from None
 
@@ -104,7 +105,7 @@ def run_agent(bus: Bus, node: LeaderNode | FollowerNode | FollowerGroupNode, tim
                 rejects.add(item.topic, f"not a whole input frame: {exc}", last_tick)
                 continue
             try:  # a non-finite output is this service's own fault, named, and never sent
-                frame = [(topic, codec.encode(payload)) for topic, payload in out]
+                frame = [frames.record(topic, payload) for topic, payload in out]
             except MessageError as exc:
                 raise ServiceError(f"{bus.service}: tick {tick}: {exc}") from None
             bus.publish_frame(out_stream, frame)
@@ -124,9 +125,10 @@ def input_frame_of(item: Inbound, run_id: str) -> tuple[int, dict[str, dict]] | 
         return str(exc)
     if not records:
         return "an empty frame"
-    if any(payload["run_id"] != run_id for _, _, payload in records):
+    heads = [frames.header(payload) for _, _, payload in records]
+    if any(head["run_id"] != run_id for head in heads):
         return f"a message of another run than '{run_id}'"
     messages = {topic: payload for topic, _, payload in records}
     if len(messages) < len(records):
         return "a topic twice in one frame"
-    return max(payload["tick"] for _, _, payload in records), messages
+    return max(head["tick"] for head in heads), messages

@@ -3,8 +3,9 @@
     python -m flowform_services.logger --out FILE.mcap [--connect tcp/127.0.0.1:7447] [--run-id ID]
 
 Each /world/log frame is one whole tick: every message of it (clock, poses, bearings, the
-robots' commands and estimates as they sent them, plan, events), in canonical order, written
-as received, so the recording equals the in-process one byte for byte.  Chunks are flushed
+robots' commands and estimates, plan, events), the per-robot kinds as columns records
+(protocol/frames.py), written as received, so the recording equals the in-process one byte
+for byte.  Chunks are flushed
 every second of sim time (RecordingWriter); on a fault or an interruption the file is closed,
 so it stays readable up to the last tick received.
 """
@@ -63,8 +64,9 @@ class LogStream:
             checked = frames.decode_checked(frame)
         except MessageError as exc:
             return self.rejects.add(topics.WORLD_LOG, str(exc), tick)
-        ticks = {payload["tick"] for _, _, payload in checked}
-        if len(ticks) != 1 or (self.run_id is not None and any(p["run_id"] != self.run_id for _, _, p in checked)):
+        heads = [frames.header(payload) for _, _, payload in checked]
+        ticks = {head["tick"] for head in heads}
+        if len(ticks) != 1 or (self.run_id is not None and any(h["run_id"] != self.run_id for h in heads)):
             return self.rejects.add(topics.WORLD_LOG, f"messages of ticks {sorted(ticks)[:4]} or of another run "
                                     "in one frame", tick)
         got = ticks.pop()
@@ -78,9 +80,12 @@ class LogStream:
             if topic == topics.EVENTS and payload["kind"] in topics.END_KINDS:
                 self.end_tick = tick
                 self.faulted = payload["kind"] == "fault"
-        self.writer.write_encoded(tick, checked)
+        try:  # a columns record for a channel the run does not have: refused, not a crash
+            self.writer.write_encoded(tick, checked)
+        except ValueError as exc:
+            return self.rejects.add(topics.WORLD_LOG, str(exc), tick)
         if self.view is not None:
-            self.view.tick(tick, [(topic, payload) for topic, _, payload in checked])
+            self.view.tick(tick, frames.messages_of(checked))
         self.next_tick = tick + 1
         self.last_frame = frame
         return None

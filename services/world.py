@@ -28,10 +28,14 @@ import threading
 import time
 from urllib.parse import unquote
 
+import numpy as np
+
+from flowform.navigation import Status
 from flowform.preflight import require_reachable
 from flowform.scenario import ScenarioError, load_scenario, parse_setpoints
 from flowform_protocol import codec, frames, topics
 from flowform_protocol.codec import MessageError
+from flowform_protocol.columns import Table, concat, table_of
 from flowform_protocol.nodes import WorldNode, input_frame
 from flowform_protocol.recording import scenario_json
 from flowform_services.args import OneLineParser, fail
@@ -43,34 +47,45 @@ SERVICE = "world"
 
 
 def check_output_frame(frame: bytes, robot: int, tick: int, allowed: set[str], run_id: str | None = None
-                       ) -> tuple[list[frames.Record], dict]:
-    """The records of robot ``robot``'s output frame of ``tick`` and its command payload.
+                       ) -> tuple[list[frames.Checked], dict]:
+    """The checked records of robot ``robot``'s output frame of ``tick`` and its command payload.
 
     MessageError unless every record matches its schema, is one of ``allowed``, belongs to
     ``tick`` (and to ``run_id`` if given) and appears once, and the frame holds the robot's cmd."""
     return _check_records(frames.decode_checked(frame), robot, tick, allowed, run_id)
 
 
-def _check_group(checked: list[frames.Checked], robots: list[int], tick: int, outputs_of: dict[int, set[str]],
-                 run_id: str | None = None) -> tuple[list[frames.Record], dict[int, dict]]:
-    """The records of a follower group's output frame of ``tick`` (its records, checked:
-    frames.check) and each member's command: the frame is the members' output frames one
-    after another, each checked as :func:`check_output_frame` checks a robot's own."""
-    by_robot: dict[int, list[frames.Checked]] = {i: [] for i in robots}
-    for record in checked:
-        robot = topics.robot_of(record[0])
-        if robot not in by_robot:
-            raise MessageError(f"{record[0]} is not an output of the group {topics.group_stream(robots)}")
-        by_robot[robot].append(record)
-    records, commands = [], {}
-    for i in robots:
-        part, commands[i] = _check_records(by_robot[i], i, tick, outputs_of[i], run_id)
-        records += part
-    return records, commands
+def _check_group(checked: list[frames.Checked], robots: list[int], tick: int, run_id: str | None = None
+                 ) -> tuple[Table, Table | None]:
+    """The commands and estimates tables of a follower group's output frame of ``tick`` (its
+    records, checked: frames.check) whose members ``robots`` are in the run: two columns
+    records (protocol/frames.py), the commands of exactly those robots, estimates of some of
+    them, of ``tick`` (and ``run_id`` if given)."""
+    tables: dict[str, Table] = {}
+    stream = topics.group_stream(robots) if robots else "(none)"
+    for topic, _, payload in checked:
+        if not isinstance(payload, Table) or topic not in (topics.COMMANDS, topics.ESTIMATES):
+            raise MessageError(f"{topic} is not an output of the group {stream} (its members' cmd and estimate "
+                               "come as columns records)")
+        head = payload.common
+        if head["tick"] != tick:
+            raise MessageError(f"{topic}: tick {head['tick']}, expected {tick}")
+        if run_id is not None and head["run_id"] != run_id:
+            raise MessageError(f"{topic}: run id '{str(head['run_id'])[:40]}', expected '{run_id}'")
+        tables[topic] = payload
+    command = tables.get(topics.COMMANDS)
+    if command is None:
+        raise MessageError(f"no {topics.COMMANDS} in the frame")
+    if command.robots != robots:
+        raise MessageError(f"{topics.COMMANDS}: commands of robots {command.robots[:8]}, expected {robots[:8]}")
+    estimate = tables.get(topics.ESTIMATES)
+    if estimate is not None and not set(estimate.robots) <= set(robots):
+        raise MessageError(f"{topics.ESTIMATES}: estimates of robots outside the group {stream}")
+    return command, estimate
 
 
 def _check_records(checked: list[frames.Checked], robot: int, tick: int, allowed: set[str],
-                   run_id: str | None = None) -> tuple[list[frames.Record], dict]:
+                   run_id: str | None = None) -> tuple[list[frames.Checked], dict]:
     seen: set[str] = set()
     command = None
     for topic, _, payload in checked:
@@ -87,7 +102,7 @@ def _check_records(checked: list[frames.Checked], robot: int, tick: int, allowed
             command = payload
     if command is None:
         raise MessageError(f"no {topics.cmd(robot)} in the frame")
-    return [(topic, data) for topic, data, _ in checked], command
+    return checked, command
 
 
 #: Seconds the world waits, once every seat is taken by a replica that claimed it, for a
@@ -124,7 +139,12 @@ class WorldService:
         self.moving = topics.moving_obstacles(scenario.data)
         self.rank = topics.topic_rank(self.n, self.moving)
         self.outputs_of = {i: set(topics.outputs_of(i)) for i in range(1, self.n + 1)}
-        self.partial: list[tuple[str, bytes]] = []  # the records of the tick in progress ...
+        # what the tick in progress has so far, for its world/log frame: records (the world's
+        # own, a robot's plan), per-robot records by kind (a single robot's cmd and estimate),
+        # and tables by columns topic (the world's poses and bearings, a group's outputs) ...
+        self.partial: list[tuple[str, bytes]] = []
+        self.partial_rows: dict[str, list[tuple[int, dict, bytes]]] = {"cmd": [], "estimate": []}
+        self.partial_tables: dict[str, list[Table]] = {}
         self.partial_tick = -1  # ... which is this tick
         self.logged_through = -1  # the last tick published on /world/log
         self.rejects = Rejects(SERVICE)
@@ -319,7 +339,8 @@ class WorldService:
         tc = self.scenario.tc
         start = time.perf_counter()
         last_progress = 0.0
-        previous: dict[str, bytes] = {}  # every record of the last tick, as sent
+        previous: dict[str, bytes] = {}  # the records of the last tick, as sent (not in tables)
+        last_commands: Table | None = None  # every robot's command of the last tick
         while not node.done:
             k = node.tick
             if self.args.realtime:
@@ -328,45 +349,108 @@ class WorldService:
                 if now < due:
                     time.sleep(due - now)
                 self.lateness.append(max(0.0, time.perf_counter() - due))
-            own = [(topic, codec.encode(payload)) for topic, payload in node.start_tick()]
+            messages, poses, bearings = node.start_tick_tables()
+            own = [(topic, codec.encode(payload)) for topic, payload in messages]
             self.partial, self.partial_tick = list(own), k
+            self.partial_rows = {"cmd": [], "estimate": []}
+            self.partial_tables = {topics.POSES: [poses], topics.BEARINGS: [bearings] if bearings.robots else []}
             current = dict(own)
             absent = node.world.lost | node.world.waiting
-            for robots in list(self.hosts.values()):  # a group's frame: its members' input frames one after another
-                if all(robot in absent for robot in robots):
+            for robots in list(self.hosts.values()):
+                present = [robot for robot in robots if robot not in absent]
+                if not present:
                     continue
-                bus.publish_frame(topics.robot_input(topics.group_stream(robots)),
-                                  [r for robot in robots if robot not in absent
-                                           for r in input_frame(robot, current, previous, self.moving,
-                                                                node.leader_of(robot)).items()])
-            commands = self._collect_outputs(k)
+                frame = (self._group_input(present, current, bearings, last_commands) if len(robots) > 1 else
+                         self._robot_input(present[0], current, poses, bearings, previous, last_commands))
+                bus.publish_frame(topics.robot_input(topics.group_stream(robots)), frame)
+            self._collect_outputs(k)
+            commands = self._table("cmd")
             previous = dict(self.partial)
-            events = [(topic, codec.encode(payload)) for topic, payload in node.finish_tick(commands)]
-            bus.publish_frame(topics.WORLD_LOG, self._canonical(self.partial + events))
+            previous.update((topics.cmd(robot), data) for robot, _, data in self.partial_rows["cmd"])  # as sent
+            last_commands = commands
+            vw = np.zeros((self.n, 2))
+            overridden: set[int] = set()
+            status = Status.RUNNING
+            if commands is not None:
+                vw[np.array(commands.robots) - 1] = np.column_stack([commands.column("v"), commands.column("omega")])
+                overridden = {commands.robots[r] for r in commands.flags("safety")}
+                if commands.robots[0] == 1:
+                    status = Status(commands.flags("status").get(0, "running"))
+            events = [(topic, codec.encode(payload)) for topic, payload in node.finish_tick_arrays(vw, overridden,
+                                                                                                     status)]
+            bus.publish_frame(topics.WORLD_LOG, self._log_frame(events))
             self.logged_through = k
             if self.args.progress and time.perf_counter() - last_progress > 0.25:
                 last_progress = time.perf_counter()
                 print(json.dumps({"tick": k, "t": k * tc, "wall": last_progress - start}), flush=True)
         self.wall = time.perf_counter() - start
 
+    def _robot_input(self, robot: int, current: dict[str, bytes], poses: Table, bearings: Table,
+                     previous: dict[str, bytes], last_commands: Table | None) -> list[frames.Record]:
+        """A robot's own input frame (nodes.input_frame): its records one by one, a message
+        from a table (its pose, its bearing, a group member's command) made for it here."""
+        own: dict[str, bytes] = {}
+        if robot == 1:
+            own[topics.pose(1)] = codec.encode(poses.row(0))
+        elif robot in bearings.robots:
+            own[topics.bearing(robot)] = codec.encode(bearings.row(bearings.robots.index(robot)))
+        leader = self.node.leader_of(robot)
+        if leader is not None and topics.cmd(leader) not in previous and last_commands is not None \
+                and leader in last_commands.robots:
+            row = last_commands.row(last_commands.robots.index(leader))
+            previous = {**previous, topics.cmd(leader): codec.encode(row)}
+        return list(input_frame(robot, {**current, **own}, previous, self.moving, leader).items())
+
+    def _group_input(self, present: list[int], current: dict[str, bytes], bearings: Table,
+                     last_commands: Table | None) -> list[frames.Record]:
+        """A follower group's input frame: its members' bearings and their leaders' commands of
+        the last tick as two columns records, and the tick's formation and proximity records."""
+        out = [(topic, current[topic]) for topic in (topics.FORMATION, *map(lambda i: topics.topic("proximity", i),
+                                                                            present)) if topic in current]
+        row_of = {robot: r for r, robot in enumerate(bearings.robots)}
+        out.append(frames.columns_record(bearings.take([row_of[i] for i in present if i in row_of])))
+        if last_commands is not None:
+            row_of = {robot: r for r, robot in enumerate(last_commands.robots)}
+            leaders = sorted({self.node.leader_of(i) for i in present} & set(row_of))
+            if leaders:
+                out.append(frames.columns_record(last_commands.take([row_of[i] for i in leaders])))
+        return out
+
+    def _table(self, kind: str) -> Table | None:
+        """This tick's table of ``kind`` so far (commands, estimates): the groups' tables and the
+        single robots' records, in robot order; None if it has none."""
+        topic = topics.spec_columns_topic(kind)
+        parts = list(self.partial_tables.get(topic, []))
+        rows = sorted((robot, payload) for robot, payload, _ in self.partial_rows.get(kind, []))
+        if rows:
+            parts.append(table_of(kind, rows))
+        return concat(parts) if parts else None
+
+    def _log_frame(self, events: list[tuple[str, bytes]]) -> list[frames.Record]:
+        """The world/log frame of the tick in progress with ``events``: its records in canonical
+        order, then a columns record per per-robot kind."""
+        tables = [self._table(kind) for kind in ("pose", "bearing", "cmd", "estimate")]
+        return self._canonical(self.partial + events) + [frames.columns_record(t) for t in tables if t is not None]
+
     def _canonical(self, records: list[tuple[str, bytes]]) -> list[tuple[str, bytes]]:
         rank = self.rank
         return sorted(records, key=lambda r: rank[r[0]])
 
-    def _collect_outputs(self, k: int) -> dict[int, dict]:
-        """Wait for the output frame of tick k of every robot; check and keep its records.
+    def _collect_outputs(self, k: int) -> None:
+        """Wait for the output frame of tick k of every robot; check and keep its records and
+        tables (the tick's partial_*).
 
         A frame the protocol can tell is not the robot's (services/rejects.py) is refused and
         the wait goes on; a second, different well-formed frame for tick k (or for tick k-1,
         arriving late) is a fault: one of the two is forged."""
-        commands: dict[int, dict] = {}
+        answered: set[int] = set()
         deadline = time.monotonic() + self.args.tick_timeout
         lost = self.node.world.lost  # grows when a follower is lost meanwhile
         due = [i for i in range(1, self.n + 1) if i not in self.node.world.waiting]  # joins wait for a tick boundary
-        while any(i not in commands and i not in lost for i in due):
+        while any(i not in answered and i not in lost for i in due):
             item = self._next(deadline - time.monotonic())
             if item is None:
-                missing = [i for i in due if i not in commands and i not in lost]
+                missing = [i for i in due if i not in answered and i not in lost]
                 if self.relinks and k > 0 and 1 not in missing:
                     self.node.lose(missing, f"no command within {self.args.tick_timeout:g} s")
                     break
@@ -388,28 +472,34 @@ class WorldService:
             if framed is None:
                 continue
             tick, split = framed
-            second = tick == k - 1 or any(r in commands for r in robots)  # a tick already taken from this key
+            second = tick == k - 1 or any(r in answered for r in robots)  # a tick already taken from this key
             if second and self.accepted[0 if tick == k else 1].get(item.topic) == item.data:
                 self.rejects.add(item.topic, f"a copy of the frame of tick {tick} already taken", k)
                 continue
             try:  # the content first: it names the field that is wrong
                 checked = frames.check(split)
                 if len(robots) == 1:
-                    records, command = _check_records(checked, robots[0], tick, self.outputs_of[robots[0]], self.run_id)
-                    got = {robots[0]: command}
+                    records, _ = _check_records(checked, robots[0], tick, self.outputs_of[robots[0]], self.run_id)
+                    tables: tuple[Table | None, ...] = ()
                 else:  # its members in the run (one may still wait for a clear spawn)
-                    records, got = _check_group(checked, [r for r in robots if r in due], tick, self.outputs_of,
-                                                self.run_id)
+                    records, tables = [], _check_group(checked, [r for r in robots if r in due], tick, self.run_id)
             except MessageError as exc:
                 self.rejects.add(item.topic, str(exc), k)
                 continue
             if second:
                 raise ServiceError(conflict("world", item.topic, tick))
-            commands.update(got)
+            answered.update(robots)
             self.accepted[0][item.topic] = item.data
-            self.partial += records
+            for topic, data, payload in records:
+                kind = topics.kind_of(topic)
+                if kind in self.partial_rows:
+                    self.partial_rows[kind].append((topics.robot_of(topic), payload, data))
+                else:
+                    self.partial.append((topic, data))
+            for topic, table in zip((topics.COMMANDS, topics.ESTIMATES), tables, strict=False):
+                if table is not None:
+                    self.partial_tables.setdefault(topic, []).append(table)
         self.accepted = ({}, self.accepted[0])
-        return commands
 
     def _frame_tick(self, item: Inbound, k: int) -> tuple[int, list[frames.Record]] | None:
         """The tick of an output frame (its first record's) and its records, or None (refused)
@@ -417,7 +507,7 @@ class WorldService:
         world holds its frame of every earlier tick)."""
         try:
             records = frames.decode(item.data)
-            tick = codec.decode(records[0][1]).get("tick")
+            tick = frames.tick_of(records[0])
         except (MessageError, IndexError):
             tick = None
         if type(tick) is not int:
@@ -471,9 +561,10 @@ class WorldService:
         try:
             self._await_logger(message)
             tick = self.logged_through + 1
-            records = self.partial if self.partial_tick == tick else []
+            if self.partial_tick != tick:
+                self.partial, self.partial_rows, self.partial_tables = [], {}, {}
             topic, payload = self.node.event("error", "fault", message, tick=tick)
-            self.bus.publish_frame(topics.WORLD_LOG, self._canonical(records + [(topic, codec.encode(payload))]))
+            self.bus.publish_frame(topics.WORLD_LOG, self._log_frame([(topic, codec.encode(payload))]))
             self.logged_through = tick
             self.finish(False, message)
         except Exception as exc:  # the run is already failing: say so, do not mask the first error

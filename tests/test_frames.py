@@ -81,7 +81,7 @@ def test_the_world_accepts_a_well_formed_output_frame_as_sent():
 
     records = [_cmd(4), _estimate(4)]
     got, command = check_output_frame(frames.encode(records), 2, 4, ALLOWED)
-    assert got == records and command["v"] == 0.5
+    assert [(topic, data) for topic, data, _ in got] == records and command["v"] == 0.5
 
 
 @pytest.mark.parametrize(("records", "names"), [
