@@ -468,7 +468,40 @@ def decode_table(data: bytes, kind: str, robots_allowed: Collection[int],
     a field on only some records is an optional float (NaN elsewhere) or, if not a float, a
     dict field.  MessageError also for a field that is a float on some records and not on
     others, or a list of floats on only some (no message of the protocol does either)."""
-    common, (robots, parts, _), floats = _parse(data, kind, robots_allowed, shapes)
+    common, shape, floats = _parse(data, kind, robots_allowed, shapes)
+    entry = _LAYOUTS.get(id(shape))
+    if entry is None or entry[0] is not shape or entry[1] != kind:
+        if len(_LAYOUTS) > 256:
+            _LAYOUTS.clear()
+        entry = _LAYOUTS[id(shape)] = (shape, kind, _layout(shape, kind))  # holds shape: its id stays its own
+    robots, order, optional, fills, sparse, whole = entry[2]
+    m = len(robots)
+    arrays: dict[str, np.ndarray] = {}
+    if whole:  # one template, every field on every record: views of the floats
+        for name, width, at, _ in fills:
+            arrays[name] = floats[at:at + m] if width == 0 else floats[at:at + width * m].reshape(width, m).T
+    else:
+        for name, width, at, rows in fills:
+            column = arrays.get(name)
+            if column is None:
+                column = arrays[name] = np.full((m, width) if width else m, np.nan)
+            count = len(rows)
+            part = floats[at:at + (width or 1) * count]
+            column[rows] = part if width == 0 else part.reshape(width, count).T
+    fields = [(name, arrays[name] if name in arrays else {r: copy.deepcopy(v) if isinstance(v, (list, dict)) else v
+                                                         for r, v in sparse[name].items()}) for name in order]
+    return Table(kind, list(robots), common, fields, optional)
+
+
+#: decode_table's layout of each parsed shape lately seen, by the shape's id (with the shape).
+_LAYOUTS: dict[int, tuple[Shape, str, tuple]] = {}
+
+
+def _layout(shape: Shape, kind: str) -> tuple:
+    """How decode_table fills a table from the floats of a shape: (robots, field order,
+    optional floats, [(field, width, first float, rows)], the dict fields' values by record,
+    whether one template holds every field of every record); MessageError as decode_table."""
+    robots, parts, _ = shape
     m = len(robots)
     row_of = {robot: r for r, robot in enumerate(robots)}
     widths: dict[str, set[int | None]] = {}  # field -> its widths over the templates (None: a constant)
@@ -478,9 +511,8 @@ def decode_table(data: bytes, kind: str, robots_allowed: Collection[int],
     order = [name for name in BY_KIND[kind]._FIELDS if name in widths]
     if len(order) < len(widths):
         raise MessageError(f"columns: a template has a field that is not a {kind} field")
-    arrays: dict[str, np.ndarray] = {}
-    sparse: dict[str, dict[int, Any]] = {}
     optional = []
+    sparse: dict[str, dict[int, Any]] = {}
     for name in order:
         kinds = widths[name]
         if kinds == {None}:
@@ -494,26 +526,23 @@ def decode_table(data: bytes, kind: str, robots_allowed: Collection[int],
             if present < m and width:
                 raise MessageError(f"columns: the list of floats '{name}' is on some records only")
             optional.append(name)
-        arrays[name] = np.full((m, width) if width else m, np.nan)
+    fills = []
     for template, slots, members, at in parts:
-        rows = [row_of[robot] for robot in members]
-        count = len(rows)
+        rows = np.array([row_of[robot] for robot in members], dtype=np.intp)
         for name, width in slots:
             if width is None:
-                value = template[name]
-                sparse[name].update((r, copy.deepcopy(value) if isinstance(value, (list, dict)) else value)
-                                    for r in rows)
-            elif width == 0:
-                arrays[name][rows] = floats[at:at + count]
-                at += count
+                sparse[name].update((int(r), template[name]) for r in rows)
             else:
-                arrays[name][rows] = floats[at:at + width * count].reshape(width, count).T
-                at += width * count
-    fields = [(name, arrays[name] if name in arrays else sparse[name]) for name in order]
-    try:
-        return Table(kind, list(robots), common, fields, tuple(optional))
-    except ValueError as exc:  # e.g. a float field given as a constant on every record
+                fills.append((name, width, at, rows))
+                at += (width or 1) * len(rows)
+    whole = len(parts) == 1 and not sparse and len(fills) == len(order)
+    layout = (list(robots), order, tuple(optional), fills, sparse, whole)
+    try:  # the table's rules (e.g. a float field given as a constant on every record): checked once
+        Table(kind, list(robots), {}, [(name, np.zeros(0) if name not in sparse else {}) for name in order],
+              tuple(optional))
+    except ValueError as exc:
         raise MessageError(f"columns: {exc}") from None
+    return layout
 
 
 @functools.cache

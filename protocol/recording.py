@@ -45,7 +45,10 @@ from flowform_protocol import codec, columns, frames, topics
 from flowform_protocol.spec import TABLE, robots_of
 
 LIBRARY = "flowform"
-CHUNK_SIZE = 4 * 1024 * 1024  # bytes; chunks normally close on the sim-time schedule first
+#: bytes: a chunk closes at this size or every second of sim time, whichever comes first; small
+#: enough that compressing one (about 1.7 ms) is no spike in a 100-robot run's tick (4 MiB: 10 ms
+#: once a second), for 0.3 % more bytes
+CHUNK_SIZE = 256 * 1024
 #: Chunk, attachment and metadata indexes, no per-message index: a message index costs 16
 #: uncompressed bytes a message (about a third of a 100-robot recording), and every reader
 #: of ours reads chunks in order; a chunk's index still gives its time range.
@@ -120,8 +123,9 @@ class RecordingWriter:
     def write_encoded(self, tick: int, messages: list[frames.Checked]) -> None:
         """As :meth:`write_tick` for messages already encoded and decoded (the logger's bus
         samples, frames.Checked): the JSON channels get the bytes as received, and so do the
-        columns channels given as a columns record.  ValueError for a columns record of a
-        channel the run does not have or also given as messages (nothing is written then)."""
+        columns channels given as a columns record.  ValueError for a message of a channel the
+        run does not have (a robot it has not), or a columns record whose channel is also
+        given as messages (nothing is written then)."""
         buckets: dict[int, Any] = defaultdict(list)
         route = self.route
         packed = []
@@ -129,7 +133,10 @@ class RecordingWriter:
             if isinstance(payload, columns.Table):
                 packed.append((topic, data, payload))
                 continue
-            channel, index = route[topic]
+            where = route.get(topic)
+            if where is None:
+                raise ValueError(f"{topic}: not a channel of this run")
+            channel, index = where
             buckets[channel].append((index, payload) if index is not None else data)
         for topic, data, table in packed:
             channel = self.channels.get(topic)

@@ -79,8 +79,9 @@ def run_agent(bus: Bus, node: LeaderNode | FollowerNode | FollowerGroupNode, tim
     bus.on_control("shutdown", lambda data: bus.inbox.put(("shutdown", data.decode())))
     stream = topics.group_stream(node.robots) if isinstance(node, FollowerGroupNode) else str(node.robot)
     bus.subscribe(topics.robot_input(stream))
-    bus.declare_alive()
     out_stream = topics.robot_output(stream)
+    bus.declare_publisher(out_stream)
+    bus.declare_alive()
     rejects = Rejects(bus.service)
     last_tick, last_frame = -1, b""
     try:

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import gc
 import json
 import os
 import queue
@@ -159,15 +160,21 @@ class Bus:
             raise ServiceError(f"{service}: cannot listen on {listen}: {str(exc).splitlines()[0][:120]}") from None
 
     # -- data -----------------------------------------------------------------------------
-    def publish(self, stream: str, data: bytes) -> None:
-        """One sample on ``stream`` (topics.py: a bus key of the run)."""
+    def declare_publisher(self, stream: str) -> zenoh.Publisher:
+        """The publisher of ``stream``, declared on first use.  Declared before tick 0, the
+        router's matching is done before the clock starts: on first use under way it cost a
+        100-robot run its first two ticks (30-40 ms each)."""
         pub = self._publishers.get(stream)
         if pub is None:
             pub = self.session.declare_publisher(key_expr(self.run_id, stream),
                                                  congestion_control=zenoh.CongestionControl.BLOCK,
                                                  reliability=zenoh.Reliability.RELIABLE, express=False)
             self._publishers[stream] = pub
-        pub.put(data)
+        return pub
+
+    def publish(self, stream: str, data: bytes) -> None:
+        """One sample on ``stream`` (topics.py: a bus key of the run)."""
+        (self._publishers.get(stream) or self.declare_publisher(stream)).put(data)
 
     def publish_frame(self, stream: str, records: list[frames.Record]) -> None:
         """One sample on ``stream`` holding ``records`` (protocol/frames.py)."""
@@ -196,7 +203,12 @@ class Bus:
             alive_key(self.run_id, "**"), on_token, history=True))
 
     def declare_alive(self) -> None:
-        """Announce the service: set up, subscribed, and ready for tick 0."""
+        """Announce the service: set up, subscribed, and ready for tick 0.
+
+        What the service holds now (modules, the scenario, its plan) lives for the run:
+        gc.freeze moves it out of the cyclic collector's reach, so its full passes, every few
+        hundred ticks, stay short instead of costing a tick a few milliseconds."""
+        gc.freeze()
         self._token = self.session.liveliness().declare_token(alive_key(self.run_id, self.service))
 
     def on_control(self, name: str, callback: Callable[[bytes], None]) -> None:

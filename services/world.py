@@ -145,6 +145,8 @@ class WorldService:
         self.partial: list[tuple[str, bytes]] = []
         self.partial_rows: dict[str, list[tuple[int, dict, bytes]]] = {"cmd": [], "estimate": []}
         self.partial_tables: dict[str, list[Table]] = {}
+        self.merged: dict[str, Table | None] = {}  # ... the tables of the tick, made once ...
+        self.encoded: dict[str, frames.Record | None] = {}  # ... and their columns records
         self.partial_tick = -1  # ... which is this tick
         self.logged_through = -1  # the last tick published on /world/log
         self.rejects = Rejects(SERVICE)
@@ -265,6 +267,9 @@ class WorldService:
                                f"world runs with --followers {self.n - 1}; set FLOWFORM_FOLLOWERS to the follower "
                                "scale (refused before tick 0)")
         self.hosts = hosts
+        for robots in hosts.values():
+            self.bus.declare_publisher(topics.robot_input(topics.group_stream(robots)))
+        self.bus.declare_publisher(topics.WORLD_LOG)
         for robots in hosts.values():  # late-join slots already hosted: in the run from tick 0
             for robot in robots:
                 if robot in self.node.waiting:
@@ -340,7 +345,8 @@ class WorldService:
         start = time.perf_counter()
         last_progress = 0.0
         previous: dict[str, bytes] = {}  # the records of the last tick, as sent (not in tables)
-        last_commands: Table | None = None  # every robot's command of the last tick
+        last_commands: Table | None = None  # every robot's command of the last tick ...
+        last_record: frames.Record | None = None  # ... and its columns record, as logged
         while not node.done:
             k = node.tick
             if self.args.realtime:
@@ -354,20 +360,22 @@ class WorldService:
             self.partial, self.partial_tick = list(own), k
             self.partial_rows = {"cmd": [], "estimate": []}
             self.partial_tables = {topics.POSES: [poses], topics.BEARINGS: [bearings] if bearings.robots else []}
+            self.merged, self.encoded = {}, {}
+            tables = [record for record in (self._record(topics.BEARINGS), last_record) if record is not None]
             current = dict(own)
             absent = node.world.lost | node.world.waiting
             for robots in list(self.hosts.values()):
                 present = [robot for robot in robots if robot not in absent]
                 if not present:
                     continue
-                frame = (self._group_input(present, current, bearings, last_commands) if len(robots) > 1 else
+                frame = (self._group_input(present, current, tables) if len(robots) > 1 else
                          self._robot_input(present[0], current, poses, bearings, previous, last_commands))
                 bus.publish_frame(topics.robot_input(topics.group_stream(robots)), frame)
             self._collect_outputs(k)
-            commands = self._table("cmd")
+            commands = self._table(topics.COMMANDS)
             previous = dict(self.partial)
             previous.update((topics.cmd(robot), data) for robot, _, data in self.partial_rows["cmd"])  # as sent
-            last_commands = commands
+            last_commands, last_record = commands, self._record(topics.COMMANDS)
             vw = np.zeros((self.n, 2))
             overridden: set[int] = set()
             status = Status.RUNNING
@@ -401,36 +409,40 @@ class WorldService:
             previous = {**previous, topics.cmd(leader): codec.encode(row)}
         return list(input_frame(robot, {**current, **own}, previous, self.moving, leader).items())
 
-    def _group_input(self, present: list[int], current: dict[str, bytes], bearings: Table,
-                     last_commands: Table | None) -> list[frames.Record]:
-        """A follower group's input frame: its members' bearings and their leaders' commands of
-        the last tick as two columns records, and the tick's formation and proximity records."""
-        out = [(topic, current[topic]) for topic in (topics.FORMATION, *map(lambda i: topics.topic("proximity", i),
-                                                                            present)) if topic in current]
-        row_of = {robot: r for r, robot in enumerate(bearings.robots)}
-        out.append(frames.columns_record(bearings.take([row_of[i] for i in present if i in row_of])))
-        if last_commands is not None:
-            row_of = {robot: r for r, robot in enumerate(last_commands.robots)}
-            leaders = sorted({self.node.leader_of(i) for i in present} & set(row_of))
-            if leaders:
-                out.append(frames.columns_record(last_commands.take([row_of[i] for i in leaders])))
-        return out
+    def _group_input(self, present: list[int], current: dict[str, bytes], tables: list[frames.Record]
+                     ) -> list[frames.Record]:
+        """A follower group's input frame: the tick's formation and its members' proximity
+        records, and ``tables``: the tick's bearings and the last tick's commands as columns
+        records, those of world/log (made once for every group; each member takes its own
+        bearing and its leader's command, FollowerGroupNode.on_tables)."""
+        return [(topic, current[topic]) for topic in (topics.FORMATION, *map(lambda i: topics.topic("proximity", i),
+                                                                             present)) if topic in current] + tables
 
-    def _table(self, kind: str) -> Table | None:
-        """This tick's table of ``kind`` so far (commands, estimates): the groups' tables and the
-        single robots' records, in robot order; None if it has none."""
-        topic = topics.spec_columns_topic(kind)
-        parts = list(self.partial_tables.get(topic, []))
-        rows = sorted((robot, payload) for robot, payload, _ in self.partial_rows.get(kind, []))
-        if rows:
-            parts.append(table_of(kind, rows))
-        return concat(parts) if parts else None
+    def _table(self, topic: str) -> Table | None:
+        """This tick's table at columns topic ``topic``: its parts (the world's own, the groups'
+        tables, the single robots' records) in robot order; None if it has none.  Made once,
+        when its parts are all in."""
+        if topic not in self.merged:
+            kind = topics.COLUMNS[topic]
+            parts = list(self.partial_tables.get(topic, []))
+            rows = sorted((robot, payload) for robot, payload, _ in self.partial_rows.get(kind, []))
+            if rows:
+                parts.append(table_of(kind, rows))
+            self.merged[topic] = concat(parts) if parts else None
+        return self.merged[topic]
+
+    def _record(self, topic: str) -> frames.Record | None:
+        """The columns record of this tick's table at ``topic`` (_table), made once."""
+        if topic not in self.encoded:
+            table = self._table(topic)
+            self.encoded[topic] = None if table is None else frames.columns_record(table)
+        return self.encoded[topic]
 
     def _log_frame(self, events: list[tuple[str, bytes]]) -> list[frames.Record]:
         """The world/log frame of the tick in progress with ``events``: its records in canonical
         order, then a columns record per per-robot kind."""
-        tables = [self._table(kind) for kind in ("pose", "bearing", "cmd", "estimate")]
-        return self._canonical(self.partial + events) + [frames.columns_record(t) for t in tables if t is not None]
+        tables = [self._record(topic) for topic in (topics.POSES, topics.BEARINGS, topics.COMMANDS, topics.ESTIMATES)]
+        return self._canonical(self.partial + events) + [record for record in tables if record is not None]
 
     def _canonical(self, records: list[tuple[str, bytes]]) -> list[tuple[str, bytes]]:
         rank = self.rank
@@ -563,6 +575,7 @@ class WorldService:
             tick = self.logged_through + 1
             if self.partial_tick != tick:
                 self.partial, self.partial_rows, self.partial_tables = [], {}, {}
+            self.merged, self.encoded = {}, {}  # the tables may have grown since they were made
             topic, payload = self.node.event("error", "fault", message, tick=tick)
             self.bus.publish_frame(topics.WORLD_LOG, self._log_frame([(topic, codec.encode(payload))]))
             self.logged_through = tick
