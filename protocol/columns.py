@@ -298,6 +298,26 @@ class Table:
         """The recording's columns message of these records."""
         return encode_table(self.robots, self.common, self.fields, self.optional)
 
+    def encode_rows(self, rows: list[int], encoded: bytes) -> bytes:
+        """``take(rows).encode()``, given ``encoded``, this table's own message: when its
+        records are all of one shape (no flag, no optional float left out), cut from its bytes
+        (the floats of those rows, the robots' second line) instead of encoded anew, which is
+        what a follower group's input frame costs the world each tick."""
+        one_shape = all(not v if isinstance(v, dict) else name not in self.optional or not np.isnan(v).any()
+                        for name, v in self.fields)
+        if not one_shape or not rows:
+            return self.take(rows).encode()
+        first, _, rest = encoded.partition(b"\n")
+        block = rest.partition(b"\n")[2]
+        m = len(self.robots)
+        planes = np.frombuffer(block, dtype=np.uint8).reshape(8, len(block) // 8)
+        floats = planes.shape[1] // m  # a record's floats: field by field, element by element
+        index = (np.arange(floats)[:, None] * m + np.asarray(rows, dtype=np.intp)).ravel()
+        template = {name: None if np.ndim(v) == 1 else [None] * v.shape[1] for name, v in self.fields
+                    if not isinstance(v, dict)}
+        return b"".join([first, b"\n", _second_line([self.robots[r] for r in rows], [template], [0] * len(rows)),
+                         b"\n", planes[:, index].tobytes()])
+
     def take(self, rows: list[int]) -> Table:
         """The table of records ``rows`` (increasing positions) only."""
         index = np.asarray(rows, dtype=np.intp)

@@ -457,13 +457,12 @@ class FollowerGroupNode:
 
     def on_tables(self, k: int, bearings: columns.Table, last_commands: columns.Table | None,
                   messages: dict[str, dict[str, Any]]) -> list[tuple[str, columns.Table]]:
-        """The group's outputs of tick k as its commands and estimates tables, given the tick's
-        bearings and the last tick's commands (of any robots: each member takes its own bearing
-        and its leader's command, :meth:`step_input_tables`)."""
-        position = self._position
-        rows = [r for r, robot in enumerate(bearings.robots) if robot in position]
-        mine = bearings if len(rows) == len(bearings.robots) else bearings.take(rows)
-        out = self.step_input_tables(k, mine, last_commands, messages)
+        """The group's outputs of tick k as its commands and estimates tables, given its
+        members' bearings and the last tick's commands (those of their leaders,
+        :meth:`step_input_tables`); MessageError for a bearing of a robot not in the group."""
+        if not set(bearings.robots) <= set(self.robots):
+            raise MessageError(f"bearings of robots outside the group {topics.group_stream(self.robots)}")
+        out = self.step_input_tables(k, bearings, last_commands, messages)
         robots, run_id = [self.robots[j] for j in out.rows], self.nodes[0].run_id
         if not robots:
             return []

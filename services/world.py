@@ -20,6 +20,7 @@ with one line before the bus opens; exit 2.
 from __future__ import annotations
 
 import argparse
+import base64
 import json
 import os
 import queue
@@ -361,15 +362,14 @@ class WorldService:
             self.partial_rows = {"cmd": [], "estimate": []}
             self.partial_tables = {topics.POSES: [poses], topics.BEARINGS: [bearings] if bearings.robots else []}
             self.merged, self.encoded = {}, {}
-            tables = [record for record in (self._record(topics.BEARINGS), last_record) if record is not None]
             current = dict(own)
             absent = node.world.lost | node.world.waiting
             for robots in list(self.hosts.values()):
                 present = [robot for robot in robots if robot not in absent]
                 if not present:
                     continue
-                frame = (self._group_input(present, current, tables) if len(robots) > 1 else
-                         self._robot_input(present[0], current, poses, bearings, previous, last_commands))
+                frame = (self._group_input(present, current, bearings, last_commands, last_record) if len(robots) > 1
+                         else self._robot_input(present[0], current, poses, bearings, previous, last_commands))
                 bus.publish_frame(topics.robot_input(topics.group_stream(robots)), frame)
             self._collect_outputs(k)
             commands = self._table(topics.COMMANDS)
@@ -409,14 +409,31 @@ class WorldService:
             previous = {**previous, topics.cmd(leader): codec.encode(row)}
         return list(input_frame(robot, {**current, **own}, previous, self.moving, leader).items())
 
-    def _group_input(self, present: list[int], current: dict[str, bytes], tables: list[frames.Record]
-                     ) -> list[frames.Record]:
+    def _group_input(self, present: list[int], current: dict[str, bytes], bearings: Table,
+                     last_commands: Table | None, last_record: frames.Record | None) -> list[frames.Record]:
         """A follower group's input frame: the tick's formation and its members' proximity
-        records, and ``tables``: the tick's bearings and the last tick's commands as columns
-        records, those of world/log (made once for every group; each member takes its own
-        bearing and its leader's command, FollowerGroupNode.on_tables)."""
-        return [(topic, current[topic]) for topic in (topics.FORMATION, *map(lambda i: topics.topic("proximity", i),
-                                                                             present)) if topic in current] + tables
+        records; their bearings, and their leaders' commands of the last tick, as two columns
+        records (cut from those of world/log: Table.encode_rows)."""
+        out = [(topic, current[topic]) for topic in (topics.FORMATION, *map(lambda i: topics.topic("proximity", i),
+                                                                             present)) if topic in current]
+        record = self._record(topics.BEARINGS)
+        if record is not None:
+            out.append(self._rows_record(bearings, record, present))
+        if last_commands is not None and last_record is not None:
+            out.append(self._rows_record(last_commands, last_record, sorted({self.node.leader_of(i) for i in present})))
+        return [r for r in out if r is not None]
+
+    @staticmethod
+    def _rows_record(table: Table, record: frames.Record, robots: list[int]) -> frames.Record | None:
+        """The columns record of ``robots``' rows of ``table`` (whose record is ``record``), or
+        None if it has none of them."""
+        row_of = {robot: r for r, robot in enumerate(table.robots)}
+        rows = [row_of[i] for i in robots if i in row_of]
+        if not rows:
+            return None
+        if len(rows) == len(table.robots):
+            return record
+        return record[0], base64.b64encode(table.encode_rows(rows, base64.b64decode(record[1])))
 
     def _table(self, topic: str) -> Table | None:
         """This tick's table at columns topic ``topic``: its parts (the world's own, the groups'

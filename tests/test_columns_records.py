@@ -13,7 +13,7 @@ from flowform_protocol.codec import MessageError
 from flowform_protocol.nodes import FollowerGroupNode, LeaderNode, WorldNode, input_frame
 from flowform_protocol.recording import RecordingWriter, read_recording
 from flowform_services.logger import LogStream
-from flowform_services.world import _check_group
+from flowform_services.world import WorldService, _check_group
 from tests.conftest import paper_scenario
 
 
@@ -83,6 +83,17 @@ def test_take_and_concat_give_the_records_of_their_parts():
     assert merged.records() == lead.records() + group.records()
     with pytest.raises(ValueError, match="share a robot"):
         columns.concat([group, group])
+
+
+def test_rows_cut_from_a_tables_bytes_are_the_bytes_of_those_rows_encoded():
+    rng = np.random.default_rng(4)
+    plain = columns.Table("bearing", list(range(2, 60)), {"run_id": "r", "tick": 2},
+                          [("phi", rng.normal(size=58)), ("alpha", rng.normal(size=58)), ("leader", {})])
+    for table in (plain, _estimate_table(rng, list(range(2, 60))), _cmd_table(rng, list(range(1, 60)))):
+        data = table.encode()
+        for _ in range(10):
+            rows = sorted(rng.choice(len(table.robots), size=int(rng.integers(1, 20)), replace=False).tolist())
+            assert table.encode_rows(rows, data) == table.take(rows).encode()
 
 
 def _record(table_bytes: bytes, kind: str = "cmd") -> frames.Record:
@@ -162,9 +173,10 @@ def test_the_world_takes_a_groups_two_tables_and_refuses_what_its_members_did_no
         _check_group(_checked(other), members, 4, "r")
 
 
-def test_a_group_steps_the_same_from_the_whole_runs_tables_as_from_its_members_records():
-    """What the world sends a group (the run's bearings and last commands, as columns
-    records) gives the outputs its members' own records give, tick after tick."""
+def test_a_group_steps_the_same_from_its_columns_records_as_from_its_members_records():
+    """What the world sends a group (its members' bearings and their leaders' last commands,
+    as columns records cut from world/log's) gives the outputs its members' own records give,
+    tick after tick."""
     scenario = paper_scenario(duration=1.0).with_overrides(followers=6)
     world = WorldNode(scenario, "r")
     leader = LeaderNode(scenario, "r")
@@ -181,12 +193,13 @@ def test_a_group_steps_the_same_from_the_whole_runs_tables_as_from_its_members_r
         for i in by_records.robots:
             records.update(input_frame(i, current, previous))
         out_records = by_records.on_inputs(records)
-        tables = {**dict(messages), topics.BEARINGS: bearings}
+        sent = [frames.record(topic, payload) for topic, payload in messages]
+        sent.append(WorldService._rows_record(bearings, frames.columns_record(bearings), by_tables.robots))
         if last_commands is not None:
-            tables[topics.COMMANDS] = last_commands
-        (_, cmd_table), (_, est_table) = by_tables.on_inputs(
-            {topic: payload for topic, _, payload in frames.decode_checked(frames.encode(
-                [frames.record(topic, payload) for topic, payload in tables.items()]))})
+            sent.append(WorldService._rows_record(last_commands, frames.columns_record(last_commands), [2, 3, 4]))
+        got = {topic: payload for topic, _, payload in frames.decode_checked(frames.encode(sent))}
+        assert got[topics.BEARINGS].robots == by_tables.robots
+        (_, cmd_table), (_, est_table) = by_tables.on_inputs(got)
         assert cmd_table.records() + est_table.records() == sorted(out_records, key=lambda r: "est" in r[0])
         rest = [m for group in others
                 for part in group.on_frames([input_frame(i, current, previous) for i in group.robots]) for m in part]
