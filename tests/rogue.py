@@ -74,7 +74,8 @@ def main() -> None:
     ticks: list[int] = []
 
     def on_log(sample: zenoh.Sample) -> None:  # only a certificate that may read /world/log sees ticks
-        if b"/robot/1/pose " in sample.payload.to_bytes():  # the world's frames; its own forged ones come back too
+        if b"/robot/*/pose " in sample.payload.to_bytes():  # the world's frames (poses as a columns record);
+            # its own forged ones come back too
             ticks.append(1)
 
     def answer_claim(query: zenoh.Query) -> None:
