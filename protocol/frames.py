@@ -112,31 +112,32 @@ def decode_checked(frame: bytes) -> list[Checked]:
 
 def check(records: list[Record]) -> list[Checked]:
     """decode_checked of a frame already split into its records (decode).  A frame may not
-    hold a robot's message of one kind twice (as a record and in a columns record, or in
-    two columns records)."""
+    hold a robot's message of one kind twice (in two columns records, or in one and as its
+    own record); a kind may come in several columns records (a follower group's each)."""
     out: list[Checked] = []
-    tables: dict[str, Table] = {}
+    seen: dict[str, set[int]] = {}  # kind -> the robots of its columns records
     for topic, data in records:
         kind = topics.COLUMNS.get(topic)
         if kind is None:
             out.append((topic, data, codec.check(kind_of(topic), codec.decode(data))))
             continue
-        if kind in tables:
-            raise MessageError(f"{topic} twice in one frame")
         try:
             raw = base64.b64decode(data, validate=True)
         except binascii.Error:
             raise MessageError(f"{topic}: not base64") from None
         try:
-            table = tables[kind] = decode_table(raw, kind, _ANY_ROBOT, _SHAPES[kind])
+            table = decode_table(raw, kind, _ANY_ROBOT, _SHAPES[kind])
         except MessageError as exc:
             raise MessageError(f"{topic}: {exc}") from None
         if not table.robots or not table.common:
             raise MessageError(f"{topic}: no records, or no run_id and tick")
+        robots = seen.setdefault(kind, set())
+        if not robots.isdisjoint(table.robots):
+            raise MessageError(f"{topic}: a robot's message twice in one frame")
+        robots.update(table.robots)
         out.append((topic, raw, table))
-    if tables:
+    if seen:
         for topic, *_ in out:
-            table = tables.get(kind_of(topic)) if topic not in topics.COLUMNS else None
-            if table is not None and topics.robot_of(topic) in table.robots:
-                raise MessageError(f"{topic} twice in one frame (also in its columns record)")
+            if topic not in topics.COLUMNS and topics.robot_of(topic) in seen.get(kind_of(topic), ()):
+                raise MessageError(f"{topic} twice in one frame (also in a columns record)")
     return out

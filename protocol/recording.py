@@ -122,28 +122,42 @@ class RecordingWriter:
 
     def write_encoded(self, tick: int, messages: list[frames.Checked]) -> None:
         """As :meth:`write_tick` for messages already encoded and decoded (the logger's bus
-        samples, frames.Checked): the JSON channels get the bytes as received, and so do the
-        columns channels given as a columns record.  ValueError for a message of a channel the
-        run does not have (a robot it has not), or a columns record whose channel is also
-        given as messages (nothing is written then)."""
+        samples, frames.Checked): the JSON channels get the bytes as received, and so does a
+        columns channel given as one columns record.  A columns channel given in parts (several
+        columns records, or records too: the groups' and the lone robots' commands) gets the
+        columns message of all of them.  ValueError for a message of a channel the run does
+        not have (a robot it has not); nothing is written then."""
         buckets: dict[int, Any] = defaultdict(list)
         route = self.route
-        packed = []
+        parts: dict[int, list[tuple[bytes, columns.Table]]] = defaultdict(list)
         for topic, data, payload in messages:
             if isinstance(payload, columns.Table):
-                packed.append((topic, data, payload))
+                channel = self.channels.get(topic)
+                if channel not in self.packed or not set(payload.robots) <= self.indices[channel]:
+                    raise ValueError(f"{topic}: not a columns channel of this run, or a robot it has not")
+                parts[channel].append((data, payload))
                 continue
             where = route.get(topic)
             if where is None:
                 raise ValueError(f"{topic}: not a channel of this run")
             channel, index = where
             buckets[channel].append((index, payload) if index is not None else data)
-        for topic, data, table in packed:
-            channel = self.channels.get(topic)
-            if channel not in self.packed or buckets.get(channel) or not set(table.robots) <= self.indices[channel]:
-                raise ValueError(f"{topic}: not a columns channel of this run, or also given as messages")
-            buckets[channel] = data
+        for channel, given in parts.items():
+            rows = buckets.pop(channel, [])
+            if len(given) == 1 and not rows:
+                buckets[channel] = given[0][0]  # as received
+                continue
+            tables = [table for _, table in given]
+            if rows:
+                tables.append(columns.table_of(tables[0].kind, sorted(rows, key=lambda row: row[0])))
+            try:
+                buckets[channel] = columns.concat(tables).encode()
+            except ValueError as exc:  # parts of other ticks or runs, or sharing a robot
+                raise ValueError(f"{self._writer_topic(channel)}: {exc}") from None
         self._write(tick, buckets)
+
+    def _writer_topic(self, channel: int) -> str:
+        return next(name for name, c in self.channels.items() if c == channel)
 
     def _write(self, tick: int, buckets: dict[int, list[Any]]) -> None:
         """Write one tick: per channel the JSON messages, or the (index, payload) records of a

@@ -140,14 +140,14 @@ class WorldService:
         self.moving = topics.moving_obstacles(scenario.data)
         self.rank = topics.topic_rank(self.n, self.moving)
         self.outputs_of = {i: set(topics.outputs_of(i)) for i in range(1, self.n + 1)}
-        # what the tick in progress has so far, for its world/log frame: records (the world's
-        # own, a robot's plan), per-robot records by kind (a single robot's cmd and estimate),
-        # and tables by columns topic (the world's poses and bearings, a group's outputs) ...
+        # what the tick in progress has so far, for its world/log frame: its records (the
+        # world's own, the lone robots' as they sent them), its poses and bearings as columns
+        # records, and each follower group's columns records as it sent them (_start_partial)
         self.partial: list[tuple[str, bytes]] = []
-        self.partial_rows: dict[str, list[tuple[int, dict, bytes]]] = {"cmd": [], "estimate": []}
-        self.partial_tables: dict[str, list[Table]] = {}
-        self.merged: dict[str, Table | None] = {}  # ... the tables of the tick, made once ...
-        self.encoded: dict[str, frames.Record | None] = {}  # ... and their columns records
+        self.partial_columns: list[frames.Record] = []
+        self.partial_groups: list[frames.Record] = []
+        self.group_outputs: list[tuple[Table, Table | None]] = []
+        self.single_commands: dict[int, dict] = {}
         self.partial_tick = -1  # ... which is this tick
         self.logged_through = -1  # the last tick published on /world/log
         self.rejects = Rejects(SERVICE)
@@ -345,9 +345,8 @@ class WorldService:
         tc = self.scenario.tc
         start = time.perf_counter()
         last_progress = 0.0
-        previous: dict[str, bytes] = {}  # the records of the last tick, as sent (not in tables)
-        last_commands: Table | None = None  # every robot's command of the last tick ...
-        last_record: frames.Record | None = None  # ... and its columns record, as logged
+        previous: dict[str, bytes] = {}  # the records of the last tick, as sent
+        last_commands: tuple[Table, bytes] | None = None  # every command of the last tick, if groups need them
         while not node.done:
             k = node.tick
             if self.args.realtime:
@@ -358,32 +357,24 @@ class WorldService:
                 self.lateness.append(max(0.0, time.perf_counter() - due))
             messages, poses, bearings = node.start_tick_tables()
             own = [(topic, codec.encode(payload)) for topic, payload in messages]
-            self.partial, self.partial_tick = list(own), k
-            self.partial_rows = {"cmd": [], "estimate": []}
-            self.partial_tables = {topics.POSES: [poses], topics.BEARINGS: [bearings] if bearings.robots else []}
-            self.merged, self.encoded = {}, {}
+            self._start_partial(k, own, [poses, bearings])
             current = dict(own)
             absent = node.world.lost | node.world.waiting
+            singles = [robots[0] for robots in self.hosts.values() if len(robots) == 1 and robots[0] not in absent]
+            current.update(self._rows_of(poses, [1]) if 1 in singles else {})
+            current.update(self._rows_of(bearings, singles))
             for robots in list(self.hosts.values()):
                 present = [robot for robot in robots if robot not in absent]
                 if not present:
                     continue
-                frame = (self._group_input(present, current, bearings, last_commands, last_record) if len(robots) > 1
-                         else self._robot_input(present[0], current, poses, bearings, previous, last_commands))
+                frame = (self._group_input(present, current, bearings, last_commands) if len(robots) > 1
+                         else self._robot_input(present[0], current, previous, last_commands))
                 bus.publish_frame(topics.robot_input(topics.group_stream(robots)), frame)
             self._collect_outputs(k)
-            commands = self._table(topics.COMMANDS)
             previous = dict(self.partial)
-            previous.update((topics.cmd(robot), data) for robot, _, data in self.partial_rows["cmd"])  # as sent
-            last_commands, last_record = commands, self._record(topics.COMMANDS)
-            vw = np.zeros((self.n, 2))
-            overridden: set[int] = set()
-            status = Status.RUNNING
-            if commands is not None:
-                vw[np.array(commands.robots) - 1] = np.column_stack([commands.column("v"), commands.column("omega")])
-                overridden = {commands.robots[r] for r in commands.flags("safety")}
-                if commands.robots[0] == 1:
-                    status = Status(commands.flags("status").get(0, "running"))
+            vw, overridden, status = self._commands()
+            grouped = any(len(robots) > 1 for robots in self.hosts.values())
+            last_commands = self._all_commands() if grouped else None  # the groups' inputs of the next tick
             events = [(topic, codec.encode(payload)) for topic, payload in node.finish_tick_arrays(vw, overridden,
                                                                                                      status)]
             bus.publish_frame(topics.WORLD_LOG, self._log_frame(events))
@@ -393,73 +384,90 @@ class WorldService:
                 print(json.dumps({"tick": k, "t": k * tc, "wall": last_progress - start}), flush=True)
         self.wall = time.perf_counter() - start
 
-    def _robot_input(self, robot: int, current: dict[str, bytes], poses: Table, bearings: Table,
-                     previous: dict[str, bytes], last_commands: Table | None) -> list[frames.Record]:
-        """A robot's own input frame (nodes.input_frame): its records one by one, a message
-        from a table (its pose, its bearing, a group member's command) made for it here."""
-        own: dict[str, bytes] = {}
-        if robot == 1:
-            own[topics.pose(1)] = codec.encode(poses.row(0))
-        elif robot in bearings.robots:
-            own[topics.bearing(robot)] = codec.encode(bearings.row(bearings.robots.index(robot)))
+    def _start_partial(self, k: int, own: list[frames.Record], tables: list[Table]) -> None:
+        """Tick k's world/log frame so far: the world's own records and its tables (poses,
+        bearings) as columns records."""
+        self.partial, self.partial_tick = list(own), k
+        self.partial_columns = [frames.columns_record(table) for table in tables if table.robots]
+        self.partial_groups = []
+        self.group_outputs = []  # (commands, estimates) of each group
+        self.single_commands = {}
+
+    @staticmethod
+    def _rows_of(table: Table, robots: list[int]) -> dict[str, bytes]:
+        """The records of ``robots``' rows of ``table`` by topic (those it has), encoded."""
+        wanted = set(robots)
+        if not wanted:
+            return {}
+        rows = [r for r, robot in enumerate(table.robots) if robot in wanted]
+        return {topic: codec.encode(payload) for topic, payload in table.take(rows).records()}
+
+    def _robot_input(self, robot: int, current: dict[str, bytes], previous: dict[str, bytes],
+                     last_commands: tuple[Table, bytes] | None) -> list[frames.Record]:
+        """A lone robot's input frame (nodes.input_frame), its messages one record each; the
+        last command of a leader hosted in a group made from that group's table."""
         leader = self.node.leader_of(robot)
-        if leader is not None and topics.cmd(leader) not in previous and last_commands is not None \
-                and leader in last_commands.robots:
-            row = last_commands.row(last_commands.robots.index(leader))
-            previous = {**previous, topics.cmd(leader): codec.encode(row)}
-        return list(input_frame(robot, {**current, **own}, previous, self.moving, leader).items())
+        if leader is not None and topics.cmd(leader) not in previous and last_commands is not None:
+            previous = {**previous, **self._rows_of(last_commands[0], [leader])}
+        return list(input_frame(robot, current, previous, self.moving, leader).items())
 
     def _group_input(self, present: list[int], current: dict[str, bytes], bearings: Table,
-                     last_commands: Table | None, last_record: frames.Record | None) -> list[frames.Record]:
+                     last_commands: tuple[Table, bytes] | None) -> list[frames.Record]:
         """A follower group's input frame: the tick's formation and its members' proximity
         records; their bearings, and their leaders' commands of the last tick, as two columns
-        records (cut from those of world/log: Table.encode_rows)."""
+        records (cut from the bytes of the whole tables: Table.encode_rows)."""
         out = [(topic, current[topic]) for topic in (topics.FORMATION, *map(lambda i: topics.topic("proximity", i),
                                                                              present)) if topic in current]
-        record = self._record(topics.BEARINGS)
-        if record is not None:
-            out.append(self._rows_record(bearings, record, present))
-        if last_commands is not None and last_record is not None:
-            out.append(self._rows_record(last_commands, last_record, sorted({self.node.leader_of(i) for i in present})))
+        out.append(self._rows_record(bearings, dict(self.partial_columns)[topics.BEARINGS], present))
+        if last_commands is not None:
+            out.append(self._rows_record(last_commands[0], last_commands[1],
+                                         sorted({self.node.leader_of(i) for i in present})))
         return [r for r in out if r is not None]
 
     @staticmethod
-    def _rows_record(table: Table, record: frames.Record, robots: list[int]) -> frames.Record | None:
-        """The columns record of ``robots``' rows of ``table`` (whose record is ``record``), or
-        None if it has none of them."""
+    def _rows_record(table: Table, data: bytes, robots: list[int]) -> frames.Record | None:
+        """The columns record of ``robots``' rows of ``table`` (whose columns record's data is
+        ``data``), or None if it has none of them."""
         row_of = {robot: r for r, robot in enumerate(table.robots)}
         rows = [row_of[i] for i in robots if i in row_of]
         if not rows:
             return None
+        topic = topics.spec_columns_topic(table.kind)
         if len(rows) == len(table.robots):
-            return record
-        return record[0], base64.b64encode(table.encode_rows(rows, base64.b64decode(record[1])))
+            return topic, data
+        return topic, base64.b64encode(table.encode_rows(rows, base64.b64decode(data)))
 
-    def _table(self, topic: str) -> Table | None:
-        """This tick's table at columns topic ``topic``: its parts (the world's own, the groups'
-        tables, the single robots' records) in robot order; None if it has none.  Made once,
-        when its parts are all in."""
-        if topic not in self.merged:
-            kind = topics.COLUMNS[topic]
-            parts = list(self.partial_tables.get(topic, []))
-            rows = sorted((robot, payload) for robot, payload, _ in self.partial_rows.get(kind, []))
-            if rows:
-                parts.append(table_of(kind, rows))
-            self.merged[topic] = concat(parts) if parts else None
-        return self.merged[topic]
+    def _commands(self) -> tuple[np.ndarray, set[int], Status]:
+        """This tick's (v, omega) of every robot (zero for one not in the run), the robots whose
+        safety layer acted, and the leader's status: from the lone robots' commands and the
+        groups' tables."""
+        vw = np.zeros((self.n, 2))
+        overridden: set[int] = set()
+        for robot, command in self.single_commands.items():
+            vw[robot - 1] = command["v"], command["omega"]
+            if command.get("safety"):
+                overridden.add(robot)
+        for commands, _ in self.group_outputs:
+            vw[np.array(commands.robots) - 1] = np.column_stack([commands.column("v"), commands.column("omega")])
+            overridden.update(commands.robots[r] for r in commands.flags("safety"))
+        lead = self.single_commands.get(1, {})
+        return vw, overridden, Status(lead.get("status", "running"))
 
-    def _record(self, topic: str) -> frames.Record | None:
-        """The columns record of this tick's table at ``topic`` (_table), made once."""
-        if topic not in self.encoded:
-            table = self._table(topic)
-            self.encoded[topic] = None if table is None else frames.columns_record(table)
-        return self.encoded[topic]
+    def _all_commands(self) -> tuple[Table, bytes] | None:
+        """This tick's commands as one table and its columns message (for the groups' inputs of
+        the next tick), or None if there is none."""
+        parts = [commands for commands, _ in self.group_outputs]
+        if self.single_commands:
+            parts.append(table_of("cmd", sorted(self.single_commands.items())))
+        if not parts:
+            return None
+        table = concat(parts)
+        return table, frames.columns_record(table)[1]
 
     def _log_frame(self, events: list[tuple[str, bytes]]) -> list[frames.Record]:
         """The world/log frame of the tick in progress with ``events``: its records in canonical
-        order, then a columns record per per-robot kind."""
-        tables = [self._record(topic) for topic in (topics.POSES, topics.BEARINGS, topics.COMMANDS, topics.ESTIMATES)]
-        return self._canonical(self.partial + events) + [record for record in tables if record is not None]
+        order, its poses and bearings, then each group's records as it sent them."""
+        return self._canonical(self.partial + events) + self.partial_columns + self.partial_groups
 
     def _canonical(self, records: list[tuple[str, bytes]]) -> list[tuple[str, bytes]]:
         rank = self.rank
@@ -508,10 +516,10 @@ class WorldService:
             try:  # the content first: it names the field that is wrong
                 checked = frames.check(split)
                 if len(robots) == 1:
-                    records, _ = _check_records(checked, robots[0], tick, self.outputs_of[robots[0]], self.run_id)
-                    tables: tuple[Table | None, ...] = ()
+                    records, command = _check_records(checked, robots[0], tick, self.outputs_of[robots[0]],
+                                                      self.run_id)
                 else:  # its members in the run (one may still wait for a clear spawn)
-                    records, tables = [], _check_group(checked, [r for r in robots if r in due], tick, self.run_id)
+                    tables = _check_group(checked, [r for r in robots if r in due], tick, self.run_id)
             except MessageError as exc:
                 self.rejects.add(item.topic, str(exc), k)
                 continue
@@ -519,15 +527,12 @@ class WorldService:
                 raise ServiceError(conflict("world", item.topic, tick))
             answered.update(robots)
             self.accepted[0][item.topic] = item.data
-            for topic, data, payload in records:
-                kind = topics.kind_of(topic)
-                if kind in self.partial_rows:
-                    self.partial_rows[kind].append((topics.robot_of(topic), payload, data))
-                else:
-                    self.partial.append((topic, data))
-            for topic, table in zip((topics.COMMANDS, topics.ESTIMATES), tables, strict=False):
-                if table is not None:
-                    self.partial_tables.setdefault(topic, []).append(table)
+            if len(robots) == 1:
+                self.partial += [(topic, data) for topic, data, _ in records]  # forwarded as sent
+                self.single_commands[robots[0]] = command
+            else:
+                self.group_outputs.append(tables)
+                self.partial_groups += split  # its columns records, as sent
         self.accepted = ({}, self.accepted[0])
 
     def _frame_tick(self, item: Inbound, k: int) -> tuple[int, list[frames.Record]] | None:
@@ -591,8 +596,7 @@ class WorldService:
             self._await_logger(message)
             tick = self.logged_through + 1
             if self.partial_tick != tick:
-                self.partial, self.partial_rows, self.partial_tables = [], {}, {}
-            self.merged, self.encoded = {}, {}  # the tables may have grown since they were made
+                self._start_partial(tick, [], [])
             topic, payload = self.node.event("error", "fault", message, tick=tick)
             self.bus.publish_frame(topics.WORLD_LOG, self._log_frame([(topic, codec.encode(payload))]))
             self.logged_through = tick

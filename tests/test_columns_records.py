@@ -115,7 +115,7 @@ def _bad_cases() -> list[tuple[list[frames.Record], str]]:
         ([_record(b"\n".join([first, second, bytes(nan)]))], "NaN or infinite"),
         ([_record(b"\n".join([first, wrong_field, block]))], "cmd message"),
         ([_record(b"\n".join([first, wrong_status, block]))], "cmd message"),
-        ([_record(good), _record(good)], "/robot/\\*/cmd twice in one frame"),
+        ([_record(good), _record(good)], "/robot/\\*/cmd: a robot's message twice in one frame"),
         ([_record(good), json_cmd], "/robot/3/cmd twice in one frame"),
         ([_record(columns.encode([]))], "no records"),
         ([_record(good, "estimate")], "estimate message"),
@@ -126,6 +126,38 @@ def _bad_cases() -> list[tuple[list[frames.Record], str]]:
 def test_a_columns_record_that_cannot_be_a_participants_is_refused_with_its_cause(records, names):
     with pytest.raises(MessageError, match=names):
         frames.decode_checked(frames.encode(records))
+
+
+def test_a_kind_may_come_in_several_columns_records_of_different_robots():
+    rng = np.random.default_rng(6)
+    table = _cmd_table(rng, list(range(1, 11)))
+    parts = [table.take(list(range(0, 4))), table.take(list(range(4, 10)))]
+    checked = frames.decode_checked(frames.encode([frames.columns_record(t) for t in parts]))
+    assert [t.robots for _, _, t in checked] == [[1, 2, 3, 4], [5, 6, 7, 8, 9, 10]]
+    assert frames.messages_of(checked) == table.records()
+
+
+def test_the_recording_gets_one_columns_message_of_a_kind_given_in_parts(tmp_path):
+    """world/log over the bus: each group's commands as it sent them and the leader's as its
+    own record; the recording holds the message the in-process runner writes."""
+    scenario = paper_scenario(duration=1.0).with_overrides(followers=9)
+    rng = np.random.default_rng(7)
+    whole = _cmd_table(rng, list(range(1, 11)), tick=0)
+    lead, *_ = whole.records()
+    groups = [whole.take([1, 2, 3, 4]), whole.take([5, 6, 7, 8, 9])]
+    writer = RecordingWriter(tmp_path / "parts.mcap", scenario.to_dict(), "r")
+    records = [(lead[0], codec.encode(lead[1]))] + [frames.columns_record(g) for g in reversed(groups)]
+    writer.write_encoded(0, frames.decode_checked(frames.encode(records)))
+    with pytest.raises(ValueError, match="share a robot"):
+        writer.write_encoded(1, frames.check([frames.columns_record(whole.take([0, 1]))])
+                             + frames.check([frames.columns_record(whole.take([1, 2]))]))
+    writer.close()
+    in_process = tmp_path / "whole.mcap"
+    writer = RecordingWriter(in_process, scenario.to_dict(), "r")
+    writer.write_tick(0, [], {topics.COMMANDS: whole.encode()})
+    writer.close()
+    assert read_recording(tmp_path / "parts.mcap").messages == read_recording(in_process).messages
+    assert (tmp_path / "parts.mcap").read_bytes() == in_process.read_bytes()
 
 
 def test_a_refused_shape_is_refused_every_time():
@@ -194,9 +226,9 @@ def test_a_group_steps_the_same_from_its_columns_records_as_from_its_members_rec
             records.update(input_frame(i, current, previous))
         out_records = by_records.on_inputs(records)
         sent = [frames.record(topic, payload) for topic, payload in messages]
-        sent.append(WorldService._rows_record(bearings, frames.columns_record(bearings), by_tables.robots))
+        sent.append(WorldService._rows_record(bearings, frames.columns_record(bearings)[1], by_tables.robots))
         if last_commands is not None:
-            sent.append(WorldService._rows_record(last_commands, frames.columns_record(last_commands), [2, 3, 4]))
+            sent.append(WorldService._rows_record(last_commands, frames.columns_record(last_commands)[1], [2, 3, 4]))
         got = {topic: payload for topic, _, payload in frames.decode_checked(frames.encode(sent))}
         assert got[topics.BEARINGS].robots == by_tables.robots
         (_, cmd_table), (_, est_table) = by_tables.on_inputs(got)
