@@ -607,7 +607,8 @@ def bench_scale(repeats: int, seconds: float = 1.0, plot: Path | None = Path("ou
         s = result.summary
         if result.ok and s:
             print(f"  co-simulation {s['ticks']:6d} {s['median_lateness'] * 1e3:19.2f} {s['max_lateness'] * 1e3:9.1f} "
-                  f"{s['late_ticks']:18d}   (wall {s['wall']:.2f} s)")
+                  f"{s['late_ticks']:18d}   (wall {s['wall']:.2f} s; {s['late_ticks_after_1s']} late after the first "
+                  "second)")
         else:
             print(f"  co-simulation failed: {result.errors[:1]}")
 

@@ -643,7 +643,10 @@ def main(argv: list[str] | None = None) -> int:
                    "max_lateness": max(late) if late else None,
                    "worst_tick": late.index(max(late)) if late else None,
                    "median_lateness": sorted(late)[len(late) // 2] if late else None,
-                   "late_ticks": sum(1 for x in late if x > 0.002) if late else None}
+                   "late_ticks": sum(1 for x in late if x > 0.002) if late else None,
+                   # the same after the first second: the first ticks on each key run slow (20-40 ms)
+                   "late_ticks_after_1s": sum(1 for x in late[round(1 / service.scenario.tc):] if x > 0.002)
+                   if late else None}
         summary["rejected"] = service.rejects.total
         print(json.dumps(summary), flush=True)
         service.rejects.report()
