@@ -18,6 +18,7 @@ arrives first is taken; when the real one follows, the run ends with a fault nam
 
 from __future__ import annotations
 
+import base64
 import json
 import random
 import re
@@ -29,7 +30,9 @@ from pathlib import Path
 from flowform.scenario import Scenario, load_scenario
 from flowform_cli.cosim import CosimResult, free_port, run_cosim, service_commands
 from flowform_cli.runner import run_in_process
-from flowform_protocol import topics
+from flowform_protocol import columns, topics
+from flowform_protocol import frames as framing
+from flowform_protocol.codec import MessageError
 from flowform_services.bus import Bus, Inbound
 
 _TICK = re.compile(rb'"tick":(\d+)')
@@ -99,11 +102,12 @@ class Rogue:
         """(kind, key, frame) of one rejectable frame, or None if there is nothing to base it on."""
         rng = self.rng
         data_keys = ([topics.robot_output(i) for i in range(1, self.n + 1)]
-                     + [topics.robot_input(i) for i in range(1, self.n + 1)] + [topics.WORLD_LOG])
+                     + [topics.robot_input(i) for i in range(1, self.n + 1)] + [topics.WORLD_LOG]
+                     + sorted(k for k in self.heard if "-" in k and k.startswith(("/robot/", "/world/to/"))))
         key = rng.choice(data_keys)
         latest = (self.heard.get(key) or [None])[-1]
         kind = rng.choice(["random", "truncated", "replay", "stale-flip", "non-finite", "huge", "wrong-type",
-                           "other-run", "foreign-topic", "foreign-key", "shutdown", "logged", "copy"])
+                           "other-run", "foreign-topic", "foreign-key", "shutdown", "logged", "copy", "columns"])
         if kind == "random":
             return kind, key, rng.randbytes(rng.randint(0, 300))
         if kind == "foreign-key":
@@ -150,6 +154,8 @@ class Rogue:
                    "huge": rng.choice([b"1e300", b"9" * 30, b"-1e20"]),
                    "wrong-type": rng.choice([b'"x"', b"null", b"true", b"[]", b"{}"])}[kind]
             return kind, key, latest[:m.start()] + new + latest[m.end():]
+        if kind == "columns":  # a columns record (a group's, world/log's) made one a participant never sends
+            return self._columns_mutation(key, latest)
         if kind == "other-run":
             return kind, key, _RUN_ID.sub(b'"run_id":"someone-else"', latest)
         if kind == "foreign-topic":  # a record of robot j on robot i's key
@@ -160,6 +166,40 @@ class Rogue:
                 return None
             return kind, topics.robot_output(i), theirs
         return None
+
+    def _columns_mutation(self, key: str, latest: bytes) -> tuple[str, str, bytes] | None:
+        """The frame with one of its columns records given twice, or with a float beyond the
+        wire's limit, a float field as a template constant, or a robot the run has not."""
+        try:
+            records = framing.decode(latest)
+        except MessageError:
+            return None
+        spots = [j for j, (topic, _) in enumerate(records) if topic in topics.COLUMNS]
+        if not spots:
+            return None
+        j = self.rng.choice(spots)
+        topic, data = records[j]
+        table = columns.decode_table(base64.b64decode(data), topics.COLUMNS[topic], range(1, 1 << 31))
+        how = self.rng.choice(["twice", "huge", "constant", "foreign-robot"])
+        if how == "twice":
+            records.insert(j, records[j])
+        elif how == "huge":
+            name, values = table.fields[0]
+            values = values.copy()
+            values.flat[self.rng.randrange(values.size)] = self.rng.choice([1e300, -1e17])
+            records[j] = framing.columns_record(columns.Table(table.kind, table.robots, table.common,
+                                                             [(name, values)] + table.fields[1:], table.optional))
+        elif how == "constant":  # the first float field as a constant in the template
+            first, line, block = base64.b64decode(data).split(b"\n", 2)
+            name = table.fields[0][0]
+            line = line.replace(b'"%s":null' % name.encode(), b'"%s":0.5' % name.encode(), 1)
+            records[j] = topic, base64.b64encode(b"\n".join([first, line, block]))
+        else:
+            extra = columns.Table(table.kind, [self.n + 7], table.common,
+                                  [(name, v[:1] if not isinstance(v, dict) else {}) for name, v in table.fields],
+                                  table.optional)
+            records[j] = framing.columns_record(columns.concat([table, extra]))
+        return f"columns-{how}", key, framing.encode(records)
 
     def send(self, count: int, done: threading.Event, start_tick: int = 30) -> None:
         """Once the run is past ``start_tick``, send ``count`` rejectable frames, a few ms apart."""
@@ -186,8 +226,9 @@ class Rogue:
 
 
 def fuzz_bus_run(seed: int, work: Path, frames: int = 300, duration: float = 3.0,
-                 scenario: Scenario | None = None) -> BusOutcome:
-    """One run under a rogue that sends ``frames`` rejectable frames (seeded by ``seed``)."""
+                 scenario: Scenario | None = None, groups: int | None = None) -> BusOutcome:
+    """One run under a rogue that sends ``frames`` rejectable frames (seeded by ``seed``);
+    ``groups``: the followers in that many processes (columns records on their keys)."""
     scenario = scenario or load_scenario(Path(__file__).resolve().parents[1] / "scenarios" / "paper.yaml")
     scenario = scenario.with_overrides(duration=duration)
     work.mkdir(parents=True, exist_ok=True)
@@ -199,7 +240,7 @@ def fuzz_bus_run(seed: int, work: Path, frames: int = 300, duration: float = 3.0
         f.unlink(missing_ok=True)
     run_in_process(scenario, clean, run_id)
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    commands = service_commands(path, scenario, out, run_id, endpoint, None, None, False, 10.0)
+    commands = service_commands(path, scenario, out, run_id, endpoint, None, None, False, 10.0, groups=groups)
     holder: dict[str, CosimResult] = {}
     thread = threading.Thread(target=lambda: holder.update(r=run_cosim(commands, stall=10.0)))
     thread.start()

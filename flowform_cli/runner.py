@@ -132,7 +132,7 @@ def _step_tables(world: WorldNode, leader: LeaderNode, group: FollowerGroupNode,
         packed[ESTIMATES] = estimate_table(out, followers, run_id, k).encode()
     vw = np.zeros((world.n, 2))
     vw[np.array(commands.robots) - 1] = np.column_stack([commands.column("v"), commands.column("omega")])
-    overridden = {commands.robots[r] for r in commands.flags("safety")}
+    overridden = {commands.robots[r] for r, flag in commands.flags("safety").items() if flag}
     sent += world.finish_tick_arrays(vw, overridden, Status(lead.get("status", "running")))
     return sent, {COMMANDS: commands}
 

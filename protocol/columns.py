@@ -416,10 +416,16 @@ def _parse_shape(text: bytes, robots_allowed: Collection[int]) -> Shape:
     return robots, parts, at
 
 
-def _parse(data: bytes, kind: str, robots_allowed: Collection[int], shapes: dict[tuple[bool, bytes], Shape] | None
-           ) -> tuple[Payload, Shape, np.ndarray]:
+#: A second line longer than this is parsed every time rather than cached (a 100-robot run's is
+#: about 1 KB): a peer sending ever new long ones cannot fill memory.
+_CACHED_SHAPE_BYTES = 64 * 1024
+
+
+def _parse(data: bytes, kind: str, robots_allowed: Collection[int], shapes: dict[tuple[bool, bytes], Shape] | None,
+           limit: float | None = None) -> tuple[Payload, Shape, np.ndarray]:
     """The first line's fields, the parsed second line and the floats of a columns message, all
-    checked (each template against the kind's schema); MessageError for anything malformed."""
+    checked (each template against the kind's schema, every float finite, and within
+    ``limit`` in magnitude if given); MessageError for anything malformed."""
     first, sep1, rest = bytes(data).partition(b"\n")
     text, sep2, block = rest.partition(b"\n")
     if not (sep1 and sep2):
@@ -431,21 +437,25 @@ def _parse(data: bytes, kind: str, robots_allowed: Collection[int], shapes: dict
     shapes = {} if shapes is None else shapes
     key = (bool(common), text)
     shape = shapes.get(key)
-    if shape is None:
-        if len(shapes) > 1000:  # a shape per tick: not the common case, keep memory bounded
-            shapes.clear()
+    cached = shape is not None
+    if not cached:
         shape = _parse_shape(text, robots_allowed)
         for template, slots, _, _ in shape[1]:  # each template once: its records differ only in
             # finite floats (checked below) and in the first line's run_id and tick (checked above)
             codec.check(kind, {**common, **{name: template[name] if w is None else 0.0 if w == 0 else [0.0] * w
                                             for name, w in slots}})
-        shapes[key] = shape  # cached once checked: a refused shape is refused again next time
     need = shape[2]
     if len(block) != 8 * need:
         raise MessageError(f"columns: the float block holds {len(block)} bytes, the templates need {8 * need}")
     floats = np.frombuffer(block, dtype=np.uint8).reshape(8, need).T.copy().view("<f8").ravel()
     if not np.isfinite(floats).all():
         raise MessageError("columns: a float is NaN or infinite (not a JSON number)")
+    if limit is not None and not (np.abs(floats) <= limit).all():
+        raise MessageError(f"columns: a float of magnitude above {limit:g}")
+    if not cached and len(text) <= _CACHED_SHAPE_BYTES:  # cached once the whole message passed
+        if len(shapes) > 1000:  # a shape per tick: not the common case, keep memory bounded
+            shapes.clear()
+        shapes[key] = shape
     return common, shape, floats
 
 
@@ -482,13 +492,14 @@ def decode(data: bytes, kind: str, robots_allowed: Collection[int],
 
 
 def decode_table(data: bytes, kind: str, robots_allowed: Collection[int],
-                 shapes: dict[tuple[bool, bytes], Shape] | None = None) -> Table:
+                 shapes: dict[tuple[bool, bytes], Shape] | None = None, limit: float | None = None) -> Table:
     """:func:`decode` as a :class:`Table` (arrays, no record per robot): what a bus peer does
     with a columns record (protocol/frames.py).  The fields are in the kind's message order;
     a field on only some records is an optional float (NaN elsewhere) or, if not a float, a
     dict field.  MessageError also for a field that is a float on some records and not on
-    others, or a list of floats on only some (no message of the protocol does either)."""
-    common, shape, floats = _parse(data, kind, robots_allowed, shapes)
+    others, or a list of floats on only some, or a float field given as a constant (no message
+    of the protocol does any of these).  ``limit``: the largest magnitude of a float (the bus's)."""
+    common, shape, floats = _parse(data, kind, robots_allowed, shapes, limit)
     entry = _LAYOUTS.get(id(shape))
     if entry is None or entry[0] is not shape or entry[1] != kind:
         if len(_LAYOUTS) > 256:
@@ -535,6 +546,8 @@ def _layout(shape: Shape, kind: str) -> tuple:
     sparse: dict[str, dict[int, Any]] = {}
     for name in order:
         kinds = widths[name]
+        if None in kinds and name in _float_fields(kind):
+            raise MessageError(f"columns: field '{name}' is a number given as a constant (floats go in the block)")
         if kinds == {None}:
             sparse[name] = {}
             continue
@@ -571,9 +584,19 @@ def _optional_fields(kind: str) -> frozenset[str]:
     return frozenset(f.name for f in dataclasses.fields(BY_KIND[kind]) if f.default is None)
 
 
+@functools.cache
+def _float_fields(kind: str) -> frozenset[str]:
+    """The fields of ``kind`` that are a float or a list of floats (messages.py's types)."""
+    return frozenset(f.name for f in dataclasses.fields(BY_KIND[kind]) if "float" in str(f.type))
+
+
 def table_of(kind: str, records: list[tuple[int, Payload]]) -> Table:
     """The table of (robot, payload) records of ``kind`` (robots increasing), payloads already
-    checked: for the few records that come one by one (a single follower's)."""
+    checked: for the few records that come one by one (a lone follower's).  A number given as
+    an integer in a float field (the schema allows it) becomes that float."""
+    floats = _float_fields(kind)
+    records = [(robot, {name: (float(v) if type(v) is int else [float(x) for x in v] if type(v) is list else v)
+                        if name in floats else v for name, v in payload.items()}) for robot, payload in records]
     try:
         data = encode(records)
     except ValueError as exc:

@@ -4,7 +4,8 @@ A frame is a sequence of records, each ``<topic> <message JSON>\\n``: the topic 
 ``/robot/2/cmd``), one space, the compact JSON message (which never holds a raw newline:
 JSON escapes control characters), a newline.  A bus sample costs far more than its bytes
 (see protocol/README.md, "Why frames"), so each participant sends one frame per tick; the
-message bytes inside are untouched, so a recording holds exactly what its publisher encoded.
+world forwards the robots' records untouched, and the logger records them as received (a
+kind that came in parts as one columns message).
 
 A **columns record** carries the messages of one per-robot kind of several robots at once:
 its topic is the kind's columns channel (``/robot/*/cmd``), its data the columns message
@@ -22,6 +23,7 @@ import binascii
 from collections.abc import Iterable
 from typing import Any
 
+from flowform.limits import MAX_WIRE_NUMBER
 from flowform_protocol import codec, topics
 from flowform_protocol.codec import MessageError
 from flowform_protocol.columns import Shape, Table, decode_table
@@ -126,7 +128,7 @@ def check(records: list[Record]) -> list[Checked]:
         except binascii.Error:
             raise MessageError(f"{topic}: not base64") from None
         try:
-            table = decode_table(raw, kind, _ANY_ROBOT, _SHAPES[kind])
+            table = decode_table(raw, kind, _ANY_ROBOT, _SHAPES[kind], MAX_WIRE_NUMBER)
         except MessageError as exc:
             raise MessageError(f"{topic}: {exc}") from None
         if not table.robots or not table.common:

@@ -366,12 +366,15 @@ class FollowerGroupNode:
     """Followers ``indices`` hosted together: their filters run as one batch (FollowerBatch,
     the scenario's estimator.implementation), their messages are those of a FollowerNode each.
 
-    ``on_inputs`` takes the union of the followers' input frames (their topics never overlap)
-    and returns the union of their output frames, in robot order; ``on_frames`` the same with
-    one input frame and one output frame per follower."""
+    ``on_inputs`` takes the group's input frame: the members' bearings and their leaders'
+    commands as tables (the bus's columns records: :meth:`on_tables`, which returns the
+    commands and estimates as tables), or the union of the members' own input frames (their
+    topics never overlap: the union of their output frames, in robot order); ``on_frames``
+    takes one input frame per follower and gives one output frame per follower."""
 
     def __init__(self, scenario: Scenario, run_id: str, indices: list[int]) -> None:
         self.nodes = [FollowerNode(scenario, run_id, i, stepped=False) for i in indices]
+        self.n = scenario.n_robots
         self.robots = list(indices)
         self.robot = self.robots[0]
         self.batch = FollowerBatch([node.agent for node in self.nodes], scenario.estimator["implementation"])
@@ -402,8 +405,9 @@ class FollowerGroupNode:
         command of the last tick there (then parsing the frames would change no member's
         state: the same outputs).  None otherwise: use :meth:`step_frames`.
 
-        ``lead_commands``: (n + 1, 2) every robot's (v, omega) of tick k-1 by index (NaN
-        for none); ``messages``: the tick's other records by topic (the proximity readings)."""
+        ``lead_commands``: (K, 2) the (v, omega) of tick k-1 by robot index, for every index
+        up to the members' leaders' (NaN for none); ``messages``: the tick's other records by
+        topic (the proximity readings)."""
         if self._steady is None:  # after a step from frames: what the members' state is now
             started, leaders = [node.started for node in self.nodes], [node.leader for node in self.nodes]
             relinked = {j: lead for j, lead in enumerate(leaders) if lead != self.robots[j] - 1}
@@ -482,20 +486,34 @@ class FollowerGroupNode:
             frames_out[j] = frame
         return frames_out
 
+    def refusal(self, messages: dict[str, Any]) -> str | None:
+        """Why an input frame (its messages by topic, checked) cannot be the world's for this
+        group, on its tables alone, or None: bearings of robots not in the group, commands of
+        robots the run has not or of another tick than the last, another columns kind."""
+        bearings, last = messages.get(topics.BEARINGS), messages.get(topics.COMMANDS)
+        if set(messages) & set(topics.COLUMNS) - {topics.BEARINGS, topics.COMMANDS} or (last and not bearings):
+            return "a group's input frame holds only bearings and commands as columns"
+        if bearings is None:
+            return None
+        if not set(bearings.robots) <= set(self.robots):
+            return f"bearings of robots outside the group {topics.group_stream(self.robots)}"
+        if last is not None and last.robots[-1] > self.n:
+            return f"commands of robots outside 1..{self.n}"
+        if last is not None and last.common["tick"] != bearings.common["tick"] - 1:
+            return f"tick {bearings.common['tick']} needs the commands of tick {bearings.common['tick'] - 1}"
+        return None
+
     def on_inputs(self, messages: dict[str, Any]) -> list[Message] | list[tuple[str, columns.Table]]:
         """The group's output frame (every follower's records, robot order) for its input frame;
         a member without a bearing in it (not in the run yet) is not stepped.  An input frame
         with the bearings as a table (topics.BEARINGS, a columns record) gets the outputs as
         tables (:meth:`on_tables`)."""
+        why = self.refusal(messages)
+        if why is not None:
+            raise MessageError(why)
         bearings = messages.get(topics.BEARINGS)
         if bearings is not None:
             others = {topic: m for topic, m in messages.items() if topic not in topics.COLUMNS}
-            last = messages.get(topics.COMMANDS)
-            if set(messages) - set(others) - {topics.BEARINGS, topics.COMMANDS}:
-                raise MessageError("a group's input frame holds only bearings and commands as columns")
-            if last is not None and last.common["tick"] != bearings.common["tick"] - 1:
-                raise MessageError(f"tick {bearings.common['tick']} needs the commands of tick "
-                                   f"{bearings.common['tick'] - 1}")
-            return self.on_tables(bearings.common["tick"], bearings, last, others)
+            return self.on_tables(bearings.common["tick"], bearings, messages.get(topics.COMMANDS), others)
         frames = [messages if node._bearing in messages else None for node in self.nodes]
         return [m for out in self.on_frames(frames) if out is not None for m in out]

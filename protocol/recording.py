@@ -127,20 +127,17 @@ class RecordingWriter:
         columns records, or records too: the groups' and the lone robots' commands) gets the
         columns message of all of them.  ValueError for a message of a channel the run does
         not have (a robot it has not); nothing is written then."""
+        why = self.refusal(messages)
+        if why is not None:
+            raise ValueError(why)
         buckets: dict[int, Any] = defaultdict(list)
         route = self.route
         parts: dict[int, list[tuple[bytes, columns.Table]]] = defaultdict(list)
         for topic, data, payload in messages:
             if isinstance(payload, columns.Table):
-                channel = self.channels.get(topic)
-                if channel not in self.packed or not set(payload.robots) <= self.indices[channel]:
-                    raise ValueError(f"{topic}: not a columns channel of this run, or a robot it has not")
-                parts[channel].append((data, payload))
+                parts[self.channels[topic]].append((data, payload))
                 continue
-            where = route.get(topic)
-            if where is None:
-                raise ValueError(f"{topic}: not a channel of this run")
-            channel, index = where
+            channel, index = route[topic]
             buckets[channel].append((index, payload) if index is not None else data)
         for channel, given in parts.items():
             rows = buckets.pop(channel, [])
@@ -155,6 +152,18 @@ class RecordingWriter:
             except ValueError as exc:  # parts of other ticks or runs, or sharing a robot
                 raise ValueError(f"{self._writer_topic(channel)}: {exc}") from None
         self._write(tick, buckets)
+
+    def refusal(self, messages: list[frames.Checked]) -> str | None:
+        """Why :meth:`write_encoded` would refuse these messages (one of a channel the run does
+        not have, a columns record of a robot it has not), or None."""
+        for topic, _, payload in messages:
+            if isinstance(payload, columns.Table):
+                channel = self.channels.get(topic)
+                if channel not in self.packed or not set(payload.robots) <= self.indices[channel]:
+                    return f"{topic}: not a columns channel of this run, or a robot it has not"
+            elif topic not in self.route:
+                return f"{topic}: not a channel of this run"
+        return None
 
     def _writer_topic(self, channel: int) -> str:
         return next(name for name, c in self.channels.items() if c == channel)

@@ -92,6 +92,10 @@ def run_agent(bus: Bus, node: LeaderNode | FollowerNode | FollowerGroupNode, tim
                 rejects.add(item.topic, parsed, last_tick)
                 continue
             tick, messages = parsed
+            why = node.refusal(messages) if isinstance(node, FollowerGroupNode) else None
+            if why is not None:  # before the ticks: a frame the group cannot take is no conflict
+                rejects.add(item.topic, why, last_tick)
+                continue
             if tick == last_tick:
                 if item.data == last_frame:
                     rejects.add(item.topic, f"a copy of the frame of tick {tick} already taken", last_tick)

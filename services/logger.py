@@ -4,10 +4,11 @@
 
 Each /world/log frame is one whole tick: every message of it (clock, poses, bearings, the
 robots' commands and estimates, plan, events), the per-robot kinds as columns records
-(protocol/frames.py), written as received, so the recording equals the in-process one byte
-for byte.  Chunks are flushed
-every second of sim time (RecordingWriter); on a fault or an interruption the file is closed,
-so it stays readable up to the last tick received.
+(protocol/frames.py).  It is written as received, a kind that came in parts (the leader's
+command and each group's) as the one columns message of all of them, so the recording equals
+the in-process one byte for byte.  Chunks are flushed every second of sim time
+(RecordingWriter); on a fault or an interruption the file is closed, so it stays readable up
+to the last tick received.
 """
 
 from __future__ import annotations
@@ -40,7 +41,7 @@ SHUTDOWN_QUIET = 1.0
 
 
 class LogStream:
-    """Writes each frame of /world/log, one whole tick in canonical order, to the recording.
+    """Writes each frame of /world/log, one whole tick, to the recording (in canonical order).
 
     A frame that cannot be the world's (it does not decode or match its schemas, is of another
     run or of a tick other than the next, or is a copy of the last one) is refused
@@ -64,6 +65,9 @@ class LogStream:
             checked = frames.decode_checked(frame)
         except MessageError as exc:
             return self.rejects.add(topics.WORLD_LOG, str(exc), tick)
+        why = self.writer.refusal(checked)  # before the ticks: a frame it cannot write is no conflict
+        if why is not None:
+            return self.rejects.add(topics.WORLD_LOG, why, tick)
         heads = [frames.header(payload) for _, _, payload in checked]
         ticks = {head["tick"] for head in heads}
         if len(ticks) != 1 or (self.run_id is not None and any(h["run_id"] != self.run_id for h in heads)):
@@ -76,14 +80,14 @@ class LogStream:
             raise ServiceError(conflict(SERVICE, topics.WORLD_LOG, got))
         if got != tick:
             return self.rejects.add(topics.WORLD_LOG, f"a frame of tick {got}, expected tick {tick}", tick)
-        for topic, _, payload in checked:
-            if topic == topics.EVENTS and payload["kind"] in topics.END_KINDS:
-                self.end_tick = tick
-                self.faulted = payload["kind"] == "fault"
-        try:  # a columns record for a channel the run does not have: refused, not a crash
+        try:  # a message of a channel the run does not have, or parts that do not fit: refused
             self.writer.write_encoded(tick, checked)
         except ValueError as exc:
             return self.rejects.add(topics.WORLD_LOG, str(exc), tick)
+        for topic, _, payload in checked:  # the end only of a frame written
+            if topic == topics.EVENTS and payload["kind"] in topics.END_KINDS:
+                self.end_tick = tick
+                self.faulted = payload["kind"] == "fault"
         if self.view is not None:
             self.view.tick(tick, frames.messages_of(checked))
         self.next_tick = tick + 1

@@ -5,8 +5,9 @@
 
 Per tick k (flowform.world, protocol/README.md): send each robot its input frame (the
 leader its pose; follower i its bearing and robot i-1's command of tick k-1); wait for every
-robot's output frame of tick k; integrate; publish the whole tick, in canonical order, as one
-frame on /world/log (the logger's and viewers' stream); next tick.  At the end it waits until
+robot's output frame of tick k; integrate; publish the whole tick as one frame on /world/log
+(its own records in canonical order, the robots' as they sent them, the per-robot kinds as
+columns records: protocol/README.md; the logger's and viewers' stream); next tick.  At the end it waits until
 the logger confirms the last tick is written, then tells everyone to shut down.  A service
 that dies (its liveliness token disappears) or stalls (no output within --tick-timeout) ends
 the run with an error event naming the service and the tick; exit 1 (unless the scenario says
@@ -68,6 +69,8 @@ def _check_group(checked: list[frames.Checked], robots: list[int], tick: int, ru
         if not isinstance(payload, Table) or topic not in (topics.COMMANDS, topics.ESTIMATES):
             raise MessageError(f"{topic} is not an output of the group {stream} (its members' cmd and estimate "
                                "come as columns records)")
+        if topic in tables:
+            raise MessageError(f"{topic} twice in one frame")
         head = payload.common
         if head["tick"] != tick:
             raise MessageError(f"{topic}: tick {head['tick']}, expected {tick}")
@@ -387,8 +390,9 @@ class WorldService:
     def _start_partial(self, k: int, own: list[frames.Record], tables: list[Table]) -> None:
         """Tick k's world/log frame so far: the world's own records and its tables (poses,
         bearings) as columns records."""
+        columns = [frames.columns_record(table) for table in tables if table.robots]  # may raise: nothing set yet
         self.partial, self.partial_tick = list(own), k
-        self.partial_columns = [frames.columns_record(table) for table in tables if table.robots]
+        self.partial_columns = columns
         self.partial_groups = []
         self.group_outputs = []  # (commands, estimates) of each group
         self.single_commands = {}
@@ -449,9 +453,12 @@ class WorldService:
                 overridden.add(robot)
         for commands, _ in self.group_outputs:
             vw[np.array(commands.robots) - 1] = np.column_stack([commands.column("v"), commands.column("omega")])
-            overridden.update(commands.robots[r] for r in commands.flags("safety"))
+            overridden.update(commands.robots[r] for r, flag in commands.flags("safety").items() if flag)
+        absent = self.node.world.lost | self.node.world.waiting  # e.g. lost after its frame came: it stands
+        for robot in absent:
+            vw[robot - 1] = 0.0
         lead = self.single_commands.get(1, {})
-        return vw, overridden, Status(lead.get("status", "running"))
+        return vw, overridden - absent, Status(lead.get("status", "running"))
 
     def _all_commands(self) -> tuple[Table, bytes] | None:
         """This tick's commands as one table and its columns message (for the groups' inputs of

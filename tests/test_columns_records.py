@@ -7,6 +7,7 @@ import base64
 
 import numpy as np
 import pytest
+from conftest import paper_scenario
 
 from flowform_protocol import codec, columns, frames, topics
 from flowform_protocol.codec import MessageError
@@ -14,7 +15,6 @@ from flowform_protocol.nodes import FollowerGroupNode, LeaderNode, WorldNode, in
 from flowform_protocol.recording import RecordingWriter, read_recording
 from flowform_services.logger import LogStream
 from flowform_services.world import WorldService, _check_group
-from tests.conftest import paper_scenario
 
 
 def _cmd_table(rng: np.random.Generator, robots: list[int], tick: int = 4, leader: bool = True) -> columns.Table:
@@ -173,8 +173,12 @@ def test_a_refused_shape_is_refused_every_time():
 def test_a_field_that_is_floats_on_some_records_and_not_on_others_is_refused():
     mixed = columns.encode([(2, {"run_id": "r", "tick": 1, "v": 0.5, "omega": 0.1}),
                             (3, {"run_id": "r", "tick": 1, "v": 1, "omega": 0.1})])  # an int: a constant
-    with pytest.raises(MessageError, match="'v' is floats on some records and not on others"):
+    with pytest.raises(MessageError, match="'v' is a number given as a constant"):
         columns.decode_table(mixed, "cmd", range(1, 10))
+    constant = columns.encode([(2, {"run_id": "r", "tick": 1, "v": 0.5, "omega": 0}),
+                               (3, {"run_id": "r", "tick": 1, "v": 0.7, "omega": 0})])  # omega on every record
+    with pytest.raises(MessageError, match="'omega' is a number given as a constant"):
+        columns.decode_table(constant, "cmd", range(1, 10))
 
 
 def _checked(*tables: columns.Table) -> list[frames.Checked]:
@@ -262,3 +266,102 @@ def test_the_logger_refuses_a_columns_record_of_robots_the_run_has_not(tmp_path)
     writer.close()
     rec = read_recording(tmp_path / "log.mcap")
     assert [m["x"] for m in (rec.messages[topics.pose(i)][0] for i in range(1, 4))] == poses.column("x").tolist()
+
+
+# -- what a hostile or careless peer can send (each of these once crashed, leaked or passed) --
+
+def test_a_number_given_as_an_integer_by_a_lone_robot_merges_as_its_float():
+    lead = columns.table_of("cmd", [(1, {"run_id": "r", "tick": 4, "v": 0, "omega": 1, "status": "running"})])
+    assert lead.records() == [(topics.cmd(1), {"run_id": "r", "tick": 4, "v": 0.0, "omega": 1.0, "status": "running"})]
+    assert type(lead.records()[0][1]["v"]) is float
+    estimate = columns.table_of("estimate", [(2, {"run_id": "r", "tick": 4, "rho": 2, "phi": 0.5, "alpha": 0.0,
+                                                  "covariance": [1, 0, 0, 0, 1, 0, 0, 0, 1], "observability": 0})])
+    group = _estimate_table(np.random.default_rng(8), [3, 4])
+    assert columns.concat([estimate, group]).robots == [2, 3, 4]
+
+
+def test_a_group_frame_with_a_kind_twice_is_refused_even_for_other_robots():
+    rng = np.random.default_rng(9)
+    members = [5, 6, 7]
+    smuggled = _checked(_cmd_table(rng, members, leader=False), _estimate_table(rng, [9]),
+                        _estimate_table(rng, members))
+    with pytest.raises(MessageError, match="/robot/\\*/estimate twice in one frame"):
+        _check_group(smuggled, members, 4, "r")
+
+
+def test_a_float_beyond_the_wire_limit_is_refused_as_on_json():
+    rng = np.random.default_rng(10)
+    table = _cmd_table(rng, [2, 3], leader=False)
+    big = columns.Table("cmd", table.robots, table.common, [("v", np.array([0.1, 1e300]))] + table.fields[1:],
+                        table.optional)
+    with pytest.raises(MessageError, match="magnitude above"):
+        frames.decode_checked(frames.encode([frames.columns_record(big)]))
+
+
+def test_a_refused_columns_message_leaves_no_shape_behind():
+    rng = np.random.default_rng(11)
+    first, second, block = _cmd_table(rng, [2, 3], leader=False).encode().split(b"\n", 2)
+    shapes: dict = {}
+    for bad in (b"\n".join([first, second, block[:-8]]), b"\n".join([first, second, b"\xff" * len(block)])):
+        with pytest.raises(MessageError):
+            columns.decode_table(bad, "cmd", range(1, 10), shapes)
+    assert shapes == {}
+    columns.decode_table(b"\n".join([first, second, block]), "cmd", range(1, 10), shapes)
+    assert len(shapes) == 1
+
+
+def test_a_group_refuses_commands_of_robots_the_run_has_not():
+    scenario = paper_scenario(duration=1.0).with_overrides(followers=4)
+    group = FollowerGroupNode(scenario, "r", [2, 3])
+    rng = np.random.default_rng(12)
+    bearings = _bearing_table(rng, [2, 3], tick=5)
+    huge = _cmd_table(rng, [1, 2**31 - 1], tick=4)
+    with pytest.raises(MessageError, match=r"outside 1\.\.5"):
+        group.on_inputs({topics.BEARINGS: bearings, topics.COMMANDS: huge})
+
+
+def _world(scenario) -> WorldService:
+    """A world service's tick state without a bus (its bookkeeping only)."""
+    world = WorldService.__new__(WorldService)
+    world.n, world.node, world.scenario = scenario.n_robots, WorldNode(scenario, "r"), scenario
+    world.partial, world.partial_tick, world.partial_columns, world.partial_groups = [], -1, [], []
+    world.group_outputs, world.single_commands = [], {}
+    return world
+
+
+def test_the_world_integrates_no_command_of_a_robot_lost_after_it_answered_nor_a_false_safety_flag():
+    scenario = paper_scenario(duration=1.0).with_overrides(followers=4)
+    world = _world(scenario)
+    world.node.start_tick_tables()
+    world.single_commands = {1: {"run_id": "r", "tick": 0, "v": 0.3, "omega": 0.1, "status": "running"},
+                             2: {"run_id": "r", "tick": 0, "v": 0.2, "omega": 0.0, "safety": True}}
+    group = columns.Table("cmd", [3, 4, 5], {"run_id": "r", "tick": 0},
+                          [("v", np.array([0.1, 0.2, 0.3])), ("omega", np.zeros(3)), ("safety", {0: False, 2: True})])
+    world.group_outputs = [(group, None)]
+    world.node.lose(2, "its process died after its frame came")
+    vw, overridden, status = world._commands()
+    assert vw[:, 0].tolist() == [0.3, 0.0, 0.1, 0.2, 0.3] and overridden == {5} and status.value == "running"
+
+
+def test_a_tick_whose_tables_cannot_be_sent_leaves_the_last_ticks_frame_as_it_was():
+    scenario = paper_scenario(duration=1.0)
+    world = _world(scenario)
+    _, poses, bearings = world.node.start_tick_tables()
+    world._start_partial(6, [], [poses, bearings])
+    bad = columns.Table("pose", poses.robots, {"run_id": "r", "tick": 7},
+                        [(name, np.full(len(poses.robots), np.inf)) for name, _ in poses.fields])
+    with pytest.raises(MessageError, match=r"not JSON compliant|finite"):
+        world._start_partial(7, [], [bad])
+    assert world.partial_tick == 6 and [frames.tick_of(r) for r in world.partial_columns] == [0, 0]
+
+
+def test_the_logger_takes_no_end_from_a_frame_it_refused(tmp_path):
+    scenario = paper_scenario(duration=1.0)
+    writer = RecordingWriter(tmp_path / "log.mcap", scenario.to_dict(), "r")
+    log = LogStream(writer, None, "r", scenario.tc)
+    end = {"run_id": "r", "tick": 0, "t": 0.0, "level": "info", "kind": "arrived", "source": "world",
+           "message": "goal"}
+    foreign = (topics.bearing(9), codec.encode({"run_id": "r", "tick": 0, "phi": 0.1, "alpha": 0.0}))
+    log.add(frames.encode([(topics.EVENTS, codec.encode(end)), foreign]))
+    assert log.rejects.total == 1 and not log.done and log.next_tick == 0
+    writer.close()

@@ -162,6 +162,23 @@ def test_a_rogue_session_sending_rejectable_frames_on_every_key_changes_nothing(
             assert line.startswith(f"{name}:"), line  # one line each, naming the service
 
 
+def test_a_rogue_session_on_a_grouped_run_changes_nothing(tmp_path):
+    """The same rogue on a run whose followers are in two groups: it also sends the groups'
+    and world/log's columns records mutated (a record twice, a float beyond the wire's limit, a
+    float field as a template constant, a robot the run has not); every one is refused and
+    the recording is the clean run's, byte for byte."""
+    from flowform_cli.fuzz_bus import fuzz_bus_run
+
+    scenario = paper_scenario(duration=3.0).with_overrides(followers=4)
+    outcome = fuzz_bus_run(8, tmp_path, frames=200, duration=3.0, scenario=scenario, groups=2)
+    assert outcome.result.ok, outcome.result.errors
+    assert not outcome.tracebacks, outcome.tracebacks
+    assert outcome.same_bytes
+    assert sum(v for k, v in outcome.sent.items() if k.startswith("columns-")) >= 10, outcome.sent
+    assert {"/robot/2-3/out", "/world/to/4-5"} & outcome.keys, outcome.keys
+    assert {"world", "logger", "followers-2-3", "followers-4-5"} <= set(outcome.rejected), outcome.rejected
+
+
 def test_a_forged_but_well_formed_answer_is_named_not_taken(tmp_path):
     """What an unauthenticated bus cannot tell: a rogue queryable answers control/scenario with
     a valid scenario of its own.  A service that hears two different answers refuses both and
