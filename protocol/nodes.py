@@ -463,9 +463,7 @@ class FollowerGroupNode:
                   messages: dict[str, dict[str, Any]]) -> list[tuple[str, columns.Table]]:
         """The group's outputs of tick k as its commands and estimates tables, given its
         members' bearings and the last tick's commands (those of their leaders,
-        :meth:`step_input_tables`); MessageError for a bearing of a robot not in the group."""
-        if not set(bearings.robots) <= set(self.robots):
-            raise MessageError(f"bearings of robots outside the group {topics.group_stream(self.robots)}")
+        :meth:`step_input_tables`; :meth:`refusal` says what the bus's frames must hold)."""
         out = self.step_input_tables(k, bearings, last_commands, messages)
         robots, run_id = [self.robots[j] for j in out.rows], self.nodes[0].run_id
         if not robots:
@@ -491,7 +489,8 @@ class FollowerGroupNode:
         group, on its tables alone, or None: bearings of robots not in the group, commands of
         robots the run has not or of another tick than the last, another columns kind."""
         bearings, last = messages.get(topics.BEARINGS), messages.get(topics.COMMANDS)
-        if set(messages) & set(topics.COLUMNS) - {topics.BEARINGS, topics.COMMANDS} or (last and not bearings):
+        others = set(topics.COLUMNS) - {topics.BEARINGS, topics.COMMANDS}
+        if set(messages) & others or (last is not None and bearings is None):
             return "a group's input frame holds only bearings and commands as columns"
         if bearings is None:
             return None
