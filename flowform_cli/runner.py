@@ -58,8 +58,6 @@ def robots_of(node: LeaderNode | FollowerGroupNode) -> list[int]:
     return node.robots if isinstance(node, FollowerGroupNode) else [node.robot]
 
 
-#: The recording channels of the kinds the tables path packs (one columns message a tick each).
-POSES, BEARINGS, COMMANDS, ESTIMATES = topics.POSES, topics.BEARINGS, topics.COMMANDS, topics.ESTIMATES
 
 
 def step_tick(world: WorldNode, robots: list[LeaderNode | FollowerGroupNode], previous: dict[str, Any],
@@ -68,7 +66,7 @@ def step_tick(world: WorldNode, robots: list[LeaderNode | FollowerGroupNode], pr
 
     Each robot gets the input frame the world would send it over the bus
     (nodes.input_frame); ``previous`` is what the last tick returned: its messages by topic
-    (on the tables path, its commands table at COMMANDS).  Returns the messages of this tick,
+    (on the tables path, its commands table at topics.COMMANDS).  Returns the messages of this tick,
     and the next tick's ``previous``.
 
     ``packed``: given (a dict) and the robots being the leader and one follower group (as
@@ -103,7 +101,7 @@ def _records_of(messages: dict[str, Any]) -> dict[str, Any]:
     """Messages by topic with a tick's commands table (the tables path's) as its records: the
     records path after a tick of the tables path (a caller may change paths between ticks),
     and the tables path's fallback to frames."""
-    table = messages.get(COMMANDS)
+    table = messages.get(topics.COMMANDS)
     return messages if table is None else {**messages, **dict(table.records())}
 
 
@@ -114,7 +112,7 @@ def _step_tables(world: WorldNode, leader: LeaderNode, group: FollowerGroupNode,
     (FollowerGroupNode.step_tables), or, on a tick that changes a member's state otherwise
     (a start, a re-link, a join, a formation change), from the frames of those tables'
     records, as step_tick does; the world integrates the commands table.  ``previous``
-    holds the last tick's commands table at COMMANDS."""
+    holds the last tick's commands table at topics.COMMANDS."""
     k, run_id = world.tick, world.run_id
     sent, poses, bearings = world.start_tick_tables()
     current = dict(sent)
@@ -122,19 +120,19 @@ def _step_tables(world: WorldNode, leader: LeaderNode, group: FollowerGroupNode,
     lead_out = leader.on_inputs(input_frame(1, current, previous, world.moving))
     lead = lead_out[0][1]  # its command first (LeaderNode.on_inputs), then its plan at tick 0
     sent += lead_out[1:]
-    out = group.step_input_tables(k, bearings, previous.get(COMMANDS), current)
+    out = group.step_input_tables(k, bearings, previous.get(topics.COMMANDS), current)
     followers = [group.robots[j] for j in out.rows]
     commands = command_table(run_id, k, lead, followers, out)
-    for topic, table in ((POSES, poses), (BEARINGS, bearings), (COMMANDS, commands)):
+    for topic, table in ((topics.POSES, poses), (topics.BEARINGS, bearings), (topics.COMMANDS, commands)):
         if table.robots:
             packed[topic] = table.encode()
     if followers:
-        packed[ESTIMATES] = estimate_table(out, followers, run_id, k).encode()
+        packed[topics.ESTIMATES] = estimate_table(out, followers, run_id, k).encode()
     vw = np.zeros((world.n, 2))
     vw[np.array(commands.robots) - 1] = np.column_stack([commands.column("v"), commands.column("omega")])
     overridden = {commands.robots[r] for r, flag in commands.flags("safety").items() if flag}
     sent += world.finish_tick_arrays(vw, overridden, Status(lead.get("status", "running")))
-    return sent, {COMMANDS: commands}
+    return sent, {topics.COMMANDS: commands}
 
 
 def run_in_process(scenario: Scenario, out: str | Path, run_id: str | None = None,

@@ -149,6 +149,7 @@ class WorldService:
         self.partial: list[tuple[str, bytes]] = []
         self.partial_columns: list[frames.Record] = []
         self.partial_groups: list[frames.Record] = []
+        self.bearing_data: bytes | None = None
         self.group_outputs: list[tuple[Table, Table | None]] = []
         self.single_commands: dict[int, dict] = {}
         self.partial_tick = -1  # ... which is this tick
@@ -393,6 +394,7 @@ class WorldService:
         columns = [frames.columns_record(table) for table in tables if table.robots]  # may raise: nothing set yet
         self.partial, self.partial_tick = list(own), k
         self.partial_columns = columns
+        self.bearing_data = dict(columns).get(topics.BEARINGS)  # the groups' inputs are cut from it
         self.partial_groups = []
         self.group_outputs = []  # (commands, estimates) of each group
         self.single_commands = {}
@@ -422,7 +424,7 @@ class WorldService:
         records (cut from the bytes of the whole tables: Table.encode_rows)."""
         out = [(topic, current[topic]) for topic in (topics.FORMATION, *map(lambda i: topics.topic("proximity", i),
                                                                              present)) if topic in current]
-        out.append(self._rows_record(bearings, dict(self.partial_columns)[topics.BEARINGS], present))
+        out.append(self._rows_record(bearings, self.bearing_data, present))
         if last_commands is not None:
             out.append(self._rows_record(last_commands[0], last_commands[1],
                                          sorted({self.node.leader_of(i) for i in present})))
