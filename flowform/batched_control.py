@@ -23,22 +23,16 @@ only a follower whose nominal command breaks one of its own rows solves its QP
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from flowform.control import formation_command, linearising_command, slew, smooth_saturation
-from flowform.conventions import wrap
-from flowform.estimator import RHO_MIN
+from flowform.control import MODE_CODES, TransientParams, slew, smooth_saturation
 from flowform.kinematics import line_of_sight_rate
 from flowform.reference import SetpointReference
 from flowform.safety import barrier_rows, safe_command
-
-#: Transient modes of a slot (control.SmoothFormationControl.mode: None, TURN, TRACK).
-UNDECIDED, TURN, TRACK = 0, 1, 2
 
 
 @dataclass(frozen=True)
@@ -114,8 +108,7 @@ class BatchedFormationControl:
         self.ticks = np.array([a.tick for a in agents], dtype=np.int64)
         self._slots = np.arange(f)
         smooth = [a.smooth for a in agents]
-        self.mode = np.array([UNDECIDED if s is None or s.mode is None else (TURN if s.mode == "turn" else TRACK)
-                              for s in smooth], dtype=np.int8)
+        self.mode = np.array([MODE_CODES[None if s is None else s.mode] for s in smooth], dtype=np.int8)
         self.direction = np.array([1.0 if s is None else s.direction for s in smooth])
         self.reversing = np.array([False if s is None else s.reversing for s in smooth])
         self.win_re = np.zeros((f, self.window))
@@ -149,7 +142,7 @@ class BatchedFormationControl:
     def restart(self, slot: int, tick: int) -> None:
         """Slot ``slot`` starts anew at ``tick`` (FollowerAgent.relink): the transient picks its
         mode again and the excitation's window empties; the last command stays."""
-        self.mode[slot] = UNDECIDED
+        self.mode[slot] = MODE_CODES[None]
         self.win_re[slot] = self.win_im[slot] = 0.0
         self.count[slot] = 0
         self.total_re[slot] = self.total_im[slot] = 0.0
@@ -157,102 +150,6 @@ class BatchedFormationControl:
         self.started[slot] = self.stop_after[slot] = np.nan
         self.bound[slot] = np.inf
         self.ticks[slot] = tick
-
-    # -- the parts of the law, each element-wise over the rows (slot indices, or a slice of all) --
-
-    def _reference(self, rows: np.ndarray | slice, t: np.ndarray) -> tuple[np.ndarray, ...]:
-        """reference.SetpointReference.at for each row: (rho_d, phi_d, rho_d', phi_d')."""
-        duration = self.ref_duration[rows]
-        start, target = self.ref_start[rows], self.ref_target[rows]
-        tau = (t - self.ref_t0[rows]) / duration
-        t2 = tau * tau
-        inside = (tau > 0.0) & (tau < 1.0)
-        s = np.where(inside, t2 * tau * (10.0 - 15.0 * tau + 6.0 * t2), np.where(tau >= 1.0, 1.0, 0.0))
-        ds = np.where(inside, 30.0 * t2 * (1.0 - 2.0 * tau + t2), 0.0)
-        d_rho = target[:, 0] - start[:, 0]
-        d_phi = wrap(target[:, 1] - start[:, 1])
-        rate = ds / duration
-        return start[:, 0] + s * d_rho, wrap(start[:, 1] + s * d_phi), rate * d_rho, rate * d_phi
-
-    def _excitation(self, rows: np.ndarray | slice, t: np.ndarray, rho: np.ndarray, phi: np.ndarray
-                    ) -> tuple[np.ndarray, np.ndarray]:
-        """excitation.BearingExcitation.offset for each row: (a(t), a'(t)), state updated."""
-        p = self.excite
-        if not p.enabled:
-            zero = np.zeros(len(rho))
-            return zero, zero
-        heading = self.heading[rows] + self.tc * self.last[rows, 1]
-        self.heading[rows] = heading
-        los2 = 2.0 * (heading + phi)
-        z_re, z_im = np.cos(los2), np.sin(los2)
-        count = self.count[rows] + 1  # after this push
-        slot = (count - 1) % self.window
-        full = count > self.window
-        cells = (self._slots if isinstance(rows, slice) else rows, slot)  # each row's cell of its window
-        total_re = np.where(full, self.total_re[rows] - self.win_re[cells], self.total_re[rows]) + z_re
-        total_im = np.where(full, self.total_im[rows] - self.win_im[cells], self.total_im[rows]) + z_im
-        self.win_re[cells], self.win_im[cells] = z_re, z_im
-        self.total_re[rows], self.total_im[rows] = total_re, total_im
-        self.count[rows] = count
-        n = np.minimum(count, self.window)
-        spread = 0.5 * (n - np.hypot(total_re, total_im))
-        with np.errstate(divide="ignore", invalid="ignore"):
-            bound = np.where(spread > 1e-12, rho * math.sqrt(self.noise) / np.sqrt(spread), np.inf)
-        bound = np.minimum(bound, 1e9)
-        self.bound[rows] = bound
-        started, stop_after = self.started[rows], self.stop_after[rows]
-        begin = np.isnan(started) & ~(bound <= p.sigma_on)
-        started = np.where(begin, t, started)
-        stop_after = np.where(begin, np.nan, stop_after)
-        running = ~np.isnan(started)
-        phase = (t - started) / p.period
-        decide = running & np.isnan(stop_after) & (bound < p.sigma_off)
-        stop_after = np.where(decide, np.floor(phase) + 1.0, stop_after)
-        stop = running & ~np.isnan(stop_after) & (phase >= stop_after - 1e-9)
-        started = np.where(stop, np.nan, started)
-        self.started[rows], self.stop_after[rows] = started, stop_after
-        on = running & ~stop
-        w = 2.0 * math.pi / p.period
-        arg = w * (t - started)
-        return np.where(on, p.amplitude * np.sin(arg), 0.0), np.where(on, p.amplitude * w * np.cos(arg), 0.0)
-
-    def _smooth_law(self, rows: np.ndarray | slice, x: np.ndarray, v_lead: np.ndarray,
-                    desired: tuple[np.ndarray, np.ndarray],
-                    rates: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-        """control.SmoothFormationControl.command for each row (mode state updated)."""
-        p = self.transient
-        max_speed, max_turn, min_sine = self.limits
-        rho_hat, phi = x[:, 0], x[:, 1]
-        sin_d = np.sin(desired[1])
-        side = np.where(sin_d > 0.0, 1.0, -1.0)
-        s = side * np.sin(phi)
-        exit_sine = np.minimum(p.exit_sine, side * sin_d)
-        mode, direction = self.mode[rows], self.direction[rows]
-        undecided, track, turn = mode == UNDECIDED, mode == TRACK, mode == TURN
-        to_turn = track & (s < p.enter_sine)
-        new_direction = np.where(wrap(phi - desired[1]) >= 0.0, 1.0, -1.0)
-        direction = np.where(undecided | to_turn, new_direction, direction)
-        mode = np.where(undecided, np.where(s >= p.enter_sine, TRACK, TURN),
-                        np.where(to_turn, TURN, np.where(turn & (s >= exit_sine), TRACK, mode))).astype(np.int8)
-        self.mode[rows], self.direction[rows] = mode, direction
-        turning = mode == TURN
-        v, omega = linearising_command((rho_hat, phi, x[:, 2]), (v_lead, None), desired, rates, self.gains, side,
-                                       min_sine)
-        rho = np.maximum(rho_hat, RHO_MIN)
-        cos_phi = np.cos(phi)
-        hold = (side < 0.0) & (rho_hat >= desired[0]) & (v < 0.0)  # never back away from a leader ahead
-        v, omega = np.where(hold, 0.0, v), np.where(hold, omega - cos_phi * v / rho, omega)
-        reversing = self.reversing[rows]
-        reversing = reversing ^ ((reversing & (v > p.reverse_speed)) | (~reversing & (v < -p.reverse_speed)))
-        stand = ((v < 0.0) != reversing) & (v != 0.0)
-        v, omega = np.where(stand, 0.0, v), np.where(stand, omega - cos_phi * v / rho, omega)
-        self.reversing[rows] = np.where(turning, False, reversing)
-        v = np.where(turning, 0.0, v)
-        omega = np.where(turning, direction * p.turn_rate, omega)
-        v = smooth_saturation(v, max_speed, p.knee)
-        omega = smooth_saturation(omega, max_turn, p.knee)
-        last = self.last[rows]
-        return slew(last[:, 0], v, self.slew_steps[0]), slew(last[:, 1], omega, self.slew_steps[1])
 
     def _safe(self, v: np.ndarray, omega: np.ndarray, proximity: Sequence) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """agents._filtered for each row: (v, omega, overridden)."""
@@ -290,26 +187,29 @@ class BatchedFormationControl:
             leader: (M, 2) each one's leader's (v, omega) of the last tick.
             proximity: M range-sensor readings (agents.Proximity) or None.
         """
+        from flowform import control_kernel  # numba's import, on first use (compiled.py)
+
         rows = np.asarray(rows, dtype=np.intp)
-        slots = rows
-        if len(rows) == len(self._slots) and (rows == self._slots).all():
-            rows = slice(None)  # every slot in order (the usual case): views instead of fancy indexing
-        x, leader = np.asarray(x, dtype=float), np.asarray(leader, dtype=float)
+        x, leader = np.ascontiguousarray(x, dtype=float), np.asarray(leader, dtype=float)
         if tick is not None:
             self.ticks[rows] = tick
         t = self.ticks[rows] * self.tc
-        rho_d, phi_d, rho_rate, phi_rate = self._reference(rows, t)
-        offset, offset_rate = self._excitation(rows, t, x[:, 0], x[:, 1])
-        v_lead = leader[:, 0]
-        if self.transient is None:
-            v, omega = formation_command(x.T, (v_lead, None), (rho_d, phi_d + offset), self.gains, *self.limits)
-        else:
-            v, omega = self._smooth_law(rows, x, v_lead, (rho_d, wrap(phi_d + offset)),
-                                        (rho_rate, phi_rate + offset_rate))
-        v, omega, overridden = self._safe(v, omega, proximity)
+        m, v_lead = len(rows), np.ascontiguousarray(leader[:, 0])
+        v, omega, desired, offset = np.empty(m), np.empty(m), np.empty((m, 2)), np.empty(m)
+        e, p = self.excite, self.transient or TransientParams()
+        control_kernel.command_rows(
+            rows, x, v_lead, t, self.ref_t0, self.ref_duration, self.ref_start, self.ref_target,
+            e.enabled, self.heading, self.last[:, 1], self.count, self.win_re, self.win_im, self.total_re,
+            self.total_im, self.bound, self.started, self.stop_after, self.tc, self.noise, e.sigma_on, e.sigma_off,
+            e.period, e.amplitude,
+            self.transient is not None, self.mode, self.direction, self.reversing, p.enter_sine, p.exit_sine,
+            p.turn_rate, p.reverse_speed, *self.gains, *self.limits, v, omega, desired, offset)
         last = self.last[rows]
+        if self.transient is not None:  # the smooth law's saturation and slew limits (control.py)
+            v = slew(last[:, 0], smooth_saturation(v, self.limits[0], p.knee), self.slew_steps[0])
+            omega = slew(last[:, 1], smooth_saturation(omega, self.limits[1], p.knee), self.slew_steps[1])
+        v, omega, overridden = self._safe(v, omega, proximity)
         observability = line_of_sight_rate(x.T, (v_lead, None), (last[:, 0], None))
         self.last[rows, 0], self.last[rows, 1] = v, omega
         self.ticks[rows] += 1
-        excitation = np.where(np.isnan(self.started[rows]), np.nan, offset)
-        return Commands(slots, v, omega, observability, overridden, excitation, np.stack([rho_d, phi_d], axis=1))
+        return Commands(rows, v, omega, observability, overridden, offset, desired)

@@ -164,6 +164,9 @@ class TransientParams:
 
 
 TURN, TRACK = "turn", "track"
+#: SmoothFormationControl.mode (None, TURN, TRACK) as the small integers the batch keeps per
+#: follower (batched_control.py, control_kernel.py).
+MODE_CODES = {None: 0, TURN: 1, TRACK: 2}
 
 
 class SmoothFormationControl:

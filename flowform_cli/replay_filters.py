@@ -25,7 +25,6 @@ are replayed tick by tick.
 
 from __future__ import annotations
 
-import contextlib
 from collections.abc import Callable
 
 import numpy as np
@@ -96,20 +95,7 @@ class RecordedFilters(BatchedEstimator):
         (a covariance no longer positive definite: only a tampered recording has one) comes out
         NaN, so it differs from what it took.  The tick that recorded that state already
         differs (its own step, or its start, computed something else), and is earlier."""
-        try:
-            return self.advance(*arrays)
-        except np.linalg.LinAlgError:
-            pass
-        x, cov = np.full((len(arrays[0]), 3), np.nan), np.full((len(arrays[0]), 3, 3), np.nan)
-        with np.errstate(invalid="ignore"):
-            ok = np.linalg.eigvalsh(arrays[1]).min(axis=1) > 0.0  # NaN compares False
-        rows = np.flatnonzero(ok)
-        try:
-            x[rows], cov[rows] = self.advance(*(a[rows] for a in arrays))
-        except np.linalg.LinAlgError:  # the rarer failure after the predict: one step at a time
-            for r in rows.tolist():
-                with contextlib.suppress(np.linalg.LinAlgError):
-                    x[r], cov[r] = (a[0] for a in self.advance(*(a[r:r + 1] for a in arrays)))
+        x, cov, _ = self.advance_rows(*arrays)
         return x, cov
 
     def check(self) -> None:

@@ -112,10 +112,11 @@ def test_set_setpoint_reaches_the_batch():
     alone = FollowerAgent(sc, 3)
     agents[1].set_setpoint(100, 1.7, -2.0)
     alone.set_setpoint(100, 1.7, -2.0)
-    t = np.array([200 * sc.tc] * 3)
-    got = np.array(batch._reference(np.arange(3), t)).T
-    np.testing.assert_array_equal(got[1], alone.reference.at(200 * sc.tc))
-    np.testing.assert_array_equal(got[0], FollowerAgent(sc, 2).reference.at(200 * sc.tc))
+    x = np.tile([1.0, 0.5, 0.0], (3, 1))
+    got = batch.command(np.arange(3), x, np.zeros((3, 2)), [None] * 3, tick=200).desired
+    np.testing.assert_array_equal(got[1], alone.reference.at(200 * sc.tc)[:2])
+    np.testing.assert_array_equal(got[0], FollowerAgent(sc, 2).reference.at(200 * sc.tc)[:2])
+    assert not np.array_equal(got[0], got[1])
 
 
 def _run_layout(sc, groups: list[list[int]], ticks: int, seed: int) -> dict[int, list[tuple]]:

@@ -232,17 +232,42 @@ def test_the_sigma_point_weights_are_filterpys_bit_for_bit(alpha, beta, kappa):
     assert np.array_equal(wm, points.Wm) and np.array_equal(wc, points.Wc)
 
 
-def test_the_command_line_starts_without_importing_filterpy():
-    """filterpy (with scipy.stats) takes about a second to import: a process imports it only
-    when it runs a filterpy filter."""
+def test_the_command_line_starts_without_importing_filterpy_or_numba():
+    """filterpy (with scipy.stats) takes about a second to import, numba (with LLVM) a fifth
+    of one and 140 MB: a process imports them only when it runs a filterpy filter or a batch."""
     import subprocess
     import sys
 
     code = ("import sys, flowform_cli.main, flowform_services.world, flowform_services.follower; "
-            "from flowform.follower_batch import FollowerBatch; print('filterpy' in sys.modules)")
+            "from flowform.follower_batch import FollowerBatch; print('filterpy' in sys.modules, "
+            "'numba' in sys.modules)")
     assert subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip() \
-        == "False"
+        == "False False"
     data = paper_scenario().to_dict()
     data["estimator"]["implementation"] = "filterpy"
     scenario = scenario_from_dict(data, "filterpy")
     assert RelativeStateEstimator(scenario.tc, (0.1, 0.2), 1.0, scenario.estimator).x[0] == 1.0
+
+
+def test_the_kernels_cache_is_keyed_by_every_core_source(tmp_path):
+    """numba checks a cached kernel against its own file only; compiled.cache_dir names the
+    cache after all of the core's sources, so that editing a function compiled into a kernel
+    from another module (kinematics.relative_rates_of) cannot leave a stale kernel."""
+    import shutil
+
+    from flowform import compiled
+
+    core = tmp_path / "flowform"
+    shutil.copytree(compiled.CORE, core, ignore=shutil.ignore_patterns("__pycache__"))
+    first = compiled.cache_dir(core, tmp_path / "fallback")
+    assert first.parent == core / "__pycache__" and first.name.startswith("numba-")
+    first.mkdir()
+    assert compiled.cache_dir(core, tmp_path / "fallback") == first  # the same sources: the same cache
+    kinematics = core / "kinematics.py"
+    kinematics.write_text(kinematics.read_text().replace("w_l - w_f", "w_l - w_f + 0.0"))
+    second = compiled.cache_dir(core, tmp_path / "fallback")
+    assert second.parent == first.parent and second != first
+    assert not first.exists()  # another digest's cache is removed
+    shutil.rmtree(core / "__pycache__")
+    (core / "__pycache__").write_text("")  # a package folder where no cache can go
+    assert compiled.cache_dir(core, tmp_path / "fallback") == tmp_path / "fallback" / second.name
