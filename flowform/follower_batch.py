@@ -15,6 +15,7 @@ its excitation window empties.
 
 from __future__ import annotations
 
+import copy
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -89,6 +90,17 @@ class FollowerBatch:
             first = self.agents[0]
             self.filters = BatchedEstimator(first.tc, first.params, len(self.agents))
 
+    def warm(self) -> None:
+        """Load the batch's compiled kernels now (control_kernel, ukf_kernel; on a machine's
+        first run with this core, compile them: seconds), by stepping a copy of the batch
+        twice (a start, then a filter step): the batch itself is untouched.  A process that
+        hosts followers does this before it says it is alive, so that its first ticks do not
+        pay for it."""
+        if self.agents:
+            twin = copy.deepcopy(self)
+            for k in (0, 1):
+                twin.step_rows([0], np.full((1, 2), 0.5), np.zeros((1, 2)), [None], k)
+
     def step(self, inputs: Sequence[FollowerInputs | None], tick: int | None = None) -> list[FollowerOutput | None]:
         """Every agent's output of tick ``tick`` (None: each agent's next), in the agents' order.
         An agent whose inputs are None (a lost robot, in replay) is left as it is, output None."""
@@ -146,3 +158,12 @@ class FollowerBatch:
         cmd = control.command(present, x, leaders, proximity, tick)
         return BatchOutput(present, cmd.v, cmd.omega, x, P, cmd.observability, cmd.safety, cmd.excitation,
                            cmd.desired)
+
+
+def warm_kernels(scenario) -> None:
+    """FollowerBatch.warm for the followers of ``scenario`` (one of them stands for all: the
+    kernels' types do not depend on which): a launcher calls it before it starts the
+    follower processes, so that on a cold cache the kernels are compiled once, not once
+    per process at the same time."""
+    if scenario.n_robots > 1:
+        FollowerBatch([FollowerAgent(scenario, 2)], scenario.estimator["implementation"]).warm()

@@ -22,6 +22,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from flowform.follower_batch import warm_kernels
 from flowform.scenario import Scenario
 from flowform_protocol import topics
 
@@ -69,7 +70,13 @@ def service_commands(scenario_path: Path, scenario: Scenario, out: Path, run_id:
     many processes (consecutive ranges of indices, as even as can be) instead of one each;
     ``late_join``: the world starts without the last K followers, and none is launched for
     them (processes started later join); ``certs``: TLS and access control with that
-    certificate folder (``endpoint`` is tls/)."""
+    certificate folder (``endpoint`` is tls/).
+
+    The followers' compiled kernels are loaded here once (compiled on a machine's first run:
+    FollowerBatch.warm), so that the follower processes find them in the cache instead of
+    each compiling them at once."""
+    warm_kernels(scenario)
+
     def service(name: str) -> list[str]:
         return [sys.executable, "-m", f"flowform_services.{name}"]
 

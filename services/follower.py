@@ -59,6 +59,7 @@ def main(argv: list[str] | None = None) -> int:
                                "for this scenario")
         node = (FollowerNode(scenario, args.run_id, robots[0]) if len(robots) == 1
                 else FollowerGroupNode(scenario, args.run_id, robots))
+        node.batch.warm()  # the kernels loaded before the world hears of this process, not at tick 0
         return run_agent(bus, node, world_wait(args.tick_timeout), args.startup_timeout + world_wait(args.tick_timeout))
 
     return run_client(topics.group_service_name(args.index) if args.index else "follower", args, body)

@@ -266,3 +266,28 @@ def test_bearings_after_a_relink_name_the_new_leader():
     assert bearings[1] == Bearing(4, "run", 0, bearings[1][1]["phi"], bearings[1][1]["alpha"], 2).record()
     assert bearings[0] == Bearing(2, "run", 0, *measured[2]).record()
     assert "leader" not in bearings[2][1]
+
+
+@pytest.mark.parametrize("implementation", ["batched", "filterpy"])
+def test_warming_a_batch_compiles_its_kernels_and_changes_nothing(implementation):
+    """FollowerBatch.warm (run by a follower process before it says it is alive) steps a copy:
+    the batch then gives the bits of one never warmed, and its own first ticks meet kernels
+    already compiled for the types they pass (no compilation during the run)."""
+    from flowform import control_kernel, ukf_kernel
+
+    sc = scenario(6, implementation=implementation)
+    warmed = FollowerBatch([FollowerAgent(sc, i) for i in range(2, 8)], implementation)
+    cold = FollowerBatch([FollowerAgent(sc, i) for i in range(2, 8)], implementation)
+    warmed.warm()
+    kernels = [control_kernel.command_rows] + ([ukf_kernel.advance_all] if implementation == "batched" else [])
+    compiled = [len(k.signatures) for k in kernels]
+    assert all(compiled)
+    inputs = RandomTicks(6, seed=11)
+    for k in range(60):
+        x, leader, proximity, present, _, _ = inputs.tick(k)
+        rows = np.flatnonzero(present).tolist()
+        measured = x[rows, 1:]
+        outs = [b.step_rows(rows, measured, leader[rows], [proximity[j] for j in rows], k) for b in (warmed, cold)]
+        for name in ("v", "omega", "estimate", "covariance", "excitation", "desired"):
+            assert np.array_equal(getattr(outs[0], name), getattr(outs[1], name), equal_nan=True), (k, name)
+    assert [len(k.signatures) for k in kernels] == compiled
