@@ -32,9 +32,9 @@ COPY scenarios ./scenarios
 COPY README.md ./
 RUN pip install --no-deps . && rm -rf build *.egg-info
 # Compile the followers' kernels into the image (numba's cache, flowform/compiled.py), so that
-# no container spends its first seconds compiling them; a few ticks in process do it.
-RUN python -m flowform_cli.main run scenarios/paper.yaml --bus none --duration 0.05 --out /tmp/warm.mcap --quiet \
-    && rm /tmp/warm.mcap
+# no container spends its first seconds compiling them.
+RUN python -c "from flowform.follower_batch import warm_kernels; from flowform.scenario import load_scenario; \
+warm_kernels(load_scenario('scenarios/paper.yaml'))"
 
 # No default command: compose.yaml gives every service its own.
 CMD ["python", "-m", "flowform_cli.main", "--help"]

@@ -1,4 +1,4 @@
-"""Every follower's command half of one tick as one vectorised step over followers.
+"""Every follower's command half of one tick as one batch step over followers.
 
 The same law as :meth:`flowform.agents.FollowerAgent.command` (the readable reference, one
 follower at a time), written out on arrays of F slots: the setpoint reference
@@ -6,14 +6,17 @@ follower at a time), written out on arrays of F slots: the setpoint reference
 with the turning transient, smooth saturation and slew limits (control.py, or the paper's law
 without the transient), the safety layer (safety.py) and the line-of-sight rate.  Each
 follower's state (transient mode, turn direction, direction of travel, last command,
-excitation window and phase, reference blend, tick) is a row of the arrays.
+excitation window and phase, reference blend, tick) is a row of the arrays.  The reference,
+the excitation and the law up to its saturation are a compiled loop over the rows
+(control_kernel.py); the saturation, the slew limits, the safety layer and the
+line-of-sight rate are numpy over the batch.
 
-Determinism: only element-wise operations (+ - * /, sin, cos, tanh, hypot, mod, min/max,
-comparisons) in the scalar law's order, no reduction across followers, so a follower's
-command depends on its own inputs only, not on how many followers share the batch (tested
-bit for bit).  The operations are those the scalar law does on Python floats and 0-d
-arrays; with numpy's float64 sin/cos from the C library (as on the machines this project
-runs on) the two agree bit for bit, and to rounding (1e-12, tested) otherwise.
+Determinism: only the scalar law's operations (+ - * /, sin, cos, tanh, hypot, floor,
+min/max, comparisons) in its order, no reduction across followers, so a follower's command
+depends on its own inputs only, not on how many followers share the batch (tested bit for
+bit).  The kernel's sin, cos and hypot are the C library's, as numpy's float64 ones are on
+the machines this project runs on; tanh stays numpy's (its own SIMD loop), as in the scalar
+law.  So the two agree bit for bit here, and to rounding (1e-12, tested) otherwise.
 
 The safety layer: for the followers whose range sensor sees something, every barrier row
 a_k . U >= b_k of all of them is evaluated at once (safety.barrier_rows is element-wise);
@@ -189,21 +192,24 @@ class BatchedFormationControl:
         """
         from flowform import control_kernel  # numba's import, on first use (compiled.py)
 
-        rows = np.asarray(rows, dtype=np.intp)
-        x, leader = np.ascontiguousarray(x, dtype=float), np.asarray(leader, dtype=float)
+        # fresh C-ordered writable arrays and floats: the kernel's types, and so its compiled
+        # version, are then the same for every call (FollowerBatch.warm compiles the one)
+        rows = np.array(rows, dtype=np.intp)
+        x, leader = np.array(x, dtype=float, order="C"), np.asarray(leader, dtype=float)
         if tick is not None:
             self.ticks[rows] = tick
         t = self.ticks[rows] * self.tc
-        m, v_lead = len(rows), np.ascontiguousarray(leader[:, 0])
+        m, v_lead = len(rows), np.array(leader[:, 0], order="C")
         v, omega, desired, offset = np.empty(m), np.empty(m), np.empty((m, 2)), np.empty(m)
         e, p = self.excite, self.transient or TransientParams()
         control_kernel.command_rows(
             rows, x, v_lead, t, self.ref_t0, self.ref_duration, self.ref_start, self.ref_target,
-            e.enabled, self.heading, self.last[:, 1], self.count, self.win_re, self.win_im, self.total_re,
-            self.total_im, self.bound, self.started, self.stop_after, self.tc, self.noise, e.sigma_on, e.sigma_off,
-            e.period, e.amplitude,
-            self.transient is not None, self.mode, self.direction, self.reversing, p.enter_sine, p.exit_sine,
-            p.turn_rate, p.reverse_speed, *self.gains, *self.limits, v, omega, desired, offset)
+            bool(e.enabled), self.heading, self.last, self.count, self.win_re, self.win_im, self.total_re,
+            self.total_im, self.bound, self.started, self.stop_after,
+            *(float(a) for a in (self.tc, self.noise, e.sigma_on, e.sigma_off, e.period, e.amplitude)),
+            self.transient is not None, self.mode, self.direction, self.reversing,
+            *(float(a) for a in (p.enter_sine, p.exit_sine, p.turn_rate, p.reverse_speed, *self.gains, *self.limits)),
+            v, omega, desired, offset)
         last = self.last[rows]
         if self.transient is not None:  # the smooth law's saturation and slew limits (control.py)
             v = slew(last[:, 0], smooth_saturation(v, self.limits[0], p.knee), self.slew_steps[0])

@@ -1,7 +1,7 @@
-"""Every follower's UKF of one tick as one vectorised step over (followers x sigma points).
+"""Every follower's UKF of one tick as one batch step (a compiled loop, ukf_kernel.py).
 
 The same filter as :class:`flowform.estimator.RelativeStateEstimator` (the reference, run by
-filterpy), written out on stacked arrays: F followers' states ``x`` (F, 3) and covariances
+filterpy), written out for stacked arrays: F followers' states ``x`` (F, 3) and covariances
 ``P`` (F, 3, 3), their 2n+1 = 7 sigma points (F, 7, 3).  Step by step, as filterpy does it:
 
 predict  chi = sigma_points(x, P)          Van der Merwe's scaled points: x, x +- U_k, with
@@ -132,7 +132,8 @@ class BatchedEstimator:
         """:meth:`advance` where a filter whose covariance stops being positive definite comes
         out NaN, with how many did.  (``flowform replay`` checks every tick of a recording at
         once this way, from the states it recorded.)"""
-        arrays = [np.ascontiguousarray(a, dtype=float) for a in (x, P, leader_inputs, follower_inputs, measurements)]
+        # fresh C-ordered writable copies: one compiled version of the kernel for every call
+        arrays = [np.array(a, dtype=float, order="C") for a in (x, P, leader_inputs, follower_inputs, measurements)]
         out_x, out_P = np.empty((len(arrays[0]), N_STATE)), np.empty((len(arrays[0]), N_STATE, N_STATE))
         failed = _kernels().advance_all(*arrays, self.Wm, self.Wc, self.scale, self.tc, self.Q, self.R, out_x, out_P)
         return out_x, out_P, failed

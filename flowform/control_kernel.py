@@ -95,7 +95,7 @@ def command_rows(rows: np.ndarray, x: np.ndarray, v_lead: np.ndarray, t: np.ndar
                  # the reference's rows
                  ref_t0: np.ndarray, ref_duration: np.ndarray, ref_start: np.ndarray, ref_target: np.ndarray,
                  # the excitation's rows (updated) and its parameters
-                 excite: bool, heading: np.ndarray, last_omega: np.ndarray, count: np.ndarray,
+                 excite: bool, heading: np.ndarray, last: np.ndarray, count: np.ndarray,
                  win_re: np.ndarray, win_im: np.ndarray, total_re: np.ndarray, total_im: np.ndarray,
                  bound: np.ndarray, started: np.ndarray, stop_after: np.ndarray,
                  tc: float, noise: float, sigma_on: float, sigma_off: float, period: float, amplitude: float,
@@ -117,7 +117,7 @@ def command_rows(rows: np.ndarray, x: np.ndarray, v_lead: np.ndarray, t: np.ndar
         rho_d, phi_d, rho_rate, phi_rate = _reference(now, ref_t0[j], ref_duration[j], ref_start[j], ref_target[j])
         offset = offset_rate = 0.0
         if excite:  # excitation.BearingExcitation.offset
-            h = heading[j] + tc * last_omega[j]
+            h = heading[j] + tc * last[j, 1]  # last: (F, 2) the last commands (v, omega)
             heading[j] = h
             los2 = 2.0 * (h + phi)
             z_re, z_im = math.cos(los2), math.sin(los2)
@@ -129,6 +129,7 @@ def command_rows(rows: np.ndarray, x: np.ndarray, v_lead: np.ndarray, t: np.ndar
                 re, im = total_re[j] + z_re, total_im[j] + z_im
             win_re[j, cell], win_im[j, cell] = z_re, z_im
             total_re[j], total_im[j], count[j] = re, im, n
+            # math.hypot compiled is the C library's hypot, numpy's (CPython's math.hypot is not)
             spread = 0.5 * (min(n, window) - math.hypot(re, im))
             b = rho_hat * math.sqrt(noise) / math.sqrt(spread) if spread > 1e-12 else math.inf
             b = minimum(b, 1e9)

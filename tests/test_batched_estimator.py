@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import tempfile
+from pathlib import Path
+
 import numpy as np
 import pytest
 from conftest import paper_scenario
@@ -253,21 +256,33 @@ def test_the_kernels_cache_is_keyed_by_every_core_source(tmp_path):
     """numba checks a cached kernel against its own file only; compiled.cache_dir names the
     cache after all of the core's sources, so that editing a function compiled into a kernel
     from another module (kinematics.relative_rates_of) cannot leave a stale kernel."""
+    import os
     import shutil
+    import time
 
     from flowform import compiled
 
-    core = tmp_path / "flowform"
+    core, fallback = tmp_path / "flowform", tmp_path / "fallback"
     shutil.copytree(compiled.CORE, core, ignore=shutil.ignore_patterns("__pycache__"))
-    first = compiled.cache_dir(core, tmp_path / "fallback")
-    assert first.parent == core / "__pycache__" and first.name.startswith("numba-")
-    first.mkdir()
-    assert compiled.cache_dir(core, tmp_path / "fallback") == first  # the same sources: the same cache
+    first = compiled.cache_dir(core, fallback)
+    assert first.parent == core / "__pycache__" and first.name.startswith("numba-") and first.is_dir()
+    assert compiled.cache_dir(core, fallback) == first  # the same sources: the same cache
     kinematics = core / "kinematics.py"
     kinematics.write_text(kinematics.read_text().replace("w_l - w_f", "w_l - w_f + 0.0"))
-    second = compiled.cache_dir(core, tmp_path / "fallback")
+    second = compiled.cache_dir(core, fallback)
     assert second.parent == first.parent and second != first
-    assert not first.exists()  # another digest's cache is removed
+    assert first.exists()  # another digest's folder, recently used: kept (a process may still write there)
+    hour_ago = time.time() - 7200
+    os.utime(first, (hour_ago, hour_ago))
+    assert compiled.cache_dir(core, fallback) == second and not first.exists()  # left for hours: removed
     shutil.rmtree(core / "__pycache__")
     (core / "__pycache__").write_text("")  # a package folder where no cache can go
-    assert compiled.cache_dir(core, tmp_path / "fallback") == tmp_path / "fallback" / second.name
+    assert compiled.cache_dir(core, fallback) == fallback / second.name
+    shutil.rmtree(fallback)
+    fallback.write_text("")  # nor in the fallback: a private folder of its own, new each time
+    private, again = compiled.cache_dir(core, fallback), compiled.cache_dir(core, fallback)
+    try:
+        assert private.is_dir() and private.parent == Path(tempfile.gettempdir()) and private != again
+    finally:
+        shutil.rmtree(private)
+        shutil.rmtree(again)
