@@ -112,28 +112,17 @@ class BatchedEstimator:
         rows = np.asarray(rows, dtype=np.intp)
         if len(rows) == 0:
             return
-        x, P, failed = self.advance_rows(self.x[rows], self.P[rows], leader_inputs, follower_inputs, measurements)
-        if failed:
-            raise np.linalg.LinAlgError("Matrix is not positive definite")
-        self.x[rows], self.P[rows] = x, P
+        self.x[rows], self.P[rows] = self.advance(self.x[rows], self.P[rows], leader_inputs, follower_inputs,
+                                                  measurements)
 
     def advance(self, x: np.ndarray, P: np.ndarray, leader_inputs: np.ndarray, follower_inputs: np.ndarray,
                 measurements: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """:meth:`step` of M filters in the states ``x`` (M, 3), ``P`` (M, 3, 3) given here
         instead of slots': their states after it, (M, 3) and (M, 3, 3).  Raises
         numpy.linalg.LinAlgError if a covariance stops being positive definite."""
-        x, P, failed = self.advance_rows(x, P, leader_inputs, follower_inputs, measurements)
-        if failed:
-            raise np.linalg.LinAlgError("Matrix is not positive definite")
-        return x, P
-
-    def advance_rows(self, x: np.ndarray, P: np.ndarray, leader_inputs: np.ndarray, follower_inputs: np.ndarray,
-                     measurements: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
-        """:meth:`advance` where a filter whose covariance stops being positive definite comes
-        out NaN, with how many did.  (``flowform replay`` checks every tick of a recording at
-        once this way, from the states it recorded.)"""
         # fresh C-ordered writable copies: one compiled version of the kernel for every call
         arrays = [np.array(a, dtype=float, order="C") for a in (x, P, leader_inputs, follower_inputs, measurements)]
         out_x, out_P = np.empty((len(arrays[0]), N_STATE)), np.empty((len(arrays[0]), N_STATE, N_STATE))
-        failed = _kernels().advance_all(*arrays, self.Wm, self.Wc, self.scale, self.tc, self.Q, self.R, out_x, out_P)
-        return out_x, out_P, failed
+        if _kernels().advance_all(*arrays, self.Wm, self.Wc, self.scale, self.tc, self.Q, self.R, out_x, out_P):
+            raise np.linalg.LinAlgError("Matrix is not positive definite")
+        return out_x, out_P

@@ -96,7 +96,7 @@ def advance_all(x: np.ndarray, P: np.ndarray, u_l: np.ndarray, u_f: np.ndarray, 
                  out_x: np.ndarray, out_P: np.ndarray) -> int:
     """The kernel of BatchedEstimator.advance, one filter after another: out_x (M, 3) and
     out_P (M, 3, 3) from x, P, the inputs and the measurements.  A filter whose covariance
-    stops being positive definite comes out NaN; returns how many did."""
+    stops being positive definite comes out NaN (its caller raises); returns how many did."""
     chi, r, e, L = np.empty((7, 3)), np.empty((7, 3)), np.empty((7, 2)), np.empty((3, 3))
     xm, Pm, Pxz, S, SI, K, SK = (np.empty(3), np.empty((3, 3)), np.empty((3, 2)), np.empty((2, 2)),
                                  np.empty((2, 2)), np.empty((3, 2)), np.empty((2, 3)))

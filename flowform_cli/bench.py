@@ -404,13 +404,12 @@ def bench_recording(tmp: str | None = None) -> None:
         start = time.process_time()
         rec = read_recording(path)
         read_cpu = time.process_time() - start
-        diff, compared, replay_cpu, _, stepwise_cpu = _replays_side_by_side(path)
+        diff, compared, replay_cpu, _ = _timed_replay(path)
         scenario = _scaled(100, 5.0, "batched")
         _, loop_cpu = _tick_loop_cpu(scenario)
         print(f"replay --check, n = 100, 5 s: {replay_cpu:.2f} s CPU (reading {read_cpu:.2f} s), "
               f"{'ok' if diff is None else diff}, {compared} comparisons; the in-process tick loop "
-              f"{loop_cpu * rec.ticks:.2f} s CPU ({loop_cpu * rec.ticks / replay_cpu:.2f}x); with the filters "
-              f"stepped tick by tick {stepwise_cpu:.2f} s CPU ({stepwise_cpu / replay_cpu:.2f}x the check at once)")
+              f"{loop_cpu * rec.ticks:.2f} s CPU ({loop_cpu * rec.ticks / replay_cpu:.2f}x)")
 
         # replay --check of the paper run against the co-simulation over the bus that made it
         cmds = _scale_commands(work, "paper", load_scenario(PAPER))
@@ -418,13 +417,11 @@ def bench_recording(tmp: str | None = None) -> None:
         result = run_cosim(cmds)
         cosim_cpu = children_cpu() - before
         if result.ok:
-            diff, _, replay_cpu, replay, stepwise_cpu = _replays_side_by_side(work / "paper.mcap")
+            diff, _, replay_cpu, replay = _timed_replay(work / "paper.mcap")
             print(f"replay --check of the paper run over the bus ({result.summary['ticks']} ticks, 3 robots): "
                   f"{replay_cpu:.2f} s CPU ({replay:.2f} s wall), {'ok' if diff is None else diff}; the "
                   f"co-simulation {cosim_cpu:.2f} s CPU in its processes ({result.wall_time:.2f} s wall): "
-                  f"{cosim_cpu / replay_cpu:.1f}x by CPU, {result.wall_time / replay:.1f}x by wall time; "
-                  f"with the filters stepped tick by tick {stepwise_cpu:.2f} s CPU "
-                  f"({stepwise_cpu / replay_cpu:.2f}x the check at once)")
+                  f"{cosim_cpu / replay_cpu:.1f}x by CPU, {result.wall_time / replay:.1f}x by wall time")
         else:
             print(f"paper co-simulation failed: {result.errors[:1]}")
 
@@ -456,28 +453,18 @@ def _scale_commands(tmp: Path, name: str, scenario: Scenario, realtime: bool = F
                             None, None, realtime, 60.0, groups=groups)
 
 
-def _timed_replay(path: Path, filters_at_once: bool = True) -> tuple[object, int, float, float]:
-    """``replay --check`` of the recording at ``path`` in process: (first difference or None,
-    comparisons, wall s, CPU s).  ``filters_at_once``: as replay checks batched filters
-    (replay_filters.py); False: tick by tick, as before."""
+def _timed_replay(path: Path, rounds: int = 2) -> tuple[object, int, float, float]:
+    """``replay --check`` of the recording at ``path`` in process, the best of ``rounds``:
+    (first difference or None, comparisons, CPU s, wall s)."""
     from flowform_cli.replay import check_in_process
     from flowform_protocol.recording import read_recording
 
-    start, cpu = time.perf_counter(), time.process_time()
-    diff, compared = check_in_process(read_recording(path), filters_at_once)
-    return diff, compared, time.perf_counter() - start, time.process_time() - cpu
-
-
-def _replays_side_by_side(path: Path, rounds: int = 2) -> tuple[object, int, float, float, float]:
-    """``replay --check`` of ``path`` with the filters checked at once and tick by tick, in
-    alternating rounds (the best of each): (first difference or None, comparisons, CPU s and
-    wall s at once, CPU s tick by tick)."""
-    best = {True: (np.inf, np.inf), False: (np.inf, np.inf)}
+    best = (np.inf, np.inf)
     for _ in range(rounds):
-        for once in (False, True):
-            diff, compared, wall, cpu = _timed_replay(path, once)
-            best[once] = min(best[once], (cpu, wall))
-    return diff, compared, best[True][0], best[True][1], best[False][0]
+        start, cpu = time.perf_counter(), time.process_time()
+        diff, compared = check_in_process(read_recording(path))
+        best = min(best, (time.process_time() - cpu, time.perf_counter() - start))
+    return diff, compared, best[0], best[1]
 
 
 def _rss_sampler(run_id: str, service: str, samples: list[tuple[float, float]]):

@@ -8,9 +8,7 @@ In process (default): every node is fed what it received in the recording, tick 
 
 and each output is compared with the recorded one (JSON floats round-trip exactly, so equal
 payloads mean equal bits).  The first difference (earliest tick, canonical topic order) is
-reported.  The batched filters are the exception to "tick by tick": each filter step takes
-the state the recording holds and all steps are re-computed at once at the end
-(replay_filters.py), which finds the same first tick.
+reported.
 
 Over the bus (``--service leader`` or ``--service follower --index I``): the replayer plays
 the world's part on a fresh Zenoh router, starts the real service process, sends it its
@@ -29,10 +27,7 @@ from collections import defaultdict
 from dataclasses import dataclass
 from typing import Any
 
-import numpy as np
-
 from flowform.scenario import scenario_from_dict
-from flowform_cli.replay_filters import RecordedFilters
 from flowform_cli.runner import robot_nodes
 from flowform_protocol import codec, frames, topics
 from flowform_protocol.messages import Message
@@ -152,19 +147,6 @@ class Checker:
                 return None
         return frame
 
-    def state_differs(self, tick: int, robot: int, x: np.ndarray, cov: np.ndarray) -> None:
-        """Follower ``robot``'s filter, stepped from its recorded state of tick-1, gives (x, cov)
-        at ``tick``, not its recorded estimate (replay_filters.py).  What the command half made
-        from the recorded state (its command, observability) differs because the state does:
-        the state is named, as the tick-by-tick replay names it."""
-        first, topic = self.first, topics.estimate(robot)
-        if first is not None and first.tick == tick and first.topic in (topics.cmd(robot), topic):
-            self.first = None
-        recorded = self.recorded_one(topic, tick)
-        replayed = {**recorded, "rho": float(x[0]), "phi": float(x[1]), "alpha": float(x[2]),
-                    "covariance": cov.reshape(9).tolist()}
-        self._found(Difference(tick, topic, _describe(recorded, replayed)))
-
     def _found(self, diff: Difference) -> None:
         if self.first is None or (diff.tick, self.rank.get(diff.topic, 0)) < (
                 self.first.tick, self.rank.get(self.first.topic, 0)):
@@ -181,10 +163,8 @@ def recorded_scenario(recording: Recording) -> dict[str, Any]:
     return data
 
 
-def check_in_process(recording: Recording, filters_at_once: bool = True) -> tuple[Difference | None, int]:
-    """Replay every node; returns (first difference or None, number of comparisons).
-    ``filters_at_once``: check batched filters for every tick at once (replay_filters.py)
-    rather than stepping them tick by tick; both find the same first difference's tick."""
+def check_in_process(recording: Recording) -> tuple[Difference | None, int]:
+    """Replay every node; returns (first difference or None, number of comparisons)."""
     scenario = scenario_from_dict(recorded_scenario(recording), f"{recording.path} (embedded scenario)")
     run_id, n, ticks = recording.run_id, recording.n_robots, recording.ticks
     checker = Checker(recording)
@@ -232,24 +212,13 @@ def check_in_process(recording: Recording, filters_at_once: bool = True) -> tupl
                     break
                 checker.compare(k, node.on_inputs(inputs), topics.expected_outputs(node.robot, k))
             continue
-        filters = None
-        if filters_at_once and node.batch.filters is not None:
-            estimates = [recording.messages.get(topics.estimate(i), []) for i in node.robots]
-            filters = node.batch.filters = RecordedFilters(node.batch.filters, node.robots, estimates, ticks,
-                                                           checker.state_differs)
         for k in range(ticks):
             frames_k = [None if dead(i, k) else checker.input_frame(i, k) for i in node.robots]
             if all(f is None for f in frames_k):
                 break  # the recording ends here (a truncated last tick), or every follower is lost
-            if filters is not None:
-                filters.tick = k
             for i, out in zip(node.robots, node.on_frames(frames_k), strict=True):  # type: ignore[arg-type]
                 if out is not None:
                     checker.compare(k, out, topics.expected_outputs(i, k))
-            if filters is not None:
-                filters.tick_done()
-        if filters is not None:
-            filters.check()
     return checker.first, checker.compared
 
 

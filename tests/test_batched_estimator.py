@@ -178,9 +178,9 @@ def test_results_do_not_depend_on_grouping_or_order():
 
 
 def test_a_step_of_many_filters_at_once_is_each_ones_bit_for_bit():
-    """advance() over 30 000 states at once (what replay --check does with a recording's
-    states, replay_filters.py) gives each one's bits as stepping it alone: sizes far beyond
-    any group's leave no mark on the arithmetic (no size-dependent reduction or SIMD path)."""
+    """advance() over 30 000 states at once gives each one's bits as stepping it alone: sizes
+    far beyond any group's leave no mark on the arithmetic (no size-dependent reduction or
+    SIMD path)."""
     rng = np.random.default_rng(4)
     m = 30_000
     x = np.column_stack([rng.uniform(0.2, 5.0, m), rng.uniform(-np.pi, np.pi, m), rng.uniform(-np.pi, np.pi, m)])

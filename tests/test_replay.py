@@ -147,8 +147,11 @@ def test_a_filterpy_recording_replays_with_filterpy(tmp_path):
     assert diff is None and compared > 0
     relabelled = tmp_path / "relabelled.mcap"
     rewrite(path, relabelled, scenario={**data, "estimator": {**data["estimator"], "implementation": "batched"}})
-    diff, _ = check_in_process(read_recording(relabelled))
-    assert diff is not None and diff.tick == 1 and "/estimate" in diff.topic
+    relabelled_rec = read_recording(relabelled)
+    diff, _ = check_in_process(relabelled_rec)
+    followers = range(2, relabelled_rec.n_robots + 1)
+    assert diff is not None and diff.tick == 1  # an estimate, or a command made from one
+    assert diff.topic in {t for i in followers for t in (topics.estimate(i), topics.cmd(i))}, diff
 
 
 def _ulp(value: float) -> float:
@@ -157,9 +160,8 @@ def _ulp(value: float) -> float:
 
 @pytest.mark.parametrize(("robot", "tick", "field"), [(3, 123, "covariance"), (2, 321, "phi"), (3, 1, "rho")])
 def test_a_filter_state_altered_by_one_ulp_is_caught_at_its_tick(tmp_path, robot, tick, field):
-    """The filters are checked for every tick at once from the recorded states
-    (replay_filters.py): a state one ulp off is the first difference at that tick, on that
-    follower's estimate or its command, as the tick-by-tick replay finds it."""
+    """A recorded filter state one ulp off is the first difference, at that tick, on that
+    follower's estimate, naming the field."""
     golden = ROOT / "recordings" / "paper-5s.mcap"
     bad = tmp_path / "tampered.mcap"
 
@@ -173,22 +175,15 @@ def test_a_filter_state_altered_by_one_ulp_is_caught_at_its_tick(tmp_path, robot
         return payload
 
     rewrite(golden, bad, tamper)
-    rec = read_recording(bad)
-    at_once, _ = check_in_process(rec)
-    tick_by_tick, _ = check_in_process(rec, filters_at_once=False)
-    assert at_once is not None and tick_by_tick is not None
-    assert at_once.tick == tick_by_tick.tick == tick
-    # tick by tick the replayed state differs; at once the command half made its command and
-    # observability from the altered state, and those differ too: the state is named all the same
-    assert tick_by_tick.topic == topics.estimate(robot) and f"field '{field}'" in tick_by_tick.detail
-    assert str(at_once) == str(tick_by_tick)
+    diff, _ = check_in_process(read_recording(bad))
+    assert diff is not None and diff.tick == tick
+    assert diff.topic == topics.estimate(robot) and f"field '{field}'" in diff.detail
 
 
 @pytest.mark.parametrize("change", ["negated", "zero", "dropped"])
 def test_a_recorded_filter_state_the_filter_cannot_step_from_is_named_not_a_crash(tmp_path, change):
     """A covariance that is not positive definite (or an estimate missing) at tick 100: the
-    filters checked at once step from it at tick 101 and fail; the difference is at tick 100,
-    as tick by tick, and the command line says so in one line."""
+    difference is at tick 100, on that estimate, and the command line says so in one line."""
     golden = ROOT / "recordings" / "paper-5s.mcap"
     bad = tmp_path / "tampered.mcap"
 
@@ -201,17 +196,15 @@ def test_a_recorded_filter_state_the_filter_cannot_step_from_is_named_not_a_cras
         return payload
 
     rewrite(golden, bad, tamper)
-    rec = read_recording(bad)
-    found = [check_in_process(rec, filters_at_once=once)[0] for once in (True, False)]
-    assert found[0] is not None and str(found[0]) == str(found[1])
-    assert (found[0].tick, found[0].topic) == (100, topics.estimate(3))
+    found, _ = check_in_process(read_recording(bad))
+    assert found is not None and (found.tick, found.topic) == (100, topics.estimate(3))
     out = subprocess.run([sys.executable, "-m", "flowform_cli.main", "replay", str(bad), "--check"],
                          capture_output=True, text=True, timeout=120)
     assert out.returncode == 1 and "internal" not in out.stderr and "Traceback" not in out.stderr
     assert out.stderr.strip().count("\n") == 0 and "tick 100" in out.stderr
 
 
-def test_an_altered_bearing_is_caught_at_its_tick_both_ways(tmp_path):
+def test_an_altered_bearing_is_caught_at_its_tick(tmp_path):
     golden = ROOT / "recordings" / "cascade10-2s.mcap"
     bad = tmp_path / "tampered.mcap"
 
@@ -221,35 +214,5 @@ def test_an_altered_bearing_is_caught_at_its_tick_both_ways(tmp_path):
         return payload
 
     rewrite(golden, bad, tamper)
-    rec = read_recording(bad)
-    found = [check_in_process(rec, filters_at_once=once)[0] for once in (True, False)]
-    assert all(d is not None and d.tick == 150 and d.topic == topics.bearing(7) for d in found), found
-
-
-def test_filters_checked_at_once_in_chunks_find_the_same(monkeypatch, tmp_path):
-    """A long run's kept steps are checked a chunk at a time: the same result, which is the
-    tick-by-tick replay's, on a golden and on one with a covariance one ulp off."""
-    from flowform_cli import replay_filters
-
-    golden = ROOT / "recordings" / "cascade10-2s.mcap"
-    bad = tmp_path / "tampered.mcap"
-
-    def tamper(topic, payload):
-        if topic == topics.estimate(7) and payload["tick"] == 150:
-            payload["covariance"] = [_ulp(payload["covariance"][0]), *payload["covariance"][1:]]
-        return payload
-
-    rewrite(golden, bad, tamper)
-    near = tmp_path / "rho.mcap"  # a state whose command differs too: the same name whatever the chunks
-    rewrite(golden, near, lambda t, p: {**p, "rho": _ulp(p["rho"])} if (t, p["tick"]) == (topics.estimate(5), 20)
-            else p)
-    recs = [read_recording(golden), read_recording(bad), read_recording(near)]
-    whole = [check_in_process(rec) for rec in recs]
-    assert whole[0][0] is None and whole[0] == check_in_process(recs[0], filters_at_once=False)
-    assert (whole[1][0].tick, whole[1][0].topic) == (150, topics.estimate(7))
-    for rec, (diff, _) in zip(recs[1:], whole[1:], strict=True):
-        assert str(diff) == str(check_in_process(rec, filters_at_once=False)[0])
-    for name, size in (("CHUNK", 37), ("CHUNK_TICKS", 5), ("CHUNK_TICKS", 20), ("CHUNK_TICKS", 21)):
-        with monkeypatch.context() as patch:
-            patch.setattr(replay_filters, name, size)
-            assert [check_in_process(rec) for rec in recs] == whole
+    found, _ = check_in_process(read_recording(bad))
+    assert found is not None and found.tick == 150 and found.topic == topics.bearing(7), found
