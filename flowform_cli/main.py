@@ -117,8 +117,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print the report as JSON")
 
     p = add("replay", "re-run the algorithms on a recording's inputs and compare outputs bit for bit",
-            "flowform replay recordings/paper-short.mcap --check\n"
-            "flowform replay recordings/paper-short.mcap --check --service follower --index 3")
+            "flowform replay recordings/paper-5s.mcap --check\n"
+            "flowform replay recordings/paper-5s.mcap --check --service follower --index 3")
     p.add_argument("recording", type=Path)
     p.add_argument("--check", action="store_true", required=True,
                    help="compare every replayed output with the recorded one (exit 1 on a difference)")
