@@ -26,6 +26,7 @@ from flowform.agents import FollowerAgent, FollowerOutput, Proximity
 from flowform.batched_control import BatchedFormationControl
 from flowform.batched_estimator import BatchedEstimator
 from flowform.estimator import RelativeStateEstimator
+from flowform.scenario import Scenario
 
 #: One follower's inputs of a tick: measured (phi, alpha), its leader's (v, omega) of the last
 #: tick, and what its range sensor sees (or None).
@@ -160,7 +161,7 @@ class FollowerBatch:
                            cmd.desired)
 
 
-def warm_kernels(scenario) -> None:
+def warm_kernels(scenario: Scenario) -> None:
     """FollowerBatch.warm for the followers of ``scenario`` (one of them stands for all: the
     kernels' types do not depend on which): a launcher calls it before it starts the
     follower processes, so that on a cold cache the kernels are compiled once, not once
