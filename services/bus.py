@@ -100,6 +100,10 @@ def zenoh_config(mode: str, listen: list[str] | None = None, connect: list[str] 
     config.insert_json5("transport/link/tx/lease", str(round(lease_s * 1000)))
     config.insert_json5("mode", json.dumps(mode))
     config.insert_json5("scouting/multicast/enabled", "false")
+    # No shared-memory transport: Zenoh 1.x puts samples over 3 KB in a shared-memory pool that
+    # it creates on first use, so the first two exchanges of a run took 15-40 ms (hundreds under
+    # load) where the later ones take 1 ms; a tick's frames are at most tens of KB, cheap to copy.
+    config.insert_json5("transport/shared_memory/enabled", "false")
     config.insert_json5("listen/endpoints", json.dumps(listen or []))
     config.insert_json5("connect/endpoints", json.dumps(connect or []))
     if certs is not None:
