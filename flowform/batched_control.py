@@ -105,11 +105,15 @@ class BatchedFormationControl:
         p = self.transient  # the slew limits' steps per tick
         self.slew_steps = None if p is None else (p.max_acceleration * self.tc, p.max_angular_acceleration * self.tc)
         self.safety_params = _same([a.safety for a in agents], "safety")
+        e, q = self.excite, p or TransientParams()  # the kernel's parameters, as floats (one compiled version)
+        self._excite_params = (bool(e.enabled), *(float(a) for a in (self.tc, self.noise, e.sigma_on, e.sigma_off,
+                                                                      e.period, e.amplitude)))
+        self._law_params = (p is not None, *(float(a) for a in (q.enter_sine, q.exit_sine, q.turn_rate,
+                                                                 q.reverse_speed, *self.gains, *self.limits)))
         self.window = len(agents[0].excitation.window.values)
         # per slot: command, tick, transient, excitation, reference
         self.last = np.array([a.last_command for a in agents], dtype=float).reshape(f, 2)
         self.ticks = np.array([a.tick for a in agents], dtype=np.int64)
-        self._slots = np.arange(f)
         smooth = [a.smooth for a in agents]
         self.mode = np.array([MODE_CODES[None if s is None else s.mode] for s in smooth], dtype=np.int8)
         self.direction = np.array([1.0 if s is None else s.direction for s in smooth])
@@ -201,17 +205,16 @@ class BatchedFormationControl:
         t = self.ticks[rows] * self.tc
         m, v_lead = len(rows), np.array(leader[:, 0], order="C")
         v, omega, desired, offset = np.empty(m), np.empty(m), np.empty((m, 2)), np.empty(m)
-        e, p = self.excite, self.transient or TransientParams()
+        enabled, *excite = self._excite_params
         control_kernel.command_rows(
             rows, x, v_lead, t, self.ref_t0, self.ref_duration, self.ref_start, self.ref_target,
-            bool(e.enabled), self.heading, self.last, self.count, self.win_re, self.win_im, self.total_re,
-            self.total_im, self.bound, self.started, self.stop_after,
-            *(float(a) for a in (self.tc, self.noise, e.sigma_on, e.sigma_off, e.period, e.amplitude)),
-            self.transient is not None, self.mode, self.direction, self.reversing,
-            *(float(a) for a in (p.enter_sine, p.exit_sine, p.turn_rate, p.reverse_speed, *self.gains, *self.limits)),
+            enabled, self.heading, self.last, self.count, self.win_re, self.win_im, self.total_re,
+            self.total_im, self.bound, self.started, self.stop_after, *excite,
+            self._law_params[0], self.mode, self.direction, self.reversing, *self._law_params[1:],
             v, omega, desired, offset)
         last = self.last[rows]
-        if self.transient is not None:  # the smooth law's saturation and slew limits (control.py)
+        p = self.transient
+        if p is not None:  # the smooth law's saturation and slew limits (control.py)
             v = slew(last[:, 0], smooth_saturation(v, self.limits[0], p.knee), self.slew_steps[0])
             omega = slew(last[:, 1], smooth_saturation(omega, self.limits[1], p.knee), self.slew_steps[1])
         v, omega, overridden = self._safe(v, omega, proximity)

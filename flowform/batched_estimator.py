@@ -34,7 +34,6 @@ import numpy as np
 from flowform.conventions import wrap
 
 N_STATE = 3
-N_SIGMA = 2 * N_STATE + 1
 
 
 def merwe_weights(n: int, alpha: float, beta: float, kappa: float) -> tuple[np.ndarray, np.ndarray]:
@@ -120,8 +119,9 @@ class BatchedEstimator:
         """:meth:`step` of M filters in the states ``x`` (M, 3), ``P`` (M, 3, 3) given here
         instead of slots': their states after it, (M, 3) and (M, 3, 3).  Raises
         numpy.linalg.LinAlgError if a covariance stops being positive definite."""
-        # fresh C-ordered writable copies: one compiled version of the kernel for every call
-        arrays = [np.array(a, dtype=float, order="C") for a in (x, P, leader_inputs, follower_inputs, measurements)]
+        # C-ordered writable float arrays (copied only if not): one compiled version of the kernel
+        arrays = [np.require(a, dtype=float, requirements=("C", "W", "A"))
+                  for a in (x, P, leader_inputs, follower_inputs, measurements)]
         out_x, out_P = np.empty((len(arrays[0]), N_STATE)), np.empty((len(arrays[0]), N_STATE, N_STATE))
         if _kernels().advance_all(*arrays, self.Wm, self.Wc, self.scale, self.tc, self.Q, self.R, out_x, out_P):
             raise np.linalg.LinAlgError("Matrix is not positive definite")

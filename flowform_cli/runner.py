@@ -24,6 +24,7 @@ from flowform_protocol.nodes import (
     FollowerGroupNode,
     LeaderNode,
     WorldNode,
+    command_arrays,
     command_table,
     estimate_table,
     input_frame,
@@ -128,9 +129,9 @@ def _step_tables(world: WorldNode, leader: LeaderNode, group: FollowerGroupNode,
             packed[topic] = table.encode()
     if followers:
         packed[topics.ESTIMATES] = estimate_table(out, followers, run_id, k).encode()
+    robots, values, overridden = command_arrays(commands)
     vw = np.zeros((world.n, 2))
-    vw[np.array(commands.robots) - 1] = np.column_stack([commands.column("v"), commands.column("omega")])
-    overridden = {commands.robots[r] for r, flag in commands.flags("safety").items() if flag}
+    vw[np.array(robots) - 1] = values
     sent += world.finish_tick_arrays(vw, overridden, Status(lead.get("status", "running")))
     return sent, {topics.COMMANDS: commands}
 

@@ -39,13 +39,19 @@ _ANY_ROBOT = range(1, 1 << 31)
 _SHAPES: dict[str, dict[tuple[bool, bytes], Shape]] = {kind: {} for kind in topics.COLUMNS.values()}
 
 
-def columns_record(table: Table) -> Record:
-    """A table as one columns record; MessageError for a float that is not finite."""
+def columns_data(table: Table) -> bytes:
+    """A table's columns message (a columns record's data before base64); MessageError for a
+    float that is not finite."""
     try:
-        data = table.encode()
+        return table.encode()
     except ValueError as exc:
         raise MessageError(f"{table.kind} columns: {exc}") from None
-    return topics.spec_columns_topic(table.kind), base64.b64encode(data)
+
+
+def columns_record(table: Table, data: bytes | None = None) -> Record:
+    """A table as one columns record (``data``: its columns_data, if already made);
+    MessageError for a float that is not finite."""
+    return topics.spec_columns_topic(table.kind), base64.b64encode(columns_data(table) if data is None else data)
 
 
 def record(topic: str, payload: dict[str, Any] | Table) -> Record:

@@ -334,6 +334,13 @@ def estimate_table(out: BatchOutput, robots: list[int], run_id: str, k: int) -> 
                          list(zip(_ESTIMATE_FIELDS, values, strict=True)), _ESTIMATE_OPTIONAL)
 
 
+def command_arrays(commands: columns.Table) -> tuple[list[int], np.ndarray, set[int]]:
+    """A commands table's robots, their (v, omega) (M, 2), and the robots whose safety layer
+    overrode the formation command (a ``safety`` flag that is true)."""
+    vw = np.column_stack([commands.column("v"), commands.column("omega")])
+    return commands.robots, vw, {commands.robots[r] for r, flag in commands.flags("safety").items() if flag}
+
+
 def command_table(run_id: str, k: int, lead: dict[str, Any] | None, robots: list[int], out: BatchOutput
                   ) -> columns.Table:
     """The commands of tick k as a table: the leader's (its payload ``lead``, or None) and
@@ -362,6 +369,11 @@ def command_table(run_id: str, k: int, lead: dict[str, Any] | None, robots: list
     return columns.Table("cmd", robots, {"run_id": run_id, "tick": k}, fields, tuple(floats))
 
 
+#: The columns kinds a group's input frame never holds (it holds its members' bearings and their
+#: leaders' commands).
+_NOT_GROUP_INPUTS = frozenset(topics.COLUMNS) - {topics.BEARINGS, topics.COMMANDS}
+
+
 class FollowerGroupNode:
     """Followers ``indices`` hosted together: their filters run as one batch (FollowerBatch,
     the scenario's estimator.implementation), their messages are those of a FollowerNode each.
@@ -381,6 +393,7 @@ class FollowerGroupNode:
         self._near_position = {node._near: j for j, node in enumerate(self.nodes)}
         self._all = list(range(len(self.robots)))
         self._position = {robot: j for j, robot in enumerate(self.robots)}
+        self._members = frozenset(self.robots)
         self._steady: tuple | None = None  # step_tables' view of the members (started, leaders, ...)
 
     def step_frames(self, frames: list[dict[str, dict[str, Any]] | None]) -> tuple[int, BatchOutput] | None:
@@ -450,8 +463,8 @@ class FollowerGroupNode:
         top = max([self.robots[-1], *(last_commands.robots if last_commands is not None else ())])
         lead_commands = np.full((top + 1, 2), np.nan)
         if last_commands is not None:
-            lead_commands[last_commands.robots] = np.column_stack([last_commands.column("v"),
-                                                                   last_commands.column("omega")])
+            robots, vw, _ = command_arrays(last_commands)
+            lead_commands[robots] = vw
         out = self.step_tables(k, bearings, lead_commands, messages)
         if out is not None:
             return out
@@ -489,12 +502,11 @@ class FollowerGroupNode:
         group, on its tables alone, or None: bearings of robots not in the group, commands of
         robots the run has not or of another tick than the last, another columns kind."""
         bearings, last = messages.get(topics.BEARINGS), messages.get(topics.COMMANDS)
-        others = set(topics.COLUMNS) - {topics.BEARINGS, topics.COMMANDS}
-        if set(messages) & others or (last is not None and bearings is None):
+        if not _NOT_GROUP_INPUTS.isdisjoint(messages) or (last is not None and bearings is None):
             return "a group's input frame holds only bearings and commands as columns"
         if bearings is None:
             return None
-        if not set(bearings.robots) <= set(self.robots):
+        if not self._members.issuperset(bearings.robots):
             return f"bearings of robots outside the group {topics.group_stream(self.robots)}"
         if last is not None and last.robots[-1] > self.n:
             return f"commands of robots outside 1..{self.n}"

@@ -149,8 +149,8 @@ class RecordingWriter:
                 tables.append(columns.table_of(tables[0].kind, sorted(rows, key=lambda row: row[0])))
             try:
                 buckets[channel] = columns.concat(tables).encode()
-            except ValueError as exc:  # parts of other ticks or runs, or sharing a robot
-                raise ValueError(f"{self._writer_topic(channel)}: {exc}") from None
+            except ValueError as exc:  # a field a float in one part and not in another
+                raise ValueError(f"{topics.spec_columns_topic(tables[0].kind)}: {exc}") from None
         self._write(tick, buckets)
 
     def refusal(self, messages: list[frames.Checked]) -> str | None:
@@ -164,9 +164,6 @@ class RecordingWriter:
             elif topic not in self.route:
                 return f"{topic}: not a channel of this run"
         return None
-
-    def _writer_topic(self, channel: int) -> str:
-        return next(name for name, c in self.channels.items() if c == channel)
 
     def _write(self, tick: int, buckets: dict[int, list[Any]]) -> None:
         """Write one tick: per channel the JSON messages, or the (index, payload) records of a

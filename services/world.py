@@ -38,7 +38,7 @@ from flowform.scenario import ScenarioError, load_scenario, parse_setpoints
 from flowform_protocol import codec, frames, topics
 from flowform_protocol.codec import MessageError
 from flowform_protocol.columns import Table, concat, table_of
-from flowform_protocol.nodes import WorldNode, input_frame
+from flowform_protocol.nodes import WorldNode, command_arrays, input_frame
 from flowform_protocol.recording import scenario_json
 from flowform_services.args import OneLineParser, fail
 from flowform_services.bus import Bus, Inbound, ServiceError, add_bus_arguments, install_signal_handlers, lease
@@ -149,7 +149,7 @@ class WorldService:
         self.partial: list[tuple[str, bytes]] = []
         self.partial_columns: list[frames.Record] = []
         self.partial_groups: list[frames.Record] = []
-        self.bearing_data: bytes | None = None
+        self.bearing_data: bytes | None = None  # the bearings' columns message (columns_data)
         self.group_outputs: list[tuple[Table, Table | None]] = []
         self.single_commands: dict[int, dict] = {}
         self.partial_tick = -1  # ... which is this tick
@@ -391,10 +391,11 @@ class WorldService:
     def _start_partial(self, k: int, own: list[frames.Record], tables: list[Table]) -> None:
         """Tick k's world/log frame so far: the world's own records and its tables (poses,
         bearings) as columns records."""
-        columns = [frames.columns_record(table) for table in tables if table.robots]  # may raise: nothing set yet
+        encoded = [(table, frames.columns_data(table)) for table in tables if table.robots]  # may raise: nothing set
+        columns = [frames.columns_record(table, data) for table, data in encoded]
         self.partial, self.partial_tick = list(own), k
         self.partial_columns = columns
-        self.bearing_data = dict(columns).get(topics.BEARINGS)  # the groups' inputs are cut from it
+        self.bearing_data = next((data for table, data in encoded if table.kind == "bearing"), None)  # groups' inputs
         self.partial_groups = []
         self.group_outputs = []  # (commands, estimates) of each group
         self.single_commands = {}
@@ -432,16 +433,14 @@ class WorldService:
 
     @staticmethod
     def _rows_record(table: Table, data: bytes, robots: list[int]) -> frames.Record | None:
-        """The columns record of ``robots``' rows of ``table`` (whose columns record's data is
+        """The columns record of ``robots``' rows of ``table`` (whose columns message is
         ``data``), or None if it has none of them."""
         row_of = {robot: r for r, robot in enumerate(table.robots)}
         rows = [row_of[i] for i in robots if i in row_of]
         if not rows:
             return None
-        topic = topics.spec_columns_topic(table.kind)
-        if len(rows) == len(table.robots):
-            return topic, data
-        return topic, base64.b64encode(table.encode_rows(rows, base64.b64decode(data)))
+        return topics.spec_columns_topic(table.kind), base64.b64encode(
+            data if len(rows) == len(table.robots) else table.encode_rows(rows, data))
 
     def _commands(self) -> tuple[np.ndarray, set[int], Status]:
         """This tick's (v, omega) of every robot (zero for one not in the run), the robots whose
@@ -454,8 +453,9 @@ class WorldService:
             if command.get("safety"):
                 overridden.add(robot)
         for commands, _ in self.group_outputs:
-            vw[np.array(commands.robots) - 1] = np.column_stack([commands.column("v"), commands.column("omega")])
-            overridden.update(commands.robots[r] for r, flag in commands.flags("safety").items() if flag)
+            robots, values, flagged = command_arrays(commands)
+            vw[np.array(robots) - 1] = values
+            overridden |= flagged
         absent = self.node.world.lost | self.node.world.waiting  # e.g. lost after its frame came: it stands
         for robot in absent:
             vw[robot - 1] = 0.0
@@ -471,7 +471,7 @@ class WorldService:
         if not parts:
             return None
         table = concat(parts)
-        return table, frames.columns_record(table)[1]
+        return table, frames.columns_data(table)
 
     def _log_frame(self, events: list[tuple[str, bytes]]) -> list[frames.Record]:
         """The world/log frame of the tick in progress with ``events``: its records in canonical
@@ -653,7 +653,7 @@ def main(argv: list[str] | None = None) -> int:
                    "worst_tick": late.index(max(late)) if late else None,
                    "median_lateness": sorted(late)[len(late) // 2] if late else None,
                    "late_ticks": sum(1 for x in late if x > 0.002) if late else None,
-                   # the same after the first second: the first ticks on each key run slow (20-40 ms)
+                   # the same after the first second: the first ticks pay the services' first-time work
                    "late_ticks_after_1s": sum(1 for x in late[round(1 / service.scenario.tc):] if x > 0.002)
                    if late else None}
         summary["rejected"] = service.rejects.total

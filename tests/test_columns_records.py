@@ -230,9 +230,9 @@ def test_a_group_steps_the_same_from_its_columns_records_as_from_its_members_rec
             records.update(input_frame(i, current, previous))
         out_records = by_records.on_inputs(records)
         sent = [frames.record(topic, payload) for topic, payload in messages]
-        sent.append(WorldService._rows_record(bearings, frames.columns_record(bearings)[1], by_tables.robots))
+        sent.append(WorldService._rows_record(bearings, frames.columns_data(bearings), by_tables.robots))
         if last_commands is not None:
-            sent.append(WorldService._rows_record(last_commands, frames.columns_record(last_commands)[1], [2, 3, 4]))
+            sent.append(WorldService._rows_record(last_commands, frames.columns_data(last_commands), [2, 3, 4]))
         got = {topic: payload for topic, _, payload in frames.decode_checked(frames.encode(sent))}
         assert got[topics.BEARINGS].robots == by_tables.robots
         (_, cmd_table), (_, est_table) = by_tables.on_inputs(got)
