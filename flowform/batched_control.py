@@ -213,12 +213,49 @@ class BatchedFormationControl:
             self._law_params[0], self.mode, self.direction, self.reversing, *self._law_params[1:],
             v, omega, desired, offset)
         last = self.last[rows]
-        p = self.transient
-        if p is not None:  # the smooth law's saturation and slew limits (control.py)
-            v = slew(last[:, 0], smooth_saturation(v, self.limits[0], p.knee), self.slew_steps[0])
-            omega = slew(last[:, 1], smooth_saturation(omega, self.limits[1], p.knee), self.slew_steps[1])
+        v, omega = self._limited(v, omega, last)
         v, omega, overridden = self._safe(v, omega, proximity)
-        observability = line_of_sight_rate(x.T, (v_lead, None), (last[:, 0], None))
+        observability = line_of_sight_rate(np.moveaxis(x, -1, 0), (v_lead, None), (last[:, 0], None))
         self.last[rows, 0], self.last[rows, 1] = v, omega
         self.ticks[rows] += 1
         return Commands(rows, v, omega, observability, overridden, offset, desired)
+
+    def _limited(self, v: np.ndarray, omega: np.ndarray, last: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The smooth law's saturation and slew limits (control.py) from the last commands
+        ``last`` (..., 2), element-wise; the paper's law is saturated already."""
+        p = self.transient
+        if p is None:
+            return v, omega
+        return (slew(last[..., 0], smooth_saturation(v, self.limits[0], p.knee), self.slew_steps[0]),
+                slew(last[..., 1], smooth_saturation(omega, self.limits[1], p.knee), self.slew_steps[1]))
+
+    def command_ticks(self, x: np.ndarray, leader: np.ndarray, last_before: np.ndarray, first_tick: int
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`command` of every slot for T ticks in a row from ``first_tick``, with no
+        range-sensor reading, given each tick's estimates ``x`` (T, F, 3), leaders' (v, omega)
+        of the tick before ``leader`` (T, F, 2) and the slots' own commands of the tick before
+        ``last_before`` (T, F, 2): a recording's, so that replay checks a run's commands in
+        one compiled call instead of one call a tick.  Returns (v, omega, observability,
+        excitation offset) (T, F) each (NaN offset: the excitation does not run).  The slots'
+        state moves on as if the ticks had run (their last commands: the last ones computed)."""
+        from flowform import control_kernel  # numba's import, on first use (compiled.py)
+
+        x = np.array(x, dtype=float, order="C")
+        n_ticks, f = x.shape[:2]
+        v_lead = np.array(leader[..., 0], dtype=float, order="C")
+        last_before = np.array(last_before, dtype=float, order="C")
+        t = (first_tick + np.arange(n_ticks, dtype=np.int64))[:, None].repeat(f, axis=1) * self.tc
+        v, omega, offset = np.empty((n_ticks, f)), np.empty((n_ticks, f)), np.empty((n_ticks, f))
+        enabled, *excite = self._excite_params
+        control_kernel.command_ticks(
+            x, v_lead, t, last_before, self.ref_t0, self.ref_duration, self.ref_start, self.ref_target,
+            enabled, self.heading, self.last, self.count, self.win_re, self.win_im, self.total_re,
+            self.total_im, self.bound, self.started, self.stop_after, *excite,
+            self._law_params[0], self.mode, self.direction, self.reversing, *self._law_params[1:],
+            v, omega, np.empty((n_ticks, f, 2)), offset)
+        v, omega = self._limited(v, omega, last_before)
+        observability = line_of_sight_rate(np.moveaxis(x, -1, 0), (v_lead, None), (last_before[..., 0], None))
+        if n_ticks:
+            self.last[:, 0], self.last[:, 1] = v[-1], omega[-1]
+        self.ticks[:] = first_tick + n_ticks
+        return v, omega, observability, offset

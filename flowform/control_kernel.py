@@ -187,3 +187,28 @@ def command_rows(rows: np.ndarray, x: np.ndarray, v_lead: np.ndarray, t: np.ndar
         else:
             reversing[j] = back
         out_v[m], out_omega[m] = v, omega
+
+
+@kernel
+def command_ticks(x: np.ndarray, v_lead: np.ndarray, t: np.ndarray, last_before: np.ndarray,
+                  ref_t0: np.ndarray, ref_duration: np.ndarray, ref_start: np.ndarray, ref_target: np.ndarray,
+                  excite: bool, heading: np.ndarray, last: np.ndarray, count: np.ndarray,
+                  win_re: np.ndarray, win_im: np.ndarray, total_re: np.ndarray, total_im: np.ndarray,
+                  bound: np.ndarray, started: np.ndarray, stop_after: np.ndarray,
+                  tc: float, noise: float, sigma_on: float, sigma_off: float, period: float, amplitude: float,
+                  smooth: bool, mode: np.ndarray, direction: np.ndarray, reversing: np.ndarray,
+                  enter_sine: float, exit_sine: float, turn_rate: float, reverse_speed: float,
+                  k1: float, k2: float, max_speed: float, max_turn: float, min_sine: float,
+                  out_v: np.ndarray, out_omega: np.ndarray, out_desired: np.ndarray, out_offset: np.ndarray) -> None:
+    """:func:`command_rows` of every slot for T ticks in a row: tick k's estimates ``x[k]``
+    (F, 3), leaders' speeds ``v_lead[k]`` and times ``t[k]`` (F,); before tick k the slots'
+    last commands are set to ``last_before[k]`` (F, 2), the commands the slots sent at
+    tick k-1 (a recording's: replay checks a run's ticks in one call).  Outputs (T, F[, 2])."""
+    rows = np.arange(x.shape[1])
+    for k in range(x.shape[0]):
+        last[:, :] = last_before[k]
+        command_rows(rows, x[k], v_lead[k], t[k], ref_t0, ref_duration, ref_start, ref_target,
+                     excite, heading, last, count, win_re, win_im, total_re, total_im, bound, started, stop_after,
+                     tc, noise, sigma_on, sigma_off, period, amplitude,
+                     smooth, mode, direction, reversing, enter_sine, exit_sine, turn_rate, reverse_speed,
+                     k1, k2, max_speed, max_turn, min_sine, out_v[k], out_omega[k], out_desired[k], out_offset[k])

@@ -42,8 +42,15 @@ from flowform.conventions import BEARING_REFERENCE, wrap
 
 def step_pose(pose: np.ndarray, v: float, omega: float, tc: float) -> np.ndarray:
     """One forward-Euler step of the unicycle (paper Eq. 19); heading wrapped."""
-    x, y, theta = pose
-    return np.array([x + tc * v * np.cos(theta), y + tc * v * np.sin(theta), wrap(theta + tc * omega)])
+    return step_poses(pose, v, omega, tc)
+
+
+def step_poses(poses: np.ndarray, v: np.ndarray | float, omega: np.ndarray | float, tc: float) -> np.ndarray:
+    """:func:`step_pose` of (..., 3) poses under commands of their shape (...,), element-wise:
+    the world integrates every robot of a tick with it, replay every tick of a run at once."""
+    p = np.asarray(poses, dtype=float)
+    x, y, theta = p[..., 0], p[..., 1], p[..., 2]
+    return np.stack([x + tc * v * np.cos(theta), y + tc * v * np.sin(theta), wrap(theta + tc * omega)], axis=-1)
 
 
 def relative_state(leader_pose: np.ndarray, follower_pose: np.ndarray) -> tuple:

@@ -94,10 +94,16 @@ def track(u: float, w: float, speed: float, theta: float, heading_gain: float, m
           max_speed: float) -> tuple[float, float]:
     """The tracking law of the module docstring on one field sample V = (u, w), |V| = ``speed``,
     for heading ``theta``: (v, omega).  The panel leader and the APF baseline (apf.py) share it."""
+    v, omega = track_arrays(u, w, speed, theta, heading_gain, max_turn_rate, max_speed)
+    return float(v), float(omega)
+
+
+def track_arrays(u, w, speed, theta, heading_gain: float, max_turn_rate: float, max_speed: float):
+    """:func:`track` element-wise on arrays (of many field samples; replay checks every tick of
+    a run at once): (v, omega) arrays."""
     error = wrap(np.arctan2(w, u) - theta)
-    omega = float(np.clip(heading_gain * error, -max_turn_rate, max_turn_rate))
-    v = min(speed, max_speed) * max(np.cos(error), 0.0)
-    return float(v), omega
+    omega = np.clip(heading_gain * error, -max_turn_rate, max_turn_rate)
+    return np.minimum(speed, max_speed) * np.maximum(np.cos(error), 0.0), omega
 
 
 class StreamlineEnd(enum.StrEnum):

@@ -23,7 +23,7 @@ import numpy as np
 
 from flowform.conventions import BEARING_REFERENCE, wrap
 from flowform.geometry import signed_distance
-from flowform.kinematics import relative_state
+from flowform.kinematics import relative_state, step_poses
 from flowform.navigation import Status
 from flowform.randomness import MEASUREMENT_NOISE, make_rng
 from flowform.safety import measure_obstacles
@@ -62,7 +62,8 @@ class World:
         self._noise = np.zeros((self.n - 1, NOISE_BLOCK, 2))
         self._noise_next = np.full(self.n - 1, NOISE_BLOCK)  # next unused row of each block
         est = scenario.estimator
-        self._noise_std = np.sqrt([est["bearing_noise_var"], est["heading_noise_var"]])
+        self.noise_std = np.sqrt(  # (phi, alpha) measurement noise, std
+            [est["bearing_noise_var"], est["heading_noise_var"]])
         self._outlines = [(np.array(o["points"]), o["closed"], o["name"]) for o in scenario.data["obstacles"]]
         self.motions = scenario.motions()
         self._moving_tick = -1  # the tick _moving_now last evaluated
@@ -98,9 +99,28 @@ class World:
         _, phis, alphas = relative_state(self.poses[leaders], self.poses[1:])
         absent = self.lost | self.waiting
         present = np.array([k for k in range(self.n - 1) if k + 2 not in absent], dtype=np.intp)
-        noise = self._draw_noise(present) * self._noise_std
+        noise = self._draw_noise(present) * self.noise_std
         phi, alpha = wrap(phis[present] + noise[:, 0]), wrap(alphas[present] + noise[:, 1])
         return present + 2, np.asarray(phi, dtype=float).reshape(-1), np.asarray(alpha, dtype=float).reshape(-1)
+
+    def noise_ahead(self, ticks: int) -> np.ndarray:
+        """(n - 1, ticks, 2) standard normals: what :meth:`_draw_noise` would give each follower
+        over its next ``ticks`` draws (every follower in the run every tick), drawn in the same
+        blocks; the streams move on as if those ticks had run.  Replay checks a run's bearings
+        with it all at once."""
+        out = np.empty((self.n - 1, ticks, 2))
+        for k in range(self.n - 1):
+            row = 0
+            while row < ticks:
+                if self._noise_next[k] >= NOISE_BLOCK:
+                    self._noise[k] = self._rngs[k].standard_normal((NOISE_BLOCK, 2))
+                    self._noise_next[k] = 0
+                at = int(self._noise_next[k])
+                take = min(NOISE_BLOCK - at, ticks - row)
+                out[k, row:row + take] = self._noise[k, at:at + take]
+                self._noise_next[k] = at + take
+                row += take
+        return out
 
     def _draw_noise(self, followers: np.ndarray) -> np.ndarray:
         """(len(followers), 2) standard normals: the next draw of each one's stream (followers
@@ -221,6 +241,19 @@ class World:
                 out[i + 1] = (points, vel)
         return out
 
+    def may_sense(self, poses: np.ndarray) -> np.ndarray:
+        """For robot poses (..., n, 3) of ticks with no robot standing and no obstacle moving:
+        whether :meth:`proximity` could see anything at each (...,): some robot within its
+        sensor's reach of an outline's bounding circle (its broad phase)."""
+        if self.safety is None:
+            return np.zeros(np.shape(poses)[:-2], dtype=bool)
+        reach = self.safety.sensing_range + self.safety.offset
+        p = np.asarray(poses, dtype=float)
+        near = np.zeros(p.shape[:-1], dtype=bool)
+        for center, radius in self._bounds:
+            near |= np.hypot(p[..., 0] - center[0], p[..., 1] - center[1]) - radius <= reach
+        return near.any(axis=-1)
+
     def standing_outline(self, robot: int) -> np.ndarray:
         """(16, 2) polygon around the disc of ``robot`` where it stands (circumscribed: it holds
         the whole disc)."""
@@ -228,12 +261,13 @@ class World:
         reach = self.radius / np.cos(np.pi / STANDING_SIDES)
         return self.poses[robot - 1, :2] + reach * np.column_stack([np.cos(angles), np.sin(angles)])
 
-    def clearances(self) -> np.ndarray:
+    def clearances(self, xy: np.ndarray | None = None) -> np.ndarray:
         """(n,) distance from each robot's disc to the nearest true obstacle outline (where
         it is at this tick); exact below ``BROAD_PHASE`` metres, a lower bound (from bounding
-        circles) above it."""
-        xy = self.poses[:, :2]
-        out = np.full(self.n, np.inf)
+        circles) above it.  ``xy``: (M, 2) other positions instead of the robots' (with the
+        obstacles where they are at this tick)."""
+        xy = self.poses[:, :2] if xy is None else np.asarray(xy, dtype=float).reshape(-1, 2)
+        out = np.full(len(xy), np.inf)
         for (outline, closed, _), (center, reach), shift in zip(self._outlines, self._bounds, self._offsets(),
                                                                  strict=True):
             bound = np.hypot(xy[:, 0] - center[0] - shift[0], xy[:, 1] - center[1] - shift[1]) - reach - self.radius
@@ -268,11 +302,8 @@ class World:
 
     def advance(self, commands: np.ndarray | list[tuple[float, float]]) -> None:
         """Step 3b: integrate every robot over one tick with its command ((n, 2) v, omega)."""
-        # kinematics.step_pose for every robot at once (the same arithmetic, element-wise)
         v, omega = np.array(commands, dtype=float).reshape(-1, 2).T
-        x, y, theta = self.poses.T
-        self.poses = np.column_stack([x + self.tc * v * np.cos(theta), y + self.tc * v * np.sin(theta),
-                                      wrap(theta + self.tc * omega)])
+        self.poses = step_poses(self.poses, v, omega, self.tc)
         self.tick += 1
 
     def _nearest_obstacle(self, robot: int) -> str:

@@ -405,11 +405,13 @@ def bench_recording(tmp: str | None = None) -> None:
         rec = read_recording(path)
         read_cpu = time.process_time() - start
         diff, compared, replay_cpu, _ = _timed_replay(path)
+        _, _, ticks_cpu, _ = _timed_replay(path, 1, by_steps=False)
         scenario = _scaled(100, 5.0, "batched")
         _, loop_cpu = _tick_loop_cpu(scenario)
-        print(f"replay --check, n = 100, 5 s: {replay_cpu:.2f} s CPU (reading {read_cpu:.2f} s), "
-              f"{'ok' if diff is None else diff}, {compared} comparisons; the in-process tick loop "
-              f"{loop_cpu * rec.ticks:.2f} s CPU ({loop_cpu * rec.ticks / replay_cpu:.2f}x)")
+        print(f"replay --check, n = 100, 5 s: {replay_cpu:.2f} s CPU by steps, reading included (tick by tick "
+              f"{ticks_cpu:.2f} s; reading alone {read_cpu:.2f} s), {'ok' if diff is None else diff}, {compared} "
+              f"comparisons; the in-process tick loop {loop_cpu * rec.ticks:.2f} s CPU "
+              f"({loop_cpu * rec.ticks / replay_cpu:.2f}x)")
 
         # replay --check of the paper run against the co-simulation over the bus that made it
         cmds = _scale_commands(work, "paper", load_scenario(PAPER))
@@ -417,11 +419,17 @@ def bench_recording(tmp: str | None = None) -> None:
         result = run_cosim(cmds)
         cosim_cpu = children_cpu() - before
         if result.ok:
-            diff, _, replay_cpu, replay = _timed_replay(work / "paper.mcap")
-            print(f"replay --check of the paper run over the bus ({result.summary['ticks']} ticks, 3 robots): "
-                  f"{replay_cpu:.2f} s CPU ({replay:.2f} s wall), {'ok' if diff is None else diff}; the "
-                  f"co-simulation {cosim_cpu:.2f} s CPU in its processes ({result.wall_time:.2f} s wall): "
-                  f"{cosim_cpu / replay_cpu:.1f}x by CPU, {result.wall_time / replay:.1f}x by wall time")
+            paper = work / "paper.mcap"
+            diff, _, replay_cpu, replay = _timed_replay(paper)
+            _, _, ticks_cpu, ticks_wall = _timed_replay(paper, 1, by_steps=False)
+            command = _timed_replay_command(paper)
+            print(f"replay --check of the paper run over the bus ({result.summary['ticks']} ticks, 3 robots), "
+                  f"reading included: {replay_cpu:.2f} s CPU ({replay:.2f} s wall), "
+                  f"{'ok' if diff is None else diff}; tick by tick {ticks_cpu:.2f} s CPU ({ticks_wall:.2f} s "
+                  f"wall, {ticks_wall / replay:.1f}x the steps); the command as a new process {command:.2f} s wall; "
+                  f"the co-simulation {cosim_cpu:.2f} s CPU in its processes ({result.wall_time:.2f} s wall): "
+                  f"{cosim_cpu / replay_cpu:.1f}x by CPU, {result.wall_time / replay:.1f}x by wall time "
+                  f"({result.wall_time / command:.1f}x against the command)")
         else:
             print(f"paper co-simulation failed: {result.errors[:1]}")
 
@@ -453,18 +461,31 @@ def _scale_commands(tmp: Path, name: str, scenario: Scenario, realtime: bool = F
                             None, None, realtime, 60.0, groups=groups)
 
 
-def _timed_replay(path: Path, rounds: int = 2) -> tuple[object, int, float, float]:
-    """``replay --check`` of the recording at ``path`` in process, the best of ``rounds``:
-    (first difference or None, comparisons, CPU s, wall s)."""
-    from flowform_cli.replay import check_in_process
+def _timed_replay(path: Path, rounds: int = 2, by_steps: bool = True) -> tuple[object, int, float, float]:
+    """``replay --check`` of the recording at ``path`` in process (reading included), the best
+    of ``rounds``: (first difference or None, comparisons, CPU s, wall s).  ``by_steps``: as the
+    command line does it (replay.check_file: by steps where they cover the recording), else
+    tick by tick (replay.check_in_process)."""
+    from flowform_cli.replay import check_file, check_in_process
     from flowform_protocol.recording import read_recording
 
     best = (np.inf, np.inf)
     for _ in range(rounds):
         start, cpu = time.perf_counter(), time.process_time()
-        diff, compared = check_in_process(read_recording(path))
+        diff, compared = check_file(path)[:2] if by_steps else check_in_process(read_recording(path))
         best = min(best, (time.process_time() - cpu, time.perf_counter() - start))
     return diff, compared, best[0], best[1]
+
+
+def _timed_replay_command(path: Path) -> float:
+    """Wall seconds of ``flowform replay PATH --check`` as a new process (its start included)."""
+    import subprocess
+    import sys
+
+    start = time.perf_counter()
+    subprocess.run([sys.executable, "-m", "flowform_cli.main", "replay", str(path), "--check"], check=True,
+                   capture_output=True)
+    return time.perf_counter() - start
 
 
 def _rss_sampler(run_id: str, service: str, samples: list[tuple[float, float]]):

@@ -413,16 +413,16 @@ def _view_target(args: argparse.Namespace) -> str | None:
 
 
 def _cmd_replay(args: argparse.Namespace) -> int:
-    from flowform_cli.replay import check_in_process, check_service
+    from flowform_cli.replay import check_file, check_service
     from flowform_protocol.recording import read_recording
 
-    rec = read_recording(args.recording)
     if args.service is None:
         if args.index is not None:
             raise UsageError("--index needs --service follower")
-        diff, compared = check_in_process(rec)
+        diff, compared, rec = check_file(args.recording)
         where = "all nodes in process"
     else:
+        rec = read_recording(args.recording)
         try:
             diff, compared = check_service(rec, args.service, args.index)
         except ValueError as exc:

@@ -25,6 +25,7 @@ import sys
 import time
 from collections import defaultdict
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 from flowform.scenario import scenario_from_dict
@@ -32,7 +33,7 @@ from flowform_cli.runner import robot_nodes
 from flowform_protocol import codec, frames, topics
 from flowform_protocol.messages import Message
 from flowform_protocol.nodes import FollowerGroupNode, WorldNode
-from flowform_protocol.recording import Recording, scenario_json
+from flowform_protocol.recording import RawRecording, Recording, decode_recording, read_raw, scenario_json
 
 
 @dataclass
@@ -153,7 +154,7 @@ class Checker:
             self.first = diff
 
 
-def recorded_scenario(recording: Recording) -> dict[str, Any]:
+def recorded_scenario(recording: Recording | RawRecording) -> dict[str, Any]:
     """The embedded scenario as it ran: a recording made before ``estimator.implementation``
     existed ran every filter through filterpy."""
     data = copy.deepcopy(recording.scenario)
@@ -220,6 +221,23 @@ def check_in_process(recording: Recording) -> tuple[Difference | None, int]:
                 if out is not None:
                     checker.compare(k, out, topics.expected_outputs(i, k))
     return checker.first, checker.compared
+
+
+def check_file(path: str | Path) -> tuple[Difference | None, int, Recording | RawRecording]:
+    """``flowform replay --check`` in process of the recording at ``path``: by steps
+    (replay_steps.py: every tick from the recorded tick before it, all at once) where that
+    covers the recording and it matches; otherwise tick by tick (:func:`check_in_process`),
+    which names the first difference.  Returns (first difference or None, topic-ticks
+    compared, the recording read).  RecordingError (one line) for a file that is not one."""
+    from flowform_cli.replay_steps import check_steps
+
+    raw = read_raw(path)
+    scenario = scenario_from_dict(recorded_scenario(raw), f"{raw.path} (embedded scenario)")
+    steps = check_steps(raw, scenario)
+    if steps.matched:
+        return None, steps.compared, raw
+    recording = decode_recording(raw)
+    return (*check_in_process(recording), recording)
 
 
 def _next(bus: Any, timeout: float, what: str) -> Any:

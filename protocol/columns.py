@@ -439,11 +439,7 @@ def _parse(data: bytes, kind: str, robots_allowed: Collection[int], shapes: dict
     shape = shapes.get(key)
     cached = shape is not None
     if not cached:
-        shape = _parse_shape(text, robots_allowed)
-        for template, slots, _, _ in shape[1]:  # each template once: its records differ only in
-            # finite floats (checked below) and in the first line's run_id and tick (checked above)
-            codec.check(kind, {**common, **{name: template[name] if w is None else 0.0 if w == 0 else [0.0] * w
-                                            for name, w in slots}})
+        shape = _checked_shape(text, kind, common, robots_allowed)
     need = shape[2]
     if len(block) != 8 * need:
         raise MessageError(f"columns: the float block holds {len(block)} bytes, the templates need {8 * need}")
@@ -457,6 +453,17 @@ def _parse(data: bytes, kind: str, robots_allowed: Collection[int], shapes: dict
             shapes.clear()
         shapes[key] = shape
     return common, shape, floats
+
+
+def _checked_shape(text: bytes, kind: str, common: Payload, robots_allowed: Collection[int]) -> Shape:
+    """The parsed second line ``text``, each template checked against the kind's schema once
+    (with the first line's fields ``common``): its records differ only in finite floats and in
+    the first line's run_id and tick, which the caller checks."""
+    shape = _parse_shape(text, robots_allowed)
+    for template, slots, _, _ in shape[1]:
+        codec.check(kind, {**common, **{name: template[name] if w is None else 0.0 if w == 0 else [0.0] * w
+                                        for name, w in slots}})
+    return shape
 
 
 def decode(data: bytes, kind: str, robots_allowed: Collection[int],
@@ -526,6 +533,81 @@ def decode_table(data: bytes, kind: str, robots_allowed: Collection[int],
 
 #: decode_table's layout of each parsed shape lately seen, by the shape's id (with the shape).
 _LAYOUTS: dict[int, tuple[Shape, str, tuple]] = {}
+
+
+@dataclass
+class Stack:
+    """The columns messages of one channel, tick after tick, decoded at once (:func:`decode_stack`):
+    what ``flowform replay`` compares with the ticks it recomputes.
+
+    ``first_lines`` are each message's first line as recorded (bytes, not parsed: compare them
+    with the expected ``{"run_id": ..., "tick": k}``); ``fields`` each float field as a (T, m)
+    array, or (T, m, w) for a list of w floats, NaN where a record leaves an optional one out;
+    ``constants`` for each message its fields that are not floats ({field: {row: value}}, the
+    same object for messages of the same shape)."""
+
+    kind: str
+    robots: list[int]
+    first_lines: list[bytes]
+    fields: dict[str, np.ndarray]
+    constants: list[dict[str, dict[int, Any]]]
+
+
+def decode_stack(datas: list[bytes], kind: str, robots_allowed: Collection[int]) -> Stack | None:
+    """:func:`decode_table` of T messages of ``kind`` at once, as one :class:`Stack`; None if
+    they are not all of the same robots.  MessageError (one line) for a malformed one.
+
+    Each distinct second line is parsed and checked once (a run has a few), and the float
+    blocks of a shape are un-shuffled together, so a tick costs a split and a byte copy."""
+    if not datas:
+        return None
+    firsts, texts, blocks = [], [], []
+    for data in datas:
+        first, sep1, rest = data.partition(b"\n")
+        text, sep2, block = rest.partition(b"\n")
+        if not (sep1 and sep2):
+            raise MessageError("columns: not three parts (first line, second line, floats)")
+        firsts.append(first)
+        texts.append(text)
+        blocks.append(block)
+    by_text: dict[bytes, list[int]] = {}
+    for k, text in enumerate(texts):
+        by_text.setdefault(text, []).append(k)
+    layouts = []
+    for text, ticks in by_text.items():
+        common = codec.decode(firsts[ticks[0]])
+        if tuple(common) != COMMON:
+            raise MessageError("columns: the first line is not {run_id: text, tick: integer >= 0}")
+        shape = _checked_shape(text, kind, common, robots_allowed)
+        layouts.append((ticks, shape, _layout(shape, kind)))
+    robots = layouts[0][2][0]
+    if any(layout[0] != robots for _, _, layout in layouts):
+        return None
+    t, m = len(datas), len(robots)
+    fields: dict[str, np.ndarray] = {}
+    constants: list[dict[str, dict[int, Any]]] = [{}] * t
+    for ticks, shape, (_, _, _, fills, sparse, _) in layouts:
+        need = shape[2]
+        if any(len(blocks[k]) != 8 * need for k in ticks):
+            raise MessageError(f"columns: a float block does not hold the {8 * need} bytes its templates need")
+        floats = np.frombuffer(b"".join(blocks[k] for k in ticks), dtype=np.uint8).reshape(len(ticks), 8, need)
+        floats = floats.transpose(0, 2, 1).copy().view("<f8").reshape(len(ticks), need)
+        if not np.isfinite(floats).all():
+            raise MessageError("columns: a float is NaN or infinite (not a JSON number)")
+        at_ticks = np.array(ticks, dtype=np.intp)
+        for name, width, at, rows in fills:
+            column = fields.get(name)
+            if column is None:
+                column = fields[name] = np.full((t, m, width) if width else (t, m), np.nan)
+            count = len(rows)
+            part = floats[:, at:at + (width or 1) * count]
+            if width:
+                column[at_ticks[:, None], rows[None, :]] = part.reshape(len(ticks), width, count).transpose(0, 2, 1)
+            else:
+                column[at_ticks[:, None], rows[None, :]] = part
+        for k in ticks:
+            constants[k] = sparse
+    return Stack(kind, list(robots), firsts, fields, constants)
 
 
 def _layout(shape: Shape, kind: str) -> tuple:

@@ -253,6 +253,34 @@ class Recording:
         return not self.incomplete_reason
 
 
+@dataclass
+class RawRecording:
+    """A recording's file read and checked, its messages still encoded: the bytes of each
+    channel's messages (by channel topic: ``/clock``, ``/robot/*/pose``, ...) in file order.
+    :func:`decode_recording` makes the :class:`Recording`; ``flowform replay`` compares the
+    bytes of most messages without decoding them one by one (flowform_cli/replay_steps.py)."""
+
+    path: Path
+    scenario: dict[str, Any]
+    run: dict[str, str]
+    raw: dict[str, list[bytes]]
+    kinds: dict[str, str]  # channel topic -> message kind
+    truncated: bool = False
+    truncation_reason: str = ""
+
+    @property
+    def run_id(self) -> str:
+        return self.run["run_id"]
+
+    @property
+    def n_robots(self) -> int:
+        return int(self.run["n_robots"])
+
+    @property
+    def ticks(self) -> int:
+        return len(self.raw.get(topics.CLOCK, []))
+
+
 def read_recording(path: str | Path) -> Recording:
     """Read a recording, complete or truncated; :class:`RecordingError` (one line) if it is
     not one, or if it is corrupt.
@@ -264,6 +292,12 @@ def read_recording(path: str | Path) -> Recording:
     or with itself, an embedded scenario that does not validate, a message that is not a
     JSON object of its channel's schema or nests deeper than flowform.limits.MAX_NESTING.
     """
+    return decode_recording(read_raw(path))
+
+
+def read_raw(path: str | Path) -> RawRecording:
+    """:func:`read_recording` up to decoding the messages: the file, its CRCs, its metadata and
+    embedded scenario are checked (RecordingError as there), the messages are not."""
     path = Path(path)
     try:
         stream = open(path, "rb")  # noqa: SIM115 - closed below
@@ -312,11 +346,20 @@ def read_recording(path: str | Path) -> Recording:
     if "scenario" not in metadata or "run" not in metadata:
         raise RecordingError(f"{path}: MCAP file without flowform scenario/run metadata")
     scenario, run = _check_metadata(path, metadata, attachment)
+    truncated = not finished
+    if truncated and not reason:
+        reason = "file ends before the MCAP footer"
+    return RawRecording(path, scenario, run, dict(raw), dict(channels.values()), truncated,
+                        reason if truncated else "")
+
+
+def decode_recording(raw: RawRecording) -> Recording:
+    """The :class:`Recording` of a raw one: every message decoded and checked against its
+    channel's schema (RecordingError, one line, for one that is not)."""
     messages: dict[str, list[dict[str, Any]]] = defaultdict(list)
-    kinds = dict(channels.values())
-    n, moving = int(run["n_robots"]), topics.moving_obstacles(scenario)
-    for topic, datas in raw.items():
-        kind = kinds[topic]
+    n, moving = raw.n_robots, topics.moving_obstacles(raw.scenario)
+    for topic, datas in raw.raw.items():
+        kind = raw.kinds[topic]
         packed = topic in topics.COLUMNS
         indices = {i for spec in TABLE if spec.kind == kind for i in robots_of(spec, n, moving)}
         shapes: dict[tuple[bool, bytes], columns.Shape] = {}
@@ -328,11 +371,8 @@ def read_recording(path: str | Path) -> Recording:
                 else:
                     messages[topic].append(codec.check(kind, codec.decode(data)))
             except codec.MessageError as exc:
-                raise RecordingError(f"{path}: corrupt: {topic} message {k}: {_clip(str(exc))}") from None
-    truncated = not finished
-    if truncated and not reason:
-        reason = "file ends before the MCAP footer"
-    return Recording(path, scenario, run, messages, truncated, reason if truncated else "")
+                raise RecordingError(f"{raw.path}: corrupt: {topic} message {k}: {_clip(str(exc))}") from None
+    return Recording(raw.path, raw.scenario, raw.run, messages, raw.truncated, raw.truncation_reason)
 
 
 def _check_summary(path: Path, stream: BinaryIO, footer: Footer) -> None:

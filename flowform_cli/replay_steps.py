@@ -1,0 +1,262 @@
+"""Replay by steps: every tick of every node checked from the recorded tick before it, all
+ticks of a run at once.
+
+The tick-by-tick replay (replay.py, ``check_in_process``) re-runs each node from the start
+and compares what it sends with the recording.  Most of a node's state is in what it sends,
+so most of its step of tick k can be checked from the recording alone:
+
+    world     pose(k) = Euler(pose(k-1), cmd(k-1))  and  bearing(k) = h(pose(k)) + noise(k)
+    leader    cmd(k) = tracking law(pose(k))                       (no state)
+    filters   (x, P)(k) = UKF step((x, P)(k-1), cmd(k-1), bearing(k))   (the estimate holds x, P)
+
+If every tick passes, the tick-by-tick replay matches too, by induction: at tick 0 the
+recorded state is the start, and where tick k-1's recorded outputs equal the replayed ones,
+so does tick k's state.  The steps of all ticks are then independent, so each is one
+vectorised or compiled call over (ticks x robots) instead of a call a tick.  The followers'
+command half keeps state the recording does not hold (the excitation's window, the transient's
+mode, the odometry heading): it runs through the ticks in one compiled call
+(BatchedFormationControl.command_ticks), fed the recorded estimates and commands.
+
+The messages themselves: every columns message's first line is compared as bytes, its floats
+bit for bit, its other fields (the leader's status) value for value; the clock's messages as
+bytes; the plan and the events as decoded messages.
+
+It covers the recordings whose every tick has this shape: complete, static obstacles, the
+panel leader, the compiled filters (``estimator.implementation: batched``), no formation
+change, no late join, no robot lost, no range-sensor reading (the safety layer never sees an
+obstacle).  For any other recording :func:`check_steps` says why it does not apply, and for a
+recording that does not match it says so without naming the first difference: in both cases
+``flowform replay`` runs the tick-by-tick replay, which names the difference.  The two are
+tested to agree.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from flowform.agents import FollowerAgent
+from flowform.conventions import wrap
+from flowform.follower_batch import FollowerBatch
+from flowform.kinematics import relative_state, step_poses
+from flowform.navigation import LeaderController, Status, track_arrays
+from flowform.scenario import Scenario
+from flowform.world import World
+from flowform_protocol import codec, columns, topics
+from flowform_protocol.codec import MessageError
+from flowform_protocol.messages import Clock
+from flowform_protocol.nodes import LeaderNode, WorldNode
+from flowform_protocol.recording import RawRecording
+
+
+@dataclass(frozen=True)
+class StepCheck:
+    """What :func:`check_steps` found: ``matched`` True (every tick as recorded; ``compared``
+    topic-ticks, counted as the tick-by-tick replay counts them), False (some tick is not,
+    ``why`` says which part), or None (the recording is not one it covers, ``why``)."""
+
+    matched: bool | None
+    compared: int = 0
+    why: str = ""
+
+
+def _same(a: np.ndarray, b: np.ndarray) -> bool:
+    """Whether two float arrays are equal bit for bit (NaN, a field left out, where NaN)."""
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    if a.shape != b.shape:
+        return False
+    na, nb = np.isnan(a), np.isnan(b)
+    return bool(np.array_equal(na, nb)) and bool(
+        np.array_equal(np.where(na, 0.0, a).view(np.int64), np.where(nb, 0.0, b).view(np.int64)))
+
+
+class _MismatchError(Exception):
+    """A part of the recording that the step check does not reproduce (its message)."""
+
+
+def _expect(ok: bool, what: str) -> None:
+    if not ok:
+        raise _MismatchError(what)
+
+
+def _not_covered(raw: RawRecording, scenario: Scenario) -> str:
+    """Why the step check does not apply to this recording ("" if it does)."""
+    n, ticks = raw.n_robots, raw.ticks
+    per_tick = [topics.CLOCK, topics.POSES, topics.COMMANDS] + ([topics.BEARINGS, topics.ESTIMATES] if n > 1 else [])
+    if raw.truncated:
+        return "the recording is truncated"
+    if ticks == 0:
+        return "the recording has no tick"
+    others = set(raw.raw) - set(per_tick) - {topics.PLAN, topics.EVENTS}
+    if others:
+        return f"the recording has {sorted(others)[0]} messages"
+    if any(len(raw.raw.get(topic, ())) != ticks for topic in per_tick):
+        return "a per-tick topic does not have a message every tick"
+    if len(raw.raw.get(topics.PLAN, ())) != 1:
+        return "the recording does not have one plan"
+    if scenario.motions():
+        return "moving obstacles"
+    if scenario.leader.get("planner", "panel") != "panel":
+        return "the leader is not the panel planner"
+    if n > 1 and scenario.estimator["implementation"] != "batched":
+        return f"estimator.implementation is {scenario.estimator['implementation']}"
+    if scenario.formation["schedule"] or scenario.formation.get("late_join", 0):
+        return "a formation schedule or late joiners"
+    return ""
+
+
+def check_steps(raw: RawRecording, scenario: Scenario) -> StepCheck:
+    """Check every tick of ``raw`` (its embedded scenario as it ran: ``scenario``) by steps
+    (module docstring)."""
+    why = _not_covered(raw, scenario)
+    if why:
+        return StepCheck(None, why=why)
+    n, ticks = raw.n_robots, raw.ticks
+    robots = range(1, n + 1)
+    try:
+        stacks = {kind: columns.decode_stack(raw.raw[topic], kind, robots)
+                  for topic, kind in topics.COLUMNS.items() if topic in raw.raw}
+        events = [codec.check("event", codec.decode(data)) for data in raw.raw.get(topics.EVENTS, [])]
+        plan = codec.check("plan", codec.decode(raw.raw[topics.PLAN][0]))
+    except MessageError as exc:
+        return StepCheck(False, why=f"a malformed message: {exc}")
+    if any(stack is None for stack in stacks.values()):
+        return StepCheck(None, why="a columns topic changes robots during the run")
+    try:
+        _check_messages(raw, scenario, stacks)
+        poses = _check_world(raw, scenario, stacks, events)
+        _check_leader(raw, scenario, stacks, poses, plan)
+        if n > 1:
+            _check_followers(scenario, stacks)
+    except _MismatchError as exc:
+        return StepCheck(False, why=str(exc))
+    except np.linalg.LinAlgError:
+        return StepCheck(False, why="a recorded filter state the filter cannot step from")
+    except (ValueError, KeyError, IndexError) as exc:  # a recording shaped unlike a run of ours
+        return StepCheck(False, why=f"{type(exc).__name__}: {exc}")
+    per_tick = len(topics.world_outputs(n)) + len(topics.expected_outputs(1, 1)) + 2 * (n - 1)
+    return StepCheck(True, ticks * per_tick + len(topics.expected_outputs(1, 0)) - len(topics.expected_outputs(1, 1)))
+
+
+def _check_messages(raw: RawRecording, scenario: Scenario, stacks: dict[str, columns.Stack]) -> None:
+    """The clock's messages and every columns message's first line, as bytes; the robots of
+    each columns topic; fields that must be left out."""
+    rid, tc, ticks, n = raw.run_id, scenario.tc, raw.ticks, raw.n_robots
+    firsts = [codec.encode({"run_id": rid, "tick": k}) for k in range(ticks)]
+    _expect(raw.raw[topics.CLOCK] == [codec.encode(Clock(rid, k, k * tc).record()[1]) for k in range(ticks)], "clock")
+    expected_robots = {"pose": list(range(1, n + 1)), "cmd": list(range(1, n + 1)),
+                       "bearing": list(range(2, n + 1)), "estimate": list(range(2, n + 1))}
+    for kind, stack in stacks.items():
+        _expect(stack.first_lines == firsts, f"{kind}: run id or tick")
+        _expect(stack.robots == expected_robots[kind], f"{kind}: robots")
+    for kind, stack in stacks.items():  # the float fields each kind has (or may have) here
+        need, may = _FLOATS[kind]
+        _expect(need <= set(stack.fields) <= need | may, f"{kind}: its fields")
+        if kind != "cmd":  # (the leader's status is the only other field: _check_leader)
+            _expect(all(not c for c in stack.constants), f"{kind}: a field that is not a float")
+    if n > 1:
+        _expect(stacks["estimate"].fields["covariance"].shape[-1] == 9, "estimate: covariance")
+
+
+#: The float fields each columns kind has in the recordings covered, and those it may leave out.
+_FLOATS = {"pose": ({"t", "x", "y", "theta"}, set()), "bearing": ({"phi", "alpha"}, set()),
+           "cmd": ({"v", "omega", "flow_speed"}, set()),
+           "estimate": ({"rho", "phi", "alpha", "covariance", "observability"}, {"excitation"})}
+
+
+def _check_world(raw: RawRecording, scenario: Scenario, stacks: dict[str, columns.Stack],
+                 events: list[dict]) -> np.ndarray:
+    """The world's steps: integration, bearings, sensing, the end of the run and its events.
+    Returns the recorded poses (T, n, 3)."""
+    ticks, n, tc = raw.ticks, raw.n_robots, scenario.tc
+    pose = stacks["pose"].fields
+    poses = np.stack([pose["x"], pose["y"], pose["theta"]], axis=-1)
+    _expect(_same(pose["t"], np.repeat((np.arange(ticks) * tc)[:, None], n, axis=1)), "pose: t")
+    _expect(_same(poses[0], scenario.start_poses()), "pose: the start")
+    cmd = stacks["cmd"].fields
+    vw = np.stack([cmd["v"], cmd["omega"]], axis=-1)  # (T, n, 2)
+    _expect(_same(step_poses(poses[:-1], vw[:-1, :, 0], vw[:-1, :, 1], tc), poses[1:]), "pose: integration")
+    world = World(scenario)
+    if n > 1:  # each follower's bearing of robot i-1, with the noise of its stream
+        noise = world.noise_ahead(ticks).transpose(1, 0, 2) * world.noise_std
+        _, phis, alphas = relative_state(poses[:, :-1], poses[:, 1:])
+        bearing = stacks["bearing"].fields
+        _expect(_same(bearing["phi"], wrap(phis + noise[..., 0])), "bearing: phi")
+        _expect(_same(bearing["alpha"], wrap(alphas + noise[..., 1])), "bearing: alpha")
+    for k in np.flatnonzero(world.may_sense(poses)).tolist():  # no range-sensor reading at any tick
+        world.poses, world.tick = poses[k], k
+        _expect(not world.proximity(), f"a range-sensor reading at tick {k}")
+    status = [c.get("status", {}).get(0) for c in stacks["cmd"].constants]
+    # the run goes on before the last tick: no collision, the leader running, within the time
+    _expect(ticks - 2 < scenario.max_ticks, "the run's length")
+    _expect(all(s == Status.RUNNING.value for s in status[:-1]), "cmd: the leader's status")
+    _expect(bool((world.clearances(poses[:-1, :, :2]) >= 0.0).all()), "a collision before the last tick")
+    # the start event, and at the last tick the world's end of the run from the recorded state
+    start = WorldNode(scenario, raw.run_id)
+    expected = [m for topic, m in start.start_tick() if topic == topics.EVENTS]
+    end = WorldNode(scenario, raw.run_id)
+    end.world.poses, end.world.tick, end.tick = poses[-1].copy(), ticks - 1, ticks - 1
+    _expect(status[-1] in {s.value for s in Status}, "cmd: the leader's status")
+    expected += [m for topic, m in end.finish_tick_arrays(vw[-1], set(), Status(status[-1])) if topic == topics.EVENTS]
+    _expect(end.done and events == expected, "events")
+    return poses
+
+
+def _check_leader(raw: RawRecording, scenario: Scenario, stacks: dict[str, columns.Stack], poses: np.ndarray,
+                  plan: dict) -> None:
+    """The leader's tracking law at every recorded pose, and its plan (at tick 0)."""
+    node = LeaderNode(scenario, raw.run_id)
+    first = {topics.pose(1): {"run_id": raw.run_id, "tick": 0, "t": 0.0,
+                              **dict(zip(("x", "y", "theta"), poses[0, 0].tolist(), strict=True))}}
+    _expect([m for topic, m in node.on_inputs(first) if topic == topics.PLAN] == [plan], "plan")
+    ctrl = node.agent.controller
+    _expect(isinstance(ctrl, LeaderController), "the leader's controller")
+    x, y, theta = poses[:, 0, 0], poses[:, 0, 1], poses[:, 0, 2]
+    arrived = np.hypot(x - ctrl.goal[0], y - ctrl.goal[1]) <= ctrl.capture_radius
+    uw = np.zeros((len(x), 2))
+    for k in np.flatnonzero(~arrived).tolist():  # the field one point at a time, as the leader evaluates it
+        uw[k] = ctrl.field.velocity(np.array([x[k], y[k]]))
+    speed = np.hypot(uw[:, 0], uw[:, 1])
+    stagnant = ~arrived & (speed < ctrl.stagnation_speed)
+    v, omega = track_arrays(uw[:, 0], uw[:, 1], speed, theta, ctrl.heading_gain, ctrl.max_turn_rate, ctrl.max_speed)
+    stop = arrived | stagnant
+    cmd = stacks["cmd"].fields
+    _expect(_same(cmd["v"][:, 0], np.where(stop, 0.0, v)), "cmd: the leader's v")
+    _expect(_same(cmd["omega"][:, 0], np.where(stop, 0.0, omega)), "cmd: the leader's omega")
+    _expect(_same(cmd["flow_speed"][:, 0], np.where(arrived, 0.0, speed)), "cmd: the leader's flow speed")
+    status = np.where(arrived, Status.ARRIVED.value, np.where(stagnant, Status.STAGNATION.value, Status.RUNNING.value))
+    recorded = [c.get("status", {}).get(0) for c in stacks["cmd"].constants]
+    _expect(recorded == status.tolist(), "cmd: the leader's status")
+    _expect(all(set(c) == {"status"} for c in stacks["cmd"].constants), "cmd: a safety flag")
+    _expect(bool(np.isnan(cmd["flow_speed"][:, 1:]).all()), "cmd: a follower's flow speed")
+
+
+def _check_followers(scenario: Scenario, stacks: dict[str, columns.Stack]) -> None:
+    """Every follower's filter step from its recorded state, then its command half through
+    the ticks (module docstring)."""
+    est, bearing, cmd = stacks["estimate"].fields, stacks["bearing"].fields, stacks["cmd"].fields
+    ticks, f = est["rho"].shape
+    batch = FollowerBatch([FollowerAgent(scenario, i) for i in range(2, f + 2)], "batched")
+    filters, control = batch.filters, batch.control
+    x = np.stack([est["rho"], est["phi"], est["alpha"]], axis=-1)  # (T, F, 3)
+    P = est["covariance"].reshape(ticks, f, 3, 3)
+    measured = np.stack([bearing["phi"], bearing["alpha"]], axis=-1)  # (T, F, 2)
+    vw = np.stack([cmd["v"], cmd["omega"]], axis=-1)  # (T, n, 2)
+    for j, agent in enumerate(batch.agents):  # tick 0: each filter starts from its measurement
+        filters.start(j, tuple(measured[0, j].tolist()), agent.initial_distance)
+        control.restart(j, 0)
+    _expect(_same(x[0], filters.x) and _same(P[0], filters.P), "estimate: the start")
+    if ticks > 1:
+        step_x, step_P = filters.advance(x[:-1].reshape(-1, 3), P[:-1].reshape(-1, 3, 3),
+                                         vw[:-1, :-1].reshape(-1, 2), vw[:-1, 1:].reshape(-1, 2),
+                                         measured[1:].reshape(-1, 2))
+        _expect(_same(step_x.reshape(ticks - 1, f, 3), x[1:]), "estimate: the filter's state")
+        _expect(_same(step_P.reshape(ticks - 1, f, 3, 3), P[1:]), "estimate: the filter's covariance")
+    # the command half: leaders' and own commands of the tick before (at rest before tick 0)
+    lead = np.concatenate([np.zeros((1, f, 2)), vw[:-1, :-1]])
+    own = np.concatenate([control.last[None], vw[:-1, 1:]])
+    v, omega, observability, offset = control.command_ticks(x, lead, own, 0)
+    _expect(_same(v, vw[:, 1:, 0]) and _same(omega, vw[:, 1:, 1]), "cmd: a follower's command")
+    _expect(_same(observability, est["observability"]), "estimate: observability")
+    _expect(_same(offset, est.get("excitation", np.full((ticks, f), np.nan))), "estimate: excitation")

@@ -1,0 +1,157 @@
+"""Replay by steps (flowform_cli/replay_steps.py) against the tick-by-tick replay: the same
+verdict and count on the recordings it covers, a mismatch wherever the tick-by-tick replay
+finds a difference, and the tick-by-tick replay for the recordings it does not cover."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from conftest import ROOT
+from test_replay import GOLDEN, rewrite
+
+from flowform.scenario import load_scenario, scenario_from_dict
+from flowform.world import NOISE_BLOCK, World
+from flowform_cli.replay import check_file, check_in_process, recorded_scenario
+from flowform_cli.replay_steps import check_steps
+from flowform_cli.runner import run_in_process
+from flowform_protocol import columns, topics
+from flowform_protocol.recording import read_raw, read_recording
+
+PAPER5 = ROOT / "recordings" / "paper-5s.mcap"
+
+
+def _steps(path):
+    raw = read_raw(path)
+    return check_steps(raw, scenario_from_dict(recorded_scenario(raw), "test"))
+
+
+@pytest.mark.parametrize("golden", GOLDEN, ids=lambda p: p.name)
+def test_the_golden_recordings_check_by_steps_with_the_tick_by_tick_count(golden):
+    steps = _steps(golden)
+    assert steps.matched is True, steps.why
+    assert steps.compared == check_in_process(read_recording(golden))[1]
+
+
+def test_the_stacked_decoding_is_decode_table_tick_by_tick():
+    raw = read_raw(ROOT / "recordings" / "cascade10-2s.mcap")
+    for topic, kind in topics.COLUMNS.items():
+        if topic not in raw.raw:
+            continue
+        stack = columns.decode_stack(raw.raw[topic], kind, range(1, raw.n_robots + 1))
+        for k, data in enumerate(raw.raw[topic]):
+            table = columns.decode_table(data, kind, range(1, raw.n_robots + 1))
+            assert table.robots == stack.robots
+            for name, values in table.fields:
+                if isinstance(values, dict):
+                    assert stack.constants[k].get(name, {}) == values
+                else:
+                    np.testing.assert_array_equal(stack.fields[name][k], values)
+
+
+def test_noise_drawn_ahead_is_the_noise_of_the_ticks():
+    scenario = load_scenario(ROOT / "scenarios" / "paper.yaml").with_overrides(followers=3)
+    ahead, stepped = World(scenario), World(scenario)
+    noise = ahead.noise_ahead(2 * NOISE_BLOCK + 7)
+    rows = np.array([stepped._draw_noise(np.arange(3)) for _ in range(2 * NOISE_BLOCK + 7)])
+    np.testing.assert_array_equal(noise, rows.transpose(1, 0, 2))
+    np.testing.assert_array_equal(ahead._draw_noise(np.arange(3)), stepped._draw_noise(np.arange(3)))
+
+
+def test_an_arrival_checks_by_steps(tmp_path):
+    """A run that ends at the goal: the leader's status changes at the last tick."""
+    data = load_scenario(ROOT / "scenarios" / "paper.yaml").to_dict()
+    data["leader"]["start"] = [56.7, 55.0, 0.88]
+    data["formation"]["followers"] = data["formation"]["followers"][:1]
+    path = tmp_path / "arrive.mcap"
+    result = run_in_process(scenario_from_dict(data, "arrive"), path, "arrive")
+    rec = read_recording(path)
+    assert rec.end_event["kind"] == "arrived", result
+    steps = _steps(path)
+    assert steps.matched is True, steps.why
+    assert steps.compared == check_in_process(rec)[1]
+
+
+def _ulp(value: float) -> float:
+    return float.fromhex(value.hex()) * (1 + 2 ** -52)
+
+
+def _one(topic_name, tick, change):
+    def tamper(topic, payload):
+        if topic == topic_name and payload["tick"] == tick:
+            return change(payload)
+        return payload
+    return tamper
+
+
+def _field(name, fn=_ulp):
+    def change(payload):
+        payload[name] = fn(payload[name])
+        return payload
+    return change
+
+
+def _covariance(payload):
+    payload["covariance"] = [*payload["covariance"][:4], _ulp(payload["covariance"][4]), *payload["covariance"][5:]]
+    return payload
+
+
+TAMPERINGS = {
+    "clock t": (topics.CLOCK, 40, _field("t")),
+    "pose t": (topics.pose(2), 40, _field("t")),
+    "start pose": (topics.pose(3), 0, _field("x")),
+    "pose x": (topics.pose(1), 77, _field("x")),
+    "pose theta, last tick": (topics.pose(3), 500, _field("theta")),
+    "bearing phi": (topics.bearing(2), 250, _field("phi")),
+    "bearing alpha": (topics.bearing(3), 0, _field("alpha")),
+    "leader v": (topics.cmd(1), 300, _field("v")),
+    "leader flow speed": (topics.cmd(1), 12, _field("flow_speed")),
+    "leader status": (topics.cmd(1), 200, _field("status", lambda _: "stagnation")),
+    "follower omega": (topics.cmd(3), 499, _field("omega")),
+    "follower v, tick 0": (topics.cmd(2), 0, _field("v", lambda v: v + 0.5)),
+    "estimate rho": (topics.estimate(2), 1, _field("rho")),
+    "estimate covariance": (topics.estimate(3), 123, _covariance),
+    "estimate observability": (topics.estimate(3), 60, _field("observability")),
+    "estimate excitation": (topics.estimate(2), 480, _field("excitation", lambda e: e + 1e-3)),
+    "covariance not positive definite": (topics.estimate(3), 100, lambda p: {**p, "covariance": [0.0] * 9}),
+    "a dropped estimate": (topics.estimate(2), 100, lambda p: None),
+    "the run id": (topics.CLOCK, 9, _field("run_id", lambda _: "other")),
+    "the plan": (topics.PLAN, 0, _field("condition_number")),
+    "an event": (topics.EVENTS, 0, _field("message", lambda m: m + ".")),
+    "a safety flag": (topics.cmd(2), 33, lambda p: {**p, "safety": True}),
+}
+
+
+@pytest.mark.parametrize("name", TAMPERINGS)
+def test_a_tampered_recording_does_not_match_by_steps_and_gets_the_tick_by_tick_difference(tmp_path, name):
+    topic, tick, change = TAMPERINGS[name]
+    bad = tmp_path / "tampered.mcap"
+    rewrite(PAPER5, bad, _one(topic, tick, change))
+    assert read_raw(bad).raw != read_raw(PAPER5).raw
+    steps = _steps(bad)
+    assert steps.matched is not True
+    expected, compared = check_in_process(read_recording(bad))
+    assert expected is not None
+    assert check_file(bad)[:2] == (expected, compared)
+
+
+@pytest.mark.parametrize(("scenario", "why"), [("transform.yaml", "schedule"), ("crossing.yaml", "obstacle")])
+def test_recordings_it_does_not_cover_are_replayed_tick_by_tick(tmp_path, scenario, why):
+    data = load_scenario(ROOT / "scenarios" / scenario).with_overrides(duration=1.0).to_dict()
+    path = tmp_path / "run.mcap"
+    run_in_process(scenario_from_dict(data, scenario), path, "cover")
+    steps = _steps(path)
+    assert steps.matched is None and why in steps.why
+    assert check_file(path)[:2] == check_in_process(read_recording(path))
+
+
+def test_a_truncated_or_filterpy_recording_is_not_covered(tmp_path):
+    cut = tmp_path / "cut.mcap"
+    data = PAPER5.read_bytes()
+    cut.write_bytes(data[: len(data) // 2])
+    assert _steps(cut).matched is None and "truncated" in _steps(cut).why
+    scenario = read_recording(PAPER5).scenario
+    scenario["estimator"]["implementation"] = "filterpy"
+    path = tmp_path / "filterpy.mcap"
+    run_in_process(scenario_from_dict(scenario, "filterpy").with_overrides(duration=0.5), path, "fp")
+    assert _steps(path).matched is None and "filterpy" in _steps(path).why
+    assert check_file(path)[0] is None
