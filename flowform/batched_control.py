@@ -158,8 +158,10 @@ class BatchedFormationControl:
         self.bound[slot] = np.inf
         self.ticks[slot] = tick
 
-    def _safe(self, v: np.ndarray, omega: np.ndarray, proximity: Sequence) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """agents._filtered for each row: (v, omega, overridden)."""
+    def safety_layer(self, v: np.ndarray, omega: np.ndarray, proximity: Sequence
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """agents._filtered for each row of (M,) commands given the rows' range-sensor readings
+        ``proximity`` (M, agents.Proximity or None): (v, omega, overridden)."""
         overridden = np.zeros(len(v), dtype=bool)
         params = self.safety_params
         seen = [r for r, reading in enumerate(proximity) if reading is not None and len(reading[0])]
@@ -214,7 +216,7 @@ class BatchedFormationControl:
             v, omega, desired, offset)
         last = self.last[rows]
         v, omega = self._limited(v, omega, last)
-        v, omega, overridden = self._safe(v, omega, proximity)
+        v, omega, overridden = self.safety_layer(v, omega, proximity)
         observability = line_of_sight_rate(np.moveaxis(x, -1, 0), (v_lead, None), (last[:, 0], None))
         self.last[rows, 0], self.last[rows, 1] = v, omega
         self.ticks[rows] += 1
@@ -231,8 +233,9 @@ class BatchedFormationControl:
 
     def command_ticks(self, x: np.ndarray, leader: np.ndarray, last_before: np.ndarray, first_tick: int
                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """:meth:`command` of every slot for T ticks in a row from ``first_tick``, with no
-        range-sensor reading, given each tick's estimates ``x`` (T, F, 3), leaders' (v, omega)
+        """:meth:`command` of every slot for T ticks in a row from ``first_tick``, up to the
+        safety layer (:meth:`safety_layer`, for the ticks with a range-sensor reading), given
+        each tick's estimates ``x`` (T, F, 3), leaders' (v, omega)
         of the tick before ``leader`` (T, F, 2) and the slots' own commands of the tick before
         ``last_before`` (T, F, 2): a recording's, so that replay checks a run's commands in
         one compiled call instead of one call a tick.  Returns (v, omega, observability,

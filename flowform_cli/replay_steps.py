@@ -32,7 +32,7 @@ tested to agree.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -45,7 +45,7 @@ from flowform.scenario import Scenario
 from flowform.world import World
 from flowform_protocol import codec, columns, topics
 from flowform_protocol.codec import MessageError
-from flowform_protocol.messages import Clock
+from flowform_protocol.messages import Clock, Proximity
 from flowform_protocol.nodes import LeaderNode, WorldNode
 from flowform_protocol.recording import RawRecording
 
@@ -88,7 +88,8 @@ def _not_covered(raw: RawRecording, scenario: Scenario) -> str:
         return "the recording is truncated"
     if ticks == 0:
         return "the recording has no tick"
-    others = set(raw.raw) - set(per_tick) - {topics.PLAN, topics.EVENTS}
+    sensors = {topics.topic("proximity", i) for i in range(1, n + 1)}
+    others = set(raw.raw) - set(per_tick) - sensors - {topics.PLAN, topics.EVENTS}
     if others:
         return f"the recording has {sorted(others)[0]} messages"
     if any(len(raw.raw.get(topic, ())) != ticks for topic in per_tick):
@@ -113,22 +114,20 @@ def check_steps(raw: RawRecording, scenario: Scenario) -> StepCheck:
     if why:
         return StepCheck(None, why=why)
     n, ticks = raw.n_robots, raw.ticks
-    robots = range(1, n + 1)
     try:
-        stacks = {kind: columns.decode_stack(raw.raw[topic], kind, robots)
-                  for topic, kind in topics.COLUMNS.items() if topic in raw.raw}
-        events = [codec.check("event", codec.decode(data)) for data in raw.raw.get(topics.EVENTS, [])]
-        plan = codec.check("plan", codec.decode(raw.raw[topics.PLAN][0]))
+        run = _Run.read(raw)
     except MessageError as exc:
         return StepCheck(False, why=f"a malformed message: {exc}")
-    if any(stack is None for stack in stacks.values()):
+    if run is None:
         return StepCheck(None, why="a columns topic changes robots during the run")
     try:
-        _check_messages(raw, scenario, stacks)
-        poses = _check_world(raw, scenario, stacks, events)
-        _check_leader(raw, scenario, stacks, poses, plan)
+        _check_messages(raw, scenario, run.stacks)
+        run.recorded_poses()
+        _check_world(raw, scenario, run)
+        _check_leader(raw, scenario, run)
         if n > 1:
-            _check_followers(scenario, stacks)
+            _check_followers(scenario, run)
+        _check_events(raw, scenario, run)
     except _MismatchError as exc:
         return StepCheck(False, why=str(exc))
     except np.linalg.LinAlgError:
@@ -139,12 +138,58 @@ def check_steps(raw: RawRecording, scenario: Scenario) -> StepCheck:
     return StepCheck(True, ticks * per_tick + len(topics.expected_outputs(1, 0)) - len(topics.expected_outputs(1, 1)))
 
 
+@dataclass
+class _Run:
+    """A recording's messages as the checks use them."""
+
+    stacks: dict[str, columns.Stack]
+    events: list[dict]
+    plan: dict
+    readings: dict[int, dict[int, dict]]  # tick -> robot -> its recorded proximity message
+    poses: np.ndarray = field(default_factory=lambda: np.zeros((0, 0, 3)))  # (T, n, 3)
+    vw: np.ndarray = field(default_factory=lambda: np.zeros((0, 0, 2)))     # (T, n, 2) commands
+    status: list = field(default_factory=list)   # the leader's status of each tick
+    flags: list = field(default_factory=list)    # each tick's {row: True} of the commands overridden
+
+    @classmethod
+    def read(cls, raw: RawRecording) -> _Run | None:
+        """The messages decoded (MessageError for a malformed one); None if a columns topic's
+        robots change."""
+        robots = range(1, raw.n_robots + 1)
+        stacks = {kind: columns.decode_stack(raw.raw[topic], kind, robots)
+                  for topic, kind in topics.COLUMNS.items() if topic in raw.raw}
+        if any(stack is None for stack in stacks.values()):
+            return None
+        events = [codec.check("event", codec.decode(data)) for data in raw.raw.get(topics.EVENTS, [])]
+        plan = codec.check("plan", codec.decode(raw.raw[topics.PLAN][0]))
+        readings: dict[int, dict[int, dict]] = {}
+        for i in robots:
+            for data in raw.raw.get(topics.topic("proximity", i), []):
+                message = codec.check("proximity", codec.decode(data))
+                readings.setdefault(message["tick"], {})[i] = message
+        return cls(stacks, events, plan, readings)  # type: ignore[arg-type]
+
+    def recorded_poses(self) -> None:
+        pose, cmd = self.stacks["pose"].fields, self.stacks["cmd"].fields
+        self.poses = np.stack([pose["x"], pose["y"], pose["theta"]], axis=-1)
+        self.vw = np.stack([cmd["v"], cmd["omega"]], axis=-1)
+        constants = self.stacks["cmd"].constants
+        self.status = [c.get("status", {}).get(0) for c in constants]
+        self.flags = [c.get("safety", {}) for c in constants]
+        _expect(all(set(c) <= {"status", "safety"} for c in constants), "cmd: its fields")
+
+    def overridden(self, k: int) -> set[int]:
+        """The robots whose safety layer overrode their command at tick k (none before tick 0)."""
+        return {r + 1 for r, flag in self.flags[k].items() if flag} if k >= 0 else set()
+
+
 def _check_messages(raw: RawRecording, scenario: Scenario, stacks: dict[str, columns.Stack]) -> None:
     """The clock's messages and every columns message's first line, as bytes; the robots of
     each columns topic; fields that must be left out."""
     rid, tc, ticks, n = raw.run_id, scenario.tc, raw.ticks, raw.n_robots
     firsts = [codec.encode({"run_id": rid, "tick": k}) for k in range(ticks)]
-    _expect(raw.raw[topics.CLOCK] == [codec.encode(Clock(rid, k, k * tc).record()[1]) for k in range(ticks)], "clock")
+    _expect(raw.raw[topics.CLOCK] == [codec.encode(Clock(rid, k, k * tc).record()[1]) for k in range(ticks)],
+            "clock")
     expected_robots = {"pose": list(range(1, n + 1)), "cmd": list(range(1, n + 1)),
                        "bearing": list(range(2, n + 1)), "estimate": list(range(2, n + 1))}
     for kind, stack in stacks.items():
@@ -153,7 +198,7 @@ def _check_messages(raw: RawRecording, scenario: Scenario, stacks: dict[str, col
     for kind, stack in stacks.items():  # the float fields each kind has (or may have) here
         need, may = _FLOATS[kind]
         _expect(need <= set(stack.fields) <= need | may, f"{kind}: its fields")
-        if kind != "cmd":  # (the leader's status is the only other field: _check_leader)
+        if kind != "cmd":  # (the leader's status and the safety flags: _Run.recorded_poses)
             _expect(all(not c for c in stack.constants), f"{kind}: a field that is not a float")
     if n > 1:
         _expect(stacks["estimate"].fields["covariance"].shape[-1] == 9, "estimate: covariance")
@@ -165,51 +210,67 @@ _FLOATS = {"pose": ({"t", "x", "y", "theta"}, set()), "bearing": ({"phi", "alpha
            "estimate": ({"rho", "phi", "alpha", "covariance", "observability"}, {"excitation"})}
 
 
-def _check_world(raw: RawRecording, scenario: Scenario, stacks: dict[str, columns.Stack],
-                 events: list[dict]) -> np.ndarray:
-    """The world's steps: integration, bearings, sensing, the end of the run and its events.
-    Returns the recorded poses (T, n, 3)."""
+def _check_world(raw: RawRecording, scenario: Scenario, run: _Run) -> None:
+    """The world's steps: integration, bearings, range sensing, the run going on up to the
+    last tick."""
     ticks, n, tc = raw.ticks, raw.n_robots, scenario.tc
-    pose = stacks["pose"].fields
-    poses = np.stack([pose["x"], pose["y"], pose["theta"]], axis=-1)
-    _expect(_same(pose["t"], np.repeat((np.arange(ticks) * tc)[:, None], n, axis=1)), "pose: t")
+    poses, vw = run.poses, run.vw
+    _expect(_same(run.stacks["pose"].fields["t"], np.repeat((np.arange(ticks) * tc)[:, None], n, axis=1)), "pose: t")
     _expect(_same(poses[0], scenario.start_poses()), "pose: the start")
-    cmd = stacks["cmd"].fields
-    vw = np.stack([cmd["v"], cmd["omega"]], axis=-1)  # (T, n, 2)
     _expect(_same(step_poses(poses[:-1], vw[:-1, :, 0], vw[:-1, :, 1], tc), poses[1:]), "pose: integration")
     world = World(scenario)
     if n > 1:  # each follower's bearing of robot i-1, with the noise of its stream
         noise = world.noise_ahead(ticks).transpose(1, 0, 2) * world.noise_std
         _, phis, alphas = relative_state(poses[:, :-1], poses[:, 1:])
-        bearing = stacks["bearing"].fields
+        bearing = run.stacks["bearing"].fields
         _expect(_same(bearing["phi"], wrap(phis + noise[..., 0])), "bearing: phi")
         _expect(_same(bearing["alpha"], wrap(alphas + noise[..., 1])), "bearing: alpha")
-    for k in np.flatnonzero(world.may_sense(poses)).tolist():  # no range-sensor reading at any tick
+    sensed = {}
+    for k in np.flatnonzero(world.may_sense(poses)).tolist():  # the range sensors, where they may see
         world.poses, world.tick = poses[k], k
-        _expect(not world.proximity(), f"a range-sensor reading at tick {k}")
-    status = [c.get("status", {}).get(0) for c in stacks["cmd"].constants]
+        seen = world.proximity()
+        if seen:
+            sensed[k] = {i: Proximity(i, raw.run_id, k, points.tolist(), velocities.tolist()).record()[1]
+                         for i, (points, velocities) in seen.items()}
+    _expect(sensed == run.readings, "proximity")
     # the run goes on before the last tick: no collision, the leader running, within the time
     _expect(ticks - 2 < scenario.max_ticks, "the run's length")
-    _expect(all(s == Status.RUNNING.value for s in status[:-1]), "cmd: the leader's status")
+    _expect(all(s == Status.RUNNING.value for s in run.status[:-1]), "cmd: the leader's status")
     _expect(bool((world.clearances(poses[:-1, :, :2]) >= 0.0).all()), "a collision before the last tick")
-    # the start event, and at the last tick the world's end of the run from the recorded state
+
+
+def _check_events(raw: RawRecording, scenario: Scenario, run: _Run) -> None:
+    """The events: the start, each safety override as it starts, the end of the run, each
+    from a world node put in the recorded state of its tick."""
+    ticks = raw.ticks
     start = WorldNode(scenario, raw.run_id)
     expected = [m for topic, m in start.start_tick() if topic == topics.EVENTS]
-    end = WorldNode(scenario, raw.run_id)
-    end.world.poses, end.world.tick, end.tick = poses[-1].copy(), ticks - 1, ticks - 1
-    _expect(status[-1] in {s.value for s in Status}, "cmd: the leader's status")
-    expected += [m for topic, m in end.finish_tick_arrays(vw[-1], set(), Status(status[-1])) if topic == topics.EVENTS]
-    _expect(end.done and events == expected, "events")
-    return poses
+    starts = [k for k in range(ticks - 1) if run.overridden(k) - run.overridden(k - 1)]
+    _expect(run.status[-1] in {s.value for s in Status}, "cmd: the leader's status")
+    for k in [*starts, ticks - 1]:
+        node = WorldNode(scenario, raw.run_id)
+        node.world.poses, node.world.tick, node.tick = run.poses[k].copy(), k, k
+        node.overridden = run.overridden(k - 1)
+        out = node.finish_tick_arrays(run.vw[k], run.overridden(k), Status(run.status[k]))
+        expected += [m for topic, m in out if topic == topics.EVENTS]
+        _expect(node.done == (k == ticks - 1), f"the end of the run at tick {k}")
+    _expect(run.events == expected, "events")
 
 
-def _check_leader(raw: RawRecording, scenario: Scenario, stacks: dict[str, columns.Stack], poses: np.ndarray,
-                  plan: dict) -> None:
-    """The leader's tracking law at every recorded pose, and its plan (at tick 0)."""
+def _proximity(message: dict) -> tuple[np.ndarray, np.ndarray]:
+    """A proximity message as the reading a robot's safety layer takes (agents.Proximity)."""
+    return (np.array(message["points"], dtype=float).reshape(-1, 2),
+            np.array(message["velocities"], dtype=float).reshape(-1, 2))
+
+
+def _check_leader(raw: RawRecording, scenario: Scenario, run: _Run) -> None:
+    """The leader's tracking law at every recorded pose (its safety layer on the ticks it
+    sensed something), and its plan (at tick 0)."""
+    poses, stacks = run.poses, run.stacks
     node = LeaderNode(scenario, raw.run_id)
     first = {topics.pose(1): {"run_id": raw.run_id, "tick": 0, "t": 0.0,
                               **dict(zip(("x", "y", "theta"), poses[0, 0].tolist(), strict=True))}}
-    _expect([m for topic, m in node.on_inputs(first) if topic == topics.PLAN] == [plan], "plan")
+    _expect([m for topic, m in node.on_inputs(first) if topic == topics.PLAN] == [run.plan], "plan")
     ctrl = node.agent.controller
     _expect(isinstance(ctrl, LeaderController), "the leader's controller")
     x, y, theta = poses[:, 0, 0], poses[:, 0, 1], poses[:, 0, 2]
@@ -221,28 +282,33 @@ def _check_leader(raw: RawRecording, scenario: Scenario, stacks: dict[str, colum
     stagnant = ~arrived & (speed < ctrl.stagnation_speed)
     v, omega = track_arrays(uw[:, 0], uw[:, 1], speed, theta, ctrl.heading_gain, ctrl.max_turn_rate, ctrl.max_speed)
     stop = arrived | stagnant
-    cmd = stacks["cmd"].fields
-    _expect(_same(cmd["v"][:, 0], np.where(stop, 0.0, v)), "cmd: the leader's v")
-    _expect(_same(cmd["omega"][:, 0], np.where(stop, 0.0, omega)), "cmd: the leader's omega")
-    _expect(_same(cmd["flow_speed"][:, 0], np.where(arrived, 0.0, speed)), "cmd: the leader's flow speed")
+    v, omega = np.where(stop, 0.0, v), np.where(stop, 0.0, omega)
+    overridden = np.zeros(len(x), dtype=bool)
+    for k, seen in run.readings.items():  # the safety layer: the leader's own step on these ticks
+        if 1 in seen:
+            cmd = node.agent.step(poses[k, 0], None, _proximity(seen[1]))
+            v[k], omega[k], overridden[k] = cmd.v, cmd.omega, cmd.safety
+    recorded = stacks["cmd"].fields
+    _expect(_same(recorded["v"][:, 0], v), "cmd: the leader's v")
+    _expect(_same(recorded["omega"][:, 0], omega), "cmd: the leader's omega")
+    _expect(_same(recorded["flow_speed"][:, 0], np.where(arrived, 0.0, speed)), "cmd: the leader's flow speed")
     status = np.where(arrived, Status.ARRIVED.value, np.where(stagnant, Status.STAGNATION.value, Status.RUNNING.value))
-    recorded = [c.get("status", {}).get(0) for c in stacks["cmd"].constants]
-    _expect(recorded == status.tolist(), "cmd: the leader's status")
-    _expect(all(set(c) == {"status"} for c in stacks["cmd"].constants), "cmd: a safety flag")
-    _expect(bool(np.isnan(cmd["flow_speed"][:, 1:]).all()), "cmd: a follower's flow speed")
+    _expect(run.status == status.tolist(), "cmd: the leader's status")
+    _expect([0 in flags for flags in run.flags] == overridden.tolist(), "cmd: the leader's safety flag")
+    _expect(bool(np.isnan(recorded["flow_speed"][:, 1:]).all()), "cmd: a follower's flow speed")
 
 
-def _check_followers(scenario: Scenario, stacks: dict[str, columns.Stack]) -> None:
+def _check_followers(scenario: Scenario, run: _Run) -> None:
     """Every follower's filter step from its recorded state, then its command half through
-    the ticks (module docstring)."""
-    est, bearing, cmd = stacks["estimate"].fields, stacks["bearing"].fields, stacks["cmd"].fields
+    the ticks (module docstring), its safety layer on the ticks it sensed something."""
+    stacks = run.stacks
+    est, bearing, vw = stacks["estimate"].fields, stacks["bearing"].fields, run.vw
     ticks, f = est["rho"].shape
     batch = FollowerBatch([FollowerAgent(scenario, i) for i in range(2, f + 2)], "batched")
     filters, control = batch.filters, batch.control
     x = np.stack([est["rho"], est["phi"], est["alpha"]], axis=-1)  # (T, F, 3)
     P = est["covariance"].reshape(ticks, f, 3, 3)
     measured = np.stack([bearing["phi"], bearing["alpha"]], axis=-1)  # (T, F, 2)
-    vw = np.stack([cmd["v"], cmd["omega"]], axis=-1)  # (T, n, 2)
     for j, agent in enumerate(batch.agents):  # tick 0: each filter starts from its measurement
         filters.start(j, tuple(measured[0, j].tolist()), agent.initial_distance)
         control.restart(j, 0)
@@ -257,6 +323,13 @@ def _check_followers(scenario: Scenario, stacks: dict[str, columns.Stack]) -> No
     lead = np.concatenate([np.zeros((1, f, 2)), vw[:-1, :-1]])
     own = np.concatenate([control.last[None], vw[:-1, 1:]])
     v, omega, observability, offset = control.command_ticks(x, lead, own, 0)
+    overridden = np.zeros((ticks, f), dtype=bool)
+    for k, seen in run.readings.items():  # the safety layer, on the ticks a follower sensed something
+        near = [_proximity(seen[i]) if i in seen else None for i in range(2, f + 2)]
+        if any(reading is not None for reading in near):
+            v[k], omega[k], overridden[k] = control.safety_layer(v[k], omega[k], near)
     _expect(_same(v, vw[:, 1:, 0]) and _same(omega, vw[:, 1:, 1]), "cmd: a follower's command")
+    _expect([[r + 1 in flags for r in range(f)] for flags in run.flags] == overridden.tolist(),
+            "cmd: a follower's safety flag")
     _expect(_same(observability, est["observability"]), "estimate: observability")
     _expect(_same(offset, est.get("excitation", np.full((ticks, f), np.nan))), "estimate: excitation")

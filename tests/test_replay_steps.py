@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from conftest import ROOT
 from test_replay import GOLDEN, rewrite
+from test_tables_path import walled_scenario
 
 from flowform.scenario import load_scenario, scenario_from_dict
 from flowform.world import NOISE_BLOCK, World
@@ -155,3 +156,65 @@ def test_a_truncated_or_filterpy_recording_is_not_covered(tmp_path):
     run_in_process(scenario_from_dict(scenario, "filterpy").with_overrides(duration=0.5), path, "fp")
     assert _steps(path).matched is None and "filterpy" in _steps(path).why
     assert check_file(path)[0] is None
+
+
+@pytest.fixture(scope="module")
+def walled(tmp_path_factory):
+    """A run whose follower 2's safety layer overrides its command (range readings, safety
+    flags, a safety event)."""
+    path = tmp_path_factory.mktemp("walled") / "walled.mcap"
+    run_in_process(walled_scenario(), path, "walled")
+    return path
+
+
+def test_range_readings_and_safety_overrides_check_by_steps(walled):
+    rec = read_recording(walled)
+    assert rec.messages[topics.topic("proximity", 2)]
+    assert any(m.get("safety") for m in rec.messages[topics.cmd(2)])
+    assert any(e["kind"] == "safety" for e in rec.messages[topics.EVENTS])
+    steps = _steps(walled)
+    assert steps.matched is True, steps.why
+    assert steps.compared == check_in_process(rec)[1]
+
+
+def _first(path, topic, where=lambda m: True):
+    return next(m["tick"] for m in read_recording(path).messages[topic] if where(m))
+
+
+def _point(payload):
+    payload["points"] = [[_ulp(payload["points"][0][0]), payload["points"][0][1]], *payload["points"][1:]]
+    return payload
+
+
+@pytest.mark.parametrize("name", ["a reading's point", "a dropped reading", "a safety flag left out",
+                                  "a safety event's text"])
+def test_a_tampered_reading_flag_or_safety_event_gets_the_tick_by_tick_difference(walled, tmp_path, name):
+    near, cmd = topics.topic("proximity", 2), topics.cmd(2)
+    if name == "a reading's point":
+        tamper = _one(near, _first(walled, near) + 3, _point)
+    elif name == "a dropped reading":
+        tamper = _one(near, _first(walled, near) + 5, lambda p: None)
+    elif name == "a safety flag left out":
+        tick = _first(walled, cmd, lambda m: m.get("safety"))
+        tamper = _one(cmd, tick, lambda p: {k: v for k, v in p.items() if k != "safety"})
+    else:
+        tick = _first(walled, topics.EVENTS, lambda m: m["kind"] == "safety")
+        tamper = _one(topics.EVENTS, tick, lambda p: {**p, "message": p["message"] + "!"} if p["kind"] == "safety"
+                      else p)
+    bad = tmp_path / "tampered.mcap"
+    rewrite(walled, bad, tamper)
+    assert _steps(bad).matched is False
+    expected, compared = check_in_process(read_recording(bad))
+    assert expected is not None
+    assert check_file(bad)[:2] == (expected, compared)
+
+
+def test_a_run_past_obstacles_checks_by_steps(tmp_path):
+    """The walls scenario until its followers' range sensors see the walls (from about 21 s)."""
+    path = tmp_path / "walls.mcap"
+    run_in_process(load_scenario(ROOT / "scenarios" / "walls.yaml").with_overrides(duration=23.0), path, "walls")
+    rec = read_recording(path)
+    assert rec.messages[topics.topic("proximity", 2)]
+    steps = _steps(path)
+    assert steps.matched is True, steps.why
+    assert steps.compared == check_in_process(rec)[1]
