@@ -32,6 +32,7 @@ tested to agree.
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -45,7 +46,7 @@ from flowform.scenario import Scenario
 from flowform.world import World
 from flowform_protocol import codec, columns, topics
 from flowform_protocol.codec import MessageError
-from flowform_protocol.messages import Clock, Proximity
+from flowform_protocol.messages import Clock, Message, Proximity
 from flowform_protocol.nodes import LeaderNode, WorldNode
 from flowform_protocol.recording import RawRecording
 
@@ -89,7 +90,7 @@ def _not_covered(raw: RawRecording, scenario: Scenario) -> str:
     if ticks == 0:
         return "the recording has no tick"
     sensors = {topics.topic("proximity", i) for i in range(1, n + 1)}
-    others = set(raw.raw) - set(per_tick) - sensors - {topics.PLAN, topics.EVENTS}
+    others = set(raw.raw) - set(per_tick) - sensors - {topics.PLAN, topics.EVENTS, topics.FORMATION}
     if others:
         return f"the recording has {sorted(others)[0]} messages"
     if any(len(raw.raw.get(topic, ())) != ticks for topic in per_tick):
@@ -102,8 +103,8 @@ def _not_covered(raw: RawRecording, scenario: Scenario) -> str:
         return "the leader is not the panel planner"
     if n > 1 and scenario.estimator["implementation"] != "batched":
         return f"estimator.implementation is {scenario.estimator['implementation']}"
-    if scenario.formation["schedule"] or scenario.formation.get("late_join", 0):
-        return "a formation schedule or late joiners"
+    if scenario.formation.get("late_join", 0):
+        return "late joiners"
     return ""
 
 
@@ -123,11 +124,11 @@ def check_steps(raw: RawRecording, scenario: Scenario) -> StepCheck:
     try:
         _check_messages(raw, scenario, run.stacks)
         run.recorded_poses()
-        _check_world(raw, scenario, run)
+        changes = _check_world(raw, scenario, run)
         _check_leader(raw, scenario, run)
         if n > 1:
-            _check_followers(scenario, run)
-        _check_events(raw, scenario, run)
+            _check_followers(scenario, run, changes)
+        _check_events(raw, scenario, run, changes)
     except _MismatchError as exc:
         return StepCheck(False, why=str(exc))
     except np.linalg.LinAlgError:
@@ -146,6 +147,7 @@ class _Run:
     events: list[dict]
     plan: dict
     readings: dict[int, dict[int, dict]]  # tick -> robot -> its recorded proximity message
+    formation: list[dict]                 # the recorded /formation messages
     poses: np.ndarray = field(default_factory=lambda: np.zeros((0, 0, 3)))  # (T, n, 3)
     vw: np.ndarray = field(default_factory=lambda: np.zeros((0, 0, 2)))     # (T, n, 2) commands
     status: list = field(default_factory=list)   # the leader's status of each tick
@@ -167,7 +169,8 @@ class _Run:
             for data in raw.raw.get(topics.topic("proximity", i), []):
                 message = codec.check("proximity", codec.decode(data))
                 readings.setdefault(message["tick"], {})[i] = message
-        return cls(stacks, events, plan, readings)  # type: ignore[arg-type]
+        formation = [codec.check("formation", codec.decode(data)) for data in raw.raw.get(topics.FORMATION, [])]
+        return cls(stacks, events, plan, readings, formation)  # type: ignore[arg-type]
 
     def recorded_poses(self) -> None:
         pose, cmd = self.stacks["pose"].fields, self.stacks["cmd"].fields
@@ -210,9 +213,10 @@ _FLOATS = {"pose": ({"t", "x", "y", "theta"}, set()), "bearing": ({"phi", "alpha
            "estimate": ({"rho", "phi", "alpha", "covariance", "observability"}, {"excitation"})}
 
 
-def _check_world(raw: RawRecording, scenario: Scenario, run: _Run) -> None:
-    """The world's steps: integration, bearings, range sensing, the run going on up to the
-    last tick."""
+def _check_world(raw: RawRecording, scenario: Scenario, run: _Run) -> dict[int, list[Message]]:
+    """The world's steps: integration, bearings, range sensing, formation changes, the run
+    going on up to the last tick.  Returns the formation changes: tick -> the tick's
+    /formation message and event."""
     ticks, n, tc = raw.ticks, raw.n_robots, scenario.tc
     poses, vw = run.poses, run.vw
     _expect(_same(run.stacks["pose"].fields["t"], np.repeat((np.arange(ticks) * tc)[:, None], n, axis=1)), "pose: t")
@@ -233,27 +237,40 @@ def _check_world(raw: RawRecording, scenario: Scenario, run: _Run) -> None:
             sensed[k] = {i: Proximity(i, raw.run_id, k, points.tolist(), velocities.tolist()).record()[1]
                          for i, (points, velocities) in seen.items()}
     _expect(sensed == run.readings, "proximity")
+    changes = {}  # the formation changes, from the world's own bookkeeping of the schedule
+    node = WorldNode(scenario, raw.run_id)
+    for k in range(ticks) if scenario.formation["schedule"] else ():
+        messages = node.formation_messages(k)
+        if messages:
+            changes[k] = messages
+    _expect([m for messages in changes.values() for topic, m in messages if topic == topics.FORMATION]
+            == run.formation, "formation")
     # the run goes on before the last tick: no collision, the leader running, within the time
     _expect(ticks - 2 < scenario.max_ticks, "the run's length")
     _expect(all(s == Status.RUNNING.value for s in run.status[:-1]), "cmd: the leader's status")
     _expect(bool((world.clearances(poses[:-1, :, :2]) >= 0.0).all()), "a collision before the last tick")
+    return changes
 
 
-def _check_events(raw: RawRecording, scenario: Scenario, run: _Run) -> None:
-    """The events: the start, each safety override as it starts, the end of the run, each
-    from a world node put in the recorded state of its tick."""
+def _check_events(raw: RawRecording, scenario: Scenario, run: _Run, changes: dict[int, list[Message]]) -> None:
+    """The events, tick by tick: at tick 0 the start, a formation change as it applies, each
+    safety override as it starts, the end of the run; each from a world node (put in the
+    recorded state of its tick)."""
     ticks = raw.ticks
-    start = WorldNode(scenario, raw.run_id)
-    expected = [m for topic, m in start.start_tick() if topic == topics.EVENTS]
-    starts = [k for k in range(ticks - 1) if run.overridden(k) - run.overridden(k - 1)]
+    starting: dict[int, list[Message]] = {k: v for k, v in changes.items() if k > 0}
+    starting[0] = WorldNode(scenario, raw.run_id).start_tick()  # (with tick 0's formation change)
+    ending = {k for k in range(ticks - 1) if run.overridden(k) - run.overridden(k - 1)} | {ticks - 1}
     _expect(run.status[-1] in {s.value for s in Status}, "cmd: the leader's status")
-    for k in [*starts, ticks - 1]:
-        node = WorldNode(scenario, raw.run_id)
-        node.world.poses, node.world.tick, node.tick = run.poses[k].copy(), k, k
-        node.overridden = run.overridden(k - 1)
-        out = node.finish_tick_arrays(run.vw[k], run.overridden(k), Status(run.status[k]))
-        expected += [m for topic, m in out if topic == topics.EVENTS]
-        _expect(node.done == (k == ticks - 1), f"the end of the run at tick {k}")
+    expected = []
+    for k in sorted(set(starting) | ending):
+        expected += [m for topic, m in starting.get(k, ()) if topic == topics.EVENTS]
+        if k in ending:
+            node = WorldNode(scenario, raw.run_id)
+            node.world.poses, node.world.tick, node.tick = run.poses[k].copy(), k, k
+            node.overridden = run.overridden(k - 1)
+            out = node.finish_tick_arrays(run.vw[k], run.overridden(k), Status(run.status[k]))
+            expected += [m for topic, m in out if topic == topics.EVENTS]
+            _expect(node.done == (k == ticks - 1), f"the end of the run at tick {k}")
     _expect(run.events == expected, "events")
 
 
@@ -298,9 +315,10 @@ def _check_leader(raw: RawRecording, scenario: Scenario, run: _Run) -> None:
     _expect(bool(np.isnan(recorded["flow_speed"][:, 1:]).all()), "cmd: a follower's flow speed")
 
 
-def _check_followers(scenario: Scenario, run: _Run) -> None:
+def _check_followers(scenario: Scenario, run: _Run, changes: dict[int, list[Message]]) -> None:
     """Every follower's filter step from its recorded state, then its command half through
-    the ticks (module docstring), its safety layer on the ticks it sensed something."""
+    the ticks (module docstring; from each formation change on with its new setpoint), its
+    safety layer on the ticks it sensed something."""
     stacks = run.stacks
     est, bearing, vw = stacks["estimate"].fields, stacks["bearing"].fields, run.vw
     ticks, f = est["rho"].shape
@@ -322,7 +340,13 @@ def _check_followers(scenario: Scenario, run: _Run) -> None:
     # the command half: leaders' and own commands of the tick before (at rest before tick 0)
     lead = np.concatenate([np.zeros((1, f, 2)), vw[:-1, :-1]])
     own = np.concatenate([control.last[None], vw[:-1, 1:]])
-    v, omega, observability, offset = control.command_ticks(x, lead, own, 0)
+    v, omega, observability, offset = (np.empty((ticks, f)) for _ in range(4))
+    bounds = sorted({0, *changes, ticks})
+    for a, b in itertools.pairwise(bounds):  # from one formation change to the next
+        for topic, message in changes.get(a, ()):
+            for change in message["followers"] if topic == topics.FORMATION else ():
+                batch.agents[change["robot"] - 2].set_setpoint(a, change["distance"], change["bearing"])
+        v[a:b], omega[a:b], observability[a:b], offset[a:b] = control.command_ticks(x[a:b], lead[a:b], own[a:b], a)
     overridden = np.zeros((ticks, f), dtype=bool)
     for k, seen in run.readings.items():  # the safety layer, on the ticks a follower sensed something
         near = [_proximity(seen[i]) if i in seen else None for i in range(2, f + 2)]

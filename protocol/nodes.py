@@ -126,6 +126,22 @@ class WorldNode:
         changes, self.pending = changes + self.pending, []
         return changes
 
+    def formation_messages(self, k: int, joins: list[Message] = ()) -> list[Message]:
+        """The formation changes that apply from tick k (the schedule's, then live ones; a
+        joiner of this tick, ``joins``, takes the setpoint the formation holds for it now) as
+        the tick's /formation message and its event; none if nothing changes."""
+        changes = self._formation_changes(k)
+        # a joiner takes the setpoint the formation holds for it now (changes made while it waited)
+        named = {c["robot"] for c in changes}
+        changes = [self.setpoints[e["follower"]] for _, e in joins
+                   if e["follower"] in self.setpoints and e["follower"] not in named] + changes
+        self.setpoints.update((c["robot"], c) for c in changes)
+        if not changes:
+            return []
+        text = ", ".join(f"R{c['robot']} to rho_d {c['distance']:g} m, phi_d {c['bearing']:.4f} rad" for c in changes)
+        return [Formation(self.run_id, k, k * self.tc, changes, self.transition).record(),
+                self.event("info", "formation", f"formation change: {text} over {self.transition:g} s", tick=k)]
+
     def start_tick(self) -> list[Message]:
         """Step 1 of tick k: clock, true poses, noisy bearings (plus a start event at k=0)."""
         out, poses, bearings = self.start_tick_tables()
@@ -137,17 +153,7 @@ class WorldNode:
         k, t, rid = self.tick, self.tick * self.tc, self.run_id
         out: list[Message] = [Clock(rid, k, t).record()]
         joins = self._joins() if self.joining else []
-        changes = self._formation_changes(k)
-        # a joiner takes the setpoint the formation holds for it now (changes made while it waited)
-        named = {c["robot"] for c in changes}
-        changes = [self.setpoints[e["follower"]] for _, e in joins
-                   if e["follower"] in self.setpoints and e["follower"] not in named] + changes
-        self.setpoints.update((c["robot"], c) for c in changes)
-        if changes:
-            out.append(Formation(rid, k, t, changes, self.transition).record())
-            text = ", ".join(f"R{c['robot']} to rho_d {c['distance']:g} m, phi_d {c['bearing']:.4f} rad"
-                             for c in changes)
-            out.append(self.event("info", "formation", f"formation change: {text} over {self.transition:g} s"))
+        out += self.formation_messages(k, joins)
         common = {"run_id": rid, "tick": k}
         xyt = self.world.poses
         poses = columns.Table("pose", list(range(1, self.n + 1)), common,

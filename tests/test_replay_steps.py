@@ -135,7 +135,7 @@ def test_a_tampered_recording_does_not_match_by_steps_and_gets_the_tick_by_tick_
     assert check_file(bad)[:2] == (expected, compared)
 
 
-@pytest.mark.parametrize(("scenario", "why"), [("transform.yaml", "schedule"), ("crossing.yaml", "obstacle")])
+@pytest.mark.parametrize(("scenario", "why"), [("crossing.yaml", "obstacle")])
 def test_recordings_it_does_not_cover_are_replayed_tick_by_tick(tmp_path, scenario, why):
     data = load_scenario(ROOT / "scenarios" / scenario).with_overrides(duration=1.0).to_dict()
     path = tmp_path / "run.mcap"
@@ -218,3 +218,25 @@ def test_a_run_past_obstacles_checks_by_steps(tmp_path):
     steps = _steps(path)
     assert steps.matched is True, steps.why
     assert steps.compared == check_in_process(rec)[1]
+
+
+def test_formation_changes_check_by_steps(tmp_path):
+    """Changes at tick 0 and later: the /formation messages, their events, the new setpoints."""
+    data = load_scenario(ROOT / "scenarios" / "paper.yaml").with_overrides(followers=3, duration=1.5).to_dict()
+    data["formation"].update(transition_time=0.2, schedule=[
+        {"t": 0.0, "followers": [{"robot": 3, "distance": 1.5, "bearing": 4.0}]},
+        {"t": 0.5, "followers": [{"robot": 2, "distance": 1.2, "bearing": 4.5}, {"robot": 4, "distance": 2.0,
+                                                                                 "bearing": 4.2}]}])
+    path = tmp_path / "changes.mcap"
+    run_in_process(scenario_from_dict(data, "changes"), path, "changes")
+    rec = read_recording(path)
+    assert [m["tick"] for m in rec.messages[topics.FORMATION]] == [0, 50]
+    steps = _steps(path)
+    assert steps.matched is True, steps.why
+    assert steps.compared == check_in_process(rec)[1]
+    bad = tmp_path / "tampered.mcap"  # the second change one ulp off
+    rewrite(path, bad, _one(topics.FORMATION, 50, lambda p: {**p, "followers": [
+        {**p["followers"][0], "distance": _ulp(p["followers"][0]["distance"])}, *p["followers"][1:]]}))
+    assert _steps(bad).matched is False
+    expected = check_in_process(read_recording(bad))
+    assert expected[0] is not None and check_file(bad)[:2] == expected
