@@ -409,8 +409,8 @@ def bench_recording(tmp: str | None = None) -> None:
         scenario = _scaled(100, 5.0, "batched")
         _, loop_cpu = _tick_loop_cpu(scenario)
         print(f"replay --check, n = 100, 5 s: {replay_cpu:.2f} s CPU by steps, reading included (tick by tick "
-              f"{ticks_cpu:.2f} s; reading alone {read_cpu:.2f} s), {'ok' if diff is None else diff}, {compared} "
-              f"comparisons; the in-process tick loop {loop_cpu * rec.ticks:.2f} s CPU "
+              f"{ticks_cpu:.2f} s; read_recording alone {read_cpu:.2f} s), {'ok' if diff is None else diff}, "
+              f"{compared} comparisons; the in-process tick loop {loop_cpu * rec.ticks:.2f} s CPU "
               f"({loop_cpu * rec.ticks / replay_cpu:.2f}x)")
 
         # replay --check of the paper run against the co-simulation over the bus that made it
