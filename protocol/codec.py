@@ -18,6 +18,7 @@ from typing import Any
 import jsonschema
 
 from flowform.limits import MAX_WIRE_NUMBER
+from flowform_protocol.spec import KINDS
 
 MESSAGE_ENCODING = "json"
 SCHEMA_ENCODING = "jsonschema"
@@ -181,6 +182,13 @@ def _object_test(rule: dict[str, Any]) -> Callable[[Any], bool]:
 def _fast_check(kind: str) -> Callable[[Any], bool]:
     """The hot path of check() for ``kind``."""
     return _object_test(json.loads(schema_bytes(kind)))
+
+
+def prepare() -> None:
+    """Write out every kind's check now (:func:`_fast_check`: a schema read and a function
+    compiled, about 0.3 ms a kind), so that a service's first frames do not pay for it."""
+    for kind in KINDS:
+        _fast_check(kind)
 
 
 def check(kind: str, payload: Any) -> dict[str, Any]:

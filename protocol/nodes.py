@@ -245,6 +245,11 @@ class LeaderNode:
         self._pose = topics.pose(1)
         self._near = topics.topic("proximity", 1)
         self._obstacles = [(k, topics.topic("obstacle_pose", k)) for k in topics.moving_obstacles(scenario.data)]
+        # the plan message of tick 0, made now: its condition number is an SVD (milliseconds),
+        # which would make the run's first tick late
+        plan = self.agent.plan
+        self._plan = Plan(run_id, 0, plan.field.condition_number, [float(g) for g in plan.field.strengths],
+                          [[float(x), float(y)] for x, y in plan.streamline]).record()
 
     def on_inputs(self, messages: dict[str, dict[str, Any]]) -> list[Message]:
         """The output frame for one input frame (its messages by topic)."""
@@ -262,9 +267,7 @@ class LeaderNode:
         out = [Command(1, self.run_id, k, cmd.v, cmd.omega, cmd.status.value, cmd.flow_speed,
                        True if cmd.safety else None).record()]
         if k == 0:
-            plan = self.agent.plan
-            out.append(Plan(self.run_id, 0, plan.field.condition_number, [float(g) for g in plan.field.strengths],
-                            [[float(x), float(y)] for x, y in plan.streamline]).record())
+            out.append(self._plan)
         return out
 
 

@@ -211,7 +211,10 @@ class Bus:
 
         What the service holds now (modules, the scenario, its plan) lives for the run:
         gc.freeze moves it out of the cyclic collector's reach, so its full passes, every few
-        hundred ticks, stay short instead of costing a tick a few milliseconds."""
+        hundred ticks, stay short instead of costing a tick a few milliseconds.  Every kind's
+        message check is written out first (codec.prepare): made on first use, they made the
+        run's first ticks late."""
+        codec.prepare()
         gc.freeze()
         self._token = self.session.liveliness().declare_token(alive_key(self.run_id, self.service))
 

@@ -68,3 +68,17 @@ def test_the_hot_path_accepts_exactly_what_the_schema_accepts(kind):
             taken = False
             assert "\n" not in str(exc) and str(exc).startswith(f"{kind} message: ")
         assert taken == (expected and not huge), (kind, payload)
+
+
+def test_prepare_writes_out_every_kinds_check_before_the_first_frame():
+    """A service calls codec.prepare before it says it is alive (Bus.declare_alive): the first
+    message of each kind then builds nothing."""
+    from flowform_protocol import codec
+    from flowform_protocol.spec import KINDS
+
+    codec._fast_check.cache_clear()
+    codec.prepare()
+    built = codec._fast_check.cache_info().currsize
+    assert built == len(KINDS) == len(set(KINDS))
+    codec.check("clock", {"run_id": "r", "tick": 0, "t": 0.0})
+    assert codec._fast_check.cache_info().misses == built  # the check of a clock was already made
