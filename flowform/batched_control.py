@@ -239,8 +239,9 @@ class BatchedFormationControl:
         of the tick before ``leader`` (T, F, 2) and the slots' own commands of the tick before
         ``last_before`` (T, F, 2): a recording's, so that replay checks a run's commands in
         one compiled call instead of one call a tick.  Returns (v, omega, observability,
-        excitation offset) (T, F) each (NaN offset: the excitation does not run).  The slots'
-        state moves on as if the ticks had run (their last commands: the last ones computed)."""
+        excitation offset) (T, F) each (NaN offset: the excitation does not run), the commands
+        before the safety layer.  The slots' state moves on as if the ticks had run (their last
+        commands: the last tick's before the safety layer)."""
         from flowform import control_kernel  # numba's import, on first use (compiled.py)
 
         x = np.array(x, dtype=float, order="C")

@@ -89,6 +89,26 @@ class LeaderController:
         v, omega = track(u, w, speed, theta, self.heading_gain, self.max_turn_rate, self.max_speed)
         return LeaderCommand(v, omega, Status.RUNNING, speed)
 
+    def command_arrays(self, poses: np.ndarray) -> tuple[np.ndarray, np.ndarray, list[Status], np.ndarray]:
+        """:meth:`command` at M poses (M, 3) at once, in the planned field: (v, omega, status,
+        flow speed), each (M,).  The same branches on arrays, with the field evaluated one
+        point at a time as :meth:`command` does (a block of points is summed in another order),
+        so each row has the bits of its own call (tested): replay checks a run's leader with it."""
+        p = np.asarray(poses, dtype=float).reshape(-1, 3)
+        x, y, theta = p[:, 0], p[:, 1], p[:, 2]
+        arrived = np.hypot(x - self.goal[0], y - self.goal[1]) <= self.capture_radius
+        uw = np.zeros((len(p), 2))
+        for k in np.flatnonzero(~arrived).tolist():
+            uw[k] = self.field.velocity(np.array([x[k], y[k]]))
+        speed = np.hypot(uw[:, 0], uw[:, 1])
+        stagnant = ~arrived & (speed < self.stagnation_speed)
+        v, omega = track_arrays(uw[:, 0], uw[:, 1], speed, theta, self.heading_gain, self.max_turn_rate,
+                                self.max_speed)
+        stop = arrived | stagnant
+        status = [Status.ARRIVED if a else Status.STAGNATION if s else Status.RUNNING
+                  for a, s in zip(arrived.tolist(), stagnant.tolist(), strict=True)]
+        return np.where(stop, 0.0, v), np.where(stop, 0.0, omega), status, np.where(arrived, 0.0, speed)
+
 
 def track(u: float, w: float, speed: float, theta: float, heading_gain: float, max_turn_rate: float,
           max_speed: float) -> tuple[float, float]:
@@ -98,9 +118,10 @@ def track(u: float, w: float, speed: float, theta: float, heading_gain: float, m
     return float(v), float(omega)
 
 
-def track_arrays(u, w, speed, theta, heading_gain: float, max_turn_rate: float, max_speed: float):
-    """:func:`track` element-wise on arrays (of many field samples; replay checks every tick of
-    a run at once): (v, omega) arrays."""
+def track_arrays(u: np.ndarray, w: np.ndarray, speed: np.ndarray, theta: np.ndarray, heading_gain: float,
+                 max_turn_rate: float, max_speed: float) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`track` element-wise on arrays of field samples (or on floats, which :func:`track`
+    passes): (v, omega)."""
     error = wrap(np.arctan2(w, u) - theta)
     omega = np.clip(heading_gain * error, -max_turn_rate, max_turn_rate)
     return np.minimum(speed, max_speed) * np.maximum(np.cos(error), 0.0), omega

@@ -113,8 +113,7 @@ class World:
             row = 0
             while row < ticks:
                 if self._noise_next[k] >= NOISE_BLOCK:
-                    self._noise[k] = self._rngs[k].standard_normal((NOISE_BLOCK, 2))
-                    self._noise_next[k] = 0
+                    self._refill(k)
                 at = int(self._noise_next[k])
                 take = min(NOISE_BLOCK - at, ticks - row)
                 out[k, row:row + take] = self._noise[k, at:at + take]
@@ -126,11 +125,15 @@ class World:
         """(len(followers), 2) standard normals: the next draw of each one's stream (followers
         0-based, robot = follower + 2)."""
         for k in followers[self._noise_next[followers] >= NOISE_BLOCK].tolist():
-            self._noise[k] = self._rngs[k].standard_normal((NOISE_BLOCK, 2))
-            self._noise_next[k] = 0
+            self._refill(k)
         rows = self._noise_next[followers]
         self._noise_next[followers] = rows + 1
         return self._noise[followers, rows]
+
+    def _refill(self, k: int) -> None:
+        """Follower k's (0-based) next NOISE_BLOCK draws from its stream."""
+        self._noise[k] = self._rngs[k].standard_normal((NOISE_BLOCK, 2))
+        self._noise_next[k] = 0
 
     def lose(self, robots: list[int]) -> dict[int, int]:
         """Followers ``robots`` are lost (their process died or stalled): they stop where they
@@ -244,7 +247,10 @@ class World:
     def may_sense(self, poses: np.ndarray) -> np.ndarray:
         """For robot poses (..., n, 3) of ticks with no robot standing and no obstacle moving:
         whether :meth:`proximity` could see anything at each (...,): some robot within its
-        sensor's reach of an outline's bounding circle (its broad phase)."""
+        sensor's reach of an outline's bounding circle (its broad phase).  ValueError for a
+        world with moving obstacles or standing robots (their outlines move or are not here)."""
+        if self.motions or self.lost or self.waiting:
+            raise ValueError("may_sense: only for static obstacles and no robot standing")
         if self.safety is None:
             return np.zeros(np.shape(poses)[:-2], dtype=bool)
         reach = self.safety.sensing_range + self.safety.offset
@@ -265,7 +271,7 @@ class World:
         """(n,) distance from each robot's disc to the nearest true obstacle outline (where
         it is at this tick); exact below ``BROAD_PHASE`` metres, a lower bound (from bounding
         circles) above it.  ``xy``: (M, 2) other positions instead of the robots' (with the
-        obstacles where they are at this tick)."""
+        obstacles where they are at this tick): (M,) distances."""
         xy = self.poses[:, :2] if xy is None else np.asarray(xy, dtype=float).reshape(-1, 2)
         out = np.full(len(xy), np.inf)
         for (outline, closed, _), (center, reach), shift in zip(self._outlines, self._bounds, self._offsets(),
@@ -277,10 +283,10 @@ class World:
             out = np.minimum(out, bound)
         return out
 
-    def check(self, tick: int, leader_status: Status) -> Outcome:
+    def check(self, tick: int, leader_status: Status, clear: np.ndarray | None = None) -> Outcome:
         """Step 3a: does the run end at this tick?  Collision first, then the leader's status,
-        then the time limit."""
-        clear = self.clearances()
+        then the time limit.  ``clear``: the robots' clearances (:meth:`clearances`) if known."""
+        clear = self.clearances() if clear is None else clear
         if np.any(clear < 0.0):
             i = int(np.argmin(clear))
             name = self._nearest_obstacle(i)

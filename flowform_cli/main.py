@@ -419,8 +419,8 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     if args.service is None:
         if args.index is not None:
             raise UsageError("--index needs --service follower")
-        diff, compared, rec = check_file(args.recording)
-        where = "all nodes in process"
+        diff, compared, rec, how = check_file(args.recording)
+        where = f"all nodes in process, {how},"
     else:
         rec = read_recording(args.recording)
         try:

@@ -53,15 +53,25 @@ def _by_tick(messages: list[dict[str, Any]]) -> dict[int, list[dict[str, Any]]]:
     return out
 
 
+def same_message(a: Any, b: Any) -> bool:
+    """Whether two messages (or lists of them) are the same bytes: equal values, and equal JSON
+    (a signed zero, or an integer where a float was, is equal in value and not in bits)."""
+    return a == b and codec.text(a) == codec.text(b)
+
+
 def _describe(recorded: dict | None, replayed: dict | None) -> str:
     if recorded is None:
         return "replay produced a message the recording does not have"
     if replayed is None:
         return "the recording has a message the replay did not produce"
     for key in sorted(set(recorded) | set(replayed)):
-        if recorded.get(key) != replayed.get(key):
+        a, b = recorded.get(key, _ABSENT), replayed.get(key, _ABSENT)
+        if a is _ABSENT or b is _ABSENT or not same_message({"v": a}, {"v": b}):
             return f"field '{key}': recorded {recorded.get(key)!r}, replayed {replayed.get(key)!r}"
     return "messages differ"
+
+
+_ABSENT = object()
 
 
 #: The message of a re-link event (WorldNode.lose): the robot(s) lost and why.
@@ -69,7 +79,8 @@ LOST = re.compile(r"robots? ([\d, ]+) lost \((.*)\) at tick \d+:")
 
 
 class Checker:
-    """Accumulates the earliest difference between recorded and replayed messages."""
+    """Accumulates the earliest difference between recorded and replayed messages (the same
+    bytes: :func:`same_message`)."""
 
     def __init__(self, recording: Recording) -> None:
         # a topic with one message a tick from tick 0 (most of them) is kept as its list, indexed
@@ -91,6 +102,7 @@ class Checker:
     def compare(self, tick: int, produced: list[Message], topics_expected: tuple[str, ...] | list[str]) -> None:
         seen: set[str] = set()
         dense = self.dense
+        matched = []  # the recorded messages equal in value to those produced (as text: below)
         for topic, payload in produced:  # the usual case first: one message a topic, each as recorded
             if topic in seen:
                 break
@@ -98,16 +110,20 @@ class Checker:
             if recorded is not None:
                 if not 0 <= tick < len(recorded) or recorded[tick] != payload:
                     break
+                matched.append(recorded[tick])
             else:
                 recorded = self.at(topic, tick)
                 if len(recorded) != 1 or recorded[0] != payload:
                     break
+                matched.append(recorded[0])
             seen.add(topic)
-        else:  # and nothing recorded that was not produced
-            if seen.issuperset(topics_expected):
+        else:  # the same bytes too (a signed zero, an integer for a float: named below), and
+            # nothing recorded that was not produced
+            same = codec.text(matched) == codec.text([payload for _, payload in produced])
+            if same and seen.issuperset(topics_expected):
                 self.compared += len(seen)
                 return
-            if not any(topic not in seen and self.at(topic, tick) for topic in topics_expected):
+            if same and not any(topic not in seen and self.at(topic, tick) for topic in topics_expected):
                 self.compared += len(seen.union(topics_expected))
                 return
         got: dict[str, list[dict]] = defaultdict(list)
@@ -120,7 +136,7 @@ class Checker:
             for a, b in zip(rec + [None] * len(rep), rep + [None] * len(rec), strict=True):
                 if a is None and b is None:
                     break
-                if a != b:
+                if a is None or b is None or not same_message(a, b):
                     self._found(Difference(tick, topic, _describe(a, b)))
                     return
 
@@ -223,21 +239,23 @@ def check_in_process(recording: Recording) -> tuple[Difference | None, int]:
     return checker.first, checker.compared
 
 
-def check_file(path: str | Path) -> tuple[Difference | None, int, Recording | RawRecording]:
+def check_file(path: str | Path) -> tuple[Difference | None, int, Recording | RawRecording, str]:
     """``flowform replay --check`` in process of the recording at ``path``: by steps
     (replay_steps.py: every tick from the recorded tick before it, all at once) where that
     covers the recording and it matches; otherwise tick by tick (:func:`check_in_process`),
     which names the first difference.  Returns (first difference or None, topic-ticks
-    compared, the recording read).  RecordingError (one line) for a file that is not one."""
+    compared, the recording read, how it was checked: "by steps" or "tick by tick (why)").
+    RecordingError (one line) for a file that is not one."""
     from flowform_cli.replay_steps import check_steps
 
     raw = read_raw(path)
     scenario = scenario_from_dict(recorded_scenario(raw), f"{raw.path} (embedded scenario)")
     steps = check_steps(raw, scenario)
     if steps.matched:
-        return None, steps.compared, raw
+        return None, steps.compared, raw, "by steps"
     recording = decode_recording(raw)
-    return (*check_in_process(recording), recording)
+    why = "not covered by steps: " + steps.why if steps.matched is None else "the steps differ: " + steps.why
+    return (*check_in_process(recording), recording, f"tick by tick ({why})")
 
 
 def _next(bus: Any, timeout: float, what: str) -> Any:

@@ -15,25 +15,28 @@ so does tick k's state.  The steps of all ticks are then independent, so each is
 vectorised or compiled call over (ticks x robots) instead of a call a tick.  The followers'
 command half keeps state the recording does not hold (the excitation's window, the transient's
 mode, the odometry heading): it runs through the ticks in one compiled call
-(BatchedFormationControl.command_ticks), fed the recorded estimates and commands.
+(BatchedFormationControl.command_ticks), fed the recorded estimates and commands, from one
+formation change to the next.  The rare parts use the nodes' own code on a node put in the
+recorded state of its tick: the range sensors where a robot may see something, the safety
+layers where a robot sensed something, the events, the plan.
 
-The messages themselves: every columns message's first line is compared as bytes, its floats
-bit for bit, its other fields (the leader's status) value for value; the clock's messages as
-bytes; the plan and the events as decoded messages.
+The messages themselves: every columns message's first line and every clock message are
+compared as bytes, the columns' floats bit for bit, their other fields (the leader's status,
+safety flags) value for value and key for key; plan, events, formation changes and range
+readings as decoded messages, each one exactly once.
 
-It covers the recordings whose every tick has this shape: complete, static obstacles, the
-panel leader, the compiled filters (``estimator.implementation: batched``), no formation
-change, no late join, no robot lost, no range-sensor reading (the safety layer never sees an
-obstacle).  For any other recording :func:`check_steps` says why it does not apply, and for a
-recording that does not match it says so without naming the first difference: in both cases
-``flowform replay`` runs the tick-by-tick replay, which names the difference.  The two are
-tested to agree.
+It covers complete recordings of the panel leader with static obstacles and the compiled
+filters (``estimator.implementation: batched``), with or without range readings, safety
+overrides and formation changes.  For any other recording (moving obstacles, late joiners,
+lost robots, a run stopped before its end) :func:`check_steps` says why it does not apply,
+and for a recording that does not match it says which part: in both cases ``flowform replay``
+runs the tick-by-tick replay, which names the first difference.  The two are tested to agree.
 """
 
 from __future__ import annotations
 
 import itertools
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -41,14 +44,15 @@ from flowform.agents import FollowerAgent
 from flowform.conventions import wrap
 from flowform.follower_batch import FollowerBatch
 from flowform.kinematics import relative_state, step_poses
-from flowform.navigation import LeaderController, Status, track_arrays
+from flowform.navigation import LeaderController, Status
 from flowform.scenario import Scenario
 from flowform.world import World
 from flowform_protocol import codec, columns, topics
 from flowform_protocol.codec import MessageError
 from flowform_protocol.messages import Clock, Message, Proximity
-from flowform_protocol.nodes import LeaderNode, WorldNode
+from flowform_protocol.nodes import LeaderNode, WorldNode, proximity_reading
 from flowform_protocol.recording import RawRecording
+from flowform_protocol.spec import TABLE, robots_of
 
 
 @dataclass(frozen=True)
@@ -119,22 +123,23 @@ def check_steps(raw: RawRecording, scenario: Scenario) -> StepCheck:
         run = _Run.read(raw)
     except MessageError as exc:
         return StepCheck(False, why=f"a malformed message: {exc}")
+    except _MismatchError as exc:
+        return StepCheck(False, why=str(exc))
     if run is None:
         return StepCheck(None, why="a columns topic changes robots during the run")
+    if not any(e["kind"] in topics.END_KINDS for e in run.events):
+        return StepCheck(None, why="the recording ends before the run did (no end event)")
     try:
         _check_messages(raw, scenario, run.stacks)
-        run.recorded_poses()
         changes = _check_world(raw, scenario, run)
-        _check_leader(raw, scenario, run)
-        if n > 1:
-            _check_followers(scenario, run, changes)
+        lead_safety = _check_leader(raw, scenario, run)
+        follower_safety = _check_followers(scenario, run, changes) if n > 1 else np.zeros((ticks, 0), dtype=bool)
+        _check_flags(run, np.column_stack([lead_safety, follower_safety]))
         _check_events(raw, scenario, run, changes)
     except _MismatchError as exc:
         return StepCheck(False, why=str(exc))
     except np.linalg.LinAlgError:
         return StepCheck(False, why="a recorded filter state the filter cannot step from")
-    except (ValueError, KeyError, IndexError) as exc:  # a recording shaped unlike a run of ours
-        return StepCheck(False, why=f"{type(exc).__name__}: {exc}")
     per_tick = len(topics.world_outputs(n)) + len(topics.expected_outputs(1, 1)) + 2 * (n - 1)
     return StepCheck(True, ticks * per_tick + len(topics.expected_outputs(1, 0)) - len(topics.expected_outputs(1, 1)))
 
@@ -148,15 +153,14 @@ class _Run:
     plan: dict
     readings: dict[int, dict[int, dict]]  # tick -> robot -> its recorded proximity message
     formation: list[dict]                 # the recorded /formation messages
-    poses: np.ndarray = field(default_factory=lambda: np.zeros((0, 0, 3)))  # (T, n, 3)
-    vw: np.ndarray = field(default_factory=lambda: np.zeros((0, 0, 2)))     # (T, n, 2) commands
-    status: list = field(default_factory=list)   # the leader's status of each tick
-    flags: list = field(default_factory=list)    # each tick's {row: True} of the commands overridden
+    poses: np.ndarray                     # (T, n, 3)
+    vw: np.ndarray                        # (T, n, 2) the commands
+    status: list                          # the leader's recorded status of each tick
 
     @classmethod
     def read(cls, raw: RawRecording) -> _Run | None:
-        """The messages decoded (MessageError for a malformed one); None if a columns topic's
-        robots change."""
+        """The messages decoded (MessageError for a malformed one, _MismatchError for two range
+        readings of one robot in one tick); None if a columns topic's robots change."""
         robots = range(1, raw.n_robots + 1)
         stacks = {kind: columns.decode_stack(raw.raw[topic], kind, robots)
                   for topic, kind in topics.COLUMNS.items() if topic in raw.raw}
@@ -168,22 +172,19 @@ class _Run:
         for i in robots:
             for data in raw.raw.get(topics.topic("proximity", i), []):
                 message = codec.check("proximity", codec.decode(data))
+                _expect(i not in readings.get(message["tick"], {}), f"two range readings of robot {i} in a tick")
                 readings.setdefault(message["tick"], {})[i] = message
         formation = [codec.check("formation", codec.decode(data)) for data in raw.raw.get(topics.FORMATION, [])]
-        return cls(stacks, events, plan, readings, formation)  # type: ignore[arg-type]
-
-    def recorded_poses(self) -> None:
-        pose, cmd = self.stacks["pose"].fields, self.stacks["cmd"].fields
-        self.poses = np.stack([pose["x"], pose["y"], pose["theta"]], axis=-1)
-        self.vw = np.stack([cmd["v"], cmd["omega"]], axis=-1)
-        constants = self.stacks["cmd"].constants
-        self.status = [c.get("status", {}).get(0) for c in constants]
-        self.flags = [c.get("safety", {}) for c in constants]
-        _expect(all(set(c) <= {"status", "safety"} for c in constants), "cmd: its fields")
+        pose, cmd = stacks["pose"].fields, stacks["cmd"].fields
+        _expect({"x", "y", "theta"} <= set(pose) and {"v", "omega"} <= set(cmd), "pose or cmd: its fields")
+        status = [c.get("status", {}).get(0) for c in stacks["cmd"].constants]
+        return cls(stacks, events, plan, readings, formation, np.stack([pose["x"], pose["y"], pose["theta"]], axis=-1),
+                   np.stack([cmd["v"], cmd["omega"]], axis=-1), status)
 
     def overridden(self, k: int) -> set[int]:
         """The robots whose safety layer overrode their command at tick k (none before tick 0)."""
-        return {r + 1 for r, flag in self.flags[k].items() if flag} if k >= 0 else set()
+        flags = self.stacks["cmd"].constants[k].get("safety", {}) if k >= 0 else {}
+        return {r + 1 for r, flag in flags.items() if flag is True}
 
 
 def _check_messages(raw: RawRecording, scenario: Scenario, stacks: dict[str, columns.Stack]) -> None:
@@ -193,20 +194,20 @@ def _check_messages(raw: RawRecording, scenario: Scenario, stacks: dict[str, col
     firsts = [codec.encode({"run_id": rid, "tick": k}) for k in range(ticks)]
     _expect(raw.raw[topics.CLOCK] == [codec.encode(Clock(rid, k, k * tc).record()[1]) for k in range(ticks)],
             "clock")
-    expected_robots = {"pose": list(range(1, n + 1)), "cmd": list(range(1, n + 1)),
-                       "bearing": list(range(2, n + 1)), "estimate": list(range(2, n + 1))}
     for kind, stack in stacks.items():
         _expect(stack.first_lines == firsts, f"{kind}: run id or tick")
-        _expect(stack.robots == expected_robots[kind], f"{kind}: robots")
+        _expect(stack.robots == robots_of(_SPECS[kind], n), f"{kind}: robots")
     for kind, stack in stacks.items():  # the float fields each kind has (or may have) here
         need, may = _FLOATS[kind]
         _expect(need <= set(stack.fields) <= need | may, f"{kind}: its fields")
-        if kind != "cmd":  # (the leader's status and the safety flags: _Run.recorded_poses)
+        if kind != "cmd":  # (the leader's status and the safety flags: _check_flags)
             _expect(all(not c for c in stack.constants), f"{kind}: a field that is not a float")
     if n > 1:
         _expect(stacks["estimate"].fields["covariance"].shape[-1] == 9, "estimate: covariance")
 
 
+#: The spec of each message kind (its robots).
+_SPECS = {spec.kind: spec for spec in TABLE}
 #: The float fields each columns kind has in the recordings covered, and those it may leave out.
 _FLOATS = {"pose": ({"t", "x", "y", "theta"}, set()), "bearing": ({"phi", "alpha"}, set()),
            "cmd": ({"v", "omega", "flow_speed"}, set()),
@@ -237,7 +238,7 @@ def _check_world(raw: RawRecording, scenario: Scenario, run: _Run) -> dict[int, 
             sensed[k] = {i: Proximity(i, raw.run_id, k, points.tolist(), velocities.tolist()).record()[1]
                          for i, (points, velocities) in seen.items()}
     _expect(sensed == run.readings, "proximity")
-    changes = {}  # the formation changes, from the world's own bookkeeping of the schedule
+    changes = {}  # the formation changes (tick -> its messages), from the world's own bookkeeping
     node = WorldNode(scenario, raw.run_id)
     for k in range(ticks) if scenario.formation["schedule"] else ():
         messages = node.formation_messages(k)
@@ -245,11 +246,15 @@ def _check_world(raw: RawRecording, scenario: Scenario, run: _Run) -> dict[int, 
             changes[k] = messages
     _expect([m for messages in changes.values() for topic, m in messages if topic == topics.FORMATION]
             == run.formation, "formation")
-    # the run goes on before the last tick: no collision, the leader running, within the time
-    _expect(ticks - 2 < scenario.max_ticks, "the run's length")
-    _expect(all(s == Status.RUNNING.value for s in run.status[:-1]), "cmd: the leader's status")
-    _expect(bool((world.clearances(poses[:-1, :, :2]) >= 0.0).all()), "a collision before the last tick")
+    # the run goes on before the last tick (World.check, given each tick's clearances)
+    _expect(all(s in _STATUSES for s in run.status), "cmd: the leader's status")
+    clear = world.clearances(poses[:-1, :, :2]).reshape(ticks - 1, n)
+    _expect(all(world.check(k, Status(run.status[k]), clear[k]).status == Status.RUNNING for k in range(ticks - 1)),
+            "the run ends before its last tick")
     return changes
+
+
+_STATUSES = frozenset(s.value for s in Status)
 
 
 def _check_events(raw: RawRecording, scenario: Scenario, run: _Run, changes: dict[int, list[Message]]) -> None:
@@ -259,13 +264,13 @@ def _check_events(raw: RawRecording, scenario: Scenario, run: _Run, changes: dic
     ticks = raw.ticks
     starting: dict[int, list[Message]] = {k: v for k, v in changes.items() if k > 0}
     starting[0] = WorldNode(scenario, raw.run_id).start_tick()  # (with tick 0's formation change)
-    ending = {k for k in range(ticks - 1) if run.overridden(k) - run.overridden(k - 1)} | {ticks - 1}
-    _expect(run.status[-1] in {s.value for s in Status}, "cmd: the leader's status")
+    # the ticks whose finish has events: an override starts, the run ends
+    finishing = {k for k in range(ticks - 1) if run.overridden(k) - run.overridden(k - 1)} | {ticks - 1}
+    node = WorldNode(scenario, raw.run_id)
     expected = []
-    for k in sorted(set(starting) | ending):
+    for k in sorted(set(starting) | finishing):
         expected += [m for topic, m in starting.get(k, ()) if topic == topics.EVENTS]
-        if k in ending:
-            node = WorldNode(scenario, raw.run_id)
+        if k in finishing:  # the node put in the recorded state of tick k
             node.world.poses, node.world.tick, node.tick = run.poses[k].copy(), k, k
             node.overridden = run.overridden(k - 1)
             out = node.finish_tick_arrays(run.vw[k], run.overridden(k), Status(run.status[k]))
@@ -274,15 +279,23 @@ def _check_events(raw: RawRecording, scenario: Scenario, run: _Run, changes: dic
     _expect(run.events == expected, "events")
 
 
-def _proximity(message: dict) -> tuple[np.ndarray, np.ndarray]:
-    """A proximity message as the reading a robot's safety layer takes (agents.Proximity)."""
-    return (np.array(message["points"], dtype=float).reshape(-1, 2),
-            np.array(message["velocities"], dtype=float).reshape(-1, 2))
+def _check_flags(run: _Run, overridden: np.ndarray) -> None:
+    """Every command's fields that are not floats, key for key: the leader's status (checked
+    by _check_leader) and a ``safety: true`` exactly where the safety layer overrode it
+    (``overridden``, (T, n))."""
+    for k, constants in enumerate(run.stacks["cmd"].constants):
+        expected = {"status": {0: run.status[k]}}
+        rows = np.flatnonzero(overridden[k]).tolist()
+        if rows:
+            expected["safety"] = dict.fromkeys(rows, True)
+        _expect(constants == expected and all(v is True for v in constants.get("safety", {}).values()),
+                f"cmd: status or safety flags at tick {k}")
 
 
-def _check_leader(raw: RawRecording, scenario: Scenario, run: _Run) -> None:
+def _check_leader(raw: RawRecording, scenario: Scenario, run: _Run) -> np.ndarray:
     """The leader's tracking law at every recorded pose (its safety layer on the ticks it
-    sensed something), and its plan (at tick 0)."""
+    sensed something), and its plan (at tick 0).  Returns where its safety layer overrode
+    its command, (T,)."""
     poses, stacks = run.poses, run.stacks
     node = LeaderNode(scenario, raw.run_id)
     first = {topics.pose(1): {"run_id": raw.run_id, "tick": 0, "t": 0.0,
@@ -290,35 +303,26 @@ def _check_leader(raw: RawRecording, scenario: Scenario, run: _Run) -> None:
     _expect([m for topic, m in node.on_inputs(first) if topic == topics.PLAN] == [run.plan], "plan")
     ctrl = node.agent.controller
     _expect(isinstance(ctrl, LeaderController), "the leader's controller")
-    x, y, theta = poses[:, 0, 0], poses[:, 0, 1], poses[:, 0, 2]
-    arrived = np.hypot(x - ctrl.goal[0], y - ctrl.goal[1]) <= ctrl.capture_radius
-    uw = np.zeros((len(x), 2))
-    for k in np.flatnonzero(~arrived).tolist():  # the field one point at a time, as the leader evaluates it
-        uw[k] = ctrl.field.velocity(np.array([x[k], y[k]]))
-    speed = np.hypot(uw[:, 0], uw[:, 1])
-    stagnant = ~arrived & (speed < ctrl.stagnation_speed)
-    v, omega = track_arrays(uw[:, 0], uw[:, 1], speed, theta, ctrl.heading_gain, ctrl.max_turn_rate, ctrl.max_speed)
-    stop = arrived | stagnant
-    v, omega = np.where(stop, 0.0, v), np.where(stop, 0.0, omega)
-    overridden = np.zeros(len(x), dtype=bool)
+    v, omega, status, speed = ctrl.command_arrays(poses[:, 0])
+    overridden = np.zeros(len(v), dtype=bool)
     for k, seen in run.readings.items():  # the safety layer: the leader's own step on these ticks
         if 1 in seen:
-            cmd = node.agent.step(poses[k, 0], None, _proximity(seen[1]))
+            cmd = node.agent.step(poses[k, 0], None, proximity_reading(seen[1]))
             v[k], omega[k], overridden[k] = cmd.v, cmd.omega, cmd.safety
     recorded = stacks["cmd"].fields
     _expect(_same(recorded["v"][:, 0], v), "cmd: the leader's v")
     _expect(_same(recorded["omega"][:, 0], omega), "cmd: the leader's omega")
-    _expect(_same(recorded["flow_speed"][:, 0], np.where(arrived, 0.0, speed)), "cmd: the leader's flow speed")
-    status = np.where(arrived, Status.ARRIVED.value, np.where(stagnant, Status.STAGNATION.value, Status.RUNNING.value))
-    _expect(run.status == status.tolist(), "cmd: the leader's status")
-    _expect([0 in flags for flags in run.flags] == overridden.tolist(), "cmd: the leader's safety flag")
+    _expect(_same(recorded["flow_speed"][:, 0], speed), "cmd: the leader's flow speed")
+    _expect(run.status == [s.value for s in status], "cmd: the leader's status")
     _expect(bool(np.isnan(recorded["flow_speed"][:, 1:]).all()), "cmd: a follower's flow speed")
+    return overridden
 
 
-def _check_followers(scenario: Scenario, run: _Run, changes: dict[int, list[Message]]) -> None:
+def _check_followers(scenario: Scenario, run: _Run, changes: dict[int, list[Message]]) -> np.ndarray:
     """Every follower's filter step from its recorded state, then its command half through
     the ticks (module docstring; from each formation change on with its new setpoint), its
-    safety layer on the ticks it sensed something."""
+    safety layer on the ticks it sensed something.  Returns where that layer overrode a
+    follower's command, (T, F)."""
     stacks = run.stacks
     est, bearing, vw = stacks["estimate"].fields, stacks["bearing"].fields, run.vw
     ticks, f = est["rho"].shape
@@ -343,17 +347,20 @@ def _check_followers(scenario: Scenario, run: _Run, changes: dict[int, list[Mess
     v, omega, observability, offset = (np.empty((ticks, f)) for _ in range(4))
     bounds = sorted({0, *changes, ticks})
     for a, b in itertools.pairwise(bounds):  # from one formation change to the next
-        for topic, message in changes.get(a, ()):
-            for change in message["followers"] if topic == topics.FORMATION else ():
-                batch.agents[change["robot"] - 2].set_setpoint(a, change["distance"], change["bearing"])
+        for change in _setpoints(changes.get(a, ())):
+            batch.agents[change["robot"] - 2].set_setpoint(a, change["distance"], change["bearing"])
         v[a:b], omega[a:b], observability[a:b], offset[a:b] = control.command_ticks(x[a:b], lead[a:b], own[a:b], a)
     overridden = np.zeros((ticks, f), dtype=bool)
     for k, seen in run.readings.items():  # the safety layer, on the ticks a follower sensed something
-        near = [_proximity(seen[i]) if i in seen else None for i in range(2, f + 2)]
+        near = [proximity_reading(seen[i]) if i in seen else None for i in range(2, f + 2)]
         if any(reading is not None for reading in near):
             v[k], omega[k], overridden[k] = control.safety_layer(v[k], omega[k], near)
     _expect(_same(v, vw[:, 1:, 0]) and _same(omega, vw[:, 1:, 1]), "cmd: a follower's command")
-    _expect([[r + 1 in flags for r in range(f)] for flags in run.flags] == overridden.tolist(),
-            "cmd: a follower's safety flag")
     _expect(_same(observability, est["observability"]), "estimate: observability")
     _expect(_same(offset, est.get("excitation", np.full((ticks, f), np.nan))), "estimate: excitation")
+    return overridden
+
+
+def _setpoints(messages: list[Message]) -> list[dict]:
+    """The followers' changes of a tick's formation messages (WorldNode.formation_messages)."""
+    return [change for topic, m in messages if topic == topics.FORMATION for change in m["followers"]]

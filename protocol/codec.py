@@ -15,8 +15,6 @@ from collections.abc import Callable
 from importlib import resources
 from typing import Any
 
-import jsonschema
-
 from flowform.limits import MAX_WIRE_NUMBER
 from flowform_protocol.spec import KINDS
 
@@ -46,6 +44,12 @@ def encode(payload: dict[str, Any]) -> bytes:
         except ValueError:  # "Out of range float values are not JSON compliant"
             raise MessageError(f"{bad_number(payload) or 'a number'} is not finite: not sent") from None
     return text.encode()
+
+
+def text(value: Any) -> str:
+    """The JSON text :func:`encode` writes, of any value and unchecked (a list of messages at
+    once: replay compares a tick's messages as text in one call)."""
+    return _ENCODER.encode(value)
 
 
 def _number_ok(value: Any) -> bool:
@@ -98,12 +102,16 @@ def schema_bytes(kind: str) -> bytes:
 
 
 @functools.cache
-def _validator(kind: str) -> jsonschema.Draft202012Validator:
+def _validator(kind: str) -> Any:
+    import jsonschema  # only for a message that fails the fast check (its error): 30 ms of import
+
     return jsonschema.Draft202012Validator(json.loads(schema_bytes(kind)))
 
 
 def validate(kind: str, payload: dict[str, Any]) -> None:
     """Full JSON Schema validation; raise :class:`MessageError` naming the first bad field."""
+    import jsonschema
+
     error = jsonschema.exceptions.best_match(_validator(kind).iter_errors(payload))
     if error is not None:
         where = ".".join(str(p) for p in error.absolute_path) or "(message)"

@@ -11,7 +11,9 @@ Time model: see :mod:`flowform.world`.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
+from collections.abc import Sequence
 from typing import Any, TypeVar
 
 import numpy as np
@@ -87,7 +89,7 @@ class WorldNode:
         before it is in the run) and whose spawn is clear."""
         out = []
         world = self.world
-        while self.joining and self.joining[0] == min(world.waiting):
+        while self.joining and world.waiting and self.joining[0] == min(world.waiting):
             robot = self.joining[0]
             # hosted at tick 0: at its own start (checked when the scenario loaded)
             pose = world.poses[robot - 1].copy() if self.tick == 0 else world.spawn_pose(robot)
@@ -126,12 +128,12 @@ class WorldNode:
         changes, self.pending = changes + self.pending, []
         return changes
 
-    def formation_messages(self, k: int, joins: list[Message] = ()) -> list[Message]:
+    def formation_messages(self, k: int, joins: Sequence[Message] = ()) -> list[Message]:
         """The formation changes that apply from tick k (the schedule's, then live ones; a
-        joiner of this tick, ``joins``, takes the setpoint the formation holds for it now) as
-        the tick's /formation message and its event; none if nothing changes."""
+        joiner of this tick, ``joins``, takes the setpoint the formation holds for it now,
+        made while it waited) as the tick's /formation message and its event; none if nothing
+        changes."""
         changes = self._formation_changes(k)
-        # a joiner takes the setpoint the formation holds for it now (changes made while it waited)
         named = {c["robot"] for c in changes}
         changes = [self.setpoints[e["follower"]] for _, e in joins
                    if e["follower"] in self.setpoints and e["follower"] not in named] + changes
@@ -226,8 +228,9 @@ def input_frame(robot: int, current: dict[str, T], previous: dict[str, T], movin
             for topic, offset in routes if topic in (current if offset == 0 else previous)}
 
 
-def _proximity(message: dict[str, Any] | None) -> tuple[np.ndarray, np.ndarray] | None:
-    """A /robot/<i>/proximity message as (K, 2) points and velocities (agents.Proximity)."""
+def proximity_reading(message: dict[str, Any] | None) -> tuple[np.ndarray, np.ndarray] | None:
+    """A /robot/<i>/proximity message as (K, 2) points and velocities (agents.Proximity), the
+    reading a robot's safety layer takes; None for None."""
     if message is None:
         return None
     return (np.array(message["points"], dtype=float).reshape(-1, 2),
@@ -247,9 +250,9 @@ class LeaderNode:
         self._obstacles = [(k, topics.topic("obstacle_pose", k)) for k in topics.moving_obstacles(scenario.data)]
         # the plan message of tick 0, made now: its condition number is an SVD (milliseconds),
         # which would make the run's first tick late
-        plan = self.agent.plan
-        self._plan = Plan(run_id, 0, plan.field.condition_number, [float(g) for g in plan.field.strengths],
-                          [[float(x), float(y)] for x, y in plan.streamline]).record()
+        made = self.agent.plan
+        self._plan = Plan(run_id, 0, made.field.condition_number, [float(g) for g in made.field.strengths],
+                          [[float(x), float(y)] for x, y in made.streamline]).record()
 
     def on_inputs(self, messages: dict[str, dict[str, Any]]) -> list[Message]:
         """The output frame for one input frame (its messages by topic)."""
@@ -263,11 +266,12 @@ class LeaderNode:
             if ob is None:
                 raise MessageError(f"no {name}")
             obstacles[j] = (ob["x"], ob["y"], ob["u"], ob["v"])
-        cmd = self.agent.step((pose["x"], pose["y"], pose["theta"]), obstacles, _proximity(messages.get(self._near)))
+        reading = proximity_reading(messages.get(self._near))
+        cmd = self.agent.step((pose["x"], pose["y"], pose["theta"]), obstacles, reading)
         out = [Command(1, self.run_id, k, cmd.v, cmd.omega, cmd.status.value, cmd.flow_speed,
                        True if cmd.safety else None).record()]
         if k == 0:
-            out.append(self._plan)
+            out.append(copy.deepcopy(self._plan))  # (a caller may keep or change what it gets)
         return out
 
 
@@ -317,7 +321,7 @@ class FollowerNode:
                 self.agent.set_setpoint(k, change["distance"], change["bearing"])
         if relinked:
             self.agent.relink(k)  # the batch restarts the filter from this tick's measurement
-        return k, ((bearing["phi"], bearing["alpha"]), u_lead, _proximity(messages.get(self._near)))
+        return k, ((bearing["phi"], bearing["alpha"]), u_lead, proximity_reading(messages.get(self._near)))
 
 
 def output_frames(out: BatchOutput, robots: list[int], run_id: str, k: int) -> list[list[Message]]:
@@ -459,7 +463,7 @@ class FollowerGroupNode:
             if j is not None:
                 r = j if present is self._all else present.index(j) if j in present else -1
                 if r >= 0:
-                    near[r] = _proximity(message)
+                    near[r] = proximity_reading(message)
         return self.batch.step_rows(present, measured, lead, near, k)
 
     def step_input_tables(self, k: int, bearings: columns.Table, last_commands: columns.Table | None,

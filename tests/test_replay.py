@@ -216,3 +216,17 @@ def test_an_altered_bearing_is_caught_at_its_tick(tmp_path):
     rewrite(golden, bad, tamper)
     found, _ = check_in_process(read_recording(bad))
     assert found is not None and found.tick == 150 and found.topic == topics.bearing(7), found
+
+
+def test_a_join_event_in_a_run_without_late_joiners_is_a_difference_not_a_crash(tmp_path):
+    """A recorded join of a follower that was never waiting: the replay names it."""
+    bad = tmp_path / "join.mcap"
+
+    def tamper(topic, payload):
+        if topic == topics.EVENTS and payload["tick"] == 0 and payload["kind"] == "start":
+            return {**payload, "kind": "join", "follower": 2, "leader": 1}
+        return payload
+
+    rewrite(ROOT / "recordings" / "paper-5s.mcap", bad, tamper)
+    diff, _ = check_in_process(read_recording(bad))
+    assert diff is not None and (diff.tick, diff.topic) == (0, topics.EVENTS)

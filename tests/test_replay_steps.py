@@ -16,7 +16,7 @@ from flowform_cli.replay import check_file, check_in_process, recorded_scenario
 from flowform_cli.replay_steps import check_steps
 from flowform_cli.runner import run_in_process
 from flowform_protocol import columns, topics
-from flowform_protocol.recording import read_raw, read_recording
+from flowform_protocol.recording import RecordingWriter, read_raw, read_recording
 
 PAPER5 = ROOT / "recordings" / "paper-5s.mcap"
 
@@ -187,7 +187,8 @@ def _point(payload):
 
 
 @pytest.mark.parametrize("name", ["a reading's point", "a dropped reading", "a safety flag left out",
-                                  "a safety event's text"])
+                                  "a safety event's text", "a reading twice", "a safety flag false",
+                                  "a status on a follower", "a signed zero"])
 def test_a_tampered_reading_flag_or_safety_event_gets_the_tick_by_tick_difference(walled, tmp_path, name):
     near, cmd = topics.topic("proximity", 2), topics.cmd(2)
     if name == "a reading's point":
@@ -197,12 +198,32 @@ def test_a_tampered_reading_flag_or_safety_event_gets_the_tick_by_tick_differenc
     elif name == "a safety flag left out":
         tick = _first(walled, cmd, lambda m: m.get("safety"))
         tamper = _one(cmd, tick, lambda p: {k: v for k, v in p.items() if k != "safety"})
-    else:
+    elif name == "a safety flag false":  # on the last tick of a run of overrides
+        flagged = [m["tick"] for m in read_recording(walled).messages[cmd] if m.get("safety")]
+        tamper = _one(cmd, next(k for k in flagged if k + 1 not in flagged), lambda p: {**p, "safety": False})
+    elif name == "a status on a follower":
+        tamper = _one(topics.cmd(3), 60, lambda p: {**p, "status": "running"})
+    elif name == "a signed zero":  # equal in value to what the replay makes, not in bits
+        tick = _first(walled, topics.cmd(3), lambda m: m["v"] == 0.0)
+        tamper = _one(topics.cmd(3), tick, lambda p: {**p, "v": -0.0})
+    elif name == "a safety event's text":
         tick = _first(walled, topics.EVENTS, lambda m: m["kind"] == "safety")
         tamper = _one(topics.EVENTS, tick, lambda p: {**p, "message": p["message"] + "!"} if p["kind"] == "safety"
                       else p)
     bad = tmp_path / "tampered.mcap"
-    rewrite(walled, bad, tamper)
+    if name == "a reading twice":  # once more, one point off, before the true one
+        tick = _first(walled, near) + 3
+        rec = read_recording(walled)
+        writer = RecordingWriter(bad, rec.scenario, rec.run_id)
+        for k in range(rec.ticks):
+            messages = [(topic, m) for topic, ms in rec.messages.items() for m in ms if m["tick"] == k]
+            if k == tick:
+                (reading,) = [m for topic, m in messages if topic == near]
+                messages.insert(0, (near, {**reading, "points": [[x + 0.25, y] for x, y in reading["points"]]}))
+            writer.write_tick(k, messages)
+        writer.close()
+    else:
+        rewrite(walled, bad, tamper)
     assert _steps(bad).matched is False
     expected, compared = check_in_process(read_recording(bad))
     assert expected is not None
@@ -240,3 +261,41 @@ def test_formation_changes_check_by_steps(tmp_path):
     assert _steps(bad).matched is False
     expected = check_in_process(read_recording(bad))
     assert expected[0] is not None and check_file(bad)[:2] == expected
+
+
+def test_a_run_stopped_before_its_end_is_replayed_tick_by_tick(tmp_path):
+    """A whole file without the event that ended the run (a stopped run): not covered by steps
+    (its last tick is not the end), and it matches tick by tick."""
+    stopped = tmp_path / "stopped.mcap"
+    rewrite(PAPER5, stopped, lambda topic, p: p if p["tick"] <= 300 and p.get("kind") != "timeout" else None)
+    steps = _steps(stopped)
+    assert steps.matched is None and "no end event" in steps.why
+    diff, compared, _, how = check_file(stopped)
+    assert diff is None and compared == check_in_process(read_recording(stopped))[1] and how.startswith("tick by tick")
+
+
+def test_the_leaders_law_on_arrays_is_its_law_pose_by_pose():
+    """LeaderController.command_arrays (replay) against command (the run), bit for bit, on
+    random poses: near the goal (arrived), in a weak flow (stagnation: the threshold raised)
+    and elsewhere."""
+    from flowform.agents import LeaderAgent
+    from flowform.navigation import LeaderCommand
+
+    ctrl = LeaderAgent(load_scenario(ROOT / "scenarios" / "paper.yaml")).controller
+    rng = np.random.default_rng(5)
+    poses = np.column_stack([rng.uniform(-25, 65, 400), rng.uniform(-15, 65, 400), rng.uniform(-4, 4, 400)])
+    poses[:40, :2] = ctrl.goal + rng.uniform(-1.2, 1.2, (40, 2))
+    ctrl.stagnation_speed = float(np.median([np.hypot(*ctrl.field.velocity(p[:2])) for p in poses[40:80]]))
+    v, omega, status, speed = ctrl.command_arrays(poses)
+    for k, pose in enumerate(poses):
+        one = ctrl.command(tuple(pose.tolist()))
+        assert (one.status, one.v, one.omega, one.flow_speed) == (status[k], v[k], omega[k], speed[k])
+        assert np.signbit([one.v, one.omega]).tolist() == np.signbit([v[k], omega[k]]).tolist()
+    assert {s.value for s in status} == {"arrived", "stagnation", "running"}
+    assert isinstance(one, LeaderCommand)
+
+
+def test_may_sense_refuses_a_world_whose_obstacles_move():
+    world = World(load_scenario(ROOT / "scenarios" / "crossing.yaml"))
+    with pytest.raises(ValueError, match="static obstacles"):
+        world.may_sense(world.poses[None])
