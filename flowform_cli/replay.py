@@ -79,10 +79,12 @@ LOST = re.compile(r"robots? ([\d, ]+) lost \((.*)\) at tick \d+:")
 
 
 class Checker:
-    """Accumulates the earliest difference between recorded and replayed messages (the same
-    bytes: :func:`same_message`)."""
+    """Accumulates the earliest difference between recorded and replayed messages: equal in
+    value, and with ``strict`` the same bytes too (:func:`same_message`; a tick's messages
+    then cost one JSON encoding each side, which at n = 100 triples the replay's time)."""
 
-    def __init__(self, recording: Recording) -> None:
+    def __init__(self, recording: Recording, strict: bool = False) -> None:
+        self.strict = strict
         # a topic with one message a tick from tick 0 (most of them) is kept as its list, indexed
         # by tick; any other by tick
         self.dense = {t: m for t, m in recording.messages.items() if [x["tick"] for x in m] == list(range(len(m)))}
@@ -119,7 +121,7 @@ class Checker:
             seen.add(topic)
         else:  # the same bytes too (a signed zero, an integer for a float: named below), and
             # nothing recorded that was not produced
-            same = codec.text(matched) == codec.text([payload for _, payload in produced])
+            same = not self.strict or codec.text(matched) == codec.text([payload for _, payload in produced])
             if same and seen.issuperset(topics_expected):
                 self.compared += len(seen)
                 return
@@ -136,7 +138,7 @@ class Checker:
             for a, b in zip(rec + [None] * len(rep), rep + [None] * len(rec), strict=True):
                 if a is None and b is None:
                     break
-                if a is None or b is None or not same_message(a, b):
+                if a is None or b is None or a != b or (self.strict and not same_message(a, b)):
                     self._found(Difference(tick, topic, _describe(a, b)))
                     return
 
@@ -180,11 +182,13 @@ def recorded_scenario(recording: Recording | RawRecording) -> dict[str, Any]:
     return data
 
 
-def check_in_process(recording: Recording) -> tuple[Difference | None, int]:
-    """Replay every node; returns (first difference or None, number of comparisons)."""
+def check_in_process(recording: Recording, strict: bool = False) -> tuple[Difference | None, int]:
+    """Replay every node; returns (first difference or None, number of comparisons).  Messages
+    are compared by value (a signed zero equals zero, an integer its float), with ``strict``
+    by their bytes too (Checker)."""
     scenario = scenario_from_dict(recorded_scenario(recording), f"{recording.path} (embedded scenario)")
     run_id, n, ticks = recording.run_id, recording.n_robots, recording.ticks
-    checker = Checker(recording)
+    checker = Checker(recording, strict)
 
     # world: commands in, observations and events out
     world = WorldNode(scenario, run_id)
@@ -255,7 +259,10 @@ def check_file(path: str | Path) -> tuple[Difference | None, int, Recording | Ra
         return None, steps.compared, raw, "by steps"
     recording = decode_recording(raw)
     why = "not covered by steps: " + steps.why if steps.matched is None else "the steps differ: " + steps.why
-    return (*check_in_process(recording), recording, f"tick by tick ({why})")
+    diff, compared = check_in_process(recording)
+    if diff is None and steps.matched is False:  # the steps compare bits: name a difference only in bits
+        diff, compared = check_in_process(recording, strict=True)
+    return diff, compared, recording, f"tick by tick ({why})"
 
 
 def _next(bus: Any, timeout: float, what: str) -> Any:

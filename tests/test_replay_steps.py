@@ -225,7 +225,7 @@ def test_a_tampered_reading_flag_or_safety_event_gets_the_tick_by_tick_differenc
     else:
         rewrite(walled, bad, tamper)
     assert _steps(bad).matched is False
-    expected, compared = check_in_process(read_recording(bad))
+    expected, compared = check_in_process(read_recording(bad), strict=True)  # (strict: the signed zero)
     assert expected is not None
     assert check_file(bad)[:2] == (expected, compared)
 
