@@ -25,6 +25,7 @@ from pathlib import Path
 from flowform.follower_batch import warm_kernels
 from flowform.scenario import Scenario
 from flowform_protocol import topics
+from flowform_services.scheduling import REALTIME_PRIORITY
 
 
 @dataclass
@@ -89,17 +90,20 @@ def service_commands(scenario_path: Path, scenario: Scenario, out: Path, run_id:
         world += ["--followers", str(followers)]
     if duration is not None:
         world += ["--duration", repr(duration)]
+    # paced by the wall clock: the processes on a tick's path ask for real-time scheduling
+    # (flowform_services/scheduling.py; the logger stays normal)
+    paced = ["--rt-priority", str(REALTIME_PRIORITY)] if realtime else []
     if realtime:
-        world.append("--realtime")
+        world += ["--realtime", *paced]
     if late_join:
         world += ["--late-join", str(late_join)]
     client = ["--connect", endpoint] + common
     cmds = {"world": world,
             "logger": service("logger") + ["--out", str(out)] + (["--view", view] if view else []) + client,
-            "leader": service("leader") + client}
+            "leader": service("leader") + client + paced}
     for robots in follower_groups(scenario.n_robots - (late_join or 0), groups):
         cmds[topics.group_service_name(robots)] = (service("follower") + ["--index", topics.group_stream(robots)]
-                                                   + client)
+                                                   + client + paced)
     return cmds
 
 

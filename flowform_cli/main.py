@@ -53,7 +53,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--bus", choices=["zenoh", "none"], default="zenoh",
                    help="'zenoh': one process per service over a Zenoh bus on loopback (default); "
                         "'none': all nodes in this process")
-    p.add_argument("--realtime", action="store_true", help="zenoh bus: pace one tick per tc of wall time")
+    p.add_argument("--realtime", action="store_true",
+                   help="zenoh bus: pace one tick per tc of wall time (the world, leader and followers under "
+                        "real-time scheduling where permitted)")
     view = p.add_mutually_exclusive_group()
     view.add_argument("--view", action="store_true",
                       help="zenoh bus: stream the run live into a spawned Rerun viewer (needs flowform[viewer])")
@@ -388,7 +390,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
         if args.realtime and not args.quiet:
             s = cosim.summary
             print(f"realtime: {s['ticks']} ticks, worst lateness {s['max_lateness'] * 1e3:.2f} ms, "
-                  f"{s['late_ticks']} ticks later than 2 ms", file=sys.stderr)
+                  f"{s['late_ticks']} ticks later than 2 ms; the world under {s.get('scheduling', 'normal')} "
+                  "scheduling", file=sys.stderr)
     if not args.quiet:
         from flowform_cli.report import print_report
 

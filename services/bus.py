@@ -44,6 +44,7 @@ from flowform.scenario import Scenario, ScenarioError, scenario_from_dict
 from flowform_protocol import codec, frames
 from flowform_protocol.topics import key_expr
 from flowform_services.args import fail, seconds
+from flowform_services.scheduling import apply_priority
 from flowform_services.security import Certs, SecurityError, certs_from, check_endpoints
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
@@ -317,6 +318,7 @@ def run_client(service: str, args: argparse.Namespace, body: Callable[[Bus], int
     """Open the service's client session, run ``body(bus)``, and turn every way out into an
     exit code with at most one line on stderr; the session is always closed."""
     install_signal_handlers()
+    apply_priority(getattr(args, "rt_priority", 0))  # (scheduling.py) before the session: its threads inherit it
     try:
         bus = Bus.open_client(service, args.run_id, args.connect, args.startup_timeout, certs_from(args.certs),
                               lease_s=lease(args.tick_timeout))

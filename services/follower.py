@@ -24,6 +24,7 @@ from flowform_protocol.nodes import FollowerGroupNode, FollowerNode
 from flowform_services.agent_loop import run_agent
 from flowform_services.args import OneLineParser
 from flowform_services.bus import Bus, ServiceError, add_bus_arguments, run_client, run_scenario, world_wait
+from flowform_services.scheduling import add_priority_argument
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -33,6 +34,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--group-size", type=int, default=os.environ.get("FLOWFORM_GROUP_SIZE") or "1",
                         help="without --index: claim up to this many consecutive indices (env FLOWFORM_GROUP_SIZE)")
     add_bus_arguments(parser)
+    add_priority_argument(parser)
     args = parser.parse_args(argv)
     if args.group_size < 1:
         parser.error(f"--group-size must be >= 1, got {args.group_size}")

@@ -13,6 +13,7 @@ from flowform_protocol.nodes import LeaderNode
 from flowform_services.agent_loop import run_agent
 from flowform_services.args import OneLineParser
 from flowform_services.bus import Bus, add_bus_arguments, run_client, run_scenario, world_wait
+from flowform_services.scheduling import add_priority_argument
 
 SERVICE = "leader"
 
@@ -20,6 +21,7 @@ SERVICE = "leader"
 def main(argv: list[str] | None = None) -> int:
     parser = OneLineParser(prog="python -m flowform_services.leader", description=__doc__.splitlines()[0])
     add_bus_arguments(parser)
+    add_priority_argument(parser)
     args = parser.parse_args(argv)
 
     def body(bus: Bus) -> int:

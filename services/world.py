@@ -43,6 +43,7 @@ from flowform_protocol.recording import scenario_json
 from flowform_services.args import OneLineParser, fail
 from flowform_services.bus import Bus, Inbound, ServiceError, add_bus_arguments, install_signal_handlers, lease
 from flowform_services.rejects import Rejects, conflict
+from flowform_services.scheduling import add_priority_argument, apply_priority
 from flowform_services.security import SecurityError, certs_from
 
 SERVICE = "world"
@@ -633,8 +634,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--wait-for", action="append", default=[], metavar="SERVICE",
                         help="also wait for this service before tick 0 (e.g. viewer); repeatable")
     add_bus_arguments(parser)
+    add_priority_argument(parser)
     args = parser.parse_args(argv)
     install_signal_handlers()
+    scheduling = apply_priority(args.rt_priority)  # before the session: its threads inherit it
     try:
         service = WorldService(args)
     except (ScenarioError, SecurityError) as exc:  # bad input, as for the flowform command
@@ -657,6 +660,7 @@ def main(argv: list[str] | None = None) -> int:
                    "late_ticks_after_1s": sum(1 for x in late[round(1 / service.scenario.tc):] if x > 0.002)
                    if late else None}
         summary["rejected"] = service.rejects.total
+        summary["scheduling"] = scheduling
         print(json.dumps(summary), flush=True)
         service.rejects.report()
         return 0
