@@ -207,13 +207,7 @@ class BatchedFormationControl:
         t = self.ticks[rows] * self.tc
         m, v_lead = len(rows), np.array(leader[:, 0], order="C")
         v, omega, desired, offset = np.empty(m), np.empty(m), np.empty((m, 2)), np.empty(m)
-        enabled, *excite = self._excite_params
-        control_kernel.command_rows(
-            rows, x, v_lead, t, self.ref_t0, self.ref_duration, self.ref_start, self.ref_target,
-            enabled, self.heading, self.last, self.count, self.win_re, self.win_im, self.total_re,
-            self.total_im, self.bound, self.started, self.stop_after, *excite,
-            self._law_params[0], self.mode, self.direction, self.reversing, *self._law_params[1:],
-            v, omega, desired, offset)
+        control_kernel.command_rows(rows, x, v_lead, t, v, omega, desired, offset, *self._kernel_state())
         last = self.last[rows]
         v, omega = self._limited(v, omega, last)
         v, omega, overridden = self.safety_layer(v, omega, proximity)
@@ -221,6 +215,15 @@ class BatchedFormationControl:
         self.last[rows, 0], self.last[rows, 1] = v, omega
         self.ticks[rows] += 1
         return Commands(rows, v, omega, observability, overridden, offset, desired)
+
+    def _kernel_state(self) -> tuple:
+        """The slots' state and the law's parameters as the command kernel takes them
+        (control_kernel.command_rows, after its outputs): the rows it updates are these arrays."""
+        enabled, *excite = self._excite_params
+        return (self.ref_t0, self.ref_duration, self.ref_start, self.ref_target,
+                enabled, self.heading, self.last, self.count, self.win_re, self.win_im, self.total_re,
+                self.total_im, self.bound, self.started, self.stop_after, *excite,
+                self._law_params[0], self.mode, self.direction, self.reversing, *self._law_params[1:])
 
     def _limited(self, v: np.ndarray, omega: np.ndarray, last: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The smooth law's saturation and slew limits (control.py) from the last commands
@@ -250,13 +253,8 @@ class BatchedFormationControl:
         last_before = np.array(last_before, dtype=float, order="C")
         t = (first_tick + np.arange(n_ticks, dtype=np.int64))[:, None].repeat(f, axis=1) * self.tc
         v, omega, offset = np.empty((n_ticks, f)), np.empty((n_ticks, f)), np.empty((n_ticks, f))
-        enabled, *excite = self._excite_params
-        control_kernel.command_ticks(
-            x, v_lead, t, last_before, self.ref_t0, self.ref_duration, self.ref_start, self.ref_target,
-            enabled, self.heading, self.last, self.count, self.win_re, self.win_im, self.total_re,
-            self.total_im, self.bound, self.started, self.stop_after, *excite,
-            self._law_params[0], self.mode, self.direction, self.reversing, *self._law_params[1:],
-            v, omega, np.empty((n_ticks, f, 2)), offset)
+        control_kernel.command_ticks(x, v_lead, t, last_before, self.last, v, omega, np.empty((n_ticks, f, 2)), offset,
+                                     *self._kernel_state())
         v, omega = self._limited(v, omega, last_before)
         observability = line_of_sight_rate(np.moveaxis(x, -1, 0), (v_lead, None), (last_before[..., 0], None))
         if n_ticks:

@@ -92,6 +92,9 @@ def _paper_law(rho: float, phi: float, alpha: float, v_l: float, rho_d: float, p
 
 @kernel
 def command_rows(rows: np.ndarray, x: np.ndarray, v_lead: np.ndarray, t: np.ndarray,
+                 # out, one per row of ``rows``
+                 out_v: np.ndarray, out_omega: np.ndarray, out_desired: np.ndarray, out_offset: np.ndarray,
+                 # the state and the parameters (BatchedFormationControl._kernel_state), from here on:
                  # the reference's rows
                  ref_t0: np.ndarray, ref_duration: np.ndarray, ref_start: np.ndarray, ref_target: np.ndarray,
                  # the excitation's rows (updated) and its parameters
@@ -102,9 +105,7 @@ def command_rows(rows: np.ndarray, x: np.ndarray, v_lead: np.ndarray, t: np.ndar
                  # the law: the transient's rows (updated) and parameters, gains, limits
                  smooth: bool, mode: np.ndarray, direction: np.ndarray, reversing: np.ndarray,
                  enter_sine: float, exit_sine: float, turn_rate: float, reverse_speed: float,
-                 k1: float, k2: float, max_speed: float, max_turn: float, min_sine: float,
-                 # out, one per row of ``rows``
-                 out_v: np.ndarray, out_omega: np.ndarray, out_desired: np.ndarray, out_offset: np.ndarray) -> None:
+                 k1: float, k2: float, max_speed: float, max_turn: float, min_sine: float) -> None:
     """Steps 1-3 of the module docstring for the slots ``rows``: ``x`` (M, 3) their estimates,
     ``v_lead`` (M,) their leaders' speeds of the last tick, ``t`` (M,) their times.  Writes
     (v, omega) (with the transient: before the saturation and slew), (rho_d, phi_d) and the
@@ -190,25 +191,16 @@ def command_rows(rows: np.ndarray, x: np.ndarray, v_lead: np.ndarray, t: np.ndar
 
 
 @kernel
-def command_ticks(x: np.ndarray, v_lead: np.ndarray, t: np.ndarray, last_before: np.ndarray,
-                  ref_t0: np.ndarray, ref_duration: np.ndarray, ref_start: np.ndarray, ref_target: np.ndarray,
-                  excite: bool, heading: np.ndarray, last: np.ndarray, count: np.ndarray,
-                  win_re: np.ndarray, win_im: np.ndarray, total_re: np.ndarray, total_im: np.ndarray,
-                  bound: np.ndarray, started: np.ndarray, stop_after: np.ndarray,
-                  tc: float, noise: float, sigma_on: float, sigma_off: float, period: float, amplitude: float,
-                  smooth: bool, mode: np.ndarray, direction: np.ndarray, reversing: np.ndarray,
-                  enter_sine: float, exit_sine: float, turn_rate: float, reverse_speed: float,
-                  k1: float, k2: float, max_speed: float, max_turn: float, min_sine: float,
-                  out_v: np.ndarray, out_omega: np.ndarray, out_desired: np.ndarray, out_offset: np.ndarray) -> None:
+def command_ticks(x: np.ndarray, v_lead: np.ndarray, t: np.ndarray, last_before: np.ndarray, last: np.ndarray,
+                  out_v: np.ndarray, out_omega: np.ndarray, out_desired: np.ndarray, out_offset: np.ndarray,
+                  *state) -> None:
     """:func:`command_rows` of every slot for T ticks in a row: tick k's estimates ``x[k]``
     (F, 3), leaders' speeds ``v_lead[k]`` and times ``t[k]`` (F,); before tick k the slots'
-    last commands are set to ``last_before[k]`` (F, 2), the commands the slots sent at
-    tick k-1 (a recording's: replay checks a run's ticks in one call).  Outputs (T, F[, 2])."""
+    last commands ``last`` (F, 2), the array ``state`` holds too, are set to
+    ``last_before[k]``, the commands the slots sent at tick k-1 (a recording's: replay
+    checks a run's ticks in one call).  Outputs (T, F[, 2]); ``state``: command_rows' state
+    and parameters."""
     rows = np.arange(x.shape[1])
     for k in range(x.shape[0]):
         last[:, :] = last_before[k]
-        command_rows(rows, x[k], v_lead[k], t[k], ref_t0, ref_duration, ref_start, ref_target,
-                     excite, heading, last, count, win_re, win_im, total_re, total_im, bound, started, stop_after,
-                     tc, noise, sigma_on, sigma_off, period, amplitude,
-                     smooth, mode, direction, reversing, enter_sine, exit_sine, turn_rate, reverse_speed,
-                     k1, k2, max_speed, max_turn, min_sine, out_v[k], out_omega[k], out_desired[k], out_offset[k])
+        command_rows(rows, x[k], v_lead[k], t[k], out_v[k], out_omega[k], out_desired[k], out_offset[k], *state)

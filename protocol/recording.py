@@ -204,16 +204,10 @@ class RecordingError(ValueError):
     """A file that is not a flowform recording (one line)."""
 
 
-@dataclass
-class Recording:
-    """A recording read back: the scenario, and every message by topic in tick order."""
+class _RunMetadata:
+    """The run id and robot count of a recording's ``run`` metadata."""
 
-    path: Path
-    scenario: dict[str, Any]
     run: dict[str, str]
-    messages: dict[str, list[dict[str, Any]]] = field(default_factory=lambda: defaultdict(list))
-    truncated: bool = False
-    truncation_reason: str = ""
 
     @property
     def run_id(self) -> str:
@@ -222,6 +216,18 @@ class Recording:
     @property
     def n_robots(self) -> int:
         return int(self.run["n_robots"])
+
+
+@dataclass
+class Recording(_RunMetadata):
+    """A recording read back: the scenario, and every message by topic in tick order."""
+
+    path: Path
+    scenario: dict[str, Any]
+    run: dict[str, str]
+    messages: dict[str, list[dict[str, Any]]] = field(default_factory=lambda: defaultdict(list))
+    truncated: bool = False
+    truncation_reason: str = ""
 
     @property
     def ticks(self) -> int:
@@ -254,7 +260,7 @@ class Recording:
 
 
 @dataclass
-class RawRecording:
+class RawRecording(_RunMetadata):
     """A recording's file read and checked, its messages still encoded: the bytes of each
     channel's messages (by channel topic: ``/clock``, ``/robot/*/pose``, ...) in file order.
     :func:`decode_recording` makes the :class:`Recording`; ``flowform replay`` compares the
@@ -267,14 +273,6 @@ class RawRecording:
     kinds: dict[str, str]  # channel topic -> message kind
     truncated: bool = False
     truncation_reason: str = ""
-
-    @property
-    def run_id(self) -> str:
-        return self.run["run_id"]
-
-    @property
-    def n_robots(self) -> int:
-        return int(self.run["n_robots"])
 
     @property
     def ticks(self) -> int:
