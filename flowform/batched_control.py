@@ -253,7 +253,7 @@ class BatchedFormationControl:
         last_before = np.array(last_before, dtype=float, order="C")
         t = (first_tick + np.arange(n_ticks, dtype=np.int64))[:, None].repeat(f, axis=1) * self.tc
         v, omega, offset = np.empty((n_ticks, f)), np.empty((n_ticks, f)), np.empty((n_ticks, f))
-        control_kernel.command_ticks(x, v_lead, t, last_before, self.last, v, omega, np.empty((n_ticks, f, 2)), offset,
+        control_kernel.command_ticks(x, v_lead, t, last_before, v, omega, np.empty((n_ticks, f, 2)), offset,
                                      *self._kernel_state())
         v, omega = self._limited(v, omega, last_before)
         observability = line_of_sight_rate(np.moveaxis(x, -1, 0), (v_lead, None), (last_before[..., 0], None))

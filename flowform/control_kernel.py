@@ -190,17 +190,21 @@ def command_rows(rows: np.ndarray, x: np.ndarray, v_lead: np.ndarray, t: np.ndar
         out_v[m], out_omega[m] = v, omega
 
 
+#: Where command_rows' state (its arguments after the outputs) holds the slots' last commands.
+LAST = 6
+
+
 @kernel
-def command_ticks(x: np.ndarray, v_lead: np.ndarray, t: np.ndarray, last_before: np.ndarray, last: np.ndarray,
+def command_ticks(x: np.ndarray, v_lead: np.ndarray, t: np.ndarray, last_before: np.ndarray,
                   out_v: np.ndarray, out_omega: np.ndarray, out_desired: np.ndarray, out_offset: np.ndarray,
                   *state) -> None:
     """:func:`command_rows` of every slot for T ticks in a row: tick k's estimates ``x[k]``
     (F, 3), leaders' speeds ``v_lead[k]`` and times ``t[k]`` (F,); before tick k the slots'
-    last commands ``last`` (F, 2), the array ``state`` holds too, are set to
-    ``last_before[k]``, the commands the slots sent at tick k-1 (a recording's: replay
-    checks a run's ticks in one call).  Outputs (T, F[, 2]); ``state``: command_rows' state
-    and parameters."""
+    last commands (``state[LAST]``, (F, 2)) are set to ``last_before[k]``, the commands the
+    slots sent at tick k-1 (a recording's: replay checks a run's ticks in one call).
+    Outputs (T, F[, 2]); ``state``: command_rows' state and parameters."""
     rows = np.arange(x.shape[1])
+    last = state[LAST]
     for k in range(x.shape[0]):
         last[:, :] = last_before[k]
         command_rows(rows, x[k], v_lead[k], t[k], out_v[k], out_omega[k], out_desired[k], out_offset[k], *state)

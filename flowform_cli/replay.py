@@ -6,9 +6,10 @@ In process (default): every node is fed what it received in the recording, tick 
     leader    the recorded /robot/1/pose of tick k     -> /robot/1/cmd (and the plan at k=0)
     follower  /robot/<i>/bearing of k, /robot/<i-1>/cmd of k-1 -> /robot/<i>/cmd, estimate
 
-and each output is compared with the recorded one (JSON floats round-trip exactly, so equal
-payloads mean equal bits).  The first difference (earliest tick, canonical topic order) is
-reported.
+and each output is compared with the recorded one, as the same JSON text (floats round-trip
+exactly; a signed zero or an integer for a float is a difference).  The first difference
+(earliest tick, canonical topic order) is reported.  ``check_file`` first checks by steps
+(replay_steps.py), which covers most recordings at a fraction of the cost.
 
 Over the bus (``--service leader`` or ``--service follower --index I``): the replayer plays
 the world's part on a fresh Zenoh router, starts the real service process, sends it its
@@ -182,10 +183,10 @@ def recorded_scenario(recording: Recording | RawRecording) -> dict[str, Any]:
     return data
 
 
-def check_in_process(recording: Recording, strict: bool = False) -> tuple[Difference | None, int]:
+def check_in_process(recording: Recording, strict: bool = True) -> tuple[Difference | None, int]:
     """Replay every node; returns (first difference or None, number of comparisons).  Messages
-    are compared by value (a signed zero equals zero, an integer its float), with ``strict``
-    by their bytes too (Checker)."""
+    are compared by their bytes (``strict``: a signed zero is not zero, an integer not its
+    float), or only by value (Checker)."""
     scenario = scenario_from_dict(recorded_scenario(recording), f"{recording.path} (embedded scenario)")
     run_id, n, ticks = recording.run_id, recording.n_robots, recording.ticks
     checker = Checker(recording, strict)
@@ -258,11 +259,14 @@ def check_file(path: str | Path) -> tuple[Difference | None, int, Recording | Ra
     if steps.matched:
         return None, steps.compared, raw, "by steps"
     recording = decode_recording(raw)
-    why = "not covered by steps: " + steps.why if steps.matched is None else "the steps differ: " + steps.why
     diff, compared = check_in_process(recording)
-    if diff is None and steps.matched is False:  # the steps compare bits: name a difference only in bits
-        diff, compared = check_in_process(recording, strict=True)
-    return diff, compared, recording, f"tick by tick ({why})"
+    if steps.matched is None:
+        how = f"tick by tick (not covered by steps: {steps.why})"
+    elif diff is None:  # the same messages, written otherwise than this code writes them
+        how = f"tick by tick (the messages match; by steps their bytes differ: {steps.why})"
+    else:
+        how = "tick by tick"
+    return diff, compared, recording, how
 
 
 def _next(bus: Any, timeout: float, what: str) -> Any:

@@ -127,8 +127,8 @@ def check_steps(raw: RawRecording, scenario: Scenario) -> StepCheck:
         return StepCheck(False, why=str(exc))
     if run is None:
         return StepCheck(None, why="a columns topic changes robots during the run")
-    if not any(e["kind"] in topics.END_KINDS for e in run.events):
-        return StepCheck(None, why="the recording ends before the run did (no end event)")
+    if not any(e["kind"] in _OUTCOMES for e in run.events):
+        return StepCheck(None, why="the run did not end by its own outcome (stopped, or a fault)")
     try:
         _check_messages(raw, scenario, run.stacks)
         changes = _check_world(raw, scenario, run)
@@ -140,6 +140,8 @@ def check_steps(raw: RawRecording, scenario: Scenario) -> StepCheck:
         return StepCheck(False, why=str(exc))
     except np.linalg.LinAlgError:
         return StepCheck(False, why="a recorded filter state the filter cannot step from")
+    except (ValueError, KeyError, IndexError, TypeError) as exc:  # a recording shaped unlike any run
+        return StepCheck(None, why=f"an unexpected recording ({type(exc).__name__}: {exc})")
     per_tick = len(topics.world_outputs(n)) + len(topics.expected_outputs(1, 1)) + 2 * (n - 1)
     return StepCheck(True, ticks * per_tick + len(topics.expected_outputs(1, 0)) - len(topics.expected_outputs(1, 1)))
 
@@ -255,6 +257,8 @@ def _check_world(raw: RawRecording, scenario: Scenario, run: _Run) -> dict[int, 
 
 
 _STATUSES = frozenset(s.value for s in Status)
+#: The events that end a run by its outcome (the world's end of a run; not a fault).
+_OUTCOMES = _STATUSES - {Status.RUNNING.value}
 
 
 def _check_events(raw: RawRecording, scenario: Scenario, run: _Run, changes: dict[int, list[Message]]) -> None:

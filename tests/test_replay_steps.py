@@ -269,7 +269,7 @@ def test_a_run_stopped_before_its_end_is_replayed_tick_by_tick(tmp_path):
     stopped = tmp_path / "stopped.mcap"
     rewrite(PAPER5, stopped, lambda topic, p: p if p["tick"] <= 300 and p.get("kind") != "timeout" else None)
     steps = _steps(stopped)
-    assert steps.matched is None and "no end event" in steps.why
+    assert steps.matched is None and "did not end by its own outcome" in steps.why
     diff, compared, _, how = check_file(stopped)
     assert diff is None and compared == check_in_process(read_recording(stopped))[1] and how.startswith("tick by tick")
 
@@ -299,3 +299,38 @@ def test_may_sense_refuses_a_world_whose_obstacles_move():
     world = World(load_scenario(ROOT / "scenarios" / "crossing.yaml"))
     with pytest.raises(ValueError, match="static obstacles"):
         world.may_sense(world.poses[None])
+
+
+def test_the_command_kernels_state_is_its_parameters_in_order():
+    """BatchedFormationControl._kernel_state against command_rows' parameters after its
+    outputs, one by one (by the arrays' identity), and control_kernel.LAST at ``last``."""
+    import inspect
+
+    from flowform import control_kernel
+    from flowform.agents import FollowerAgent
+    from flowform.batched_control import BatchedFormationControl
+
+    scenario = load_scenario(ROOT / "scenarios" / "paper.yaml")
+    control = BatchedFormationControl([FollowerAgent(scenario, 2), FollowerAgent(scenario, 3)])
+    names = list(inspect.signature(control_kernel.command_rows.py_func).parameters)[8:]
+    state = control._kernel_state()
+    assert len(names) == len(state) and names[control_kernel.LAST] == "last"
+    for name, value in zip(names, state, strict=True):
+        own = getattr(control, name, None)
+        if isinstance(own, np.ndarray):
+            assert value is own, name
+    assert state[names.index("k1")] == control.gains[0] and state[names.index("min_sine")] == control.limits[2]
+
+
+@pytest.mark.parametrize(("change", "why"), [("late_join", "late joiners"), ("apf", "panel planner")])
+def test_late_joiners_and_the_apf_leader_are_not_covered(tmp_path, change, why):
+    data = load_scenario(ROOT / "scenarios" / "paper.yaml").with_overrides(followers=2, duration=0.5).to_dict()
+    if change == "late_join":
+        data["formation"]["late_join"] = 1
+    else:
+        data["leader"]["planner"] = "apf"
+    path = tmp_path / "run.mcap"
+    run_in_process(scenario_from_dict(data, change), path, change)
+    steps = _steps(path)
+    assert steps.matched is None and why in steps.why
+    assert check_file(path)[:2] == check_in_process(read_recording(path))

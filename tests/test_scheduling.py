@@ -15,8 +15,11 @@ from flowform_cli.cosim import service_commands
 from flowform_cli.runner import run_in_process
 from flowform_services.scheduling import REALTIME_PRIORITY, apply_priority
 
-PROBE = ("import os; from flowform_services.scheduling import apply_priority; print(apply_priority({p})); "
-         "print(os.sched_getscheduler(0) == os.SCHED_FIFO, os.sched_getparam(0).sched_priority)")
+PROBE = ("import os, threading, time; threading.Thread(target=time.sleep, args=(3,), daemon=True).start(); "
+         "from flowform_services.scheduling import apply_priority; print(apply_priority({p})); "
+         "tasks = [int(t) for t in os.listdir('/proc/self/task')]; "
+         "print(all(os.sched_getscheduler(t) == os.SCHED_FIFO for t in tasks), "
+         "max(os.sched_getparam(t).sched_priority for t in tasks), len(tasks) > 1)")
 
 
 def test_priority_zero_leaves_the_process_as_it_is():
@@ -24,14 +27,15 @@ def test_priority_zero_leaves_the_process_as_it_is():
 
 
 def test_a_process_gets_the_real_time_scheduling_it_reports():
-    """Root (or a permitting rtprio limit) gets SCHED_FIFO at the priority; anyone else is told
-    it is not permitted and keeps the normal policy: the text says what the kernel says."""
+    """Root (or a permitting rtprio limit) gets SCHED_FIFO at the priority on every thread;
+    anyone else is told it is not permitted and keeps the normal policy: the text says what
+    the kernel says."""
     out = subprocess.run([sys.executable, "-c", PROBE.format(p=7)], capture_output=True, text=True, check=True)
-    said, got = out.stdout.splitlines()
+    said, got = out.stdout.splitlines()  # (a thread made before it, as numpy's BLAS workers are: moved too)
     if said == "SCHED_FIFO 7":
-        assert got == "True 7"
+        assert got == "True 7 True"
     else:
-        assert said == "normal (SCHED_FIFO 7 not permitted)" and got == "False 0"
+        assert said == "normal (SCHED_FIFO 7 not permitted)" and got == "False 0 True"
 
 
 def test_under_realtime_the_processes_on_a_ticks_path_ask_for_it_and_the_logger_does_not(tmp_path):
@@ -50,7 +54,8 @@ def test_a_realtime_run_says_its_scheduling_and_records_the_bytes_of_the_run_in_
     out, local = tmp_path / "paced.mcap", tmp_path / "local.mcap"
     run = subprocess.run([sys.executable, "-m", "flowform_cli.main", "run", str(PAPER), "--realtime", "--duration",
                           "1", "--out", str(out), "--run-id", "paced"], capture_output=True, text=True, timeout=120)
-    assert run.returncode in (0, 1), run.stderr  # (1: the run ends by its time-out)
+    assert run.returncode == 1, run.stderr  # the run ends by its time-out (1 s)
+    assert "time-out" in run.stdout + run.stderr
     line = next(x for x in run.stderr.splitlines() if x.startswith("realtime: "))
     assert "realtime: 101 ticks" in line and ("under SCHED_FIFO 10 scheduling" in line
                                               or "under normal (SCHED_FIFO 10 not permitted) scheduling" in line)
