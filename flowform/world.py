@@ -99,9 +99,14 @@ class World:
         _, phis, alphas = relative_state(self.poses[leaders], self.poses[1:])
         absent = self.lost | self.waiting
         present = np.array([k for k in range(self.n - 1) if k + 2 not in absent], dtype=np.intp)
-        noise = self._draw_noise(present) * self.noise_std
-        phi, alpha = wrap(phis[present] + noise[:, 0]), wrap(alphas[present] + noise[:, 1])
+        phi, alpha = self.noisy(phis[present], alphas[present], self._draw_noise(present))
         return present + 2, np.asarray(phi, dtype=float).reshape(-1), np.asarray(alpha, dtype=float).reshape(-1)
+
+    def noisy(self, phi: np.ndarray, alpha: np.ndarray, normals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The measurement y = (phi, alpha) + n of true (phi, alpha), n = ``normals`` (..., 2)
+        times the noise's std (step 1), wrapped; element-wise on any batch."""
+        noise = normals * self.noise_std
+        return wrap(phi + noise[..., 0]), wrap(alpha + noise[..., 1])
 
     def noise_ahead(self, ticks: int) -> np.ndarray:
         """(n - 1, ticks, 2) standard normals: what :meth:`_draw_noise` would give each follower
@@ -214,11 +219,7 @@ class World:
             return {}
         reach = self.safety.sensing_range + self.safety.offset
         shifts, moving = self._moving_now()
-        centers = np.array([center + shift for (center, _), shift in zip(self._bounds, shifts, strict=True)])
-        radii = np.array([radius for _, radius in self._bounds])
-        # broad phase for all robots at once: outlines whose bounding circle is within reach
-        gaps = np.hypot(self.poses[:, None, 0] - centers[None, :, 0], self.poses[:, None, 1] - centers[None, :, 1])
-        near_any = gaps - radii <= reach
+        near_any = self._within_reach(self.poses[:, :2], reach)  # broad phase, for all robots at once
         standing = sorted(self.lost | self.waiting)
         outline_of = {j: self.standing_outline(j) for j in standing}  # once a tick, whoever sees it
         near_standing = {}
@@ -254,11 +255,18 @@ class World:
         if self.safety is None:
             return np.zeros(np.shape(poses)[:-2], dtype=bool)
         reach = self.safety.sensing_range + self.safety.offset
-        p = np.asarray(poses, dtype=float)
-        near = np.zeros(p.shape[:-1], dtype=bool)
-        for center, radius in self._bounds:
-            near |= np.hypot(p[..., 0] - center[0], p[..., 1] - center[1]) - radius <= reach
-        return near.any(axis=-1)
+        return self._within_reach(np.asarray(poses, dtype=float)[..., :2], reach).any(axis=(-1, -2))
+
+    def _within_reach(self, xy: np.ndarray, reach: float) -> np.ndarray:
+        """(..., K): whether each of the positions ``xy`` (..., 2) is within ``reach`` of each
+        outline's bounding circle, where the outlines are at this tick."""
+        shifts = self._offsets()
+        centers = np.array([center + shift for (center, _), shift in zip(self._bounds, shifts, strict=True)])
+        radii = np.array([radius for _, radius in self._bounds])
+        if not len(centers):
+            return np.zeros((*xy.shape[:-1], 0), dtype=bool)
+        gaps = np.hypot(xy[..., None, 0] - centers[:, 0], xy[..., None, 1] - centers[:, 1])
+        return gaps - radii <= reach
 
     def standing_outline(self, robot: int) -> np.ndarray:
         """(16, 2) polygon around the disc of ``robot`` where it stands (circumscribed: it holds

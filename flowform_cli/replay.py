@@ -29,7 +29,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from flowform.scenario import scenario_from_dict
+from flowform.scenario import Scenario, scenario_from_dict
 from flowform_cli.runner import robot_nodes
 from flowform_protocol import codec, frames, topics
 from flowform_protocol.messages import Message
@@ -183,11 +183,17 @@ def recorded_scenario(recording: Recording | RawRecording) -> dict[str, Any]:
     return data
 
 
-def check_in_process(recording: Recording, strict: bool = True) -> tuple[Difference | None, int]:
+def _embedded(recording: Recording | RawRecording) -> Scenario:
+    """The recording's embedded scenario as it ran (:func:`recorded_scenario`), validated."""
+    return scenario_from_dict(recorded_scenario(recording), f"{recording.path} (embedded scenario)")
+
+
+def check_in_process(recording: Recording, strict: bool = True,
+                     scenario: Scenario | None = None) -> tuple[Difference | None, int]:
     """Replay every node; returns (first difference or None, number of comparisons).  Messages
     are compared by their bytes (``strict``: a signed zero is not zero, an integer not its
-    float), or only by value (Checker)."""
-    scenario = scenario_from_dict(recorded_scenario(recording), f"{recording.path} (embedded scenario)")
+    float), or only by value (Checker).  ``scenario``: the embedded one, if already made."""
+    scenario = scenario or _embedded(recording)
     run_id, n, ticks = recording.run_id, recording.n_robots, recording.ticks
     checker = Checker(recording, strict)
 
@@ -254,12 +260,12 @@ def check_file(path: str | Path) -> tuple[Difference | None, int, Recording | Ra
     from flowform_cli.replay_steps import check_steps
 
     raw = read_raw(path)
-    scenario = scenario_from_dict(recorded_scenario(raw), f"{raw.path} (embedded scenario)")
+    scenario = _embedded(raw)
     steps = check_steps(raw, scenario)
     if steps.matched:
         return None, steps.compared, raw, "by steps"
     recording = decode_recording(raw)
-    diff, compared = check_in_process(recording)
+    diff, compared = check_in_process(recording, scenario=scenario)
     if steps.matched is None:
         how = f"tick by tick (not covered by steps: {steps.why})"
     elif diff is None:  # the same messages, written otherwise than this code writes them

@@ -41,7 +41,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from flowform.agents import FollowerAgent
-from flowform.conventions import wrap
 from flowform.follower_batch import FollowerBatch
 from flowform.kinematics import relative_state, step_poses
 from flowform.navigation import LeaderController, Status
@@ -199,8 +198,7 @@ def _check_messages(raw: RawRecording, scenario: Scenario, stacks: dict[str, col
     for kind, stack in stacks.items():
         _expect(stack.first_lines == firsts, f"{kind}: run id or tick")
         _expect(stack.robots == robots_of(_SPECS[kind], n), f"{kind}: robots")
-    for kind, stack in stacks.items():  # the float fields each kind has (or may have) here
-        need, may = _FLOATS[kind]
+        need, may = _FLOATS[kind]  # the float fields each kind has (or may have) here
         _expect(need <= set(stack.fields) <= need | may, f"{kind}: its fields")
         if kind != "cmd":  # (the leader's status and the safety flags: _check_flags)
             _expect(all(not c for c in stack.constants), f"{kind}: a field that is not a float")
@@ -227,11 +225,11 @@ def _check_world(raw: RawRecording, scenario: Scenario, run: _Run) -> dict[int, 
     _expect(_same(step_poses(poses[:-1], vw[:-1, :, 0], vw[:-1, :, 1], tc), poses[1:]), "pose: integration")
     world = World(scenario)
     if n > 1:  # each follower's bearing of robot i-1, with the noise of its stream
-        noise = world.noise_ahead(ticks).transpose(1, 0, 2) * world.noise_std
         _, phis, alphas = relative_state(poses[:, :-1], poses[:, 1:])
+        phi, alpha = world.noisy(phis, alphas, world.noise_ahead(ticks).transpose(1, 0, 2))
         bearing = run.stacks["bearing"].fields
-        _expect(_same(bearing["phi"], wrap(phis + noise[..., 0])), "bearing: phi")
-        _expect(_same(bearing["alpha"], wrap(alphas + noise[..., 1])), "bearing: alpha")
+        _expect(_same(bearing["phi"], phi), "bearing: phi")
+        _expect(_same(bearing["alpha"], alpha), "bearing: alpha")
     sensed = {}
     for k in np.flatnonzero(world.may_sense(poses)).tolist():  # the range sensors, where they may see
         world.poses, world.tick = poses[k], k
@@ -331,38 +329,47 @@ def _check_followers(scenario: Scenario, run: _Run, changes: dict[int, list[Mess
     est, bearing, vw = stacks["estimate"].fields, stacks["bearing"].fields, run.vw
     ticks, f = est["rho"].shape
     batch = FollowerBatch([FollowerAgent(scenario, i) for i in range(2, f + 2)], "batched")
-    filters, control = batch.filters, batch.control
+    filters, control = batch.filters, batch.control  # (stepped at tick 0 by the batch itself)
     x = np.stack([est["rho"], est["phi"], est["alpha"]], axis=-1)  # (T, F, 3)
     P = est["covariance"].reshape(ticks, f, 3, 3)
     measured = np.stack([bearing["phi"], bearing["alpha"]], axis=-1)  # (T, F, 2)
-    for j, agent in enumerate(batch.agents):  # tick 0: each filter starts from its measurement
-        filters.start(j, tuple(measured[0, j].tolist()), agent.initial_distance)
-        control.restart(j, 0)
-    _expect(_same(x[0], filters.x) and _same(P[0], filters.P), "estimate: the start")
+    v, omega, observability, offset = (np.empty((ticks, f)) for _ in range(4))
+    overridden = np.zeros((ticks, f), dtype=bool)
+    # tick 0, as the run stepped it: each filter starts from its measurement (at rest before)
+    for change in _setpoints(changes.get(0, ())):
+        batch.agents[change["robot"] - 2].set_setpoint(0, change["distance"], change["bearing"])
+    out = batch.step_rows(list(range(f)), measured[0], np.zeros((f, 2)), _readings(run, 0, f), 0)
+    _expect(_same(x[0], out.estimate) and _same(P[0], out.covariance), "estimate: the start")
+    v[0], omega[0], observability[0], offset[0], overridden[0] = (out.v, out.omega, out.observability,
+                                                                   out.excitation, out.safety)
     if ticks > 1:
         step_x, step_P = filters.advance(x[:-1].reshape(-1, 3), P[:-1].reshape(-1, 3, 3),
                                          vw[:-1, :-1].reshape(-1, 2), vw[:-1, 1:].reshape(-1, 2),
                                          measured[1:].reshape(-1, 2))
         _expect(_same(step_x.reshape(ticks - 1, f, 3), x[1:]), "estimate: the filter's state")
         _expect(_same(step_P.reshape(ticks - 1, f, 3, 3), P[1:]), "estimate: the filter's covariance")
-    # the command half: leaders' and own commands of the tick before (at rest before tick 0)
-    lead = np.concatenate([np.zeros((1, f, 2)), vw[:-1, :-1]])
-    own = np.concatenate([control.last[None], vw[:-1, 1:]])
-    v, omega, observability, offset = (np.empty((ticks, f)) for _ in range(4))
-    bounds = sorted({0, *changes, ticks})
-    for a, b in itertools.pairwise(bounds):  # from one formation change to the next
+    # the command half from tick 1, given the leaders' and own commands of the tick before,
+    # from one formation change to the next
+    lead, own = vw[:-1, :-1], vw[:-1, 1:]  # (row k-1: the inputs of tick k)
+    for a, b in itertools.pairwise(sorted({1, *changes, ticks} - {0})) if ticks > 1 else ():
         for change in _setpoints(changes.get(a, ())):
             batch.agents[change["robot"] - 2].set_setpoint(a, change["distance"], change["bearing"])
-        v[a:b], omega[a:b], observability[a:b], offset[a:b] = control.command_ticks(x[a:b], lead[a:b], own[a:b], a)
-    overridden = np.zeros((ticks, f), dtype=bool)
-    for k, seen in run.readings.items():  # the safety layer, on the ticks a follower sensed something
-        near = [proximity_reading(seen[i]) if i in seen else None for i in range(2, f + 2)]
+        v[a:b], omega[a:b], observability[a:b], offset[a:b] = control.command_ticks(
+            x[a:b], lead[a - 1:b - 1], own[a - 1:b - 1], a)
+    for k in run.readings.keys() - {0}:  # the safety layer, on the ticks a follower sensed something
+        near = _readings(run, k, f)
         if any(reading is not None for reading in near):
             v[k], omega[k], overridden[k] = control.safety_layer(v[k], omega[k], near)
     _expect(_same(v, vw[:, 1:, 0]) and _same(omega, vw[:, 1:, 1]), "cmd: a follower's command")
     _expect(_same(observability, est["observability"]), "estimate: observability")
     _expect(_same(offset, est.get("excitation", np.full((ticks, f), np.nan))), "estimate: excitation")
     return overridden
+
+
+def _readings(run: _Run, k: int, f: int) -> list:
+    """The range readings of followers 2..f+1 at tick k (agents.Proximity, or None)."""
+    seen = run.readings.get(k, {})
+    return [proximity_reading(seen[i]) if i in seen else None for i in range(2, f + 2)]
 
 
 def _setpoints(messages: list[Message]) -> list[dict]:

@@ -443,9 +443,7 @@ def _parse(data: bytes, kind: str, robots_allowed: Collection[int], shapes: dict
     need = shape[2]
     if len(block) != 8 * need:
         raise MessageError(f"columns: the float block holds {len(block)} bytes, the templates need {8 * need}")
-    floats = np.frombuffer(block, dtype=np.uint8).reshape(8, need).T.copy().view("<f8").ravel()
-    if not np.isfinite(floats).all():
-        raise MessageError("columns: a float is NaN or infinite (not a JSON number)")
+    floats = _unshuffled(block, 1, need)[0]
     if limit is not None and not (np.abs(floats) <= limit).all():
         raise MessageError(f"columns: a float of magnitude above {limit:g}")
     if not cached and len(text) <= _CACHED_SHAPE_BYTES:  # cached once the whole message passed
@@ -453,6 +451,16 @@ def _parse(data: bytes, kind: str, robots_allowed: Collection[int], shapes: dict
             shapes.clear()
         shapes[key] = shape
     return common, shape, floats
+
+
+def _unshuffled(blocks: bytes, count: int, need: int) -> np.ndarray:
+    """``count`` float blocks of ``need`` byte-shuffled doubles each (module docstring), one
+    after the other, as (count, need) floats; MessageError for one that is not finite."""
+    floats = np.frombuffer(blocks, dtype=np.uint8).reshape(count, 8, need).transpose(0, 2, 1).copy()
+    floats = floats.view("<f8").reshape(count, need)
+    if not np.isfinite(floats).all():
+        raise MessageError("columns: a float is NaN or infinite (not a JSON number)")
+    return floats
 
 
 def _checked_shape(text: bytes, kind: str, common: Payload, robots_allowed: Collection[int]) -> Shape:
@@ -590,10 +598,7 @@ def decode_stack(datas: list[bytes], kind: str, robots_allowed: Collection[int])
         need = shape[2]
         if any(len(blocks[k]) != 8 * need for k in ticks):
             raise MessageError(f"columns: a float block does not hold the {8 * need} bytes its templates need")
-        floats = np.frombuffer(b"".join(blocks[k] for k in ticks), dtype=np.uint8).reshape(len(ticks), 8, need)
-        floats = floats.transpose(0, 2, 1).copy().view("<f8").reshape(len(ticks), need)
-        if not np.isfinite(floats).all():
-            raise MessageError("columns: a float is NaN or infinite (not a JSON number)")
+        floats = _unshuffled(b"".join(blocks[k] for k in ticks), len(ticks), need)
         at_ticks = np.array(ticks, dtype=np.intp)
         for name, width, at, rows in fills:
             column = fields.get(name)
