@@ -52,6 +52,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from flowform import fpmath
 from flowform.geometry import inside_polygon
 from flowform.navigation import LeaderCommand, Status, track
 
@@ -109,13 +110,13 @@ class PotentialField:
         """U at (M, 2) points (m^2/s: F = -grad U is a velocity)."""
         p = np.atleast_2d(np.asarray(points, dtype=float))
         prm = self.params
-        dist = np.hypot(*(p - self.goal).T)
+        dist = fpmath.hypot(p[:, 0] - self.goal[0], p[:, 1] - self.goal[1])
         d_star, k = prm.attractive_range, prm.attractive_gain
-        u = np.where(dist <= d_star, 0.5 * k * dist**2, d_star * k * dist - 0.5 * k * d_star**2)
+        u = np.where(dist <= d_star, 0.5 * k * (dist * dist), d_star * k * dist - 0.5 * k * (d_star * d_star))
         for starts, ends in zip(self._starts, self._ends, strict=True):
             rho = np.maximum(_distance_and_normal(p, starts, ends)[0], RHO_FLOOR)
-            u = u + np.where(rho <= prm.influence, 0.5 * prm.repulsive_gain * (1.0 / rho - 1.0 / prm.influence) ** 2,
-                             0.0)
+            excess = 1.0 / rho - 1.0 / prm.influence
+            u = u + np.where(rho <= prm.influence, 0.5 * prm.repulsive_gain * (excess * excess), 0.0)
         return u
 
     def velocity(self, points: np.ndarray) -> np.ndarray:
@@ -125,7 +126,7 @@ class PotentialField:
         p = np.atleast_2d(p)
         prm = self.params
         to_goal = self.goal - p
-        dist = np.hypot(to_goal[:, 0], to_goal[:, 1])
+        dist = fpmath.hypot(to_goal[:, 0], to_goal[:, 1])
         scale = np.where(dist <= prm.attractive_range, prm.attractive_gain,
                          prm.attractive_gain * prm.attractive_range / np.maximum(dist, 1e-12))
         force = scale[:, None] * to_goal
@@ -156,13 +157,18 @@ def _distance_and_normal(p: np.ndarray, starts: np.ndarray, ends: np.ndarray) ->
     rel = p[:, None, :] - starts[None, :, :]
     t = np.clip(np.sum(rel * d, axis=2) / len2, 0.0, 1.0)
     gap = rel - t[..., None] * d                     # nearest point on each edge -> p
-    dist = np.hypot(gap[..., 0], gap[..., 1])
+    dist = fpmath.hypot(gap[..., 0], gap[..., 1])
     k = np.argmin(dist, axis=1)
     rows = np.arange(len(p))
     rho, vec = dist[rows, k], gap[rows, k]
     inside = inside_polygon(p, starts)
     unit = vec / np.maximum(rho, 1e-12)[:, None]
     return np.where(inside, -rho, rho), np.where(inside[:, None], -unit, unit)
+
+
+def _length(x: float, y: float) -> float:
+    """sqrt(x^2 + y^2) of two numbers, a float (fpmath.hypot)."""
+    return fpmath.hypot(float(x), float(y))
 
 
 def descend(field: PotentialField, start: np.ndarray, capture_radius: float, max_speed: float,
@@ -176,16 +182,16 @@ def descend(field: PotentialField, start: np.ndarray, capture_radius: float, max
     p = np.asarray(start, dtype=float)[:2].copy()
     path = [p.copy()]
     for _ in range(steps):
-        if np.hypot(*(p - field.goal)) <= capture_radius:
+        if _length(p[0] - field.goal[0], p[1] - field.goal[1]) <= capture_radius:
             return np.array(path), False
         f = field.velocity(p)
-        speed = float(np.hypot(*f))
+        speed = _length(f[0], f[1])
         if speed < MINIMUM_FORCE:
             return np.array(path), True
         d = f * (min(speed, max_speed) / speed)
-        u0, slope = float(field.potential(p)[0]), float(np.dot(d, f))
+        u0, slope = float(field.potential(p)[0]), float(d[0] * f[0] + d[1] * f[1])
         t = step
-        while t * np.hypot(*d) >= 1e-6:
+        while t * _length(d[0], d[1]) >= 1e-6:
             q = p + t * d
             if float(field.potential(q)[0]) <= u0 - 1e-4 * t * slope:
                 break
@@ -213,11 +219,11 @@ class ApfController:
 
     def command(self, pose: np.ndarray, field: PotentialField | None = None) -> LeaderCommand:
         x, y, theta = pose
-        if np.hypot(x - self.goal[0], y - self.goal[1]) <= self.capture_radius:
+        if _length(x - self.goal[0], y - self.goal[1]) <= self.capture_radius:
             return LeaderCommand(0.0, 0.0, Status.ARRIVED, 0.0)
         here = field or self.field
         u, w = here.velocity(np.array([x, y]))
-        speed = float(np.hypot(u, w))
+        speed = _length(u, w)
         self.history.append((float(x), float(y)))
         if self._stalled(here, x, y):
             return LeaderCommand(0.0, 0.0, Status.LOCAL_MINIMUM, speed)
@@ -230,7 +236,7 @@ class ApfController:
         if len(self.history) <= self.window:
             return False
         x0, y0 = self.history[0]
-        if np.hypot(x - x0, y - y0) >= self.field.params.stall_distance:
+        if _length(x - x0, y - y0) >= self.field.params.stall_distance:
             return False
         self.history.clear()  # the next check is a whole window later
         self.history.append((x, y))

@@ -41,11 +41,11 @@ def merwe_weights(n: int, alpha: float, beta: float, kappa: float) -> tuple[np.n
     lambda = alpha^2 (n + kappa) - n: written as filterpy's MerweScaledSigmaPoints computes
     them (the same expressions, so the same bits; tested), so that this filter does not
     import filterpy, which with scipy.stats takes about a second to import."""
-    lambda_ = alpha**2 * (n + kappa) - n
+    lambda_ = (alpha * alpha) * (n + kappa) - n
     c = .5 / (n + lambda_)
     Wc = np.full(2 * n + 1, c)
     Wm = np.full(2 * n + 1, c)
-    Wc[0] = lambda_ / (n + lambda_) + (1 - alpha**2 + beta)
+    Wc[0] = lambda_ / (n + lambda_) + (1 - (alpha * alpha) + beta)
     Wm[0] = lambda_ / (n + lambda_)
     return Wm, Wc
 
@@ -82,7 +82,7 @@ class BatchedEstimator:
     def __init__(self, tc: float, params: dict, slots: int) -> None:
         alpha, kappa = params["sigma_alpha"], params["sigma_kappa"]
         self.Wm, self.Wc = merwe_weights(N_STATE, alpha, params["sigma_beta"], kappa)
-        self.scale = alpha ** 2 * (N_STATE + kappa)  # lambda + n
+        self.scale = (alpha * alpha) * (N_STATE + kappa)  # lambda + n
         self.tc = tc
         self.initial_P = np.diag(np.square(params["initial_std"]))
         self.Q = np.diag(np.square(params["process_std"])) * tc

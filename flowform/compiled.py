@@ -14,7 +14,6 @@ the batched classes, so that a process that runs no batch does not pay numba's i
 from __future__ import annotations
 
 import contextlib
-import hashlib
 import math
 import os
 import shutil
@@ -29,6 +28,7 @@ os.environ.setdefault("NUMBA_DISABLE_INTEL_SVML", "1")
 import numba
 import numpy as np
 
+from flowform import sources
 from flowform.conventions import TWO_PI
 
 CORE = Path(__file__).resolve().parent
@@ -47,10 +47,7 @@ def cache_dir(core: Path = CORE, fallback: Path | None = None) -> Path:
     Keyed by the whole package, any change to the core compiles the kernels afresh (once, a
     few seconds).  Folders of other digests left untouched for an hour are removed (not at
     once: a process of the sources before an edit may still be writing to its own)."""
-    digest = hashlib.sha256()
-    for path in sorted(core.rglob("*.py")):
-        digest.update(path.relative_to(core).as_posix().encode() + b"\0" + path.read_bytes())
-    name = f"numba-{digest.hexdigest()[:16]}"
+    name = f"numba-{sources.digest(core)}"
     user = os.getuid() if hasattr(os, "getuid") else "user"
     for parent in (core / "__pycache__", fallback or Path(tempfile.gettempdir()) / f"flowform-numba-{user}"):
         folder = parent / name
@@ -97,3 +94,4 @@ def maximum(a: float, b: float) -> float:
     if a != a or b != b:
         return math.nan
     return a if a >= b else b
+

@@ -71,11 +71,11 @@ reverses there: v changes sign only if the linearising law itself asks to back u
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
+from flowform import fpmath as fm
 from flowform.conventions import wrap
 from flowform.estimator import RHO_MIN
 from flowform.kinematics import leader_drift
@@ -100,10 +100,10 @@ def formation_command(state, leader_input, desired, gains: tuple[float, float], 
     c2 = -gains[1] * wrap(phi - desired[1])
     a1, a2 = leader_drift((rho, phi, alpha), leader_input)
     r1, r2 = c1 - a1, c2 - a2  # C - A(s) U_L
-    sin_phi = np.sin(phi)
+    sin_phi = fm.sin(phi)
     sin_phi = np.where(np.abs(sin_phi) < min_bearing_sine, np.copysign(min_bearing_sine, sin_phi), sin_phi)
     v = r1 / sin_phi
-    omega = np.cos(phi) * v / rho - r2
+    omega = fm.cos(phi) * v / rho - r2
     v = np.minimum(np.maximum(v, -max_speed), max_speed)
     omega = np.minimum(np.maximum(omega, -max_turn_rate), max_turn_rate)
     return (float(v), float(omega)) if v.ndim == 0 else (v, omega)
@@ -122,11 +122,11 @@ def linearising_command(state, leader_input: tuple[float, float], desired, desir
     c2 = desired_rate[1] - gains[1] * wrap(phi - desired[1])
     v_l = leader_input[0]
     delta = phi - alpha
-    r1 = c1 + v_l * np.sin(delta)            # C_1 - A_1 U_L
-    r2 = c2 + v_l * np.cos(delta) / rho      # C_2 - A_2 U_L
-    sin_eff = side * np.maximum(side * np.sin(phi), min_bearing_sine)
+    r1 = c1 + v_l * fm.sin(delta)            # C_1 - A_1 U_L
+    r2 = c2 + v_l * fm.cos(delta) / rho      # C_2 - A_2 U_L
+    sin_eff = side * np.maximum(side * fm.sin(phi), min_bearing_sine)
     v = r1 / sin_eff
-    omega = np.cos(phi) * v / rho - r2
+    omega = fm.cos(phi) * v / rho - r2
     return v, omega
 
 
@@ -137,7 +137,7 @@ def smooth_saturation(x, bound: float, knee: float = 0.8):
     x = np.asarray(x, dtype=float)
     start, room = knee * bound, (1.0 - knee) * bound
     over = np.abs(x) - start
-    out = np.where(over > 0.0, np.sign(x) * (start + room * np.tanh(np.maximum(over, 0.0) / room)), x)
+    out = np.where(over > 0.0, np.sign(x) * (start + room * fm.tanh(np.maximum(over, 0.0) / room)), x)
     return float(out) if out.ndim == 0 else out
 
 
@@ -189,9 +189,9 @@ class SmoothFormationControl:
                 previous: tuple[float, float]) -> tuple[float, float]:
         """(v, omega) for the estimate ``state``; ``previous``: the command applied last tick."""
         p = self.params
-        side = 1.0 if math.sin(desired[1]) > 0.0 else -1.0
-        s = side * math.sin(state[1])
-        exit_sine = min(p.exit_sine, side * math.sin(desired[1]))
+        side = 1.0 if fm.sin(desired[1]) > 0.0 else -1.0
+        s = side * fm.sin(state[1])
+        exit_sine = min(p.exit_sine, side * fm.sin(desired[1]))
         if self.mode is None:
             self.mode = TRACK if s >= p.enter_sine else TURN
             self.direction = _turn_direction(state[1], desired[1])
@@ -208,13 +208,13 @@ class SmoothFormationControl:
             rho = max(state[0], RHO_MIN)
             if side < 0.0 and state[0] >= desired[0] and v < 0.0:
                 # too far behind a leader ahead: never back away; omega for the applied v (below)
-                v, omega = 0.0, float(omega - math.cos(state[1]) * v / rho)
+                v, omega = 0.0, float(omega - fm.cos(state[1]) * v / rho)
             # direction of travel with hysteresis: reverse only past -reverse_speed, forward
             # again only past +reverse_speed; in between stand (omega for the v applied)
             if (self.reversing and v > p.reverse_speed) or (not self.reversing and v < -p.reverse_speed):
                 self.reversing = not self.reversing
             if (v < 0.0) != self.reversing and v != 0.0:
-                v, omega = 0.0, float(omega - math.cos(state[1]) * v / rho)
+                v, omega = 0.0, float(omega - fm.cos(state[1]) * v / rho)
         v = smooth_saturation(v, self.bounds[0], p.knee)
         omega = smooth_saturation(omega, self.bounds[1], p.knee)
         return slew(previous[0], v, self.steps[0]), slew(previous[1], omega, self.steps[1])

@@ -25,12 +25,15 @@ import math
 
 import numpy as np
 
+from flowform import fpmath as fm
 from flowform.compiled import helper, kernel, maximum, minimum, wrap
 from flowform.control import MODE_CODES
 from flowform.control import TRACK as _TRACK
 from flowform.control import TURN as _TURN
 from flowform.estimator import RHO_MIN
 from flowform.kinematics import leader_drift
+
+fm.load()  # fpmath's names compile to its scalar forms in the kernels below
 
 #: The transient's modes (control.MODE_CODES; numba takes module-level ints as constants).
 UNDECIDED, TURN, TRACK = MODE_CODES[None], MODE_CODES[_TURN], MODE_CODES[_TRACK]
@@ -66,11 +69,11 @@ def _linearising(rho: float, phi: float, alpha: float, v_l: float, rho_d: float,
     c1 = rho_rate - k1 * (rho - rho_d)
     c2 = phi_rate - k2 * wrap(phi - phi_d)
     delta = phi - alpha
-    r1 = c1 + v_l * math.sin(delta)
-    r2 = c2 + v_l * math.cos(delta) / rho
-    sin_eff = side * maximum(side * math.sin(phi), min_sine)
+    r1 = c1 + v_l * fm.sin(delta)
+    r2 = c2 + v_l * fm.cos(delta) / rho
+    sin_eff = side * maximum(side * fm.sin(phi), min_sine)
     v = r1 / sin_eff
-    return v, math.cos(phi) * v / rho - r2
+    return v, fm.cos(phi) * v / rho - r2
 
 
 @helper
@@ -82,11 +85,11 @@ def _paper_law(rho: float, phi: float, alpha: float, v_l: float, rho_d: float, p
     c2 = -k2 * wrap(phi - phi_d)
     a1, a2 = _drift((rho, phi, alpha), (v_l, 0.0))
     r1, r2 = c1 - a1, c2 - a2
-    sin_phi = math.sin(phi)
+    sin_phi = fm.sin(phi)
     if abs(sin_phi) < min_sine:
         sin_phi = math.copysign(min_sine, sin_phi)
     v = r1 / sin_phi
-    omega = math.cos(phi) * v / rho - r2
+    omega = fm.cos(phi) * v / rho - r2
     return minimum(maximum(v, -max_speed), max_speed), minimum(maximum(omega, -max_turn), max_turn)
 
 
@@ -121,7 +124,7 @@ def command_rows(rows: np.ndarray, x: np.ndarray, v_lead: np.ndarray, t: np.ndar
             h = heading[j] + tc * last[j, 1]  # last: (F, 2) the last commands (v, omega)
             heading[j] = h
             los2 = 2.0 * (h + phi)
-            z_re, z_im = math.cos(los2), math.sin(los2)
+            z_re, z_im = fm.cos(los2), fm.sin(los2)
             n = count[j] + 1  # after this push
             cell = (n - 1) % window
             if n > window:
@@ -131,7 +134,7 @@ def command_rows(rows: np.ndarray, x: np.ndarray, v_lead: np.ndarray, t: np.ndar
             win_re[j, cell], win_im[j, cell] = z_re, z_im
             total_re[j], total_im[j], count[j] = re, im, n
             # math.hypot compiled is the C library's hypot, numpy's (CPython's math.hypot is not)
-            spread = 0.5 * (min(n, window) - math.hypot(re, im))
+            spread = 0.5 * (min(n, window) - fm.hypot(re, im))
             b = rho_hat * math.sqrt(noise) / math.sqrt(spread) if spread > 1e-12 else math.inf
             b = minimum(b, 1e9)
             bound[j] = b
@@ -148,7 +151,7 @@ def command_rows(rows: np.ndarray, x: np.ndarray, v_lead: np.ndarray, t: np.ndar
             started[j], stop_after[j] = on_at, stop_at
             if running and not stop:
                 arg = w * (now - on_at)
-                offset, offset_rate = amplitude * math.sin(arg), amplitude * w * math.cos(arg)
+                offset, offset_rate = amplitude * fm.sin(arg), amplitude * w * fm.cos(arg)
         out_desired[m, 0], out_desired[m, 1] = rho_d, phi_d
         out_offset[m] = math.nan if math.isnan(started[j]) else offset
         if not smooth:
@@ -157,9 +160,9 @@ def command_rows(rows: np.ndarray, x: np.ndarray, v_lead: np.ndarray, t: np.ndar
             continue
         # control.SmoothFormationControl.command, up to its saturation
         phi_t = wrap(phi_d + offset)
-        sin_d = math.sin(phi_t)
+        sin_d = fm.sin(phi_t)
         side = 1.0 if sin_d > 0.0 else -1.0
-        s = side * math.sin(phi)
+        s = side * fm.sin(phi)
         exit_at = minimum(exit_sine, side * sin_d)
         state = mode[j]
         to_turn = state == TRACK and s < enter_sine
@@ -175,7 +178,7 @@ def command_rows(rows: np.ndarray, x: np.ndarray, v_lead: np.ndarray, t: np.ndar
         v, omega = _linearising(rho_hat, phi, alpha, v_lead[m], rho_d, phi_t, rho_rate, phi_rate + offset_rate,
                                 k1, k2, side, min_sine)
         rho = maximum(rho_hat, RHO_MIN)
-        cos_phi = math.cos(phi)
+        cos_phi = fm.cos(phi)
         if side < 0.0 and rho_hat >= rho_d and v < 0.0:  # never back away from a leader ahead
             v, omega = 0.0, omega - cos_phi * v / rho
         back = reversing[j]

@@ -53,18 +53,20 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from flowform import fpmath as fm
+
 
 def range_sensitivity(los_start, los_now, rho_now):
     """d phi(t) / d rho(0) = sin(lam(0) - lam(t)) / rho(t) (module docstring); elementwise."""
-    return np.sin(np.subtract(los_start, los_now)) / np.asarray(rho_now, dtype=float)
+    return fm.sin(np.subtract(los_start, los_now)) / np.asarray(rho_now, dtype=float)
 
 
 def sweep_gain(leader_speed: float, distance: float, bearing: float, period: float) -> float:
     """A_lam / A for a straight leader: the first-order low pass p / sqrt(p^2 + Omega^2),
     p = v_L / (rho_d |sin phi_d|) (module docstring)."""
-    p = leader_speed / (distance * abs(math.sin(bearing)))
+    p = leader_speed / (distance * abs(fm.sin(bearing)))
     omega = 2.0 * math.pi / period
-    return p / math.hypot(p, omega)
+    return p / fm.hypot(p, omega)
 
 
 def sweep_bound(los: np.ndarray, rho: float, bearing_noise_var: float) -> float:
@@ -72,7 +74,7 @@ def sweep_bound(los: np.ndarray, rho: float, bearing_noise_var: float) -> float:
     offset) taken at range ~rho: rho sqrt(h) / sqrt(S), S = min over mu of sum sin^2(lam_k - mu)
     = N/2 - |sum exp(2 i lam_k)| / 2 (module docstring; inf when the LOS did not turn)."""
     los = np.asarray(los, dtype=float)
-    spread = 0.5 * (len(los) - abs(np.sum(np.exp(2j * los))))
+    spread = 0.5 * (len(los) - fm.hypot(float(np.sum(fm.cos(2.0 * los))), float(np.sum(fm.sin(2.0 * los)))))
     return float(rho * math.sqrt(bearing_noise_var) / math.sqrt(spread)) if spread > 1e-12 else math.inf
 
 
@@ -102,7 +104,7 @@ class SweepWindow:
         self.total = 0j
 
     def push(self, los: float) -> None:
-        z = complex(math.cos(2.0 * los), math.sin(2.0 * los))
+        z = complex(fm.cos(2.0 * los), fm.sin(2.0 * los))
         slot = self.count % len(self.values)
         if self.count >= len(self.values):
             self.total -= self.values[slot]
@@ -154,4 +156,4 @@ class BearingExcitation:
             self.started = None
             return 0.0, 0.0
         w = 2.0 * math.pi / p.period
-        return p.amplitude * math.sin(w * (t - self.started)), p.amplitude * w * math.cos(w * (t - self.started))
+        return p.amplitude * fm.sin(w * (t - self.started)), p.amplitude * w * fm.cos(w * (t - self.started))

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from flowform import fpmath, linalg
 from flowform.conventions import wrap
 
 #: A fitted radius larger than this many times the points' extent counts as "no circle".
@@ -47,30 +48,31 @@ def _geometric_fit(pts: np.ndarray) -> tuple[np.ndarray, float]:
     q = (pts - mean) / extent  # centred, unit extent
 
     # Algebraic start: x^2 + y^2 = 2 a x + 2 b y + c, linear least squares.
+    # (singular values and least squares from a Householder QR in a fixed order: flowform.linalg)
     design = np.column_stack([2.0 * q, np.ones(len(q))])
-    sing = np.linalg.svd(design, compute_uv=False)
+    sing = linalg.singular_values(design)
     if sing[-1] < 1e-9 * sing[0]:
         raise FitError("points are collinear: no circle fits them")
-    (a, b, c), *_ = np.linalg.lstsq(design, np.sum(q * q, axis=1), rcond=None)
+    a, b, c = linalg.lstsq(design, np.sum(q * q, axis=1))
     params = np.array([a, b, np.sqrt(max(c + a * a + b * b, 1e-300))])
 
     # Levenberg-Marquardt on the geometric distances (Eq. 12-14).
     def residuals(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         d = q - p[:2]
-        dist = np.hypot(d[:, 0], d[:, 1])
+        dist = fpmath.hypot(d[:, 0], d[:, 1])
         dist = np.where(dist == 0.0, 1e-300, dist)
         jac = np.column_stack([-d / dist[:, None], -np.ones(len(q))])
         return dist - p[2], jac
 
     lam = 1e-3
     res, jac = residuals(params)
-    cost = res @ res
+    cost = linalg.dot(res, res)
     for _ in range(100):
-        jtj = jac.T @ jac
-        step = np.linalg.solve(jtj + lam * np.diag(np.diag(jtj) + 1e-12), -jac.T @ res)
+        jtj = linalg.matmul(jac.T, jac)
+        step = linalg.solve(jtj + lam * np.diag(np.diag(jtj) + 1e-12), -linalg.matvec(jac.T, res))
         trial = params + step
         trial_res, trial_jac = residuals(trial)
-        trial_cost = trial_res @ trial_res
+        trial_cost = linalg.dot(trial_res, trial_res)
         if trial_cost <= cost:
             converged = cost - trial_cost <= 1e-15 * max(cost, 1e-30) or np.max(np.abs(step)) < 1e-13
             params, res, jac, cost = trial, trial_res, trial_jac, trial_cost
@@ -119,7 +121,7 @@ def fit_arc(points: np.ndarray) -> tuple[np.ndarray, float, float, float]:
     """
     pts = _as_points(points)
     center, radius = _geometric_fit(pts)
-    polar = np.arctan2(pts[:, 1] - center[1], pts[:, 0] - center[0])
+    polar = fpmath.arctan2(pts[:, 1] - center[1], pts[:, 0] - center[0])
     steps = wrap(np.diff(polar))
     start = float(polar[0])
     return center, radius, start, start + float(np.sum(steps))

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from flowform import fpmath
 from flowform.agents import FollowerAgent, FollowerOutput, Proximity
 from flowform.batched_control import BatchedFormationControl
 from flowform.batched_estimator import BatchedEstimator
@@ -162,9 +163,10 @@ class FollowerBatch:
 
 
 def warm_kernels(scenario: Scenario) -> None:
-    """FollowerBatch.warm for the followers of ``scenario`` (one of them stands for all: the
-    kernels' types do not depend on which): a launcher calls it before it starts the
-    follower processes, so that on a cold cache the kernels are compiled once, not once
-    per process at the same time."""
+    """fpmath.warm, and FollowerBatch.warm for the followers of ``scenario`` (one of them
+    stands for all: the kernels' types do not depend on which): a launcher calls it before it
+    starts the services, so that on a cold cache the kernels are compiled once, not once per
+    process at the same time."""
+    fpmath.warm()
     if scenario.n_robots > 1:
         FollowerBatch([FollowerAgent(scenario, 2)], scenario.estimator["implementation"]).warm()

@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from flowform import fpmath as fm
 from flowform.conventions import BEARING_REFERENCE, wrap
 
 
@@ -50,7 +51,7 @@ def step_poses(poses: np.ndarray, v: np.ndarray | float, omega: np.ndarray | flo
     the world integrates every robot of a tick with it, replay every tick of a run at once."""
     p = np.asarray(poses, dtype=float)
     x, y, theta = p[..., 0], p[..., 1], p[..., 2]
-    return np.stack([x + tc * v * np.cos(theta), y + tc * v * np.sin(theta), wrap(theta + tc * omega)], axis=-1)
+    return np.stack([x + tc * v * fm.cos(theta), y + tc * v * fm.sin(theta), wrap(theta + tc * omega)], axis=-1)
 
 
 def relative_state(leader_pose: np.ndarray, follower_pose: np.ndarray) -> tuple:
@@ -59,8 +60,8 @@ def relative_state(leader_pose: np.ndarray, follower_pose: np.ndarray) -> tuple:
     Poses are (3,) arrays, giving three floats, or (..., 3) arrays, giving three arrays."""
     lead, foll = np.asarray(leader_pose, dtype=float), np.asarray(follower_pose, dtype=float)
     dx, dy = lead[..., 0] - foll[..., 0], lead[..., 1] - foll[..., 1]
-    rho = np.hypot(dx, dy)
-    phi = wrap(np.arctan2(dy, dx) - foll[..., 2] - BEARING_REFERENCE)
+    rho = fm.hypot(dx, dy)
+    phi = wrap(fm.arctan2(dy, dx) - foll[..., 2] - BEARING_REFERENCE)
     alpha = wrap(lead[..., 2] - foll[..., 2])
     if lead.ndim == 1 and foll.ndim == 1:
         return float(rho), float(phi), float(alpha)
@@ -91,7 +92,7 @@ def relative_rates_of(rho: np.ndarray, phi: np.ndarray, alpha: np.ndarray, leade
     v_l, w_l = leader_input
     v_f, w_f = follower_input
     delta = phi - alpha
-    return v_f * np.sin(phi) - v_l * np.sin(delta), (v_f * np.cos(phi) - v_l * np.cos(delta)) / rho - w_f, w_l - w_f
+    return v_f * fm.sin(phi) - v_l * fm.sin(delta), (v_f * fm.cos(phi) - v_l * fm.cos(delta)) / rho - w_f, w_l - w_f
 
 
 def line_of_sight_rate(state, leader_input, follower_input):
@@ -103,7 +104,7 @@ def line_of_sight_rate(state, leader_input, follower_input):
     rho, phi, alpha = state
     v_l, _ = leader_input
     v_f, _ = follower_input
-    rate = np.abs(v_f * np.cos(phi) - v_l * np.cos(phi - alpha)) / rho
+    rate = np.abs(v_f * fm.cos(phi) - v_l * fm.cos(phi - alpha)) / rho
     return float(rate) if np.ndim(rate) == 0 else rate
 
 
@@ -114,7 +115,7 @@ def leader_drift(state, leader_input):
     rho, phi, alpha = state
     v_l = leader_input[0]
     delta = phi - alpha
-    return -v_l * np.sin(delta), -(v_l * np.cos(delta)) / rho
+    return -v_l * fm.sin(delta), -(v_l * fm.cos(delta)) / rho
 
 
 def control_matrices(state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -122,5 +123,5 @@ def control_matrices(state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     is :func:`leader_drift` of a unit leader speed."""
     rho, phi, _ = state
     a = np.array([[*leader_drift(state, (1.0, 0.0))], [0.0, 0.0]]).T
-    b = np.array([[np.sin(phi), 0.0], [np.cos(phi) / rho, -1.0]])
+    b = np.array([[fm.sin(phi), 0.0], [fm.cos(phi) / rho, -1.0]])
     return a, b

@@ -35,7 +35,7 @@ MAX_TICKS = 10_000_000
 MAX_OBSTACLES = 200
 MAX_OUTLINE_POINTS = 5_000
 MAX_WAYPOINTS = 1_000
-#: Panels of one boundary, and of the whole system (its N x N LU solve takes about 0.1 s at
+#: Panels of one boundary, and of the whole system (its N x N LU solve, flowform.linalg, takes about 0.4 s at
 #: 2 000; the condition number is estimated from that LU, see flowform/panel.py).
 MAX_PANELS_PER_BODY = 1_000
 MAX_PANELS = 2_000

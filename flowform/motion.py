@@ -21,6 +21,8 @@ from typing import Any
 
 import numpy as np
 
+from flowform import fpmath as fm
+
 
 @dataclass(frozen=True)
 class Motion:
@@ -53,7 +55,7 @@ class Motion:
             return 0.0, 0.0
         leg = min(int(np.searchsorted(self.cumulative, s, side="right")) - 1, len(self.path) - 2)
         direction = self.path[leg + 1] - self.path[leg]
-        unit = direction / np.hypot(*direction)
+        unit = direction / fm.hypot(*direction)
         return float(self.speed * unit[0]), float(self.speed * unit[1])
 
     def _arc(self, t: float) -> float:
@@ -83,6 +85,6 @@ def build_motion(spec: dict[str, Any], outline: np.ndarray) -> Motion:
     if spec["loop"]:
         points.append(origin)
     path = np.array(points)
-    legs = np.hypot(*np.diff(path, axis=0).T)
+    legs = fm.hypot(*np.diff(path, axis=0).T)
     return Motion(origin, path=path, cumulative=np.concatenate([[0.0], np.cumsum(legs)]),
                   speed=float(spec["speed"]), loop=bool(spec["loop"]))

@@ -26,6 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from flowform import fpmath as fm
 from flowform.conventions import wrap
 from flowform.obstacles import Obstacle
 from flowform.panel import PanelField
@@ -39,6 +40,11 @@ class Status(enum.StrEnum):
     COLLISION = "collision"
     TIMEOUT = "timeout"
     LOCAL_MINIMUM = "local_minimum"  # the APF leader is trapped (flowform/apf.py)
+
+
+def _dot2(a: np.ndarray, b: np.ndarray) -> float:
+    """a . b of two 2-vectors, in this order (numpy's dot is BLAS's, whose rounding depends on the CPU)."""
+    return float(a[0] * b[0] + a[1] * b[1])
 
 
 def build_field(scenario: Scenario, obstacles: list[Obstacle] | None = None) -> PanelField:
@@ -80,10 +86,10 @@ class LeaderController:
         """(v, omega) for the pose (x, y, theta), and whether the run goes on; ``field``
         replaces the planned field for this tick (moving obstacles)."""
         x, y, theta = pose
-        if np.hypot(x - self.goal[0], y - self.goal[1]) <= self.capture_radius:
+        if fm.hypot(x - self.goal[0], y - self.goal[1]) <= self.capture_radius:
             return LeaderCommand(0.0, 0.0, Status.ARRIVED, 0.0)
         u, w = (field or self.field).velocity(np.array([x, y]))
-        speed = float(np.hypot(u, w))
+        speed = float(fm.hypot(u, w))
         if speed < self.stagnation_speed:
             return LeaderCommand(0.0, 0.0, Status.STAGNATION, speed)
         v, omega = track(u, w, speed, theta, self.heading_gain, self.max_turn_rate, self.max_speed)
@@ -96,11 +102,11 @@ class LeaderController:
         so each row has the bits of its own call (tested): replay checks a run's leader with it."""
         p = np.asarray(poses, dtype=float).reshape(-1, 3)
         x, y, theta = p[:, 0], p[:, 1], p[:, 2]
-        arrived = np.hypot(x - self.goal[0], y - self.goal[1]) <= self.capture_radius
+        arrived = fm.hypot(x - self.goal[0], y - self.goal[1]) <= self.capture_radius
         uw = np.zeros((len(p), 2))
         for k in np.flatnonzero(~arrived).tolist():
             uw[k] = self.field.velocity(np.array([x[k], y[k]]))
-        speed = np.hypot(uw[:, 0], uw[:, 1])
+        speed = fm.hypot(uw[:, 0], uw[:, 1])
         stagnant = ~arrived & (speed < self.stagnation_speed)
         v, omega = track_arrays(uw[:, 0], uw[:, 1], speed, theta, self.heading_gain, self.max_turn_rate,
                                 self.max_speed)
@@ -122,9 +128,9 @@ def track_arrays(u: np.ndarray, w: np.ndarray, speed: np.ndarray, theta: np.ndar
                  max_turn_rate: float, max_speed: float) -> tuple[np.ndarray, np.ndarray]:
     """:func:`track` element-wise on arrays of field samples (or on floats, which :func:`track`
     passes): (v, omega)."""
-    error = wrap(np.arctan2(w, u) - theta)
+    error = wrap(fm.arctan2(w, u) - theta)
     omega = np.clip(heading_gain * error, -max_turn_rate, max_turn_rate)
-    return np.minimum(speed, max_speed) * np.maximum(np.cos(error), 0.0), omega
+    return np.minimum(speed, max_speed) * np.maximum(fm.cos(error), 0.0), omega
 
 
 class StreamlineEnd(enum.StrEnum):
@@ -169,14 +175,14 @@ def trace_streamline(field: PanelField, start: np.ndarray, goal: np.ndarray, cap
 
     def direction(p: np.ndarray) -> np.ndarray | None:
         vel = field.velocity(p)
-        speed = np.hypot(*vel)
+        speed = fm.hypot(*vel)
         return None if speed < stagnation_speed else vel / speed
 
     points = [np.asarray(start, dtype=float)[:2]]
     end = StreamlineEnd.LENGTH
     for _ in range(int(max_length / step)):
         p = points[-1]
-        if np.hypot(*(p - goal)) <= capture_radius:
+        if fm.hypot(*(p - goal)) <= capture_radius:
             end = StreamlineEnd.GOAL
             break
         if bounds is not None and (np.any(p < bounds[0]) or np.any(p > bounds[1])):
@@ -193,11 +199,11 @@ def trace_streamline(field: PanelField, start: np.ndarray, goal: np.ndarray, cap
             end = StreamlineEnd.STAGNATION
             break
         nxt = p + step / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
-        if stop_on_reversal and len(points) > 1 and np.dot(nxt - p, p - points[-2]) < 0.0:
+        if stop_on_reversal and len(points) > 1 and _dot2(nxt - p, p - points[-2]) < 0.0:
             end = StreamlineEnd.STAGNATION
             break
         points.append(nxt)
     else:  # the last step may have entered the capture radius
-        if np.hypot(*(points[-1] - goal)) <= capture_radius:
+        if fm.hypot(*(points[-1] - goal)) <= capture_radius:
             end = StreamlineEnd.GOAL
     return Streamline(np.array(points), end)

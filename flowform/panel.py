@@ -12,11 +12,14 @@ system (Eq. 7-10)
 
     sum_j [q_j(c_i) . n_i] gamma_j = -(V_inf + V_source + V_sink)(c_i) . n_i
 
-solved once for all obstacles together.  For a flat plate this element gives the exact total
-circulation ``pi c U sin(a)`` for any number of panels.
+solved once for all obstacles together (flowform.linalg's LU: the same bits on every CPU).
+For a flat plate this element gives the exact total circulation ``pi c U sin(a)`` for any
+number of panels.
 
 Velocity evaluation uses the complex form ``u - i v = (i / 2 pi) sum_j gamma_j / (z - z_j)``
-in blocks of points, so memory stays bounded for any number of points.  A vortex, source or
+in compiled loops (panel_kernels.py) that sum each point's terms in a fixed order (no BLAS:
+its sums depend on the CPU), in blocks of points, so memory stays bounded for any number of
+points.  A vortex, source or
 sink evaluated exactly at its own position contributes zero instead of infinity; near them the
 field is unbounded, and the navigation layer bounds what it takes from it.
 """
@@ -26,12 +29,12 @@ from __future__ import annotations
 import copy
 import functools
 from collections.abc import Sequence
+from types import ModuleType
 
 import numpy as np
-import scipy.linalg
 
-#: Point-singularity pairs per block in the direct sum (fits in cache; tuned on 2 cores).
-BLOCK_PAIRS = 1 << 16
+from flowform import fpmath, linalg
+
 #: Terms of the far-field (Laurent) expansion of one boundary's vortices.  Used only at
 #: distances over 2x the boundary's radius, where the truncation error is below 2^-48.
 EXPANSION_TERMS = 48
@@ -41,56 +44,84 @@ DIRECT_PAIRS = 1 << 14
 Point = tuple[float, float]
 
 
-#: Up to this many panels the condition number is the exact 2-norm one (an SVD: about 10 ms
-#: here); above, LAPACK's 1-norm estimate.
-EXACT_CONDITION_PANELS = 256
+#: Up to this many panels the condition number is the exact 1-norm one (from the inverse);
+#: above, Higham's estimate of it (flowform.linalg.condition_1).
+EXACT_CONDITION_PANELS = linalg.EXACT_CONDITION_ORDER
 
 
-def _to_complex(points: np.ndarray) -> np.ndarray:
-    pts = np.asarray(points, dtype=float)
-    return pts[..., 0] + 1j * pts[..., 1]
+def _coordinates(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(M,) contiguous x and y of (M, 2) points (a (2,) point gives M = 1)."""
+    pts = np.asarray(points, dtype=float).reshape(-1, 2)
+    return np.ascontiguousarray(pts[:, 0]), np.ascontiguousarray(pts[:, 1])
 
 
-def _direct_sum(z: np.ndarray, zs: np.ndarray, weights: np.ndarray) -> np.ndarray:
-    """sum_k weights_k / (z - zs_k) for every z, in blocks; a term at its own pole is 0."""
-    out = np.zeros(len(z), dtype=complex)
-    if len(zs) == 0:
-        return out
-    x_s, y_s = zs.real, zs.imag
-    block = max(1, BLOCK_PAIRS // len(zs))
-    for lo in range(0, len(z), block):
-        zb = z[lo : lo + block]
-        dx = zb.real[:, None] - x_s
-        dy = zb.imag[:, None] - y_s
-        r2 = dx * dx + dy * dy
-        with np.errstate(divide="ignore"):
-            inv = np.reciprocal(r2)
-        inv[r2 == 0.0] = 0.0
-        # 1 / (dx + i dy) = (dx - i dy) / r2
-        out[lo : lo + block] = (dx * inv) @ weights - 1j * ((dy * inv) @ weights)
-    return out
+class _Poles:
+    """Poles z_k = x_k + i y_k with complex weights c_k = wr_k + i wi_k, as contiguous real
+    arrays (what the compiled sums take)."""
+
+    def __init__(self, x: np.ndarray, y: np.ndarray, wr: np.ndarray, wi: np.ndarray) -> None:
+        self.x, self.y = np.ascontiguousarray(x, dtype=float), np.ascontiguousarray(y, dtype=float)
+        self.wr, self.wi = np.ascontiguousarray(wr, dtype=float), np.ascontiguousarray(wi, dtype=float)
+
+    def __len__(self) -> int:
+        return len(self.x)
+
+    def part(self, s: slice) -> _Poles:
+        return _Poles(self.x[s], self.y[s], self.wr[s], self.wi[s])
+
+    def join(self, other: _Poles) -> _Poles:
+        return _Poles(*(np.concatenate([a, b]) for a, b in zip(self.arrays(), other.arrays(), strict=True)))
+
+    def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        return self.x, self.y, self.wr, self.wi
+
+
+_compiled: ModuleType | None = None
+
+
+def _kernels() -> ModuleType:
+    """The compiled sums (panel_kernels), loaded on the first evaluation: importing this module
+    loads no numba."""
+    global _compiled
+    if _compiled is None:
+        from flowform import panel_kernels
+
+        _compiled = panel_kernels
+    return _compiled
+
+
+def _direct_sum(x: np.ndarray, y: np.ndarray, poles: _Poles) -> tuple[np.ndarray, np.ndarray]:
+    """(re, im) of sum_k c_k / (z - z_k) for every z = x + i y, a term at its own pole 0: each
+    point's sum over the poles in their order (panel_kernels.pole_sum)."""
+    if not len(poles) or not len(x):
+        return np.zeros(len(x)), np.zeros(len(x))
+    return _kernels().pole_sum(x, y, *poles.arrays())
 
 
 class _FarField:
     """Laurent expansion of one group of poles about its centre:
 
     sum_k w_k / (z - z_k) = sum_m a_m / (z - c)^(m+1),  a_m = sum_k w_k (z_k - c)^m,
-    valid for |z - c| > max_k |z_k - c| =: r; we use it only for |z - c| > 2 r.
+    valid for |z - c| > max_k |z_k - c| =: r; we use it only for |z - c| > 2 r.  c is the
+    mean of the poles; (z_k - c)^m by repeated complex multiplication, the a_m summed over k
+    in pole order (panel_kernels.moments).
     """
 
-    def __init__(self, zs: np.ndarray, weights: np.ndarray) -> None:
-        self.center = zs.mean()
-        offsets = zs - self.center
-        self.radius = float(np.max(np.abs(offsets)))
-        powers = offsets[None, :] ** np.arange(EXPANSION_TERMS)[:, None]
-        self.moments = powers @ weights
+    def __init__(self, poles: _Poles) -> None:
+        self.cx, self.cy = float(np.mean(poles.x)), float(np.mean(poles.y))
+        ox, oy = poles.x - self.cx, poles.y - self.cy
+        self.radius = float(np.sqrt(np.max(ox * ox + oy * oy)))
+        self.moments = _kernels().moments(ox, oy, poles.wr, poles.wi, EXPANSION_TERMS)
 
-    def evaluate(self, z: np.ndarray) -> np.ndarray:
-        inv = 1.0 / (z - self.center)
-        acc = np.full(len(z), self.moments[-1])
-        for a_m in self.moments[-2::-1]:
-            acc = acc * inv + a_m
-        return acc * inv
+    def is_far(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """|z - c| > 2 r."""
+        dx, dy = x - self.cx, y - self.cy
+        return np.sqrt(dx * dx + dy * dy) > 2.0 * self.radius
+
+    def evaluate(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(re, im) of the expansion at z = x + i y (panel_kernels.laurent: Horner's rule in
+        1 / (z - c))."""
+        return _kernels().laurent(x, y, self.cx, self.cy, *self.moments)
 
 
 class PanelField:
@@ -112,10 +143,11 @@ class PanelField:
         vortex_points, collocation_points, normals: (N, 2) arrays in the same order.
         panel_slices: one slice per boundary into the (N,) arrays.
         boundaries: the node arrays as given.
-        condition_number: condition number of the influence matrix, computed on first use:
-            the exact 2-norm one (an SVD) up to EXACT_CONDITION_PANELS panels, above that
-            :meth:`condition_estimate` (an SVD of N x N costs about 10 N^3 flops and is not
-            interruptible; the estimate is within a factor N of the 2-norm value).
+        condition_number: the 1-norm condition number ||A||_1 ||A^-1||_1 of the influence
+            matrix A, computed on first use from the LU factors of the solve
+            (:meth:`condition_estimate`): exact up to EXACT_CONDITION_PANELS panels, above that
+            Higham's estimate (a lower bound, in practice exact or within a factor 3).  In the
+            1-norm, not the 2-norm: kappa_1 / N <= kappa_2 <= N kappa_1.
 
     Every element is a pole of the complex velocity ``w = u - i v``:
 
@@ -148,7 +180,7 @@ class PanelField:
         a = np.concatenate(starts) if starts else np.zeros((0, 2))
         b = np.concatenate(ends) if ends else np.zeros((0, 2))
         tangent = b - a
-        length = np.hypot(tangent[:, 0], tangent[:, 1])
+        length = fpmath.hypot(tangent[:, 0], tangent[:, 1])
         if np.any(length == 0.0):
             raise ValueError("a boundary has a zero-length panel (repeated node)")
 
@@ -161,37 +193,42 @@ class PanelField:
         self.normals = np.column_stack([tangent[:, 1], -tangent[:, 0]]) / length[:, None]
         self.panel_lengths = length
 
-        # Background poles (sources and sinks) and the vortex poles.
+        # Background poles (sources and sinks, real weights); the vortices' come with the solve.
         self._w_inf = complex(self.free_stream[0], -self.free_stream[1])
-        self._z_bg = np.array([_to_complex(p) for p, _ in self.sources + self.sinks], dtype=complex)
-        self._c_bg = np.array(
-            [s / (2.0 * np.pi) for _, s in self.sources] + [-s / (2.0 * np.pi) for _, s in self.sinks],
-            dtype=complex,
-        )
-        self._z_vortex = _to_complex(self.vortex_points)
+        background = self.sources + self.sinks
+        self._bg = _Poles([p[0] for p, _ in background], [p[1] for p, _ in background],
+                          [s / (2.0 * np.pi) for _, s in self.sources] + [-s / (2.0 * np.pi) for _, s in self.sinks],
+                          np.zeros(len(background)))
 
         self.influence_matrix = _normal_influence(self.collocation_points, self.normals, self.vortex_points) \
             if influence is None else influence
         self.boundaries = [np.asarray(nodes, dtype=float) for nodes in boundaries]
-        self._lu: tuple | None = None  # LU factors of the influence matrix, made when moved() needs them
+        self._lu: tuple | None = None  # LU factors of the influence matrix, kept from the solve
         self._solve(body_velocities)
 
     def _solve(self, body_velocities: Sequence[Point] | None, lu: tuple | None = None) -> None:
         """Vortex strengths from the boundary condition (with ``lu``, the LU factors of an
-        unchanged influence matrix), and the poles the field sums."""
-        rhs = -np.einsum("ik,ik->i", self.background_velocity(self.collocation_points), self.normals)
+        unchanged influence matrix; else the matrix is factorised and its factors kept, for
+        :meth:`moved` and the condition number), and the poles the field sums.
+
+        Raises:
+            numpy.linalg.LinAlgError: the influence matrix is singular (flowform.linalg)."""
+        background = self.background_velocity(self.collocation_points)
+        rhs = -(background[:, 0] * self.normals[:, 0] + background[:, 1] * self.normals[:, 1])
         if body_velocities is not None:  # moving bodies: (V - V_b) . n = 0
             for s, (u, v) in zip(self.panel_slices, body_velocities, strict=True):
                 rhs[s] += u * self.normals[s, 0] + v * self.normals[s, 1]
         if not len(rhs):
             self.strengths = np.zeros(0)
-        elif lu is not None:
-            self.strengths = scipy.linalg.lu_solve(lu, rhs)
         else:
-            self.strengths = np.linalg.solve(self.influence_matrix, rhs)
-        self._c_vortex = self.strengths * (0.5j / np.pi)
-        self._z_all = np.concatenate([self._z_bg, self._z_vortex])
-        self._c_all = np.concatenate([self._c_bg, self._c_vortex])
+            if lu is None:
+                lu = linalg.lu_factor(self.influence_matrix)
+            self._lu = lu
+            self.strengths = linalg.lu_solve(lu, rhs)
+        # c_k = i gamma_k / (2 pi): real part 0
+        self._vortex = _Poles(self.vortex_points[:, 0], self.vortex_points[:, 1], np.zeros(len(self.strengths)),
+                              self.strengths * (0.5 / np.pi))
+        self._all = self._bg.join(self._vortex)
         self._far_fields: list[_FarField] | None = None
         self._condition_number: float | None = None
 
@@ -211,7 +248,6 @@ class PanelField:
         out = copy.copy(self)
         out.vortex_points = self.vortex_points + shift
         out.collocation_points = self.collocation_points + shift
-        out._z_vortex = _to_complex(out.vortex_points)
         out.boundaries = [nodes + o for nodes, o in zip(self.boundaries, body_shift, strict=True)]
         if np.any(body_shift != body_shift[:1]):
             out.influence_matrix = _normal_influence(out.collocation_points, self.normals, out.vortex_points)
@@ -219,7 +255,7 @@ class PanelField:
             out._solve(body_velocities)
         else:
             if self._lu is None:
-                self._lu = scipy.linalg.lu_factor(self.influence_matrix)
+                self._lu = linalg.lu_factor(self.influence_matrix)
             out._lu = self._lu
             out._solve(body_velocities, self._lu)
         return out
@@ -233,7 +269,7 @@ class PanelField:
     def _far(self) -> list[_FarField]:
         """Each boundary's far-field expansion, built on the first evaluation at many points."""
         if self._far_fields is None:
-            self._far_fields = [_FarField(self._z_vortex[s], self._c_vortex[s]) for s in self.panel_slices]
+            self._far_fields = [_FarField(self._vortex.part(s)) for s in self.panel_slices]
         return self._far_fields
 
     @property
@@ -242,27 +278,19 @@ class PanelField:
 
     @property
     def condition_number(self) -> float:
+        """:meth:`condition_estimate`, computed once."""
         if self._condition_number is None:
-            if not self.n_panels:
-                self._condition_number = 1.0
-            elif self.n_panels <= EXACT_CONDITION_PANELS:
-                self._condition_number = float(np.linalg.cond(self.influence_matrix))
-            else:
-                self._condition_number = self.condition_estimate()
+            self._condition_number = self.condition_estimate()
         return self._condition_number
 
     def condition_estimate(self) -> float:
-        """LAPACK's estimate of the 1-norm condition number ||A||_1 ||A^-1||_1 from an LU
-        factorisation (dgetrf + dgecon: O(N^3 / 3), a third of one solve's work and far less
-        than an SVD); infinity for a singular matrix.  kappa_1 / N <= kappa_2 <= N kappa_1."""
-        a = self.influence_matrix
-        if not len(a):
-            return 1.0
-        lu, _, info = scipy.linalg.lapack.dgetrf(a)
-        if info > 0 or not np.all(np.isfinite(lu)):
-            return float("inf")
-        rcond, info = scipy.linalg.lapack.dgecon(lu, float(np.abs(a).sum(axis=0).max()), norm="1")
-        return 1.0 / rcond if info == 0 and rcond > 0 else float("inf")
+        """The 1-norm condition number ||A||_1 ||A^-1||_1 of the influence matrix A from the LU
+        factors of the solve (flowform.linalg.condition_1): exact up to EXACT_CONDITION_PANELS
+        panels (A^-1 by N solves), above that Higham's estimate of ||A^-1||_1 (LAPACK dgecon's
+        algorithm: O(N^2), a lower bound, in practice exact or within a factor 3); 1.0 for no
+        panels, infinity for a singular matrix.  limits.MAX_CONDITION bounds this 1-norm value
+        (kappa_1 / N <= kappa_2 <= N kappa_1)."""
+        return linalg.condition_1(self.influence_matrix, self._lu)
 
     def circulations(self) -> np.ndarray:
         """Total clockwise circulation of each boundary (sum of its gamma_j)."""
@@ -270,23 +298,30 @@ class PanelField:
 
     def background_velocity(self, points: np.ndarray) -> np.ndarray:
         """Free stream + sources + sinks at (M, 2) points (Eq. 2-3), without the vortices."""
-        z = np.atleast_1d(_to_complex(points))
-        return _from_w(self._w_inf + _direct_sum(z, self._z_bg, self._c_bg))
+        x, y = _coordinates(points)
+        re, im = _direct_sum(x, y, self._bg)
+        return _from_w(self._w_inf.real + re, self._w_inf.imag + im)
 
     def velocity(self, points: np.ndarray) -> np.ndarray:
         """Field velocity (Eq. 11) at (M, 2) points -> (M, 2); a (2,) point gives (2,)."""
         pts = np.asarray(points, dtype=float)
-        z = np.atleast_1d(_to_complex(pts))
-        if len(z) * len(self._z_all) <= DIRECT_PAIRS:
-            w = self._w_inf + _direct_sum(z, self._z_all, self._c_all)
+        x, y = _coordinates(pts)
+        if len(x) * len(self._all) <= DIRECT_PAIRS:
+            re, im = _direct_sum(x, y, self._all)
+            re, im = self._w_inf.real + re, self._w_inf.imag + im
         else:
-            w = self._w_inf + _direct_sum(z, self._z_bg, self._c_bg)
+            re, im = _direct_sum(x, y, self._bg)
+            re, im = self._w_inf.real + re, self._w_inf.imag + im
             for s, far in zip(self.panel_slices, self._far, strict=True):
-                is_far = np.abs(z - far.center) > 2.0 * far.radius
-                w[is_far] += far.evaluate(z[is_far])
+                is_far = far.is_far(x, y)
                 near = ~is_far
-                w[near] += _direct_sum(z[near], self._z_vortex[s], self._c_vortex[s])
-        vel = _from_w(w)
+                dr, di = far.evaluate(x[is_far], y[is_far])
+                re[is_far] += dr
+                im[is_far] += di
+                dr, di = _direct_sum(x[near], y[near], self._vortex.part(s))
+                re[near] += dr
+                im[near] += di
+        vel = _from_w(re, im)
         return vel[0] if pts.ndim == 1 else vel
 
 
@@ -306,14 +341,14 @@ def _normal_influence(collocation: np.ndarray, normals: np.ndarray, vortices: np
     return dy
 
 
-def _from_w(w: np.ndarray) -> np.ndarray:
-    """(u, v) from the complex velocity w = u - i v."""
-    return np.column_stack([w.real, -w.imag])
+def _from_w(re: np.ndarray, im: np.ndarray) -> np.ndarray:
+    """(u, v) from the complex velocity w = u - i v = re + i im."""
+    return np.column_stack([re, -im])
 
 
 def circle_nodes(center: Point, radius: float, n_panels: int) -> np.ndarray:
     """(N+1, 2) counter-clockwise nodes of a circle cut into N equal panels, closed."""
     angles = np.linspace(0.0, 2.0 * np.pi, n_panels + 1)
-    nodes = np.asarray(center, dtype=float) + radius * np.column_stack([np.cos(angles), np.sin(angles)])
+    nodes = np.asarray(center, dtype=float) + radius * np.column_stack([fpmath.cos(angles), fpmath.sin(angles)])
     nodes[-1] = nodes[0]
     return nodes

@@ -44,6 +44,7 @@ from typing import Any
 
 import numpy as np
 
+from flowform import fpmath as fm
 from flowform.agents import NavigationPlan
 from flowform.navigation import Streamline, StreamlineEnd, build_field, trace_streamline
 from flowform.panel import PanelField
@@ -108,7 +109,7 @@ def map_bounds(scenario: Scenario, field: PanelField) -> tuple[np.ndarray, np.nd
     points = [lead["start"][:2], lead["goal"], flow["source"]["position"], flow["sink"]["position"]]
     nodes = np.vstack([np.array(points, dtype=float), field.vortex_points.reshape(-1, 2)])
     lo, hi = nodes.min(axis=0), nodes.max(axis=0)
-    pad = max(float(np.hypot(*(hi - lo))), 10.0)
+    pad = max(float(fm.hypot(*(hi - lo))), 10.0)
     return lo - pad, hi + pad
 
 
@@ -120,7 +121,7 @@ def preflight(scenario: Scenario, field: PanelField | None = None) -> Preflight:
     line = trace_streamline(field, start, goal, lead["capture_radius"],
                             stagnation_speed=max(lead["stagnation_speed"], TRACE_STAGNATION_SPEED),
                             bounds=map_bounds(scenario, field), stop_on_reversal=True)
-    closest = float(np.min(np.hypot(*(line.points - goal).T)))
+    closest = float(np.min(fm.hypot(*(line.points - goal).T)))
     time_needed = _time_along(field, line.points, lead["max_speed"]) if line.end == StreamlineEnd.GOAL else None
     cause, message = _diagnose(scenario, line, closest, time_needed)
     return Preflight(cause, message, line, closest, time_needed, field)
@@ -134,7 +135,7 @@ def require_reachable(scenario: Scenario) -> Preflight:
         start, goal = np.array(lead["start"][:2], dtype=float), np.array(lead["goal"], dtype=float)
         return Preflight(NOT_CHECKED, f"{scenario.origin}: leader.planner: {lead['planner']}: the pre-flight check "
                          "traces the panel leader's streamline only; this run is not checked",
-                         Streamline(start[None], StreamlineEnd.LENGTH), float(np.hypot(*(goal - start))), None, None)
+                         Streamline(start[None], StreamlineEnd.LENGTH), float(fm.hypot(*(goal - start))), None, None)
     check = preflight(scenario)
     if check.refused:
         raise PreflightError(check.message)
@@ -143,7 +144,7 @@ def require_reachable(scenario: Scenario) -> Preflight:
 
 def _time_along(field: PanelField, points: np.ndarray, max_speed: float) -> float:
     """T = integral ds / min(|V|, max_speed) over the polyline (trapezoidal rule)."""
-    pace = 1.0 / np.minimum(np.hypot(*field.velocity(points).T), max_speed)
+    pace = 1.0 / np.minimum(fm.hypot(*field.velocity(points).T), max_speed)
     steps = np.linalg.norm(np.diff(points, axis=0), axis=1)
     return float(np.sum(steps * 0.5 * (pace[1:] + pace[:-1])))
 
@@ -153,7 +154,7 @@ def _diagnose(scenario: Scenario, line: Streamline, closest: float,
     origin, lead, flow = scenario.origin, scenario.leader, scenario.flow
     goal = np.array(lead["goal"], dtype=float)
     sink = np.array(flow["sink"]["position"], dtype=float)
-    speed = float(np.hypot(*flow["free_stream"]))
+    speed = float(fm.hypot(*flow["free_stream"]))
     strength = flow["sink"]["strength"]
     last = line.points[-1]
     length = line.length
@@ -166,9 +167,9 @@ def _diagnose(scenario: Scenario, line: Streamline, closest: float,
                           f"leader's speed along it, min(|V|, max_speed), that takes about {time_needed:.0f} s, more "
                           f"than duration = {duration:g} s: raise duration to > {math.ceil(time_needed * 1.1)} "
                           "or leader.max_speed")
-    gap = float(np.hypot(*(last - goal)))
-    sink_at_goal = np.hypot(*(sink - goal)) <= lead["capture_radius"]
-    if line.end == StreamlineEnd.STAGNATION and np.hypot(*(last - sink)) < 1.0 and not sink_at_goal:
+    gap = float(fm.hypot(*(last - goal)))
+    sink_at_goal = fm.hypot(*(sink - goal)) <= lead["capture_radius"]
+    if line.end == StreamlineEnd.STAGNATION and fm.hypot(*(last - sink)) < 1.0 and not sink_at_goal:
         return SINK, (f"{origin}: flow.sink.position: the streamline ends in the sink at ({sink[0]:g}, {sink[1]:g}), "
                       f"{gap:.1f} m from the goal: put the sink at the goal "
                       f"(flow.sink.position: [{goal[0]:g}, {goal[1]:g}])")
@@ -194,14 +195,15 @@ def _diagnose(scenario: Scenario, line: Streamline, closest: float,
 def catching_strength(stream: np.ndarray, sink: np.ndarray, point: np.ndarray) -> float:
     """The sink strength above which the fluid at ``point`` ends in the sink, for a sink in a
     uniform ``stream`` alone: 2 pi U r sin(theta) / theta (module docstring)."""
-    speed = float(np.hypot(*stream))
+    speed = float(fm.hypot(*stream))
     rel = np.asarray(point, dtype=float) - sink
-    r = float(np.hypot(*rel))
+    r = float(fm.hypot(*rel))
     if speed == 0.0 or r == 0.0:
         return 0.0
     # from the downstream axis; atan2 keeps theta near pi exact, where acos(cos) would not
-    theta = math.atan2(abs(float(rel[0] * stream[1] - rel[1] * stream[0])), float(rel @ stream))
-    return 2.0 * math.pi * speed * r * (math.sin(theta) / theta if theta > 0.0 else 1.0)
+    cross, along = float(rel[0] * stream[1] - rel[1] * stream[0]), float(rel[0] * stream[0] + rel[1] * stream[1])
+    theta = fm.arctan2(abs(cross), along)
+    return 2.0 * math.pi * speed * r * (fm.sin(theta) / theta if theta > 0.0 else 1.0)
 
 
 def _fixes(scenario: Scenario, where: np.ndarray) -> str:
@@ -210,15 +212,16 @@ def _fixes(scenario: Scenario, where: np.ndarray) -> str:
     start, goal = np.array(lead["start"][:2], dtype=float), np.array(lead["goal"], dtype=float)
     stream = np.array(flow["free_stream"], dtype=float)
     sink = np.array(flow["sink"]["position"], dtype=float)
-    speed = float(np.hypot(*stream))
+    speed = float(fm.hypot(*stream))
     towards = goal - start
-    angle = abs(math.remainder(math.atan2(stream[1], stream[0]) - math.atan2(towards[1], towards[0]), math.tau))
+    angle = abs(math.remainder(fm.arctan2(stream[1], stream[0]) - fm.arctan2(towards[1], towards[0]), math.tau))
     fixes = []
     if speed == 0.0 or angle > AIMED:
         fixes.append(f"aim the free stream at the goal (flow.free_stream: {{speed: {speed or 1.0:.3g}, toward: goal}})")
-    if float((np.array(flow["source"]["position"]) - start) @ towards) > 0.0 and flow["source"]["strength"] > 0.0:
+    behind = np.array(flow["source"]["position"], dtype=float) - start
+    if float(behind[0] * towards[0] + behind[1] * towards[1]) > 0.0 and flow["source"]["strength"] > 0.0:
         fixes.append("move flow.source.position behind the start")  # it pushes the leader back
-    if np.hypot(*(sink - goal)) > lead["capture_radius"]:
+    if fm.hypot(*(sink - goal)) > lead["capture_radius"]:
         fixes.append(f"put the sink at the goal (flow.sink.position: [{goal[0]:g}, {goal[1]:g}])")
     else:
         needed = catching_strength(stream, sink, where)

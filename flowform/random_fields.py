@@ -26,6 +26,7 @@ from typing import Any
 
 import numpy as np
 
+from flowform import fpmath as fm
 from flowform.randomness import make_rng
 from flowform.scenario import ScenarioError, scenario_from_dict
 
@@ -57,7 +58,7 @@ def star_polygon(rng: np.random.Generator, center: np.ndarray, size: float,
     k = int(rng.integers(n_points[0], n_points[1] + 1))
     angles = np.sort(rng.uniform(0.0, 2.0 * np.pi, k))
     radii = size * rng.uniform(0.6, 1.3, k)
-    return np.asarray(center, dtype=float) + radii[:, None] * np.column_stack([np.cos(angles), np.sin(angles)])
+    return np.asarray(center, dtype=float) + radii[:, None] * np.column_stack([fm.cos(angles), fm.sin(angles)])
 
 
 def random_field(seed: int, n_obstacles: tuple[int, int] = (1, 4), model: str = "circle", *,
@@ -71,14 +72,14 @@ def random_field(seed: int, n_obstacles: tuple[int, int] = (1, 4), model: str = 
     rng = make_rng(seed, "random-field")
     for _ in range(MAX_DRAWS):
         heading = float(rng.uniform(-np.pi, np.pi))
-        along = np.array([np.cos(heading), np.sin(heading)])
+        along = np.array([fm.cos(heading), fm.sin(heading)])
         normal = np.array([-along[1], along[0]])
         goal = length * along
         middle = rng.uniform(0.35, 0.65) * goal + rng.uniform(-3.0, 3.0) * normal
         obstacles = []
         for j in range(int(rng.integers(n_obstacles[0], n_obstacles[1] + 1))):
             rho, bearing = rng.uniform(0.0, spread), rng.uniform(-np.pi, np.pi)
-            center = middle + rho * np.array([np.cos(bearing), np.sin(bearing)])
+            center = middle + rho * np.array([fm.cos(bearing), fm.sin(bearing)])
             points = star_polygon(rng, center, float(rng.uniform(*size)))
             obstacles.append({"name": f"rock{j + 1}", "points": np.round(points, 3).tolist()})
         raw = _scenario(seed, heading, goal, speed, duration, obstacles, model)
@@ -93,9 +94,9 @@ def random_field(seed: int, n_obstacles: tuple[int, int] = (1, 4), model: str = 
 def _scenario(seed: int, heading: float, goal: np.ndarray, speed: float, duration: float,
               obstacles: list[dict[str, Any]], model: str) -> dict[str, Any]:
     team = copy.deepcopy(PAPER_TEAM)
-    along = np.array([np.cos(heading), np.sin(heading)])
+    along = np.array([fm.cos(heading), fm.sin(heading)])
     turn = heading - TEAM_HEADING
-    c, s = math.cos(turn), math.sin(turn)
+    c, s = fm.cos(turn), fm.sin(turn)
     for f in team["formation"]["followers"]:
         x, y = f["start_offset"]
         f["start_offset"] = [c * x - s * y, s * x + c * y]

@@ -118,6 +118,7 @@ from functools import lru_cache
 
 import numpy as np
 
+from flowform import fpmath as fm
 from flowform.geometry import outline_edges
 
 #: Feasibility tolerance of the QP's candidates (rows are unit-scale: |n| = 1).
@@ -166,7 +167,7 @@ class SafetyParams:
     @property
     def offset(self) -> float:
         """|q| = |p_l - p|, m."""
-        return math.hypot(self.lookahead, self.lateral)
+        return fm.hypot(self.lookahead, self.lateral)
 
     @property
     def keep_out(self) -> float:
@@ -176,12 +177,12 @@ class SafetyParams:
     @property
     def discretisation_margin(self) -> float:
         """eps = |q| tc omega_max^2 / 2, m/s: bounds the Euler step's turning term."""
-        return 0.5 * self.offset * self.tc * self.max_turn_rate ** 2
+        return 0.5 * self.offset * self.tc * self.max_turn_rate * self.max_turn_rate
 
     @property
     def turn_weight(self) -> float:
         """w of the cost (v - v_nom)^2 + w (omega - omega_nom)^2."""
-        return self.lookahead ** 2 if self.weight is None else self.weight
+        return self.lookahead * self.lookahead if self.weight is None else self.weight
 
 
 @dataclass(frozen=True, slots=True)
@@ -210,12 +211,12 @@ def barrier_rows(points: np.ndarray, point_velocities: np.ndarray | None,
     o = np.asarray(points, dtype=float).reshape(-1, 2)
     look, lateral = params.lookahead, params.lateral
     rx, ry = look - o[:, 0], lateral - o[:, 1]
-    dist = np.hypot(rx, ry)
+    dist = fm.hypot(rx, ry)
     # o_k exactly at p_l has no gradient there; push along the direction from o_k to the centre.
     if np.any(dist < 1e-12):
         at_pl = dist < 1e-12
         rx, ry = np.where(at_pl, -o[:, 0], rx), np.where(at_pl, -o[:, 1], ry)
-    norm = np.maximum(np.hypot(rx, ry), 1e-300)
+    norm = np.maximum(fm.hypot(rx, ry), 1e-300)
     nx, ny = rx / norm, ry / norm
     h = dist - params.keep_out
     b = params.discretisation_margin - params.gamma * h
@@ -243,7 +244,7 @@ def safe_command(v_nom: float, omega_nom: float, points: np.ndarray, point_veloc
     if pts.shape[0] == 0:
         return SafetyResult(v0, w0, False, math.inf, False)
     a, b, _ = barrier_rows(pts, point_velocities, params)
-    min_distance = float(np.sqrt(np.min(pts[:, 0] ** 2 + pts[:, 1] ** 2))) - params.radius
+    min_distance = float(np.sqrt(np.min(pts[:, 0] * pts[:, 0] + pts[:, 1] * pts[:, 1]))) - params.radius
     if np.all(a[:, 0] * v0 + a[:, 1] * w0 >= b):
         return SafetyResult(v0, w0, False, min_distance, False)
     solution = solve_qp(v0, w0, a, b, v_max, w_max, params.turn_weight)
@@ -270,18 +271,20 @@ def solve_qp(v0: float, w0: float, a: np.ndarray, b: np.ndarray, v_max: float, w
     g[k:] = ((1.0, 0.0), (-1.0, 0.0), (0.0, 1.0), (0.0, -1.0))
     c = np.concatenate([b, (-v_max, -v_max, -s * w_max, -s * w_max)])
     y0 = np.array([v0, s * w0])
-    gg = np.einsum("ij,ij->i", g, g)  # > 0: n_kx = 0 leaves l n_ky = +-l != 0
-    proj = y0 + ((c - g @ y0) / gg)[:, None] * g
+    # dot products written out (no BLAS: its kernels round differently on different CPUs)
+    gg = g[:, 0] * g[:, 0] + g[:, 1] * g[:, 1]  # > 0: n_kx = 0 leaves l n_ky = +-l != 0
+    proj = y0 + ((c - (g[:, 0] * y0[0] + g[:, 1] * y0[1])) / gg)[:, None] * g
     i, j = _pairs(k + 4)
     det = g[i, 0] * g[j, 1] - g[i, 1] * g[j, 0]
     ok = np.abs(det) > 1e-12 * np.sqrt(gg[i] * gg[j])
     i, j, det = i[ok], j[ok], det[ok]
     verts = np.stack([(c[i] * g[j, 1] - g[i, 1] * c[j]) / det, (g[i, 0] * c[j] - c[i] * g[j, 0]) / det], axis=1)
     cand = np.concatenate([y0[None], proj, verts])
-    feasible = np.all(cand @ g.T >= c - _FEASIBILITY_TOL, axis=1)
+    feasible = np.all(cand[:, :1] * g[:, 0] + cand[:, 1:] * g[:, 1] >= c - _FEASIBILITY_TOL, axis=1)
     if not np.any(feasible):
         return None
-    cost = np.where(feasible, np.sum((cand - y0) ** 2, axis=1), np.inf)
+    gap = cand - y0
+    cost = np.where(feasible, gap[:, 0] * gap[:, 0] + gap[:, 1] * gap[:, 1], np.inf)
     best = cand[int(np.argmin(cost))]
     # The tolerance may leave a candidate a hair outside the box; the box is a hard limit.
     return min(max(float(best[0]), -v_max), v_max), min(max(float(best[1]) / s, -w_max), w_max)
@@ -333,17 +336,17 @@ def measure_obstacles(pose: np.ndarray, outlines: Sequence[np.ndarray], sensing_
         their velocities (K, 2) in the body frame (None without ``velocities``).
     """
     x, y, theta = (float(q) for q in pose)
-    cos_t, sin_t = math.cos(theta), math.sin(theta)
+    cos_t, sin_t = fm.cos(theta), fm.sin(theta)
     if len(outlines) == 0:
         return np.empty((0, 2)), (None if velocities is None else np.empty((0, 2)))
     starts, ends, ids = _edges(outlines, closed)
     qx, qy = (float(lookahead), 0.0) if np.ndim(lookahead) == 0 else (float(q) for q in lookahead)
     ref = np.array([x + cos_t * qx - sin_t * qy, y + sin_t * qx + cos_t * qy])
     d = ends - starts
-    len2 = np.maximum(np.einsum("ij,ij->i", d, d), 1e-300)
-    t = np.clip(np.einsum("ij,ij->i", ref - starts, d) / len2, 0.0, 1.0)
+    len2 = np.maximum(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1], 1e-300)
+    t = np.clip(((ref[0] - starts[:, 0]) * d[:, 0] + (ref[1] - starts[:, 1]) * d[:, 1]) / len2, 0.0, 1.0)
     nearest = starts + t[:, None] * d
-    dist = np.hypot(nearest[:, 0] - ref[0], nearest[:, 1] - ref[1])
+    dist = fm.hypot(nearest[:, 0] - ref[0], nearest[:, 1] - ref[1])
     if per_edge:
         keep = np.flatnonzero(dist <= sensing_range)
     else:

@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 import yaml
 
+from flowform import fpmath as fm
 from flowform import limits, safe_yaml
 from flowform.control import TransientParams
 from flowform.conventions import BEARING_REFERENCE, wrap
@@ -297,7 +298,7 @@ class Scenario:
                 # the follower sees its leader at bearing phi_d: line of sight theta + pi/2 + phi_d
                 sight = lead[2] + BEARING_REFERENCE + nxt["bearing"]
                 gap = 2.0 * nxt["distance"]
-                start = np.array([lead[0] - gap * np.cos(sight), lead[1] - gap * np.sin(sight), lead[2]])
+                start = np.array([lead[0] - gap * fm.cos(sight), lead[1] - gap * fm.sin(sight), lead[2]])
                 nxt["start_offset"] = [float(start[0] - starts[0][0]), float(start[1] - starts[0][1])]
                 nxt["heading"] = float(lead[2])
                 specs.append(nxt)
@@ -313,13 +314,13 @@ def setpoint_problem(formation: dict[str, Any], robot: int, bearing: float) -> s
     leader abeam (B(s) singular), or, as a transformation, it is on the other side of the
     abeam line than the follower's desired bearing at the start, so the reference would cross
     the singular set (a follower does not change sides at runtime)."""
-    if abs(math.sin(bearing)) < formation["min_bearing_sine"]:
+    if abs(fm.sin(bearing)) < formation["min_bearing_sine"]:
         return (f"desired bearing {bearing:.4g} rad puts the leader abeam, where the controller is singular "
                 "(|sin(phi)| < formation.min_bearing_sine)")
     start = formation["followers"][robot - 2]["bearing"]
-    if math.sin(start) * math.sin(bearing) < 0.0:
-        return (f"desired bearing {bearing:.4g} rad puts the leader {'behind' if math.sin(bearing) > 0 else 'ahead'} "
-                f"while follower {robot} starts with it {'behind' if math.sin(start) > 0 else 'ahead'}: the "
+    if fm.sin(start) * fm.sin(bearing) < 0.0:
+        return (f"desired bearing {bearing:.4g} rad puts the leader {'behind' if fm.sin(bearing) > 0 else 'ahead'} "
+                f"while follower {robot} starts with it {'behind' if fm.sin(start) > 0 else 'ahead'}: the "
                 "transition would cross the abeam bearings, where the controller is singular")
     return None
 
@@ -556,10 +557,10 @@ class _Validator:
             return spec
         speed = spec["speed"]
         if "heading" in spec:
-            return [speed * math.cos(spec["heading"]), speed * math.sin(spec["heading"])]
+            return [speed * fm.cos(spec["heading"]), speed * fm.sin(spec["heading"])]
         target = leader["goal"] if spec["toward"] == "goal" else spec["toward"]
         dx, dy = target[0] - leader["start"][0], target[1] - leader["start"][1]
-        gap = math.hypot(dx, dy)
+        gap = fm.hypot(dx, dy)
         if gap == 0.0:
             self.fail("flow.free_stream.toward", "the target is the leader's start: no direction to aim at")
         return [speed * dx / gap, speed * dy / gap]
@@ -688,7 +689,7 @@ class _Validator:
             f["distance"] = self.number(f"{path}.distance", f["distance"], positive=True)
             f["bearing"] = self.number(f"{path}.bearing", f["bearing"], angle=True)
             # B(s) is singular when sin(phi) = 0: the leader abeam (conventions.py, control.py).
-            if abs(math.sin(f["bearing"])) < form["min_bearing_sine"]:
+            if abs(fm.sin(f["bearing"])) < form["min_bearing_sine"]:
                 self.fail(f"{path}.bearing", f"desired bearing {f['bearing']:.4g} rad puts the leader abeam, "
                           "where the controller is singular (|sin(phi)| < formation.min_bearing_sine)")
             if f["heading"] is not None:
@@ -834,11 +835,11 @@ def _check_geometry(scenario: Scenario) -> None:
                                     "(outline + robot radius + safety margin)")
     for i in range(len(poses)):
         for j in range(i):
-            if np.hypot(*(poses[i, :2] - poses[j, :2])) < 2.0 * scenario.robot_radius:
+            if fm.hypot(*(poses[i, :2] - poses[j, :2])) < 2.0 * scenario.robot_radius:
                 raise ScenarioError(f"{origin}: formation.followers[{i - 1}].start_offset: robot {i + 1} "
                                     f"starts overlapping robot {j + 1}")
     goal = np.array(scenario.leader["goal"])
-    if np.hypot(*(poses[0, :2] - goal)) <= scenario.leader["capture_radius"]:
+    if fm.hypot(*(poses[0, :2] - goal)) <= scenario.leader["capture_radius"]:
         raise ScenarioError(f"{origin}: leader.goal: the leader starts within capture_radius of the goal")
 
 

@@ -19,9 +19,12 @@ import math
 
 import numpy as np
 
+from flowform import fpmath as fm
 from flowform.compiled import helper, kernel, maximum, wrap
 from flowform.estimator import RHO_MIN
 from flowform.kinematics import relative_rates_of
+
+fm.load()  # fpmath's names compile to its scalar forms in the kernels below
 
 #: estimator.process_model's rates (kinematics.relative_rates_of, compiled: the one law).
 _rates = helper(relative_rates_of)
@@ -72,11 +75,11 @@ def _sigma_points(x: np.ndarray, P: np.ndarray, scale: float, L: np.ndarray, chi
 @helper
 def _circular_mean(w: np.ndarray, points: np.ndarray, d: int) -> float:
     """The weighted circular mean of column d of ``points`` (estimator.mean_x / mean_z)."""
-    s, c = math.sin(points[0, d]) * w[0], math.cos(points[0, d]) * w[0]
+    s, c = fm.sin(points[0, d]) * w[0], fm.cos(points[0, d]) * w[0]
     for i in range(1, 7):
-        s += math.sin(points[i, d]) * w[i]
-        c += math.cos(points[i, d]) * w[i]
-    return math.atan2(s, c)
+        s += fm.sin(points[i, d]) * w[i]
+        c += fm.cos(points[i, d]) * w[i]
+    return fm.arctan2(s, c)
 
 
 @helper

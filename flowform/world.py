@@ -21,11 +21,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from flowform import fpmath as fm
 from flowform.conventions import BEARING_REFERENCE, wrap
 from flowform.geometry import signed_distance
 from flowform.kinematics import relative_state, step_poses
 from flowform.navigation import Status
-from flowform.randomness import MEASUREMENT_NOISE, make_rng
+from flowform.randomness import MEASUREMENT_NOISE, make_rng, standard_normal
 from flowform.safety import measure_obstacles
 from flowform.scenario import Scenario
 
@@ -33,8 +34,8 @@ from flowform.scenario import Scenario
 BROAD_PHASE = 1.0
 #: Sides of the polygon a standing robot's disc is to the others' range sensors.
 STANDING_SIDES = 16
-#: Ticks of measurement noise drawn at once from each follower's stream (a Generator's
-#: standard_normal((B, 2)) gives the numbers of B draws of standard_normal(2)).
+#: Ticks of measurement noise drawn at once from each follower's stream (standard_normal of
+#: (B, 2) gives the numbers of B draws of (2,)).
 NOISE_BLOCK = 256
 
 
@@ -137,7 +138,7 @@ class World:
 
     def _refill(self, k: int) -> None:
         """Follower k's (0-based) next NOISE_BLOCK draws from its stream."""
-        self._noise[k] = self._rngs[k].standard_normal((NOISE_BLOCK, 2))
+        self._noise[k] = standard_normal(self._rngs[k], (NOISE_BLOCK, 2))
         self._noise_next[k] = 0
 
     def lose(self, robots: list[int]) -> dict[int, int]:
@@ -163,7 +164,7 @@ class World:
         x, y, th = self.poses[self.tail_before(robot) - 1]
         sight = th + BEARING_REFERENCE + spec.bearing  # the line of sight at bearing phi_d
         gap = 2.0 * spec.distance
-        return np.array([x - gap * np.cos(sight), y - gap * np.sin(sight), th])
+        return np.array([x - gap * fm.cos(sight), y - gap * fm.sin(sight), th])
 
     def spawn_blocked(self, robot: int, pose: np.ndarray) -> str | None:
         """Why ``robot`` cannot enter at ``pose`` now (None if it can): its disc would be less
@@ -175,7 +176,7 @@ class World:
             if gap < margin:
                 return f"{gap:.2f} m from obstacle '{name}'"
         others = np.delete(self.poses[:, :2], robot - 1, axis=0)
-        gaps = np.hypot(*(others - pose[:2]).T) - 2.0 * self.radius
+        gaps = fm.hypot(*(others - pose[:2]).T) - 2.0 * self.radius
         if len(gaps) and gaps.min() < self.radius:
             return f"{gaps.min():.2f} m from another robot"
         return None
@@ -224,7 +225,7 @@ class World:
         outline_of = {j: self.standing_outline(j) for j in standing}  # once a tick, whoever sees it
         near_standing = {}
         for j in standing:
-            close = np.hypot(*(self.poses[:, :2] - self.poses[j - 1, :2]).T) - self.radius <= reach
+            close = fm.hypot(*(self.poses[:, :2] - self.poses[j - 1, :2]).T) - self.radius <= reach
             close[j - 1] = False
             near_standing[j] = close
         seen = near_any.any(axis=1)
@@ -265,15 +266,15 @@ class World:
         radii = np.array([radius for _, radius in self._bounds])
         if not len(centers):
             return np.zeros((*xy.shape[:-1], 0), dtype=bool)
-        gaps = np.hypot(xy[..., None, 0] - centers[:, 0], xy[..., None, 1] - centers[:, 1])
+        gaps = fm.hypot(xy[..., None, 0] - centers[:, 0], xy[..., None, 1] - centers[:, 1])
         return gaps - radii <= reach
 
     def standing_outline(self, robot: int) -> np.ndarray:
         """(16, 2) polygon around the disc of ``robot`` where it stands (circumscribed: it holds
         the whole disc)."""
         angles = np.arange(STANDING_SIDES) * (2.0 * np.pi / STANDING_SIDES)
-        reach = self.radius / np.cos(np.pi / STANDING_SIDES)
-        return self.poses[robot - 1, :2] + reach * np.column_stack([np.cos(angles), np.sin(angles)])
+        reach = self.radius / fm.cos(np.pi / STANDING_SIDES)
+        return self.poses[robot - 1, :2] + reach * np.column_stack([fm.cos(angles), fm.sin(angles)])
 
     def clearances(self, xy: np.ndarray | None = None) -> np.ndarray:
         """(n,) distance from each robot's disc to the nearest true obstacle outline (where
@@ -284,7 +285,7 @@ class World:
         out = np.full(len(xy), np.inf)
         for (outline, closed, _), (center, reach), shift in zip(self._outlines, self._bounds, self._offsets(),
                                                                  strict=True):
-            bound = np.hypot(xy[:, 0] - center[0] - shift[0], xy[:, 1] - center[1] - shift[1]) - reach - self.radius
+            bound = fm.hypot(xy[:, 0] - center[0] - shift[0], xy[:, 1] - center[1] - shift[1]) - reach - self.radius
             near = bound < BROAD_PHASE
             if np.any(near):
                 bound[near] = signed_distance(xy[near] - shift, outline, closed) - self.radius

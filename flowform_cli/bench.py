@@ -58,7 +58,7 @@ def bench_panel(repeats: int) -> None:
         nodes = _obstacle_field(n).collocation_points  # warm-up and geometry
         del nodes
         t = _median_time(lambda n=n: _obstacle_field(n), repeats)
-        print(f"    N = {n:>5}: {t * 1e3:8.1f} ms   (target for 2000: <= 200 ms)")
+        print(f"    N = {n:>5}: {t * 1e3:8.1f} ms   (target for 2000: <= 1 s, own LU: the same bits on every CPU)")
 
     rng = make_rng(0, "bench")
     cases = [

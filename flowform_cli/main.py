@@ -416,7 +416,7 @@ def _view_target(args: argparse.Namespace) -> str | None:
 
 
 def _cmd_replay(args: argparse.Namespace) -> int:
-    from flowform_cli.replay import check_file, check_service
+    from flowform_cli.replay import check_file, check_service, environment_note
     from flowform_protocol.recording import read_recording
 
     if args.service is None:
@@ -438,7 +438,8 @@ def _cmd_replay(args: argparse.Namespace) -> int:
         raise RecordingError(f"{args.recording}: no ticks to replay ({rec.ticks} ticks, 0 topic-ticks compared)")
     note = " (truncated recording: checked the ticks it holds)" if rec.truncated else ""
     if diff is not None:
-        print(f"flowform replay: {args.recording}: {diff}", file=sys.stderr)
+        # what the difference may come from: the recording's environment against this machine's
+        print(one_line(f"flowform replay: {args.recording}: {diff}; {environment_note(rec)}", 1000), file=sys.stderr)
         return EXIT_FAILED
     print(f"{args.recording}: replay of {where} matches the recording bit for bit "
           f"({rec.ticks} ticks, {compared} topic-ticks compared){note}")
@@ -452,6 +453,7 @@ def _cmd_report(args: argparse.Namespace) -> int:
 
 
 def _cmd_info(args: argparse.Namespace) -> int:
+    from flowform_cli.replay import describe_environment
     from flowform_protocol.recording import read_recording
 
     rec = read_recording(args.recording)
@@ -460,7 +462,7 @@ def _cmd_info(args: argparse.Namespace) -> int:
         "seed": rec.scenario["seed"], "tc": rec.scenario["tc"], "n_robots": rec.n_robots,
         "ticks": rec.ticks, "complete": rec.complete, "incomplete_reason": rec.incomplete_reason,
         "truncated": rec.truncated, "truncation_reason": rec.truncation_reason,
-        "topics": rec.counts(),
+        "topics": rec.counts(), "environment": rec.environment,  # {}: recorded before the record
     }
     if args.json:
         print(json.dumps(info, indent=2))
@@ -469,6 +471,8 @@ def _cmd_info(args: argparse.Namespace) -> int:
           f"{info['n_robots']} robots, tc {info['tc']} s")
     print(f"  {info['ticks']} ticks ({info['ticks'] * info['tc']:.2f} s of sim time), "
           + ("complete" if rec.complete else f"INCOMPLETE: {rec.incomplete_reason}"))
+    print("  environment: " + (describe_environment(rec.environment) if rec.environment
+                               else "not recorded (recorded before flowform named its environment)"))
     for topic, messages in info["topics"].items():
         print(f"  {topic:<24} {messages:>8} {'message' if messages == 1 else 'messages'}")
     return EXIT_OK

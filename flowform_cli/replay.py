@@ -14,6 +14,10 @@ exactly; a signed zero or an integer for a float is a difference).  The first di
 Over the bus (``--service leader`` or ``--service follower --index I``): the replayer plays
 the world's part on a fresh Zenoh router, starts the real service process, sends it its
 recorded inputs tick by tick and compares what it publishes.
+
+A difference is explained by what it may come from (:func:`environment_note`): the entries of
+the recording's ``environment`` metadata (protocol/environment.py) that differ from this
+process's, or that they are the same.
 """
 
 from __future__ import annotations
@@ -32,6 +36,7 @@ from typing import Any
 from flowform.scenario import Scenario, scenario_from_dict
 from flowform_cli.runner import robot_nodes
 from flowform_protocol import codec, frames, topics
+from flowform_protocol.environment import KEYS, PER_MACHINE, environment, numerics
 from flowform_protocol.messages import Message
 from flowform_protocol.nodes import FollowerGroupNode, WorldNode
 from flowform_protocol.recording import RawRecording, Recording, decode_recording, read_raw, scenario_json
@@ -181,6 +186,58 @@ def recorded_scenario(recording: Recording | RawRecording) -> dict[str, Any]:
     if isinstance(estimator, dict) and "implementation" not in estimator:
         estimator["implementation"] = "filterpy"
     return data
+
+
+#: The environment entries that describe the machine and its libraries (``numerics`` is the run's).
+MACHINE_KEYS = ("platform", *(key for key in KEYS if key not in ("platform", "numerics")))
+
+
+def _shown(value: str) -> str:
+    """A metadata value for a one-line message: whitespace collapsed, clipped."""
+    text = " ".join(str(value).split()) or '""'
+    return text if len(text) <= 40 else text[:37] + "..."
+
+
+def describe_environment(env: dict[str, str], keys: tuple[str, ...] | list[str] | None = None) -> str:
+    """``Linux-x86_64, flowform 0.1.0, python 3.11, numpy 2.4.6, ...``: the ``keys`` of ``env``
+    it has (default: the machine's, then numerics, then any other), the platform by its value."""
+    if keys is None:
+        keys = [*MACHINE_KEYS, "numerics", *sorted(set(env) - set(KEYS))]
+    return ", ".join(_shown(env[k]) if k == "platform" else f"{_shown(k)} {_shown(env[k])}" for k in keys if k in env)
+
+
+def _with(env: dict[str, str], keys: list[str]) -> str:
+    """``on Darwin-arm64 with numpy 2.3.1`` (either part only if it is among ``keys``)."""
+    versions = describe_environment(env, [k for k in keys if k != "platform"])
+    where = f"on {_shown(env['platform'])}" if "platform" in keys else ""
+    return " ".join(part for part in (where, f"with {versions}" if versions else "") if part)
+
+
+def environment_note(recording: Recording | RawRecording) -> str:
+    """What a difference may come from, one line: the recording's environment entries that
+    differ from this process's (``recorded with numpy 2.3.1 (this machine: numpy 2.4.6)``), or
+    that they are the same; that a per-machine recording's numerics depend on the CPU; for a
+    recording made before the record, that it has none."""
+    recorded = recording.environment
+    scenario = recorded_scenario(recording)
+    here = environment(scenario)
+    per_machine = recorded.get("numerics", numerics(scenario)) == PER_MACHINE
+    parts = []
+    if not recorded:
+        parts.append("recorded before flowform named its environment")
+    else:
+        differ = [k for k in MACHINE_KEYS if k in recorded and recorded[k] != here[k]]
+        missing = [k for k in MACHINE_KEYS if k not in recorded]
+        if differ:
+            parts.append(f"recorded {_with(recorded, differ)} (this machine: {describe_environment(here, differ)})")
+        elif not missing:
+            parts.append(f"same versions and platform as the recording ({describe_environment(here, MACHINE_KEYS)})")
+        if missing:
+            parts.append(f"its environment record lacks {', '.join(missing)} (this machine: "
+                         f"{describe_environment(here, missing)})")
+    if per_machine:
+        parts.append("its numerics depend on the CPU (filterpy estimator)")
+    return "; ".join(parts)
 
 
 def _embedded(recording: Recording | RawRecording) -> Scenario:

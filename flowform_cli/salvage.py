@@ -10,7 +10,9 @@ scenario, so it makes the recording hold it:
   as the logger left it is kept beside it (``<name>.partial.mcap``), so nothing is lost.
 
 A truncated file's last readable tick may be incomplete (a chunk may end inside it), so it
-is left out of the copy; the copy is whole and passes ``flowform info``.
+is left out of the copy; the copy is whole and passes ``flowform info``.  The copy keeps the
+logger's ``environment`` metadata (protocol/environment.py); a new file, or a copy of one
+without it, names this process's.
 """
 
 from __future__ import annotations
@@ -53,12 +55,14 @@ def record_fault(out: Path, scenario_dict: dict[str, Any], run_id: str, message:
             del by_tick[max(by_tick)]  # may be cut inside a chunk
         os.replace(out, partial_path(out))
         scenario_dict, run_id = recording.scenario, recording.run_id  # as the logger recorded them
-    return _write(out, scenario_dict, run_id, message, by_tick, max(by_tick, default=-1) + 1)
+    return _write(out, scenario_dict, run_id, message, by_tick, max(by_tick, default=-1) + 1,
+                  (recording.environment or None) if recording is not None else None)
 
 
 def _write(out: Path, scenario_dict: dict[str, Any], run_id: str, message: str,
-           by_tick: dict[int, list[tuple[str, dict[str, Any]]]], fault_tick: int) -> str:
-    writer = RecordingWriter(out, scenario_dict, run_id)
+           by_tick: dict[int, list[tuple[str, dict[str, Any]]]], fault_tick: int,
+           environment: dict[str, str] | None = None) -> str:
+    writer = RecordingWriter(out, scenario_dict, run_id, environment)
     try:
         for tick in sorted(by_tick):
             writer.write_tick(tick, by_tick[tick])

@@ -7,13 +7,16 @@ Layout (deterministic: the same messages give the same bytes)
                 ``json``, except the every-tick per-robot kinds (spec.in_columns: poses, bearings,
                 commands, estimates, moving obstacles), one channel each (``/robot/*/pose``), encoding
                 ``flowform.columns``: one message per tick holding every robot's (protocol/columns.py)
-    metadata    ``scenario`` {"json": normalised scenario}, ``run`` {"run_id", "n_robots", "tc"}
+    metadata    ``scenario`` {"json": normalised scenario}, ``run`` {"run_id", "n_robots", "tc"},
+                ``environment`` {"flowform", "python", "numpy", "numba", "filterpy", "mcap",
+                "platform", "numerics"}: what the numbers depend on (protocol/environment.py;
+                a recording made before it has none, and reads as before)
     attachment  ``scenario.json`` (the same JSON, for tools that read attachments)
     messages    tick by tick in canonical order; log_time = publish_time = sim time in ns
                 (tick * round(tc * 1e9)), sequence = tick; zstd chunks, closed and flushed to
                 disk every second of sim time, so a killed run keeps everything up to the
                 last whole second.
-    summary     chunk, attachment and metadata indexes (no per-message index), statistics
+    summary     chunk, message, attachment and metadata indexes, statistics
 
 Reading gives every message by its topic (``/robot/5/pose``) whichever way it was stored, so
 recordings made before columns (one JSON channel per topic) read as before.  Reading uses the
@@ -42,6 +45,7 @@ from zstandard import ZstdError
 from flowform import limits
 from flowform.scenario import ScenarioError, scenario_from_dict
 from flowform_protocol import codec, columns, frames, topics
+from flowform_protocol.environment import environment as process_environment
 from flowform_protocol.spec import TABLE, robots_of
 
 LIBRARY = "flowform"
@@ -49,10 +53,11 @@ LIBRARY = "flowform"
 #: enough that compressing one (about 1.7 ms) is no spike in a 100-robot run's tick (4 MiB: 10 ms
 #: once a second), for 0.3 % more bytes
 CHUNK_SIZE = 256 * 1024
-#: Chunk, attachment and metadata indexes, no per-message index: a message index costs 16
-#: uncompressed bytes a message (about a third of a 100-robot recording), and every reader
-#: of ours reads chunks in order; a chunk's index still gives its time range.
-INDEX_TYPES = IndexType.CHUNK | IndexType.ATTACHMENT | IndexType.METADATA
+#: Every index MCAP has, the per-message ones included: the indexed readers of other tools
+#: (@mcap/core's McapIndexedReader, which Foxglove and Lichtblick open files with) refuse a
+#: chunk index without them.  16 uncompressed bytes a message; with a kind's robots in one
+#: message a tick (columns), a few hundred bytes a second.
+INDEX_TYPES = IndexType.ALL
 #: The message encoding of a channel stored in columns (protocol/columns.py).
 COLUMNS_ENCODING = "flowform.columns"
 
@@ -65,7 +70,10 @@ def scenario_json(scenario_dict: dict[str, Any]) -> str:
 class RecordingWriter:
     """Writes one run; give it each tick's messages in any order with :meth:`write_tick`."""
 
-    def __init__(self, path: str | Path, scenario_dict: dict[str, Any], run_id: str) -> None:
+    def __init__(self, path: str | Path, scenario_dict: dict[str, Any], run_id: str,
+                 environment: dict[str, str] | None = None) -> None:
+        """``environment``: the ``environment`` metadata to write (a copy of a recording keeps
+        its own); default this process's (protocol/environment.py)."""
         self.path = Path(path)
         self.n = 1 + len(scenario_dict["formation"]["followers"])
         tc = scenario_dict["tc"]
@@ -98,6 +106,8 @@ class RecordingWriter:
         text = scenario_json(scenario_dict)
         self._writer.add_metadata("scenario", {"json": text})
         self._writer.add_metadata("run", {"run_id": run_id, "n_robots": str(self.n), "tc": repr(tc)})
+        self.environment = process_environment(scenario_dict) if environment is None else dict(environment)
+        self._writer.add_metadata("environment", self.environment)
         self._writer.add_attachment(0, 0, "scenario.json", "application/json", text.encode())
         self._writer.flush()
         self.ticks_written = 0
@@ -228,6 +238,8 @@ class Recording(_RunMetadata):
     messages: dict[str, list[dict[str, Any]]] = field(default_factory=lambda: defaultdict(list))
     truncated: bool = False
     truncation_reason: str = ""
+    #: the ``environment`` metadata (protocol/environment.py), {} for a recording made before it
+    environment: dict[str, str] = field(default_factory=dict)
 
     @property
     def ticks(self) -> int:
@@ -273,6 +285,8 @@ class RawRecording(_RunMetadata):
     kinds: dict[str, str]  # channel topic -> message kind
     truncated: bool = False
     truncation_reason: str = ""
+    #: the ``environment`` metadata (protocol/environment.py), {} for a recording made before it
+    environment: dict[str, str] = field(default_factory=dict)
 
     @property
     def ticks(self) -> int:
@@ -348,7 +362,7 @@ def read_raw(path: str | Path) -> RawRecording:
     if truncated and not reason:
         reason = "file ends before the MCAP footer"
     return RawRecording(path, scenario, run, dict(raw), dict(channels.values()), truncated,
-                        reason if truncated else "")
+                        reason if truncated else "", dict(metadata.get("environment", {})))
 
 
 def decode_recording(raw: RawRecording) -> Recording:
@@ -370,7 +384,8 @@ def decode_recording(raw: RawRecording) -> Recording:
                     messages[topic].append(codec.check(kind, codec.decode(data)))
             except codec.MessageError as exc:
                 raise RecordingError(f"{raw.path}: corrupt: {topic} message {k}: {_clip(str(exc))}") from None
-    return Recording(raw.path, raw.scenario, raw.run, messages, raw.truncated, raw.truncation_reason)
+    return Recording(raw.path, raw.scenario, raw.run, messages, raw.truncated, raw.truncation_reason,
+                     raw.environment)
 
 
 def _check_summary(path: Path, stream: BinaryIO, footer: Footer) -> None:

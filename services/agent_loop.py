@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import time
 
+from flowform import fpmath
 from flowform_protocol import codec, frames, topics
 from flowform_protocol.codec import MessageError
 from flowform_protocol.nodes import FollowerGroupNode, FollowerNode, LeaderNode
@@ -81,6 +82,7 @@ def run_agent(bus: Bus, node: LeaderNode | FollowerNode | FollowerGroupNode, tim
     bus.subscribe(topics.robot_input(stream))
     out_stream = topics.robot_output(stream)
     bus.declare_publisher(out_stream)
+    fpmath.warm()  # its compiled forms loaded before tick 0, not during it
     bus.declare_alive()
     rejects = Rejects(bus.service)
     last_tick, last_frame = -1, b""

@@ -32,6 +32,7 @@ from urllib.parse import unquote
 
 import numpy as np
 
+from flowform import fpmath
 from flowform.navigation import Status
 from flowform.preflight import require_reachable
 from flowform.scenario import ScenarioError, load_scenario, parse_setpoints
@@ -246,6 +247,7 @@ class WorldService:
         bus.subscribe(topics.robot_output("*"))
         bus.on_control("logged", lambda data: bus.inbox.put(("logged", data.decode())))
         bus.watch_liveliness()
+        fpmath.warm()  # its compiled forms loaded before tick 0, not during it
         bus.declare_alive()
 
     def wait_for_services(self) -> None:

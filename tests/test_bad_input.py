@@ -114,19 +114,20 @@ def test_a_singular_panel_system_is_refused():
 
 
 def test_condition_estimate_bounds_the_exact_one():
-    """LAPACK's 1-norm estimate from the LU is a lower bound within a small factor of the exact
-    kappa_1, and the field uses it above EXACT_CONDITION_PANELS panels (no SVD)."""
+    """The field's condition number is the 1-norm one (flowform.linalg.condition_1): exact up to
+    EXACT_CONDITION_PANELS panels, above that Higham's estimate from the LU, a lower bound within
+    a small factor of the exact kappa_1."""
     from flowform.panel import EXACT_CONDITION_PANELS
 
     for n in (12, 40, 300):
         field = PanelField([circle_nodes((0.0, 0.0), 1.0, n), circle_nodes((3.0, 0.5), 0.7, n)])
         exact = np.linalg.cond(field.influence_matrix, 1)
         estimate = field.condition_estimate()
-        assert exact / 3 <= estimate <= exact * (1 + 1e-9)
+        assert field.condition_number == estimate
         if 2 * n > EXACT_CONDITION_PANELS:
-            assert field.condition_number == estimate
+            assert exact / 3 <= estimate <= exact * (1 + 1e-9)
         else:
-            assert field.condition_number == pytest.approx(np.linalg.cond(field.influence_matrix))
+            assert estimate == pytest.approx(exact, rel=1e-10)
 
 
 # -- recordings ----------------------------------------------------------------------------

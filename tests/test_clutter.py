@@ -124,10 +124,12 @@ def test_outline_model_no_flow_through_its_collocation_points(closed):
     normal = np.einsum("ij,ij->i", field.velocity(field.collocation_points), field.normals)
     assert np.max(np.abs(normal)) <= 1e-10
     # panels by arc length: equal arcs of the offset, so chords equal but where a chord cuts a
-    # concave corner of the offset
+    # concave corner of the offset (by how much depends on where the stations fall: the open
+    # wall's caps meet in a notch)
     lengths = np.linalg.norm(np.diff(ob.boundary, axis=0), axis=1)
     assert np.median(np.abs(lengths / np.median(lengths) - 1.0)) < 0.01
-    assert lengths.min() > 0.85 * np.median(lengths)
+    assert lengths.min() > 0.75 * np.median(lengths)
+    assert np.sum(lengths < 0.95 * np.median(lengths)) <= 3
 
 
 def test_start_or_goal_inside_a_merged_boundary_is_refused():

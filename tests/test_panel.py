@@ -198,7 +198,10 @@ def test_condition_number_finite_and_above_one():
     field = _two_circles((1.0, 0.3))
     assert np.isfinite(field.condition_number)
     assert field.condition_number > 1.0
-    assert field.condition_number == pytest.approx(np.linalg.cond(field.influence_matrix))
+    # the 1-norm condition number, exact at these sizes (flowform.linalg.condition_1)
+    assert field.condition_number == pytest.approx(np.linalg.cond(field.influence_matrix, 1), rel=1e-10)
+    kappa_2 = np.linalg.cond(field.influence_matrix)
+    assert kappa_2 / field.n_panels <= field.condition_number <= field.n_panels * kappa_2
 
 
 # -- signs and singular points ----------------------------------------------------------------

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import filecmp
+import json
 import subprocess
 import sys
 from collections import defaultdict
@@ -32,7 +33,8 @@ def rewrite(src: Path, dst: Path, tamper=None, scenario=None) -> None:
                 if payload is None:  # dropped
                     continue
             ticks[payload["tick"]].append((topic, payload))
-    writer = RecordingWriter(dst, rec.scenario if scenario is None else scenario, rec.run_id)
+    writer = RecordingWriter(dst, rec.scenario if scenario is None else scenario, rec.run_id,
+                             environment=rec.environment)
     for tick in sorted(ticks):
         writer.write_tick(tick, ticks[tick])
     writer.close()
@@ -58,7 +60,11 @@ def test_golden_is_what_the_code_records_today(golden, tmp_path):
     rec = read_recording(golden)
     again = tmp_path / golden.name
     run_in_process(scenario_from_dict(rec.scenario, "golden"), again, rec.run_id)
-    assert filecmp.cmp(golden, again, shallow=False)
+    fresh = read_recording(again)
+    # every message, bit for bit (repr keeps a float's bits and a signed zero)
+    assert json.dumps(fresh.messages, sort_keys=True) == json.dumps(rec.messages, sort_keys=True)
+    if fresh.environment == rec.environment:  # and the file itself, where the versions are the golden's
+        assert filecmp.cmp(golden, again, shallow=False)
 
 
 def test_copying_a_recording_is_exact(tmp_path):

@@ -23,6 +23,7 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
+from flowform import fpmath, linalg
 from flowform.fitting import FitError, fit_arc, fit_circle
 from flowform.geometry import distance_to_edges, outline_edges, resample_closed, signed_distance
 from flowform.obstacles.base import Obstacle, Outline, Shape
@@ -58,7 +59,7 @@ def build(parts: Sequence[Outline], n_panels: int, clearance: float) -> Obstacle
         return _segment_obstacle(parts, n_panels, clearance)
     sweep = end - start
     angles = start + sweep * np.linspace(0.0, 1.0, _DENSE)
-    unit = np.column_stack([np.cos(angles), np.sin(angles)])
+    unit = np.column_stack([fpmath.cos(angles), fpmath.sin(angles)])
     spine = center + radius * unit
     direction = np.sign(sweep)
 
@@ -104,26 +105,26 @@ def _enclosing_ngon(pts: np.ndarray, center: np.ndarray, n_panels: int, clearanc
     enclosing = float(np.max(np.linalg.norm(pts - center, axis=1)))
     # The N-gon's edges are cos(pi/N) times its vertex radius from the centre: size the
     # vertices so the edges, not only the corners, keep the clearance.
-    return circle_nodes(center, (enclosing + clearance) / np.cos(np.pi / n_panels), n_panels)
+    return circle_nodes(center, (enclosing + clearance) / fpmath.cos(np.pi / n_panels), n_panels)
 
 
 def _cap(point: np.ndarray, radial_angle: float, direction: float, half_width: float) -> np.ndarray:
     """Semicircle of radius ``half_width`` about ``point`` from the outer to the inner side."""
     turn = np.linspace(0.0, np.pi, _DENSE)[1:-1]
     angle = radial_angle + direction * turn
-    return point + half_width * np.column_stack([np.cos(angle), np.sin(angle)])
+    return point + half_width * np.column_stack([fpmath.cos(angle), fpmath.sin(angle)])
 
 
 def _segment_obstacle(parts: tuple[Outline, ...], n_panels: int, clearance: float) -> Obstacle:
     pts = parts[0].points
     mean = pts.mean(axis=0)
-    _, _, vt = np.linalg.svd(pts - mean)
-    axis = vt[0]
-    t = (pts - mean) @ axis
+    axis = linalg.principal_axis(pts)  # from the first point towards the last
+    offsets = pts - mean
+    t = offsets[:, 0] * axis[0] + offsets[:, 1] * axis[1]
     a, b = mean + t.min() * axis, mean + t.max() * axis
     half_width = float(np.max(distance_to_edges(pts, a[None], b[None]))) + clearance
     normal = np.array([axis[1], -axis[0]])
-    heading = float(np.arctan2(axis[1], axis[0]))
+    heading = fpmath.arctan2(float(axis[1]), float(axis[0]))
 
     def ring(h: float) -> np.ndarray:
         return np.concatenate([
@@ -134,6 +135,6 @@ def _segment_obstacle(parts: tuple[Outline, ...], n_panels: int, clearance: floa
         ])
 
     boundary = _widen_until_clear(pts, ring, half_width, clearance, n_panels)
-    # the band is built from a to b (SVD's sign of the axis); the fit runs in outline order
+    # the band is built from a to b (the axis' sign); the fit runs in outline order
     fit = Segment(a, b) if t[0] <= t[-1] else Segment(b, a)
     return _obstacle(parts, clearance, boundary, fit)

@@ -5,10 +5,12 @@ true outline O,
 
     B(d) = { x : dist(x, O) <= d },    d >= clearance = robot_radius + safety_margin,
 
-computed with shapely: ``Polygon(points).buffer(d)`` for a closed outline,
-``LineString(points).buffer(d)`` for an open wall, and the ``unary_union`` of the parts'
-offsets for a merged body.  Holes of the union are filled: a pocket enclosed by one body cannot
-be reached by the flow from outside.
+computed as shapely's ``buffer`` with round joins does it (:func:`round_offset`): the union of
+the outline's region, a rectangle along each edge and round fans at the nodes, for a closed
+outline, an open wall and every part of a merged body.  The fans' corners come from
+flowform.fpmath: GEOS's buffer computes them with the C library's cos and sin, whose last bits
+differ between CPUs, and these points end up in the recording.  Holes of the union are
+filled: a pocket enclosed by one body cannot be reached by the flow from outside.
 
 The exterior ring of B(d) is cut into N panels at equal **arc length** (not by curvature: the
 offset's curvature is bounded by 1/d everywhere, so equal lengths already resolve it),
@@ -30,6 +32,8 @@ import numpy as np
 import shapely
 from shapely.geometry import LinearRing, LineString, Polygon
 
+from flowform import conventions
+from flowform import fpmath as fm
 from flowform.fitting import FitError
 from flowform.geometry import resample_closed, signed_area
 from flowform.obstacles.base import Obstacle, Outline
@@ -94,7 +98,7 @@ def _offset_ring(geoms: list, offset: float) -> tuple[np.ndarray, float]:
     by half the widest gap at a time.
     """
     while True:
-        union = shapely.unary_union([g.buffer(offset, quad_segs=QUAD_SEGMENTS) for g in geoms])
+        union = shapely.unary_union([round_offset(g, offset) for g in geoms])
         if isinstance(union, Polygon):
             break
         pieces = list(union.geoms)
@@ -102,3 +106,53 @@ def _offset_ring(geoms: list, offset: float) -> tuple[np.ndarray, float]:
         offset += 0.5 * gap + 1e-9 * max(1.0, offset)
     ring = np.asarray(union.exterior.coords)[:-1]
     return (ring if signed_area(ring) > 0.0 else ring[::-1]), offset
+
+
+def round_offset(geom: Polygon | LineString | LinearRing, offset: float) -> Polygon:
+    """B(offset) of a polygon, a polyline or a ring, as shapely's ``buffer(offset, quad_segs)``
+    makes it with round joins and caps: the union of the region (a polygon's), a rectangle of
+    half-width ``offset`` along each edge, at each node on either side a fan from one edge's
+    offset corner to the next one's, and at each end of an open polyline a half disc.  A fan
+    turns by at most pi / (2 QUAD_SEGMENTS) a step, its corners on the circle, from
+    flowform.fpmath (GEOS computes them with the C library's cos and sin)."""
+    ring = not isinstance(geom, LineString) or isinstance(geom, LinearRing)
+    nodes = np.asarray(geom.exterior.coords if isinstance(geom, Polygon) else geom.coords, dtype=float)
+    steps = np.diff(nodes, axis=0)
+    keep = np.concatenate([[True], (steps[:, 0] != 0.0) | (steps[:, 1] != 0.0)])
+    nodes = nodes[keep]  # no zero-length edge
+    a, b = nodes[:-1], nodes[1:]
+    d = b - a
+    length = fm.hypot(d[:, 0], d[:, 1])
+    normal = np.column_stack([-d[:, 1], d[:, 0]]) / length[:, None]  # left of each edge
+    pieces = list(shapely.polygons(np.stack([a + offset * normal, b + offset * normal, b - offset * normal,
+                                             a - offset * normal], axis=1)))
+    if isinstance(geom, Polygon):
+        pieces.append(geom)
+    if ring:  # node k joins edge k - 1 to edge k, cyclically
+        joins = [(a[k], normal[k - 1], normal[k]) for k in range(len(a))]
+        joins = [(p, s * n_in, s * n_out) for p, n_in, n_out in joins for s in (1.0, -1.0)]
+    else:
+        joins = [(a[k], s * normal[k - 1], s * normal[k]) for k in range(1, len(a)) for s in (1.0, -1.0)]
+    fans = [_fan(p, n_in, n_out, offset) for p, n_in, n_out in joins]
+    if not ring:  # round caps: half discs through the outward direction
+        fans += [_fan(a[0], normal[0], -normal[0], offset, turn=np.pi),
+                 _fan(b[-1], -normal[-1], normal[-1], offset, turn=np.pi)]
+    pieces += [f for f in fans if f is not None]
+    return shapely.unary_union(pieces)
+
+
+def _fan(center: np.ndarray, n_from: np.ndarray, n_to: np.ndarray, radius: float,
+         turn: float | None = None) -> Polygon | None:
+    """The sector about ``center`` from unit direction ``n_from`` to ``n_to`` (the shorter way,
+    or counter-clockwise by ``turn``), as a polygon with its corners on the circle; None when
+    the two directions coincide."""
+    start = fm.arctan2(float(n_from[1]), float(n_from[0]))
+    if turn is None:
+        turn = float(conventions.wrap(fm.arctan2(float(n_to[1]), float(n_to[0])) - start))
+    if abs(turn) < 1e-12:
+        return None
+    count = max(1, int(np.ceil(abs(turn) / (0.5 * np.pi / QUAD_SEGMENTS))))
+    angles = start + (turn / count) * np.arange(1, count)
+    arc = center + radius * np.column_stack([fm.cos(angles), fm.sin(angles)])
+    # the ends exactly at the edges' offset corners, so that fan and rectangles meet without a sliver
+    return Polygon([center, center + radius * n_from, *arc, center + radius * n_to])

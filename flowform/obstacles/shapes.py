@@ -16,6 +16,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from flowform import fpmath as fm
 from flowform.geometry import signed_area
 from flowform.obstacles.base import FIT_SEGMENTS
 
@@ -26,7 +27,7 @@ def _xy(p: np.ndarray) -> str:
 
 def _ring(center: np.ndarray, radius: float, start: float, end: float, segments: int) -> np.ndarray:
     angles = np.linspace(start, end, segments + 1)
-    return center + radius * np.column_stack([np.cos(angles), np.sin(angles)])
+    return center + radius * np.column_stack([fm.cos(angles), fm.sin(angles)])
 
 
 @dataclass(frozen=True)
@@ -81,7 +82,7 @@ class Segment:
 
     @property
     def length(self) -> float:
-        return float(np.hypot(*(self.end - self.start)))
+        return float(fm.hypot(*(self.end - self.start)))
 
     def polyline(self, segments: int = FIT_SEGMENTS) -> np.ndarray:
         return np.array([self.start, self.end], dtype=float)
