@@ -29,6 +29,7 @@ fpmath_kernels.py, loaded on the first call, so that importing the core loads no
 
 from __future__ import annotations
 
+import math
 from types import ModuleType
 
 import numpy as np
@@ -132,5 +133,11 @@ def arctan2(y: Real, x: Real) -> Real:
 
 
 def hypot(x: Real, y: Real) -> Real:
-    """sqrt(x^2 + y^2): two correctly rounded products, a sum and a sqrt (no scaling).  Broadcasts."""
+    """sqrt(x^2 + y^2): two correctly rounded products, a sum and a sqrt (no scaling).  Broadcasts.
+
+    Two floats take CPython's own operations (the same four give the same bits in CPython
+    and compiled code, at a third of a compiled call's cost); arrays the compiled loop (one
+    call instead of numpy's four)."""
+    if isinstance(x, float) and isinstance(y, float):
+        return math.sqrt(x * x + y * y)
     return (_kernels or load()).hypot(x, y)

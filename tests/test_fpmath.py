@@ -95,6 +95,9 @@ def test_compiled_and_interpreted_forms_give_the_same_bits():
     small = x / 40.0
     assert fm.exp(small).tobytes() == np.array([kernels.scalar_exp.py_func(v) for v in small.tolist()]).tobytes()
     y = rng.uniform(-20.0, 20.0, x.size)
+    assert fm.hypot(y, x).tobytes() == np.array(  # numpy's and CPython's own operations, not numba's
+        [kernels.scalar_hypot(a, b) for a, b in zip(y.tolist(), x.tolist(), strict=True)]).tobytes()
+    assert all(fm.hypot(a, b) == kernels.scalar_hypot(a, b) for a, b in zip(y.tolist(), x.tolist(), strict=True))
     assert fm.arctan2(y, x).tobytes() == np.array(
         [kernels.scalar_arctan2.py_func(a, b) for a, b in zip(y.tolist(), x.tolist(), strict=True)]).tobytes()
 
