@@ -44,7 +44,7 @@ MAX_PANELS = 2_000
 MAX_CONDITION = 1.0e12
 
 #: Followers of one formation (scenario or --followers).
-MAX_FOLLOWERS = 500
+MAX_FOLLOWERS = 999  # a formation of 1000 robots in process (the recording is sized for it)
 #: Follower processes of one run over the bus (each is a Python process of ~100 MB).
 MAX_FOLLOWER_PROCESSES = 64
 #: --tick-timeout, s.

@@ -825,19 +825,22 @@ def _check_geometry(scenario: Scenario) -> None:
               ("flow.sink.position", scenario.flow["sink"]["position"])]
     poses = scenario.start_poses()
     checks += [(f"formation.followers[{k}].start_offset", poses[k + 1, :2]) for k in range(len(poses) - 1)]
-    for path, point in checks:
-        for ob in obstacles:
-            if inside_polygon(np.array([point]), ob.boundary[:-1])[0]:
-                where = (f"the merged safety boundary of {' + '.join(f'obstacles[{m}]' for m in ob.members)} "
-                         f"('{ob.name}')" if ob.merged else
-                         f"obstacles[{ob.members[0]}] or its safety boundary")
-                raise ScenarioError(f"{origin}: {path}: point ({point[0]:g}, {point[1]:g}) lies inside {where} "
-                                    "(outline + robot radius + safety margin)")
-    for i in range(len(poses)):
-        for j in range(i):
-            if fm.hypot(*(poses[i, :2] - poses[j, :2])) < 2.0 * scenario.robot_radius:
-                raise ScenarioError(f"{origin}: formation.followers[{i - 1}].start_offset: robot {i + 1} "
-                                    f"starts overlapping robot {j + 1}")
+    points = np.array([point for _, point in checks], dtype=float)
+    inside = np.array([inside_polygon(points, ob.boundary[:-1]) for ob in obstacles], dtype=bool).reshape(
+        len(obstacles), len(points))
+    if inside.any():  # the first point inside, at its first body (all points at once: n = 1000 starts)
+        c = int(np.argmax(inside.any(axis=0)))
+        (path, point), ob = checks[c], obstacles[int(np.argmax(inside[:, c]))]
+        where = (f"the merged safety boundary of {' + '.join(f'obstacles[{m}]' for m in ob.members)} "
+                 f"('{ob.name}')" if ob.merged else f"obstacles[{ob.members[0]}] or its safety boundary")
+        raise ScenarioError(f"{origin}: {path}: point ({point[0]:g}, {point[1]:g}) lies inside {where} "
+                            "(outline + robot radius + safety margin)")
+    for i in range(1, len(poses)):  # row by row, so the first overlap is named as before: (i, j) in order
+        gaps = fm.hypot(poses[i, 0] - poses[:i, 0], poses[i, 1] - poses[:i, 1])
+        if (gaps < 2.0 * scenario.robot_radius).any():
+            j = int(np.argmax(gaps < 2.0 * scenario.robot_radius))
+            raise ScenarioError(f"{origin}: formation.followers[{i - 1}].start_offset: robot {i + 1} "
+                                f"starts overlapping robot {j + 1}")
     goal = np.array(scenario.leader["goal"])
     if fm.hypot(*(poses[0, :2] - goal)) <= scenario.leader["capture_radius"]:
         raise ScenarioError(f"{origin}: leader.goal: the leader starts within capture_radius of the goal")

@@ -358,46 +358,166 @@ def write_json_per_topic(path: Path, scenario_dict: dict, run_id: str, ticks: li
         writer.finish()
 
 
-def bench_recording(tmp: str | None = None) -> None:
-    """The recording side by side with the layout before columns: bytes per sim second and
-    write CPU per tick at n = 3, 10, 100; replay --check against the run (n = 100) and against
+class _ColumnsWriter:
+    """The recording layout before 0.3.0, for comparison: the per-robot kinds as
+    ``flowform.columns`` messages (columns.Table.encode_legacy), the rest JSON, no scene."""
+
+    def __init__(self, path: Path, scenario_dict: dict, run_id: str) -> None:
+        from mcap.writer import CompressionType, Writer
+
+        from flowform_protocol import codec, topics
+        from flowform_protocol.recording import CHUNK_SIZE, COLUMNS_ENCODING, INDEX_TYPES, LIBRARY, scenario_json
+
+        n = 1 + len(scenario_dict["formation"]["followers"])
+        moving = topics.moving_obstacles(scenario_dict)
+        self.stream = open(path, "wb")  # noqa: SIM115 - closed in close()
+        self.writer = Writer(self.stream, chunk_size=CHUNK_SIZE, compression=CompressionType.ZSTD,
+                             index_types=INDEX_TYPES, enable_data_crcs=True)
+        self.writer.start(profile="", library=LIBRARY)
+        channels = topics.recorded_channels(n, moving)
+        schemas = {kind: self.writer.register_schema(f"flowform.{kind}", codec.SCHEMA_ENCODING,
+                                                     codec.schema_bytes(kind)) for _, kind, _ in channels}
+        self.channels = {name: self.writer.register_channel(name, COLUMNS_ENCODING if packed else
+                                                            codec.MESSAGE_ENCODING, schemas[kind])
+                         for name, kind, packed in channels}
+        self.writer.add_metadata("scenario", {"json": scenario_json(scenario_dict)})
+        self.writer.add_metadata("run", {"run_id": run_id, "n_robots": str(n), "tc": repr(scenario_dict["tc"])})
+        self.tick_ns, self.flush_every = round(scenario_dict["tc"] * 1e9), max(1, round(1.0 / scenario_dict["tc"]))
+
+    def write(self, tick: int, sent: list, tables: dict) -> None:
+        from flowform_protocol import codec
+
+        t = tick * self.tick_ns
+        for topic, table in tables.items():
+            self.writer.add_message(self.channels[topic], t, table.encode_legacy(), t, tick)
+        for topic, payload in sent:
+            self.writer.add_message(self.channels[topic], t, codec.encode(payload), t, tick)
+        if (tick + 1) % self.flush_every == 0:
+            self.writer.flush()
+
+    def close(self) -> None:
+        self.writer.finish()
+        self.stream.close()
+
+
+class _PerRobotWriter:
+    """The per-robot kinds as one protobuf message per robot and tick on per-robot topics
+    (``/robot/2/pose``): the layout the packed arrays were chosen against (write cost only)."""
+
+    def __init__(self, path: Path, n: int) -> None:
+        from mcap.writer import CompressionType, Writer
+
+        from flowform_protocol import packed, topics
+        from flowform_protocol.recording import CHUNK_SIZE, INDEX_TYPES
+
+        self.stream = open(path, "wb")  # noqa: SIM115 - closed in close()
+        self.writer = Writer(self.stream, chunk_size=CHUNK_SIZE, compression=CompressionType.ZSTD,
+                             index_types=INDEX_TYPES)
+        self.writer.start()
+        schema = {kind: self.writer.register_schema(packed.schema_name(kind), packed.ENCODING,
+                                                    packed.file_descriptor_set()) for kind in packed.MESSAGE_OF}
+        self.channels = {(kind, i): self.writer.register_channel(topics.topic(kind, i), packed.ENCODING, schema[kind])
+                         for kind in ("pose", "bearing", "cmd", "estimate") for i in range(1, n + 1)}
+
+    def write(self, tick: int, tables: dict) -> None:
+        from flowform_protocol import packed
+
+        for table in tables.values():
+            for r, robot in enumerate(table.robots):
+                self.writer.add_message(self.channels[(table.kind, robot)], tick, packed.encode(table.take([r])),
+                                        tick, tick)
+
+    def close(self) -> None:
+        self.writer.finish()
+        self.stream.close()
+
+
+def bench_recording(tmp: str | None = None, sizes: tuple[tuple[int, float], ...] = (
+        (3, 10.0), (10, 10.0), (100, 120.0), (1000, 2.0))) -> None:
+    """The recording as written today (protobuf packed arrays and the Foxglove scene) side by
+    side with the columns layout before it, on the same ticks: bytes per sim second, and the CPU
+    of recording a tick (encoding its tables and writing; the scene included) per robot and tick;
+    at n = 1000 also per-robot topics.  Then replay --check against the run (n = 100) and against
     the co-simulation over the bus that made it (the paper run); the logger's memory."""
     import tempfile
 
     from flowform_cli.cosim import run_cosim
     from flowform_cli.runner import robot_nodes, step_tick
+    from flowform_protocol import packed, topics
     from flowform_protocol.nodes import WorldNode
-    from flowform_protocol.recording import RecordingWriter, read_recording
+    from flowform_protocol.recording import RecordingWriter, read_raw, read_recording
 
     with tempfile.TemporaryDirectory() as own:
         work = Path(tmp or own)
-        print("recording: the same ticks written as columns (now) and as one JSON message per topic (before); "
-              "CPU time of the writer alone")
-        print("  robots  sim s   columns MB/sim-s  us/tick   JSON per topic MB/sim-s  us/tick   bytes ratio  "
-              "CPU ratio   120 s at n (columns / before)")
-        for n, seconds in ((3, 10.0), (10, 10.0), (100, 5.0)):
+        print("recording: the same ticks written today (packed protobuf + Foxglove scene) and in the columns layout "
+              "before it; CPU of recording alone (the tables encoded and written), per robot and tick")
+        print("  robots  sim s   today MB   us/robot-tick (scene)  after tick 0  tick 0 ms   columns MB   "
+              "us/robot-tick   bytes ratio   CPU ratio   per-robot topics us/robot-tick")
+        for n, seconds in sizes:
             scenario = _scaled(n, seconds, "batched")
             world, robots = WorldNode(scenario, "bench"), robot_nodes(scenario, "bench")
-            ticks: list[list[tuple[str, dict]]] = []
-            previous: dict[str, dict] = {}
+            new, old, each = work / f"today{n}.mcap", work / f"columns{n}.mcap", work / f"each{n}.mcap"
+            today = RecordingWriter(new, scenario.to_dict(), "bench")
+            before = _ColumnsWriter(old, scenario.to_dict(), "bench")
+            per_robot = _PerRobotWriter(each, n) if n >= 1000 else None
+            cpu = {"today": 0.0, "scene": 0.0, "columns": 0.0, "each": 0.0, "first": 0.0}
+            previous: dict = {}
+            ticks = 0
+            scene_write = today.scene.write
+
+            def timed_scene(*args, _write=scene_write, _cpu=cpu):
+                start = time.process_time()
+                _write(*args)
+                _cpu["scene"] += time.process_time() - start
+            today.scene.write = timed_scene
             while not world.done:
-                sent, previous = step_tick(world, robots, previous)
-                ticks.append(sent)
-            new, old = work / f"columns{n}.mcap", work / f"json{n}.mcap"
-            cpu = time.process_time()
-            writer = RecordingWriter(new, scenario.to_dict(), "bench")
-            for k, sent in enumerate(ticks):
-                writer.write_tick(k, sent)
-            writer.close()
-            new_cpu = time.process_time() - cpu
-            cpu = time.process_time()
-            write_json_per_topic(old, scenario.to_dict(), "bench", ticks)
-            old_cpu = time.process_time() - cpu
-            assert read_recording(new).messages == read_recording(old).messages
-            a, b = new.stat().st_size / seconds, old.stat().st_size / seconds
-            print(f"  {n:>6} {seconds:6g} {a / 1e6:18.3f} {new_cpu / len(ticks) * 1e6:8.0f} {b / 1e6:24.3f} "
-                  f"{old_cpu / len(ticks) * 1e6:8.0f} {b / a:13.2f} {old_cpu / new_cpu:10.1f}   "
-                  f"{a * 120 / 1e6:.0f} MB / {b * 120 / 1e6:.0f} MB")
+                tick = world.tick
+                encoded: dict[str, bytes] = {}
+                sent, previous = step_tick(world, robots, previous, encoded)
+                tables = {topic: packed.decode_table(data, topics.COLUMNS[topic], range(1, n + 1))
+                          for topic, data in encoded.items()}
+                start = time.process_time()
+                today.write_tick(tick, sent, {topic: packed.encode(table) for topic, table in tables.items()})
+                cpu["today" if tick else "first"] += time.process_time() - start
+                start = time.process_time()
+                before.write(tick, sent, tables)
+                cpu["columns"] += time.process_time() - start
+                if per_robot is not None:
+                    start = time.process_time()
+                    per_robot.write(tick, tables)
+                    cpu["each"] += time.process_time() - start
+                ticks += 1
+            for writer in (today, before, per_robot):
+                if writer is not None:
+                    start = time.process_time()
+                    writer.close()
+                    cpu["today" if writer is today else "columns" if writer is before else "each"] += \
+                        time.process_time() - start
+            if n <= 100:
+                assert read_recording(new).messages == read_recording(old).messages
+            a, b = new.stat().st_size, old.stat().st_size
+            per = 1e6 / (ticks * n)
+            each_text = f"{cpu['each'] * per:.2f}" if per_robot is not None else "-"
+            total = cpu["today"] + cpu["first"]
+            print(f"  {n:>6} {seconds:6g} {a / 1e6:10.1f} {total * per:10.2f} ({cpu['scene'] * per:.2f}) "
+                  f"{cpu['today'] * 1e6 / ((ticks - 1) * n):10.2f} {cpu['first'] * 1e3:10.0f}"
+                  f" {b / 1e6:12.1f} {cpu['columns'] * per:15.2f} {a / b:13.2f} {total / cpu['columns']:11.2f}"
+                  f"   {each_text}")
+            if n == 100:
+                raw = read_raw(new)
+                share = {t: sum(map(len, d)) for t, d in raw.raw.items()}
+                print(f"         n = 100 uncompressed message bytes: packed kinds "
+                      f"{sum(v for t, v in share.items() if t in topics.COLUMNS) / 1e6:.0f} MB, JSON "
+                      f"{sum(v for t, v in share.items() if t not in topics.COLUMNS) / 1e6:.0f} MB")
+            for path in (old, each):
+                path.unlink(missing_ok=True)
+        src = work / "today100.mcap"
+        path = work / "columns100.mcap"
+        short = _scaled(100, 5.0, "batched")
+        from flowform_cli.runner import run_in_process
+
+        run_in_process(short, path, "bench")
+        src.unlink(missing_ok=True)
 
         # replay --check of the n = 100 recording against the in-process run that made it
         path = work / "columns100.mcap"

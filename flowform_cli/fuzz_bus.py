@@ -18,19 +18,20 @@ arrives first is taken; when the real one follows, the run ends with a fault nam
 
 from __future__ import annotations
 
-import base64
 import json
 import random
 import re
+import struct
 import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from flowform.scenario import Scenario, load_scenario
 from flowform_cli.cosim import CosimResult, free_port, run_cosim, service_commands
 from flowform_cli.runner import run_in_process
-from flowform_protocol import columns, topics
+from flowform_protocol import columns, packed, topics
 from flowform_protocol import frames as framing
 from flowform_protocol.codec import MessageError
 from flowform_services.bus import Bus, Inbound
@@ -90,7 +91,13 @@ class Rogue:
 
     @staticmethod
     def _ticks(frame: bytes) -> list[int]:
-        return [int(t) for t in _TICK.findall(frame)]
+        """The ticks the frame's records say (JSON and packed); those of the JSON text if the
+        frame does not decode (a mutated one)."""
+        try:
+            ticks = [framing.tick_of(record) for record in framing.decode(frame)]
+        except MessageError:
+            return [int(t) for t in _TICK.findall(frame)]
+        return [t for t in ticks if t is not None]
 
     def _stale(self, frame: bytes) -> bool:
         """Whether every tick in the frame is far behind the run (a mutation never made one
@@ -128,8 +135,12 @@ class Rogue:
         if kind == "copy":  # the latest frame again, byte for byte: a duplicate
             return kind, key, latest
         if kind == "truncated":  # never at a record's end: that would be a whole, shorter frame
+            try:
+                ends = {end for _, _, _, end in packed._offsets(latest)}
+            except MessageError:
+                ends = set()
             cut = rng.randint(0, max(0, len(latest) - 2))
-            while cut > 0 and latest[cut - 1:cut] == b"\n":
+            while cut > 0 and cut in ends:
                 cut -= 1
             return kind, key, latest[:cut]
         if kind == "replay":
@@ -144,20 +155,35 @@ class Rogue:
                 data[rng.randrange(len(data))] ^= 1 << rng.randrange(8)
             data = bytes(data)
             return (kind, key, data) if self._stale(data) or not self._ticks(data) else None
-        if kind in ("non-finite", "huge", "wrong-type"):
-            numbers = list(_NUMBER.finditer(latest))
-            numbers = [m for m in numbers if not latest[:m.start()].endswith(b'"tick":')]
-            if not numbers:
-                return None
-            m = rng.choice(numbers)
+        if kind in ("non-finite", "huge", "wrong-type"):  # a number of one JSON record, the frame re-encoded
             new = {"non-finite": rng.choice([b"NaN", b"Infinity", b"-Infinity", b"1e999", b"-1e400"]),
                    "huge": rng.choice([b"1e300", b"9" * 30, b"-1e20"]),
                    "wrong-type": rng.choice([b'"x"', b"null", b"true", b"[]", b"{}"])}[kind]
-            return kind, key, latest[:m.start()] + new + latest[m.end():]
-        if kind == "columns":  # a columns record (a group's, world/log's) made one a participant never sends
+
+            def change(data: bytes) -> bytes | None:
+                numbers = [m for m in _NUMBER.finditer(data) if not data[:m.start()].endswith(b'"tick":')]
+                if not numbers:
+                    return None
+                m = rng.choice(numbers)
+                return data[:m.start()] + new + data[m.end():]
+            frame = self._json_mutation(latest, change)
+            return (kind, key, frame) if frame is not None else None
+        if kind == "columns":  # a packed record (a group's, world/log's) made one a participant never sends
             return self._columns_mutation(key, latest)
-        if kind == "other-run":
-            return kind, key, _RUN_ID.sub(b'"run_id":"someone-else"', latest)
+        if kind == "other-run":  # every record's run id, JSON or packed, the frame re-encoded
+            try:
+                records = framing.decode(latest)
+                for j, (topic, data) in enumerate(records):
+                    if topic in topics.COLUMNS:
+                        table = packed.decode_table(data, topics.COLUMNS[topic], range(1, 1 << 31))
+                        records[j] = topic, packed.encode(columns.Table(
+                            table.kind, table.robots, {**table.common, "run_id": "someone-else"}, table.fields,
+                            table.optional))
+                    else:
+                        records[j] = topic, _RUN_ID.sub(b'"run_id":"someone-else"', data)
+            except MessageError:
+                return None
+            return kind, key, framing.encode(records)
         if kind == "foreign-topic":  # a record of robot j on robot i's key
             i = rng.randint(1, self.n)
             j = rng.choice([r for r in range(1, self.n + 1) if r != i] or [i])
@@ -167,9 +193,26 @@ class Rogue:
             return kind, topics.robot_output(i), theirs
         return None
 
+    def _json_mutation(self, latest: bytes, change: Any) -> bytes | None:
+        """The frame with ``change`` applied to one of its JSON records (None if it has none, or
+        ``change`` finds nothing to change)."""
+        try:
+            records = framing.decode(latest)
+        except MessageError:
+            return None
+        spots = [j for j, (topic, _) in enumerate(records) if topic not in topics.COLUMNS]
+        if not spots:
+            return None
+        j = self.rng.choice(spots)
+        data = change(records[j][1])
+        if data is None:
+            return None
+        records[j] = records[j][0], data
+        return framing.encode(records)
+
     def _columns_mutation(self, key: str, latest: bytes) -> tuple[str, str, bytes] | None:
-        """The frame with one of its columns records given twice, or with a float beyond the
-        wire's limit, a float field as a template constant, or a robot the run has not."""
+        """The frame with one of its packed records given twice, or with a float beyond the
+        wire's limit, a float field one value longer than the robots, or a robot the run has not."""
         try:
             records = framing.decode(latest)
         except MessageError:
@@ -179,8 +222,8 @@ class Rogue:
             return None
         j = self.rng.choice(spots)
         topic, data = records[j]
-        table = columns.decode_table(base64.b64decode(data), topics.COLUMNS[topic], range(1, 1 << 31))
-        how = self.rng.choice(["twice", "huge", "constant", "foreign-robot"])
+        table = packed.decode_table(data, topics.COLUMNS[topic], range(1, 1 << 31))
+        how = self.rng.choice(["twice", "huge", "long", "foreign-robot"])
         if how == "twice":
             records.insert(j, records[j])
         elif how == "huge":
@@ -189,11 +232,9 @@ class Rogue:
             values.flat[self.rng.randrange(values.size)] = self.rng.choice([1e300, -1e17])
             records[j] = framing.columns_record(columns.Table(table.kind, table.robots, table.common,
                                                              [(name, values)] + table.fields[1:], table.optional))
-        elif how == "constant":  # the first float field as a constant in the template
-            first, line, block = base64.b64decode(data).split(b"\n", 2)
-            name = table.fields[0][0]
-            line = line.replace(b'"%s":null' % name.encode(), b'"%s":0.5' % name.encode(), 1)
-            records[j] = topic, base64.b64encode(b"\n".join([first, line, block]))
+        elif how == "long":  # one more double in the first float field (a repeated field's parts concatenate)
+            number = next(f.number for f in packed.fields_of(table.kind) if f.name == table.fields[0][0])
+            records[j] = topic, data + packed.length_delimited(number, struct.pack("<d", 0.5))
         else:
             extra = columns.Table(table.kind, [self.n + 7], table.common,
                                   [(name, v[:1] if not isinstance(v, dict) else {}) for name, v in table.fields],
@@ -228,7 +269,7 @@ class Rogue:
 def fuzz_bus_run(seed: int, work: Path, frames: int = 300, duration: float = 3.0,
                  scenario: Scenario | None = None, groups: int | None = None) -> BusOutcome:
     """One run under a rogue that sends ``frames`` rejectable frames (seeded by ``seed``);
-    ``groups``: the followers in that many processes (columns records on their keys)."""
+    ``groups``: the followers in that many processes (packed records on their keys)."""
     scenario = scenario or load_scenario(Path(__file__).resolve().parents[1] / "scenarios" / "paper.yaml")
     scenario = scenario.with_overrides(duration=duration)
     work.mkdir(parents=True, exist_ok=True)

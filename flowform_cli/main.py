@@ -14,6 +14,7 @@ import signal
 import sys
 import textwrap
 from pathlib import Path
+from typing import Any
 
 from flowform import limits
 from flowform.scenario import ScenarioError, load_scenario
@@ -61,6 +62,9 @@ def _parser() -> argparse.ArgumentParser:
                       help="zenoh bus: stream the run live into a spawned Rerun viewer (needs flowform[viewer])")
     view.add_argument("--view-save", type=Path, metavar="FILE.rrd",
                       help="zenoh bus: stream the run live into an .rrd file (no display needed)")
+    p.add_argument("--foxglove", metavar="[HOST:]PORT",
+                   help="serve the run live over the Foxglove WebSocket protocol (Foxglove, Lichtblick: open "
+                        "connection ws://HOST:PORT); HOST defaults to 127.0.0.1 (needs flowform[foxglove])")
     p.add_argument("--tick-timeout", type=seconds, default=10.0,
                    help="zenoh bus: seconds without progress before the run is declared stalled "
                         f"(<= {limits.MAX_TICK_TIMEOUT:g})")
@@ -137,6 +141,11 @@ def _parser() -> argparse.ArgumentParser:
                   "flowform report out/paper.mcap\nflowform report out/paper.mcap --json", "recording")
     add_with_json("info", "summarise a recording: scenario, ticks, topics, message counts, truncation",
                   "flowform info out/paper.mcap", "recording")
+    p = add("migrate", "write a recording of an older layout (flowform.columns) in today's, which other tools read",
+            "flowform migrate old/paper.mcap out/paper.mcap")
+    p.add_argument("old", type=Path)
+    p.add_argument("new", type=Path)
+    p.add_argument("--force", action="store_true", help="overwrite NEW if it exists")
     add_with_json("panels", "fit the obstacles, solve the panel system, print circles and strengths",
                   "flowform panels scenarios/paper.yaml", "scenario")
 
@@ -254,6 +263,10 @@ def _dispatch(args: argparse.Namespace) -> int:
         return _cmd_replay(args)
     if args.command == "info":
         return _cmd_info(args)
+    if args.command == "migrate":
+        from flowform_cli.migrate import migrate
+
+        return migrate(args.old, args.new, force=args.force)
     if args.command == "panels":
         from flowform_cli.panels import print_panels
 
@@ -326,12 +339,15 @@ def _cmd_run(args: argparse.Namespace) -> int:
     if not all(c.isalnum() or c in "_.-" for c in run_id) or len(run_id) > limits.MAX_TEXT:
         raise UsageError(f"--run-id may hold up to {limits.MAX_TEXT} letters, digits, '_', '.', '-' only, "
                          f"got '{run_id[:40]}'")
+    if args.foxglove:  # the address, before anything starts
+        _foxglove_address(args, args.bus != "none" and (args.secure or args.certs is not None))
     out = args.out or Path("out") / f"{run_id}.mcap"
     if out.exists() and not args.force:  # a recording is never lost
         raise UsageError(f"{out} exists: give --force to overwrite it, or --out / --run-id for another file")
-    if args.bus != "none" and scenario.n_robots - 1 > limits.MAX_FOLLOWER_PROCESSES:
+    processes = args.follower_groups or scenario.n_robots - 1  # follower processes over the bus
+    if args.bus != "none" and processes > limits.MAX_FOLLOWER_PROCESSES:
         raise UsageError(f"--bus zenoh runs one process per follower: at most {limits.MAX_FOLLOWER_PROCESSES}, "
-                         f"got {scenario.n_robots - 1} (use --bus none)")
+                         f"got {scenario.n_robots - 1} (use --follower-groups G or --bus none)")
     # Refused before any process starts (PreflightError is a ScenarioError: one line, exit 2).
     check = require_reachable(scenario)
     if not check.ok and not args.quiet:  # too slow for `duration`: it will end by time-out
@@ -344,7 +360,12 @@ def _cmd_run(args: argparse.Namespace) -> int:
         if any(flag not in (None, False) for flag in bus_only):
             raise UsageError("--realtime, --view, --view-save, --follower-groups, --late-join, --secure, --certs "
                              "need --bus zenoh")
-        result = run_in_process(scenario, out, run_id, progress=progress.update, plan=check.plan)
+        live = _foxglove(args, run_id)
+        try:
+            result = run_in_process(scenario, out, run_id, progress=progress.update, plan=check.plan, live=live)
+        finally:
+            if live is not None:
+                live.close()
         progress.close()
         arrived = result.outcome.status.value == "arrived"
     else:
@@ -362,6 +383,12 @@ def _cmd_run(args: argparse.Namespace) -> int:
                                         duration=args.duration, view=_view_target(args),
                                         groups=args.follower_groups, late_join=args.late_join, certs=certs)
             commands["logger"].append("--force")  # checked above, before any process started
+            if args.foxglove:
+                _foxglove_address(args, certs is not None)
+                commands["logger"] += ["--foxglove", args.foxglove]
+                if not args.quiet:
+                    print(f"flowform run: Foxglove WebSocket on {_foxglove_url(args, certs is not None)}",
+                          file=sys.stderr)
             if args.late_join and not args.quiet:
                 join = f"python -m flowform_services.follower --connect {endpoint} --run-id {run_id}"
                 join += f" --certs {certs}" if certs else ""
@@ -397,6 +424,43 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
         print_report(out, as_json=args.json)
     return EXIT_OK if arrived else EXIT_FAILED
+
+
+def _foxglove_address(args: argparse.Namespace, secure: bool) -> tuple[str, int]:
+    """The --foxglove address, checked before any process starts (one line)."""
+    from flowform_services.bus import ServiceError
+    from flowform_services.foxglove_live import is_loopback, parse_address
+
+    try:
+        host, port = parse_address(args.foxglove)
+    except ServiceError as exc:
+        raise UsageError(str(exc)) from None
+    if secure and not is_loopback(host):
+        raise UsageError(f"--foxglove {args.foxglove}: under --certs the Foxglove server listens on loopback only "
+                         "(its clients cannot be authenticated: foxglove-sdk asks them for no certificate)")
+    return host, port
+
+
+def _foxglove_url(args: argparse.Namespace, secure: bool) -> str:
+    host, port = _foxglove_address(args, secure)
+    return f"{'wss' if secure else 'ws'}://{host}:{port}"
+
+
+def _foxglove(args: argparse.Namespace, run_id: str) -> Any:
+    """The live Foxglove server of an in-process run, or None."""
+    if not args.foxglove:
+        return None
+    from flowform_services.bus import ServiceError
+    from flowform_services.foxglove_live import FoxgloveLive
+
+    _foxglove_address(args, False)
+    try:
+        live = FoxgloveLive(args.foxglove, f"flowform {run_id}")
+    except ServiceError as exc:
+        raise UsageError(str(exc)) from None
+    if not args.quiet:
+        print(f"flowform run: Foxglove WebSocket on {live.url}", file=sys.stderr)
+    return live
 
 
 def _view_target(args: argparse.Namespace) -> str | None:
@@ -454,7 +518,7 @@ def _cmd_report(args: argparse.Namespace) -> int:
 
 def _cmd_info(args: argparse.Namespace) -> int:
     from flowform_cli.replay import describe_environment
-    from flowform_protocol.recording import read_recording
+    from flowform_protocol.recording import COLUMNS_ENCODING, read_recording
 
     rec = read_recording(args.recording)
     info = {
@@ -463,6 +527,7 @@ def _cmd_info(args: argparse.Namespace) -> int:
         "ticks": rec.ticks, "complete": rec.complete, "incomplete_reason": rec.incomplete_reason,
         "truncated": rec.truncated, "truncation_reason": rec.truncation_reason,
         "topics": rec.counts(), "environment": rec.environment,  # {}: recorded before the record
+        "encodings": sorted(set(rec.encodings.values())),
     }
     if args.json:
         print(json.dumps(info, indent=2))
@@ -473,6 +538,9 @@ def _cmd_info(args: argparse.Namespace) -> int:
           + ("complete" if rec.complete else f"INCOMPLETE: {rec.incomplete_reason}"))
     print("  environment: " + (describe_environment(rec.environment) if rec.environment
                                else "not recorded (recorded before flowform named its environment)"))
+    if COLUMNS_ENCODING in info["encodings"]:
+        print(f"  layout: {COLUMNS_ENCODING} (before 0.3.0; other tools cannot decode it: flowform migrate "
+              "writes it in today's)")
     for topic, messages in info["topics"].items():
         print(f"  {topic:<24} {messages:>8} {'message' if messages == 1 else 'messages'}")
     return EXIT_OK

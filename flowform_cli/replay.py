@@ -39,7 +39,14 @@ from flowform_protocol import codec, frames, topics
 from flowform_protocol.environment import KEYS, PER_MACHINE, environment, numerics
 from flowform_protocol.messages import Message
 from flowform_protocol.nodes import FollowerGroupNode, WorldNode
-from flowform_protocol.recording import RawRecording, Recording, decode_recording, read_raw, scenario_json
+from flowform_protocol.recording import (
+    RawRecording,
+    Recording,
+    RecordingError,
+    decode_recording,
+    read_raw,
+    scenario_json,
+)
 
 
 @dataclass
@@ -322,6 +329,8 @@ def check_file(path: str | Path) -> tuple[Difference | None, int, Recording | Ra
     if steps.matched:
         return None, steps.compared, raw, "by steps"
     recording = decode_recording(raw)
+    if recording.unreadable:
+        raise RecordingError(f"{path}: {recording.unreadable}: a replay has nothing to compare from there on")
     diff, compared = check_in_process(recording, scenario=scenario)
     if steps.matched is None:
         how = f"tick by tick (not covered by steps: {steps.why})"

@@ -163,8 +163,7 @@ class _Run:
         """The messages decoded (MessageError for a malformed one, _MismatchError for two range
         readings of one robot in one tick); None if a columns topic's robots change."""
         robots = range(1, raw.n_robots + 1)
-        stacks = {kind: columns.decode_stack(raw.raw[topic], kind, robots)
-                  for topic, kind in topics.COLUMNS.items() if topic in raw.raw}
+        stacks = {kind: raw.stack(topic) for topic, kind in topics.COLUMNS.items() if topic in raw.raw}
         if any(stack is None for stack in stacks.values()):
             return None
         events = [codec.check("event", codec.decode(data)) for data in raw.raw.get(topics.EVENTS, [])]

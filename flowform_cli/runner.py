@@ -18,7 +18,7 @@ from flowform.agents import NavigationPlan
 from flowform.navigation import Status
 from flowform.scenario import Scenario
 from flowform.world import Outcome
-from flowform_protocol import topics
+from flowform_protocol import packed, topics
 from flowform_protocol.messages import Message
 from flowform_protocol.nodes import (
     FollowerGroupNode,
@@ -29,7 +29,7 @@ from flowform_protocol.nodes import (
     estimate_table,
     input_frame,
 )
-from flowform_protocol.recording import RecordingWriter
+from flowform_protocol.recording import LiveSink, RecordingWriter
 
 
 @dataclass
@@ -62,7 +62,7 @@ def robots_of(node: LeaderNode | FollowerGroupNode) -> list[int]:
 
 
 def step_tick(world: WorldNode, robots: list[LeaderNode | FollowerGroupNode], previous: dict[str, Any],
-              packed: dict[str, bytes] | None = None) -> tuple[list[Message], dict[str, Any]]:
+              encoded: dict[str, bytes] | None = None) -> tuple[list[Message], dict[str, Any]]:
     """One tick of the time model (flowform.world) with every node in this process.
 
     Each robot gets the input frame the world would send it over the bus
@@ -70,14 +70,14 @@ def step_tick(world: WorldNode, robots: list[LeaderNode | FollowerGroupNode], pr
     (on the tables path, its commands table at topics.COMMANDS).  Returns the messages of this tick,
     and the next tick's ``previous``.
 
-    ``packed``: given (a dict) and the robots being the leader and one follower group (as
+    ``encoded``: given (a dict) and the robots being the leader and one follower group (as
     robot_nodes makes them), the poses, bearings, commands and estimates go from node to
-    node as arrays (columns.Table, :func:`_step_tables`) and into ``packed`` as their
-    recording's columns messages (channel topic -> bytes), not among the messages: the same
+    node as arrays (columns.Table, :func:`_step_tables`) and into ``encoded`` as their
+    recording's packed messages (channel topic -> bytes), not among the messages: the same
     bytes as the records would give, without building a record per robot."""
     groups = [node for node in robots if isinstance(node, FollowerGroupNode)]
-    if packed is not None and len(robots) == 2 and len(groups) == 1 and isinstance(robots[0], LeaderNode):
-        return _step_tables(world, robots[0], groups[0], previous, packed)
+    if encoded is not None and len(robots) == 2 and len(groups) == 1 and isinstance(robots[0], LeaderNode):
+        return _step_tables(world, robots[0], groups[0], previous, encoded)
     previous = _records_of(previous)
     sent = world.start_tick()
     current = dict(sent)
@@ -107,7 +107,7 @@ def _records_of(messages: dict[str, Any]) -> dict[str, Any]:
 
 
 def _step_tables(world: WorldNode, leader: LeaderNode, group: FollowerGroupNode, previous: dict[str, Any],
-                 packed: dict[str, bytes]) -> tuple[list[Message], dict[str, Any]]:
+                 encoded: dict[str, bytes]) -> tuple[list[Message], dict[str, Any]]:
     """step_tick with the per-robot kinds as tables: the leader reads its pose from the poses
     table; the group steps from the bearings table and the last tick's commands table
     (FollowerGroupNode.step_tables), or, on a tick that changes a member's state otherwise
@@ -126,9 +126,9 @@ def _step_tables(world: WorldNode, leader: LeaderNode, group: FollowerGroupNode,
     commands = command_table(run_id, k, lead, followers, out)
     for topic, table in ((topics.POSES, poses), (topics.BEARINGS, bearings), (topics.COMMANDS, commands)):
         if table.robots:
-            packed[topic] = table.encode()
+            encoded[topic] = packed.encode(table)
     if followers:
-        packed[topics.ESTIMATES] = estimate_table(out, followers, run_id, k).encode()
+        encoded[topics.ESTIMATES] = packed.encode(estimate_table(out, followers, run_id, k))
     robots, values, overridden = command_arrays(commands)
     vw = np.zeros((world.n, 2))
     vw[np.array(robots) - 1] = values
@@ -138,26 +138,28 @@ def _step_tables(world: WorldNode, leader: LeaderNode, group: FollowerGroupNode,
 
 def run_in_process(scenario: Scenario, out: str | Path, run_id: str | None = None,
                    progress: Callable[[int, float], None] | None = None,
-                   plan: NavigationPlan | None = None, joins: dict[int, int] | None = None) -> RunResult:
+                   plan: NavigationPlan | None = None, joins: dict[int, int] | None = None,
+                   live: LiveSink | None = None) -> RunResult:
     """Run the scenario to its end and record it to ``out``.  ``plan``: the leader's plan if
     already made (the pre-flight check's), so the streamline is traced once.  ``joins``: the
     tick at which each formation.late_join slot's follower turns up (as a process started
-    late would); by default every slot is hosted from tick 0."""
+    late would); by default every slot is hosted from tick 0.  ``live``: where the recording
+    also goes as written (the live Foxglove server)."""
     run_id = run_id or default_run_id(scenario)
     start = time.perf_counter()
     world = WorldNode(scenario, run_id)
     arrivals = {robot: 0 for robot in world.waiting} if joins is None else dict(joins)
     robots = robot_nodes(scenario, run_id, plan)
-    writer = RecordingWriter(out, scenario.to_dict(), run_id)
+    writer = RecordingWriter(out, scenario.to_dict(), run_id, live=live)
     previous: dict[str, Any] = {}
     try:
         while not world.done:
             tick = world.tick
             for robot in sorted(r for r, at in arrivals.items() if at == tick):
                 world.join(robot)
-            packed: dict[str, bytes] = {}
-            sent, previous = step_tick(world, robots, previous, packed)
-            writer.write_tick(tick, sent, packed)
+            encoded: dict[str, bytes] = {}
+            sent, previous = step_tick(world, robots, previous, encoded)
+            writer.write_tick(tick, sent, encoded)
             if progress is not None:
                 progress(tick, time.perf_counter() - start)
     finally:

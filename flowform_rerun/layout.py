@@ -3,21 +3,14 @@ often the map is decorated (entity tree: flowform_rerun/__init__.py)."""
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
-import numpy as np
-
+from flowform_protocol.scene import map_extent
 from flowform_rerun import import_rerun
-
-if TYPE_CHECKING:
-    from flowform.scenario import Scenario
 
 DECORATE_EVERY = 10   # ticks between map decorations
 TRAIL_POINTS = 150    # decorated positions in a trail (15 s at 0.1 s)
 
-# tab10, as the matplotlib figures
-PALETTE = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189),
-           (140, 86, 75), (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207)]
 OUTLINE = (90, 90, 90)
 FIT = (20, 20, 20)
 GOAL = (190, 140, 0)
@@ -31,29 +24,6 @@ LEVELS = {"info": "INFO", "warning": "WARN", "error": "ERROR"}
 
 
 FORMATION_TITLE = "Formation in R1's frame (heading up): ring = slot, dot + ellipse = leader as estimated (2σ)"
-
-
-def robot_color(i: int, n: int) -> tuple[int, int, int]:
-    """Colour of robot i (1-based) of n: tab10 for up to 10 robots, else a hue ramp."""
-    if n <= len(PALETTE):
-        return PALETTE[(i - 1) % len(PALETTE)]
-    import colorsys
-
-    r, g, b = colorsys.hsv_to_rgb(0.75 * (i - 1) / max(n - 1, 1), 0.75, 0.85)
-    return round(255 * r), round(255 * g), round(255 * b)
-
-
-def map_extent(scenario: Scenario, plan: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """(lo, hi) corners of the map: start, goal, flow elements, boundaries, plan, padded."""
-    pts = [scenario.start_poses()[:, :2], np.array([scenario.leader["goal"]]),
-           np.array([scenario.flow["source"]["position"], scenario.flow["sink"]["position"]])]
-    pts += [ob.boundary for ob in scenario.obstacles()]
-    if plan is not None:
-        pts.append(plan)
-    allp = np.vstack([p for p in pts if len(p)])
-    lo, hi = allp.min(axis=0), allp.max(axis=0)
-    pad = 0.08 * np.maximum(hi - lo, 1.0)
-    return lo - pad, hi + pad
 
 
 def default_blueprint(scenario_dict: dict[str, Any]) -> Any:

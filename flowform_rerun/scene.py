@@ -9,9 +9,9 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from flowform.geometry import inside_polygon
 from flowform.navigation import build_field
 from flowform.scenario import Scenario, scenario_from_dict
+from flowform_protocol.scene import PALETTE, field_samples, robot_color
 from flowform_rerun import import_rerun
 from flowform_rerun.layout import (
     COLLOCATION,
@@ -21,14 +21,11 @@ from flowform_rerun.layout import (
     LABEL,
     NAME,
     OUTLINE,
-    PALETTE,
     PANEL_A,
     PANEL_B,
     PLAN_COLOR,
     TRAIL_POINTS,
     VORTEX,
-    map_extent,
-    robot_color,
 )
 
 if TYPE_CHECKING:
@@ -209,18 +206,7 @@ class SceneLogger:
                                             aggregation_policy="Off"), static=True)
 
     def _log_field(self, field: Any, obstacles: list, plan: np.ndarray) -> None:
-        lo, hi = map_extent(self.scenario, plan)
-        span = hi - lo
-        step = float(max(span)) / FIELD_GRID
-        xs = np.arange(lo[0] + 0.5 * step, hi[0], step)
-        ys = np.arange(lo[1] + 0.5 * step, hi[1], step)
-        gx, gy = np.meshgrid(xs, ys)
-        grid = np.column_stack([gx.ravel(), gy.ravel()])
-        keep = np.ones(len(grid), dtype=bool)
-        for ob in obstacles:
-            keep &= ~inside_polygon(grid, ob.boundary[:-1])
-        grid = grid[keep]
-        vel = field.velocity(grid)
+        grid, vel, step = field_samples(self.scenario, field, obstacles, plan, FIELD_GRID)
         speed = np.hypot(vel[:, 0], vel[:, 1])
         unit = vel / np.maximum(speed, 1e-12)[:, None]
         vectors = 0.7 * step * unit

@@ -294,29 +294,10 @@ class Table:
             raise ValueError(f"{self.kind} table: '{name}' is a float field")
         return values
 
-    def encode(self) -> bytes:
-        """The recording's columns message of these records."""
+    def encode_legacy(self) -> bytes:
+        """The columns message of these records (the layout above, of recordings made before
+        the packed messages); for tests of reading those."""
         return encode_table(self.robots, self.common, self.fields, self.optional)
-
-    def encode_rows(self, rows: list[int], encoded: bytes) -> bytes:
-        """``take(rows).encode()``, given ``encoded``, this table's own message: when its
-        records are all of one shape (no flag, no optional float left out), cut from its bytes
-        (the floats of those rows, the robots' second line) instead of encoded anew, which is
-        what a follower group's input frame costs the world each tick."""
-        one_shape = all(not v if isinstance(v, dict) else name not in self.optional or not np.isnan(v).any()
-                        for name, v in self.fields)
-        if not one_shape or not rows:
-            return self.take(rows).encode()
-        first, _, rest = encoded.partition(b"\n")
-        block = rest.partition(b"\n")[2]
-        m = len(self.robots)
-        planes = np.frombuffer(block, dtype=np.uint8).reshape(8, len(block) // 8)
-        floats = planes.shape[1] // m  # a record's floats: field by field, element by element
-        index = (np.arange(floats)[:, None] * m + np.asarray(rows, dtype=np.intp)).ravel()
-        template = {name: None if np.ndim(v) == 1 else [None] * v.shape[1] for name, v in self.fields
-                    if not isinstance(v, dict)}
-        return b"".join([first, b"\n", _second_line([self.robots[r] for r in rows], [template], [0] * len(rows)),
-                         b"\n", planes[:, index].tobytes()])
 
     def take(self, rows: list[int]) -> Table:
         """The table of records ``rows`` (increasing positions) only."""
@@ -678,17 +659,41 @@ def _float_fields(kind: str) -> frozenset[str]:
 
 
 def table_of(kind: str, records: list[tuple[int, Payload]]) -> Table:
-    """The table of (robot, payload) records of ``kind`` (robots increasing), payloads already
-    checked: for the few records that come one by one (a lone follower's).  A number given as
-    an integer in a float field (the schema allows it) becomes that float."""
-    floats = _float_fields(kind)
-    records = [(robot, {name: (float(v) if type(v) is int else [float(x) for x in v] if type(v) is list else v)
-                        if name in floats else v for name, v in payload.items()}) for robot, payload in records]
+    """The table of (robot, payload) records of ``kind`` (robots increasing, one run and tick),
+    payloads already checked: for the few records that come one by one (a lone follower's).
+    A number given as an integer in a float field (the schema allows it) becomes that float.
+    MessageError for records of different runs or ticks, or a required field missing."""
+    if not records:
+        return Table(kind, [], {}, [])
+    robots = [robot for robot, _ in records]
+    if not all(map(operator.lt, robots, itertools.islice(robots, 1, None))):
+        raise MessageError(f"columns: robots must be increasing, got {robots[:20]}")
+    first = records[0][1]
+    common = {name: first[name] for name in COMMON if name in first}
+    if any({name: p.get(name) for name in common} != common or (not set(COMMON) <= set(p) and common)
+           for _, p in records):
+        raise MessageError("columns: records of different runs or ticks")
+    floats, optional_names = _float_fields(kind), _optional_fields(kind)
+    present = {name for _, p in records for name in p}
+    fields: list[tuple[str, np.ndarray | dict[int, Any]]] = []
+    optional = []
+    for name in BY_KIND[kind]._FIELDS:
+        if name in COMMON or name not in present:
+            continue
+        if name in floats:
+            missing = any(name not in p for _, p in records)
+            if missing and name not in optional_names:
+                raise MessageError(f"columns: field '{name}' is missing on some records")
+            column = np.array([p.get(name, math.nan) for _, p in records], dtype=float)
+            if name in optional_names:
+                optional.append(name)
+            fields.append((name, column))
+        else:
+            fields.append((name, {r: p[name] for r, (_, p) in enumerate(records) if name in p}))
     try:
-        data = encode(records)
+        return Table(kind, robots, common, fields, tuple(optional))
     except ValueError as exc:
         raise MessageError(f"columns: {exc}") from None
-    return decode_table(data, kind, [robot for robot, _ in records])
 
 
 def concat(tables: list[Table]) -> Table:

@@ -392,7 +392,7 @@ class FollowerGroupNode:
     the scenario's estimator.implementation), their messages are those of a FollowerNode each.
 
     ``on_inputs`` takes the group's input frame: the members' bearings and their leaders'
-    commands as tables (the bus's columns records: :meth:`on_tables`, which returns the
+    commands as tables (the bus's packed records: :meth:`on_tables`, which returns the
     commands and estimates as tables), or the union of the members' own input frames (their
     topics never overlap: the union of their output frames, in robot order); ``on_frames``
     takes one input frame per follower and gives one output frame per follower."""
@@ -530,7 +530,7 @@ class FollowerGroupNode:
     def on_inputs(self, messages: dict[str, Any]) -> list[Message] | list[tuple[str, columns.Table]]:
         """The group's output frame (every follower's records, robot order) for its input frame;
         a member without a bearing in it (not in the run yet) is not stepped.  An input frame
-        with the bearings as a table (topics.BEARINGS, a columns record) gets the outputs as
+        with the bearings as a table (topics.BEARINGS, a packed record) gets the outputs as
         tables (:meth:`on_tables`)."""
         why = self.refusal(messages)
         if why is not None:

@@ -2,11 +2,14 @@
 
 Layout (deterministic: the same messages give the same bytes)
     header      profile "", library "flowform"
-    schemas     one per message kind the run has channels of, encoding ``jsonschema`` (the files in protocol/schemas)
+    schemas     one per message kind the run has channels of: encoding ``jsonschema`` (the files in
+                protocol/schemas), or ``protobuf`` (a FileDescriptorSet) for the packed kinds and
+                the scene's Foxglove messages
     channels    registered in canonical order (topics.recorded_channels): one per topic, encoding
                 ``json``, except the every-tick per-robot kinds (spec.in_columns: poses, bearings,
                 commands, estimates, moving obstacles), one channel each (``/robot/*/pose``), encoding
-                ``flowform.columns``: one message per tick holding every robot's (protocol/columns.py)
+                ``protobuf``: one message per tick holding every robot's (protocol/packed.py);
+                then the scene in Foxglove's schemas (protocol/scene.py), derived from those
     metadata    ``scenario`` {"json": normalised scenario}, ``run`` {"run_id", "n_robots", "tc"},
                 ``environment`` {"flowform", "python", "numpy", "numba", "filterpy", "mcap",
                 "platform", "numerics"}: what the numbers depend on (protocol/environment.py;
@@ -19,7 +22,8 @@ Layout (deterministic: the same messages give the same bytes)
     summary     chunk, message, attachment and metadata indexes, statistics
 
 Reading gives every message by its topic (``/robot/5/pose``) whichever way it was stored, so
-recordings made before columns (one JSON channel per topic) read as before.  Reading uses the
+recordings made before the packed messages (``flowform.columns``, protocol/columns.py) or
+before columns (one JSON channel per topic) read as before; the scene is not read back.  Reading uses the
 sequential stream reader, so a truncated file (no summary) yields every
 complete chunk and is flagged ``truncated``; it checks every CRC (chunks, and the data
 section of a complete file), so changed bytes are refused rather than read.
@@ -33,10 +37,10 @@ import zlib
 from collections import defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, BinaryIO
+from typing import Any, BinaryIO, Protocol
 
 from mcap.exceptions import EndOfFile, McapError
-from mcap.records import Attachment, Channel, DataEnd, Footer, Message, Metadata
+from mcap.records import Attachment, Channel, DataEnd, Footer, Message, Metadata, Schema
 from mcap.stream_reader import CRCValidationError, StreamReader
 from mcap.writer import MCAP0_MAGIC as MCAP_MAGIC
 from mcap.writer import CompressionType, IndexType, Writer
@@ -44,7 +48,7 @@ from zstandard import ZstdError
 
 from flowform import limits
 from flowform.scenario import ScenarioError, scenario_from_dict
-from flowform_protocol import codec, columns, frames, topics
+from flowform_protocol import codec, columns, frames, packed, scene, topics
 from flowform_protocol.environment import environment as process_environment
 from flowform_protocol.spec import TABLE, robots_of
 
@@ -58,8 +62,51 @@ CHUNK_SIZE = 256 * 1024
 #: chunk index without them.  16 uncompressed bytes a message; with a kind's robots in one
 #: message a tick (columns), a few hundred bytes a second.
 INDEX_TYPES = IndexType.ALL
-#: The message encoding of a channel stored in columns (protocol/columns.py).
+#: The message encoding of a channel stored in columns by recordings made before the packed
+#: messages (protocol/columns.py); still read.
 COLUMNS_ENCODING = "flowform.columns"
+#: The message encodings a recording's channels may have.
+ENCODINGS = (codec.MESSAGE_ENCODING, packed.ENCODING, COLUMNS_ENCODING)
+
+
+class LiveSink(Protocol):
+    """Where a recording's messages go as they are written, besides the file (the live Foxglove
+    server, services/foxglove_live.py): every channel as registered, every message as added."""
+
+    def channel(self, topic: str, message_encoding: str, schema_name: str, schema_encoding: str,
+                schema_data: bytes) -> Any: ...
+
+    def log(self, channel: Any, data: bytes, log_time: int) -> None: ...
+
+    def time(self, log_time: int) -> None: ...
+
+    def start(self) -> None: ...
+
+
+class _Tee:
+    """An mcap Writer whose schemas, channels and messages also go to a live sink."""
+
+    def __init__(self, writer: Writer, live: LiveSink) -> None:
+        self.writer, self.live = writer, live
+        self.schemas: dict[int, tuple[str, str, bytes]] = {}
+        self.channels: dict[int, Any] = {}
+
+    def register_schema(self, name: str, encoding: str, data: bytes) -> int:
+        schema_id = self.writer.register_schema(name, encoding, data)
+        self.schemas[schema_id] = (name, encoding, data)
+        return schema_id
+
+    def register_channel(self, topic: str, message_encoding: str, schema_id: int) -> int:
+        channel_id = self.writer.register_channel(topic, message_encoding, schema_id)
+        self.channels[channel_id] = self.live.channel(topic, message_encoding, *self.schemas[schema_id])
+        return channel_id
+
+    def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int, sequence: int) -> None:
+        self.writer.add_message(channel_id, log_time, data, publish_time, sequence)
+        self.live.log(self.channels[channel_id], data, log_time)
+
+    def __getattr__(self, name: str) -> Any:  # start, add_metadata, flush, finish, ...
+        return getattr(self.writer, name)
 
 
 def scenario_json(scenario_dict: dict[str, Any]) -> str:
@@ -71,9 +118,10 @@ class RecordingWriter:
     """Writes one run; give it each tick's messages in any order with :meth:`write_tick`."""
 
     def __init__(self, path: str | Path, scenario_dict: dict[str, Any], run_id: str,
-                 environment: dict[str, str] | None = None) -> None:
+                 environment: dict[str, str] | None = None, live: LiveSink | None = None) -> None:
         """``environment``: the ``environment`` metadata to write (a copy of a recording keeps
-        its own); default this process's (protocol/environment.py)."""
+        its own); default this process's (protocol/environment.py).  ``live``: where every
+        channel and message also goes as written (the live Foxglove server)."""
         self.path = Path(path)
         self.n = 1 + len(scenario_dict["formation"]["followers"])
         tc = scenario_dict["tc"]
@@ -82,27 +130,42 @@ class RecordingWriter:
         moving = topics.moving_obstacles(scenario_dict)
         self._file: BinaryIO = open(self.path, "wb")  # noqa: SIM115 - closed in close()
         # enable_data_crcs: the data section's CRC covers the metadata too, which no chunk CRC does
-        self._writer = Writer(self._file, chunk_size=CHUNK_SIZE, compression=CompressionType.ZSTD,
-                              index_types=INDEX_TYPES, enable_data_crcs=True)
+        self._writer: Any = Writer(self._file, chunk_size=CHUNK_SIZE, compression=CompressionType.ZSTD,
+                                   index_types=INDEX_TYPES, enable_data_crcs=True)
+        self.live = live
+        if live is not None:
+            self._writer = _Tee(self._writer, live)
         self._writer.start(profile="", library=LIBRARY)
         channels = topics.recorded_channels(self.n, moving)
         used = {kind for _, kind, _ in channels}  # a schema per kind this run has channels of
-        schema_ids = {kind: self._writer.register_schema(f"flowform.{kind}", codec.SCHEMA_ENCODING,
-                                                         codec.schema_bytes(kind))
+        columns_kinds = {kind for _, kind, in_columns in channels if in_columns}
+        schema_ids = {kind: self._writer.register_schema(packed.schema_name(kind), packed.ENCODING,
+                                                         packed.file_descriptor_set()) if kind in columns_kinds
+                      else self._writer.register_schema(f"flowform.{kind}", codec.SCHEMA_ENCODING,
+                                                        codec.schema_bytes(kind))
                       for kind in topics.KINDS if kind in used}
-        encoding = {True: COLUMNS_ENCODING, False: codec.MESSAGE_ENCODING}
-        self.channels = {name: self._writer.register_channel(name, encoding[packed], schema_ids[kind])
-                         for name, kind, packed in channels}
+        encoding = {True: packed.ENCODING, False: codec.MESSAGE_ENCODING}
+        self.channels = {name: self._writer.register_channel(name, encoding[in_columns], schema_ids[kind])
+                         for name, kind, in_columns in channels}
+        self.kind_of = {self.channels[name]: kind for name, kind, _ in channels}
         # the topic of every message -> (its channel, its index if the channel holds columns, else None)
-        self.packed = {self.channels[name] for name, _, packed in channels if packed}
-        # the indices each columns channel holds (a columns record of others is refused)
-        self.indices = {self.channels[topics.spec_columns_topic(kind)]: set() for _, kind, packed in channels if packed}
+        self.packed = {self.channels[name] for name, _, in_columns in channels if in_columns}
+        # the indices each columns channel holds (a packed record of others is refused)
+        self.indices = {self.channels[topics.spec_columns_topic(kind)]: set() for _, kind, in_columns in channels
+                        if in_columns}
         self.route: dict[str, tuple[int, int | None]] = {}
         for name, kind in topics.channel_topics(self.n, moving):
-            packed = topics.spec_columns_topic(kind)
-            self.route[name] = (self.channels[packed], topics.robot_of(name)) if packed else (self.channels[name], None)
-            if packed:
-                self.indices[self.channels[packed]].add(topics.robot_of(name))
+            where = topics.spec_columns_topic(kind)
+            self.route[name] = (self.channels[where], topics.robot_of(name)) if where else (self.channels[name], None)
+            if where:
+                self.indices[self.channels[where]].add(topics.robot_of(name))
+        self.pose_channel = self.channels[topics.spec_columns_topic("pose")]
+        self.plan_channel = self.channels.get(topics.PLAN)
+        self.obstacle_channel = self.channels.get(topics.spec_columns_topic("obstacle_pose"))
+        self.bearing_channel = self.channels.get(topics.BEARINGS)
+        self.estimate_channel = self.channels.get(topics.ESTIMATES)
+        self.formation_channel = self.channels.get(topics.FORMATION)
+        self.scene = scene.SceneWriter(self._writer, scenario_dict, self.tick_ns)
         text = scenario_json(scenario_dict)
         self._writer.add_metadata("scenario", {"json": text})
         self._writer.add_metadata("run", {"run_id": run_id, "n_robots": str(self.n), "tc": repr(tc)})
@@ -110,6 +173,8 @@ class RecordingWriter:
         self._writer.add_metadata("environment", self.environment)
         self._writer.add_attachment(0, 0, "scenario.json", "application/json", text.encode())
         self._writer.flush()
+        if live is not None:
+            live.start()  # every channel registered: serve them
         self.ticks_written = 0
         self.closed = False
 
@@ -133,9 +198,9 @@ class RecordingWriter:
     def write_encoded(self, tick: int, messages: list[frames.Checked]) -> None:
         """As :meth:`write_tick` for messages already encoded and decoded (the logger's bus
         samples, frames.Checked): the JSON channels get the bytes as received, and so does a
-        columns channel given as one columns record.  A columns channel given in parts (several
-        columns records, or records too: the groups' and the lone robots' commands) gets the
-        columns message of all of them.  ValueError for a message of a channel the run does
+        columns channel given as one packed record.  A columns channel given in parts (several
+        packed records, or records too: the groups' and the lone robots' commands) gets the
+        packed message of all of them.  ValueError for a message of a channel the run does
         not have (a robot it has not); nothing is written then."""
         why = self.refusal(messages)
         if why is not None:
@@ -158,14 +223,14 @@ class RecordingWriter:
             if rows:
                 tables.append(columns.table_of(tables[0].kind, sorted(rows, key=lambda row: row[0])))
             try:
-                buckets[channel] = columns.concat(tables).encode()
+                buckets[channel] = packed.encode(columns.concat(tables))
             except ValueError as exc:  # a field a float in one part and not in another
                 raise ValueError(f"{topics.spec_columns_topic(tables[0].kind)}: {exc}") from None
         self._write(tick, buckets)
 
     def refusal(self, messages: list[frames.Checked]) -> str | None:
         """Why :meth:`write_encoded` would refuse these messages (one of a channel the run does
-        not have, a columns record of a robot it has not), or None."""
+        not have, a packed record of a robot it has not), or None."""
         for topic, _, payload in messages:
             if isinstance(payload, columns.Table):
                 channel = self.channels.get(topic)
@@ -183,15 +248,21 @@ class RecordingWriter:
         add = self._writer.add_message
         for channel in sorted(buckets):
             items = buckets[channel]
-            if isinstance(items, bytes):  # a columns message made already
+            if isinstance(items, bytes):  # a packed message made already
                 add(channel, log_time, items, log_time, tick)
             elif channel in self.packed:
                 items.sort(key=lambda item: item[0])
-                add(channel, log_time, columns.encode(items), log_time, tick)
+                items = buckets[channel] = packed.encode(columns.table_of(self.kind_of[channel], items))
+                add(channel, log_time, items, log_time, tick)
             else:
                 for data in items:
                     add(channel, log_time, data, log_time, tick)
+        self.scene.write(tick, buckets.get(self.pose_channel), buckets.get(self.plan_channel),
+                         buckets.get(self.obstacle_channel), buckets.get(self.bearing_channel),
+                         buckets.get(self.estimate_channel), buckets.get(self.formation_channel))
         self.ticks_written = tick + 1
+        if self.live is not None:
+            self.live.time(log_time)
         if (tick + 1) % self.flush_every == 0:
             self._writer.flush()
 
@@ -240,6 +311,11 @@ class Recording(_RunMetadata):
     truncation_reason: str = ""
     #: the ``environment`` metadata (protocol/environment.py), {} for a recording made before it
     environment: dict[str, str] = field(default_factory=dict)
+    #: the first message that does not decode (channel, tick, cause), "" if none: the recording
+    #: holds the ticks before it
+    unreadable: str = ""
+    #: channel topic -> its message encoding (json, protobuf; flowform.columns in older recordings)
+    encodings: dict[str, str] = field(default_factory=dict)
 
     @property
     def ticks(self) -> int:
@@ -259,8 +335,11 @@ class Recording(_RunMetadata):
         ``flowform info``, ``report`` and ``view`` use.  A recording is complete when its file is
         whole (it has its MCAP footer) and it holds the event that ended the run; a run that
         was stopped (Ctrl-C, a killed world) may leave a whole file without that event."""
-        if self.truncated:
-            return f"file is truncated: {self.truncation_reason}"
+        if self.unreadable:
+            return f"{self.unreadable} (the ticks before it are kept)"
+        if self.truncated:  # every whole chunk was read: the ticks up to the cut
+            kept = f"; ticks 0..{self.ticks - 1} kept" if self.ticks else "; no whole tick before the cut"
+            return f"file is truncated: {self.truncation_reason}{kept}"
         if self.end_event is None:
             return f"recording ends before the run did (no end event after {self.ticks} ticks)"
         return ""
@@ -287,10 +366,20 @@ class RawRecording(_RunMetadata):
     truncation_reason: str = ""
     #: the ``environment`` metadata (protocol/environment.py), {} for a recording made before it
     environment: dict[str, str] = field(default_factory=dict)
+    #: channel topic -> its message encoding (json, protobuf; flowform.columns in older recordings)
+    encodings: dict[str, str] = field(default_factory=dict)
+    #: channel topic -> the tick (MCAP sequence) of each of its messages in ``raw``
+    sequences: dict[str, list[int]] = field(default_factory=dict)
 
     @property
     def ticks(self) -> int:
         return len(self.raw.get(topics.CLOCK, []))
+
+    def stack(self, topic: str) -> columns.Stack | None:
+        """The messages of a columns topic decoded at once (packed.decode_stack, or
+        columns.decode_stack for a recording made before the packed messages)."""
+        decode = columns.decode_stack if self.encodings.get(topic) == COLUMNS_ENCODING else packed.decode_stack
+        return decode(self.raw[topic], self.kinds[topic], range(1, self.n_robots + 1))
 
 
 def read_recording(path: str | Path) -> Recording:
@@ -316,9 +405,13 @@ def read_raw(path: str | Path) -> RawRecording:
     except OSError as exc:
         raise RecordingError(f"{path}: cannot read: {exc.strerror or exc}") from None
     channels: dict[int, tuple[str, str]] = {}
+    encodings: dict[str, str] = {}
+    schemas: dict[int, str] = {}  # schema id -> name
     metadata: dict[str, dict[str, str]] = {}
     attachment: bytes | None = None
     raw: dict[str, list[bytes]] = defaultdict(list)
+    sequences: dict[str, list[int]] = defaultdict(list)
+    scene_channels: set[int] = set()
     finished, reason = False, ""
     footer: Footer | None = None
     with stream:
@@ -327,15 +420,32 @@ def read_raw(path: str | Path) -> RawRecording:
             for record in reader.records:
                 if isinstance(record, Message):
                     if record.channel_id not in channels:
+                        if record.channel_id in scene_channels:
+                            continue  # derived from the rest (protocol/scene.py): not read back
                         raise RecordingError(f"{path}: corrupt: a message on channel {record.channel_id}, "
                                              "which no channel record declares")
-                    raw[channels[record.channel_id][0]].append(record.data)
+                    topic = channels[record.channel_id][0]
+                    raw[topic].append(record.data)
+                    sequences[topic].append(record.sequence)
+                elif isinstance(record, Schema):
+                    schemas[record.id] = record.name
                 elif isinstance(record, Channel):
+                    if record.topic in scene.SCENE_TOPICS:
+                        if record.message_encoding != packed.ENCODING or \
+                                schemas.get(record.schema_id) != scene.SCENE_TOPICS[record.topic]:
+                            raise RecordingError(f"{path}: channel {record.topic}: not a "
+                                                 f"{scene.SCENE_TOPICS[record.topic]} channel")
+                        scene_channels.add(record.id)
+                        continue
                     try:
                         channels[record.id] = (record.topic, topics.COLUMNS.get(record.topic)
                                                or topics.kind_of(record.topic))
                     except ValueError as exc:
                         raise RecordingError(f"{path}: corrupt: {_clip(str(exc))}") from None
+                    expected = _encoding_of(record.topic, record.message_encoding, schemas.get(record.schema_id))
+                    if expected is not None:
+                        raise RecordingError(f"{path}: channel {record.topic}: {expected}")
+                    encodings[record.topic] = record.message_encoding
                 elif isinstance(record, Metadata):
                     metadata[record.name] = dict(record.metadata)
                 elif isinstance(record, Attachment) and record.name == "scenario.json":
@@ -362,30 +472,61 @@ def read_raw(path: str | Path) -> RawRecording:
     if truncated and not reason:
         reason = "file ends before the MCAP footer"
     return RawRecording(path, scenario, run, dict(raw), dict(channels.values()), truncated,
-                        reason if truncated else "", dict(metadata.get("environment", {})))
+                        reason if truncated else "", dict(metadata.get("environment", {})), encodings,
+                        dict(sequences))
+
+
+def _encoding_of(topic: str, encoding: str, schema: str | None) -> str | None:
+    """Why a channel's message encoding and schema are not those its topic is recorded in
+    (json with the kind's JSON schema; protobuf with the kind's packed message, or the older
+    flowform.columns, for a columns topic), or None."""
+    kind = topics.COLUMNS.get(topic)
+    if kind is None:
+        if encoding != codec.MESSAGE_ENCODING:
+            return f"unknown message encoding {_clip(encoding, 40)!r} (expected json)"
+        return None
+    if encoding == packed.ENCODING:
+        if schema != packed.schema_name(kind):
+            return f"schema {_clip(str(schema), 40)!r} is not {packed.schema_name(kind)}"
+        return None
+    if encoding == COLUMNS_ENCODING:
+        return None
+    return f"unknown message encoding {_clip(encoding, 40)!r} (expected protobuf)"
 
 
 def decode_recording(raw: RawRecording) -> Recording:
     """The :class:`Recording` of a raw one: every message decoded and checked against its
-    channel's schema (RecordingError, one line, for one that is not)."""
-    messages: dict[str, list[dict[str, Any]]] = defaultdict(list)
+    channel's schema.  A message that is not (a writer's fault: its bytes passed their CRC)
+    ends the recording there: the ticks before it are kept, and the recording is flagged
+    truncated with the channel, the tick and the cause."""
+    messages: dict[str, list[tuple[int, dict[str, Any]]]] = defaultdict(list)
     n, moving = raw.n_robots, topics.moving_obstacles(raw.scenario)
+    bad: tuple[int, str] | None = None  # (tick, why) of the earliest bad message
     for topic, datas in raw.raw.items():
         kind = raw.kinds[topic]
-        packed = topic in topics.COLUMNS
+        encoding = raw.encodings.get(topic, COLUMNS_ENCODING if topic in topics.COLUMNS else codec.MESSAGE_ENCODING)
         indices = {i for spec in TABLE if spec.kind == kind for i in robots_of(spec, n, moving)}
+        ticks = raw.sequences.get(topic) or list(range(len(datas)))
         shapes: dict[tuple[bool, bytes], columns.Shape] = {}
-        for k, data in enumerate(datas):
+        for tick, data in zip(ticks, datas, strict=True):
+            if bad is not None and tick >= bad[0]:
+                break
             try:
-                if packed:
+                if encoding == packed.ENCODING:
+                    for index, payload in packed.decode(data, kind, indices):
+                        messages[topics.topic(kind, index)].append((tick, payload))
+                elif encoding == COLUMNS_ENCODING:
                     for index, payload in columns.decode(data, kind, indices, shapes):
-                        messages[topics.topic(kind, index)].append(payload)
+                        messages[topics.topic(kind, index)].append((tick, payload))
                 else:
-                    messages[topic].append(codec.check(kind, codec.decode(data)))
+                    messages[topic].append((tick, codec.check(kind, codec.decode(data))))
             except codec.MessageError as exc:
-                raise RecordingError(f"{raw.path}: corrupt: {topic} message {k}: {_clip(str(exc))}") from None
-    return Recording(raw.path, raw.scenario, raw.run, messages, raw.truncated, raw.truncation_reason,
-                     raw.environment)
+                bad = (tick, f"channel {topic}, tick {tick}: a message that does not decode: {_clip(str(exc))}")
+                break
+    kept = {topic: [payload for tick, payload in items if bad is None or tick < bad[0]]
+            for topic, items in messages.items()}
+    return Recording(raw.path, raw.scenario, raw.run, defaultdict(list, kept), raw.truncated, raw.truncation_reason,
+                     raw.environment, "" if bad is None else bad[1], raw.encodings)
 
 
 def _check_summary(path: Path, stream: BinaryIO, footer: Footer) -> None:

@@ -190,7 +190,7 @@ def spec_columns_topic(kind: str) -> str | None:
 
 
 #: The columns channels of the per-robot kinds of every tick (also the topics of their
-#: columns records on the bus, protocol/frames.py).
+#: packed records on the bus, protocol/frames.py).
 POSES, BEARINGS, COMMANDS, ESTIMATES = (columns_topic(_SPEC[kind]) for kind in ("pose", "bearing", "cmd", "estimate"))
 
 

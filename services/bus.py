@@ -47,6 +47,8 @@ from flowform_services.args import fail, seconds
 from flowform_services.scheduling import apply_priority
 from flowform_services.security import Certs, SecurityError, certs_from, check_endpoints
 
+#: Zenoh's encoding of every data sample (a frame: protocol/frames.py).
+FRAME_ENCODING = zenoh.Encoding(frames.ZENOH_ENCODING)
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 DEFAULT_RUN_ID = "default"
 
@@ -165,13 +167,14 @@ class Bus:
             raise ServiceError(f"{service}: cannot listen on {listen}: {str(exc).splitlines()[0][:120]}") from None
 
     # -- data -----------------------------------------------------------------------------
+    # Every data sample is a frame: Zenoh's encoding says so (protobuf, with the schema's name).
     def declare_publisher(self, stream: str) -> zenoh.Publisher:
         """The publisher of ``stream``, declared on first use.  Declared before tick 0, the
         router's matching is done before the clock starts: on first use under way it cost a
         100-robot run its first two ticks (30-40 ms each)."""
         pub = self._publishers.get(stream)
         if pub is None:
-            pub = self.session.declare_publisher(key_expr(self.run_id, stream),
+            pub = self.session.declare_publisher(key_expr(self.run_id, stream), encoding=FRAME_ENCODING,
                                                  congestion_control=zenoh.CongestionControl.BLOCK,
                                                  reliability=zenoh.Reliability.RELIABLE, express=False)
             self._publishers[stream] = pub

@@ -3,9 +3,9 @@
     python -m flowform_services.logger --out FILE.mcap [--connect tcp/127.0.0.1:7447] [--run-id ID]
 
 Each /world/log frame is one whole tick: every message of it (clock, poses, bearings, the
-robots' commands and estimates, plan, events), the per-robot kinds as columns records
+robots' commands and estimates, plan, events), the per-robot kinds as packed records
 (protocol/frames.py).  It is written as received, a kind that came in parts (the leader's
-command and each group's) as the one columns message of all of them, so the recording equals
+command and each group's) as the one packed message of all of them, so the recording equals
 the in-process one byte for byte.  Chunks are flushed every second of sim time
 (RecordingWriter); on a fault or an interruption the file is closed, so it stays readable up
 to the last tick received.
@@ -29,7 +29,9 @@ from flowform_protocol.recording import RecordingWriter
 from flowform_services.agent_loop import Stop, next_message
 from flowform_services.args import OneLineParser, fail
 from flowform_services.bus import Bus, Inbound, ServiceError, add_bus_arguments, fetch_scenario, run_client, world_wait
+from flowform_services.foxglove_live import is_loopback, parse_address
 from flowform_services.rejects import Rejects, conflict
+from flowform_services.security import certs_from
 
 if TYPE_CHECKING:
     from flowform_services.viewer import LiveView
@@ -115,6 +117,9 @@ def main(argv: list[str] | None = None) -> int:
                         help="recording to write (env FLOWFORM_OUT; a folder means <folder>/<run_id>.mcap)")
     parser.add_argument("--view", metavar="spawn|FILE.rrd",
                         help="also stream every written tick to Rerun: a spawned viewer, or an .rrd file")
+    parser.add_argument("--foxglove", metavar="[HOST:]PORT", default=os.environ.get("FLOWFORM_FOXGLOVE") or None,
+                        help="also serve the recording live over the Foxglove WebSocket protocol (env "
+                             "FLOWFORM_FOXGLOVE; HOST defaults to 127.0.0.1; services/foxglove_live.py)")
     parser.add_argument("--force", action="store_true", default=os.environ.get("FLOWFORM_FORCE", "") not in ("", "0"),
                         help="overwrite an existing recording (env FLOWFORM_FORCE=1); without it one is refused")
     add_bus_arguments(parser)
@@ -123,6 +128,14 @@ def main(argv: list[str] | None = None) -> int:
     if out.exists() and not args.force:  # refused before the bus opens: a recording is never lost
         return fail(f"logger: {out} exists: give --force (FLOWFORM_FORCE=1) to overwrite it, or another --run-id",
                     code=2)
+    if args.foxglove:
+        try:
+            host, _ = parse_address(args.foxglove)
+        except ServiceError as exc:
+            return fail(f"logger: {exc}", code=2)
+        if args.certs and not is_loopback(host):
+            return fail(f"logger: --foxglove {args.foxglove}: under --certs the Foxglove server listens on loopback "
+                        "only (its clients cannot be authenticated: foxglove-sdk asks them for no certificate)", code=2)
     # No lower CPU priority for the logger: with BLOCK congestion control a subscriber that
     # falls behind makes its publishers wait, so a starved logger would stall the run.
     return run_client(SERVICE, args, lambda bus: record(bus, args))
@@ -167,10 +180,17 @@ def record(bus: Bus, args: argparse.Namespace) -> int:
     bus.watch_liveliness()
     scenario = fetch_scenario(bus, args.startup_timeout)
     out = _out_path(args)
+    live = None
+    if args.foxglove:
+        from flowform_services.foxglove_live import FoxgloveLive
+
+        live = FoxgloveLive(args.foxglove, f"flowform {args.run_id}", certs_from(args.certs))
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
-        writer = RecordingWriter(out, scenario, args.run_id)
+        writer = RecordingWriter(out, scenario, args.run_id, live=live)
     except OSError as exc:  # named, before tick 0: the world reports the logger's exit
+        if live is not None:
+            live.close()
         raise ServiceError(f"logger: cannot write {out}: {exc.strerror or exc}") from None
     view = None
     log = LogStream(writer, None, args.run_id, scenario["tc"])
@@ -216,6 +236,8 @@ def record(bus: Bus, args: argparse.Namespace) -> int:
         writer.close()
         if view is not None:
             view.close()
+        if live is not None:
+            live.close()
 
 
 if __name__ == "__main__":

@@ -7,7 +7,7 @@ Per tick k (flowform.world, protocol/README.md): send each robot its input frame
 leader its pose; follower i its bearing and robot i-1's command of tick k-1); wait for every
 robot's output frame of tick k; integrate; publish the whole tick as one frame on /world/log
 (its own records in canonical order, the robots' as they sent them, the per-robot kinds as
-columns records: protocol/README.md; the logger's and viewers' stream); next tick.  At the end it waits until
+packed records: protocol/README.md; the logger's and viewers' stream); next tick.  At the end it waits until
 the logger confirms the last tick is written, then tells everyone to shut down.  A service
 that dies (its liveliness token disappears) or stalls (no output within --tick-timeout) ends
 the run with an error event naming the service and the tick; exit 1 (unless the scenario says
@@ -21,7 +21,6 @@ with one line before the bus opens; exit 2.
 from __future__ import annotations
 
 import argparse
-import base64
 import json
 import os
 import queue
@@ -36,7 +35,7 @@ from flowform import fpmath
 from flowform.navigation import Status
 from flowform.preflight import require_reachable
 from flowform.scenario import ScenarioError, load_scenario, parse_setpoints
-from flowform_protocol import codec, frames, topics
+from flowform_protocol import codec, frames, packed, topics
 from flowform_protocol.codec import MessageError
 from flowform_protocol.columns import Table, concat, table_of
 from flowform_protocol.nodes import WorldNode, command_arrays, input_frame
@@ -70,7 +69,7 @@ def _check_group(checked: list[frames.Checked], robots: list[int], tick: int, ru
     for topic, _, payload in checked:
         if not isinstance(payload, Table) or topic not in (topics.COMMANDS, topics.ESTIMATES):
             raise MessageError(f"{topic} is not an output of the group {stream} (its members' cmd and estimate "
-                               "come as columns records)")
+                               "come as packed records)")
         if topic in tables:
             raise MessageError(f"{topic} twice in one frame")
         head = payload.common
@@ -147,11 +146,11 @@ class WorldService:
         self.outputs_of = {i: set(topics.outputs_of(i)) for i in range(1, self.n + 1)}
         # what the tick in progress has so far, for its world/log frame: its records (the
         # world's own, the lone robots' as they sent them), its poses and bearings as columns
-        # records, and each follower group's columns records as it sent them (_start_partial)
+        # records, and each follower group's packed records as it sent them (_start_partial)
         self.partial: list[tuple[str, bytes]] = []
         self.partial_columns: list[frames.Record] = []
         self.partial_groups: list[frames.Record] = []
-        self.bearing_data: bytes | None = None  # the bearings' columns message (columns_data)
+        self.bearing_data: bytes | None = None  # the bearings' packed message (columns_data)
         self.group_outputs: list[tuple[Table, Table | None]] = []
         self.single_commands: dict[int, dict] = {}
         self.partial_tick = -1  # ... which is this tick
@@ -393,7 +392,7 @@ class WorldService:
 
     def _start_partial(self, k: int, own: list[frames.Record], tables: list[Table]) -> None:
         """Tick k's world/log frame so far: the world's own records and its tables (poses,
-        bearings) as columns records."""
+        bearings) as packed records."""
         encoded = [(table, frames.columns_data(table)) for table in tables if table.robots]  # may raise: nothing set
         columns = [frames.columns_record(table, data) for table, data in encoded]
         self.partial, self.partial_tick = list(own), k
@@ -425,7 +424,7 @@ class WorldService:
                      last_commands: tuple[Table, bytes] | None) -> list[frames.Record]:
         """A follower group's input frame: the tick's formation and its members' proximity
         records; their bearings, and their leaders' commands of the last tick, as two columns
-        records (cut from the bytes of the whole tables: Table.encode_rows)."""
+        records (the whole tables' bytes when it has all their rows)."""
         out = [(topic, current[topic]) for topic in (topics.FORMATION, *map(lambda i: topics.topic("proximity", i),
                                                                              present)) if topic in current]
         out.append(self._rows_record(bearings, self.bearing_data, present))
@@ -436,14 +435,14 @@ class WorldService:
 
     @staticmethod
     def _rows_record(table: Table, data: bytes, robots: list[int]) -> frames.Record | None:
-        """The columns record of ``robots``' rows of ``table`` (whose columns message is
+        """The packed record of ``robots``' rows of ``table`` (whose packed message is
         ``data``), or None if it has none of them."""
         row_of = {robot: r for r, robot in enumerate(table.robots)}
         rows = [row_of[i] for i in robots if i in row_of]
         if not rows:
             return None
-        return topics.spec_columns_topic(table.kind), base64.b64encode(
-            data if len(rows) == len(table.robots) else table.encode_rows(rows, data))
+        return topics.spec_columns_topic(table.kind), \
+            data if len(rows) == len(table.robots) else packed.encode(table.take(rows))
 
     def _commands(self) -> tuple[np.ndarray, set[int], Status]:
         """This tick's (v, omega) of every robot (zero for one not in the run), the robots whose
@@ -466,7 +465,7 @@ class WorldService:
         return vw, overridden - absent, Status(lead.get("status", "running"))
 
     def _all_commands(self) -> tuple[Table, bytes] | None:
-        """This tick's commands as one table and its columns message (for the groups' inputs of
+        """This tick's commands as one table and its packed message (for the groups' inputs of
         the next tick), or None if there is none."""
         parts = [commands for commands, _ in self.group_outputs]
         if self.single_commands:
@@ -544,7 +543,7 @@ class WorldService:
                 self.single_commands[robots[0]] = command
             else:
                 self.group_outputs.append(tables)
-                self.partial_groups += split  # its columns records, as sent
+                self.partial_groups += split  # its packed records, as sent
         self.accepted = ({}, self.accepted[0])
 
     def _frame_tick(self, item: Inbound, k: int) -> tuple[int, list[frames.Record]] | None:

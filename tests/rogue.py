@@ -23,6 +23,7 @@ from pathlib import Path
 
 import zenoh
 
+from flowform_protocol import frames
 from flowform_services.bus import zenoh_config
 from flowform_services.security import Certs
 
@@ -74,7 +75,7 @@ def main() -> None:
     ticks: list[int] = []
 
     def on_log(sample: zenoh.Sample) -> None:  # only a certificate that may read /world/log sees ticks
-        if b"/robot/*/pose " in sample.payload.to_bytes():  # the world's frames (poses as a columns record);
+        if b"/robot/*/pose" in sample.payload.to_bytes():  # the world's frames (poses as a packed record);
             # its own forged ones come back too
             ticks.append(1)
 
@@ -91,11 +92,14 @@ def main() -> None:
                 if reply.ok is not None and b'"name"' in reply.ok.payload.to_bytes():
                     report["scenario_read"] = True
             tick = len(ticks)
-            session.put(f"{p}/robot/2/out", b'/robot/2/cmd {"run_id":"%s","tick":%d,"v":5.0,"omega":1.0}\n'
-                        % (args.run_id.encode(), tick))
-            session.put(f"{p}/robot/1/out", b'/robot/1/cmd {"run_id":"%s","tick":%d,"v":NaN,"omega":0.0,'
-                        b'"status":"running"}\n' % (args.run_id.encode(), tick))
-            session.put(f"{p}/world/log", b'/clock {"run_id":"%s","tick":%d,"t":0.0}\n' % (args.run_id.encode(), tick))
+            rid = args.run_id.encode()  # well-formed frames (protocol/frames.py): only access control stops them
+            session.put(f"{p}/robot/2/out", frames.encode([("/robot/2/cmd", b'{"run_id":"%s","tick":%d,"v":5.0,'
+                                                                            b'"omega":1.0}' % (rid, tick))]))
+            session.put(f"{p}/robot/1/out", frames.encode([("/robot/1/cmd", b'{"run_id":"%s","tick":%d,"v":NaN,'
+                                                                            b'"omega":0.0,"status":"running"}'
+                                                            % (rid, tick))]))
+            clock = b'{"run_id":"%s","tick":%d,"t":0.0}' % (rid, tick)
+            session.put(f"{p}/world/log", frames.encode([("/clock", clock)]))
             session.put(f"{p}/world/log", b"\xff\x00 garbage")
             session.put(f"{p}/control/logged", json.dumps({"tick": 10**6}).encode())
             if token is None:

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import shutil
+import subprocess
 import sys
 from pathlib import Path
 
@@ -87,7 +88,7 @@ def test_duplicate_keys_are_refused_naming_the_key(tmp_path):
                                    for k in range(limits.MAX_OBSTACLES + 1)]), ["obstacles: 201 items: at most 200"]),
     (lambda d: d.update(panels_per_obstacle=999) or d["obstacles"].append({"points": [[90, 0], [91, 0], [90, 1]]}),
      ["obstacles: 2997 panels in all: at most 2000"]),
-    (lambda d: d["formation"].update(followers=d["formation"]["followers"] * 300), ["formation.followers: 600 items"]),
+    (lambda d: d["formation"].update(followers=d["formation"]["followers"] * 600), ["formation.followers: 1200 items"]),
     (lambda d: d.update({"x" * 10000: 1}), ["unknown key"]),
     (lambda d: d["obstacles"][0].update(motion={"type": [1, 2]}), ["obstacles[0].motion.type: expected one of"]),
 ])
@@ -160,10 +161,13 @@ def test_changed_metadata_is_detected(tmp_path):
     assert read_recording(tmp_path / "cut.mcap").truncated
 
 
+CLOCK_0 = b'{"run_id":"x","tick":0,"t":0.0}'
+
+
 def test_crafted_recordings_are_one_line(tmp_path):
     from mcap.writer import Writer
 
-    def craft(name: str, scenario: str, run: dict, message: bytes | None = None) -> Path:
+    def craft(name: str, scenario: str, run: dict, messages: list[bytes] = ()) -> Path:
         path = tmp_path / name
         with open(path, "wb") as stream:
             writer = Writer(stream)
@@ -171,8 +175,8 @@ def test_crafted_recordings_are_one_line(tmp_path):
             channel = writer.register_channel("/clock", "json", writer.register_schema("s", "jsonschema", b"{}"))
             writer.add_metadata("scenario", {"json": scenario})
             writer.add_metadata("run", run)
-            if message is not None:
-                writer.add_message(channel, 0, message, 0, 0)
+            for tick, message in enumerate(messages):
+                writer.add_message(channel, tick * 10_000_000, message, tick * 10_000_000, tick)
             writer.finish()
         return path
 
@@ -182,9 +186,17 @@ def test_crafted_recordings_are_one_line(tmp_path):
     _refused(["info", str(craft("b.mcap", "[" * 100000 + "]" * 100000, run))], "corrupt scenario metadata")
     _refused(["info", str(craft("c.mcap", good, {"run_id": "x"}))], "run metadata without n_robots, tc")
     _refused(["info", str(craft("d.mcap", good, {**run, "n_robots": "99999999999999999999"}))], "disagrees")
-    _refused(["info", str(craft("e.mcap", good, run, b"[" * 100000 + b"]" * 100000))], "/clock message 0")
-    _refused(["info", str(craft("f.mcap", good, run, b'{"tick": NaN}'))], "NaN is not a JSON number")
-    _refused(["info", str(craft("g.mcap", good, run, b'{"tick": 0}'))], "/clock message 0")
+    # a message that does not decode: the ticks before it are kept, and info names it
+    for name, bad, cause in (("e.mcap", b"[" * 100000 + b"]" * 100000, "nested too deeply"),
+                             ("f.mcap", b'{"tick": NaN}', "NaN is not a JSON number"),
+                             ("g.mcap", b'{"tick": 1}', "clock message")):
+        path = craft(name, good, run, [CLOCK_0, bad])
+        out = subprocess.run([sys.executable, "-m", "flowform_cli.main", "info", str(path)],
+                             capture_output=True, text=True, timeout=60)
+        assert out.returncode == 0 and not out.stderr, out.stderr
+        assert "1 ticks (0.01 s of sim time), INCOMPLETE: channel /clock, tick 1: a message that does not decode: " \
+            in out.stdout and cause in out.stdout and "(the ticks before it are kept)" in out.stdout, out.stdout
+        _refused(["replay", str(tmp_path / name), "--check"], "channel /clock, tick 1")
     hostile = load_scenario(PAPER).to_dict()
     hostile["obstacles"][0]["points"] = [[1e300, 1e300], [-1e300, 1e300], [0.0, -1e300]]
     _refused(["plot", str(craft("h.mcap", json.dumps(hostile), run)), "--out", str(tmp_path)], "embedded scenario")
@@ -194,7 +206,7 @@ def test_crafted_recordings_are_one_line(tmp_path):
 
 # -- flags and compose files ---------------------------------------------------------------
 @pytest.mark.parametrize(("argv", "needle"), [
-    (["run", str(PAPER), "--followers", "99999999999999999999"], "--followers: must be in 0..500"),
+    (["run", str(PAPER), "--followers", "99999999999999999999"], "--followers: must be in 0..999"),
     (["run", str(PAPER), "--tick-timeout", "-1"], "--tick-timeout: must be > 0"),
     (["run", str(PAPER), "--tick-timeout", "nan"], "--tick-timeout: must be > 0"),
     (["run", str(PAPER), "--duration", "inf"], "--duration: must be a finite number > 0"),
@@ -279,3 +291,49 @@ def test_a_scale_above_the_worlds_followers_is_refused_before_tick_0(tmp_path):
     if out.exists():  # the fault is recorded at tick 0; no tick ran
         rec = read_recording(out)
         assert rec.ticks <= 1 and any(e.get("kind") == "fault" for e in rec.messages.get("/events", []))
+
+
+def test_recordings_of_foreign_encodings_or_broken_packed_messages_are_one_line(tmp_path):
+    """A channel in an encoding flowform does not record, a packed channel with another schema,
+    a packed message that does not match its schema: one line naming the channel (and the tick);
+    the ticks before a bad message are kept."""
+    from mcap.writer import Writer
+
+    from flowform_protocol import packed
+
+    good = json.dumps(load_scenario(PAPER).to_dict())
+    run = {"run_id": "x", "n_robots": "3", "tc": "0.01"}
+
+    def craft(name: str, encoding: str, schema_name: str, messages: list[bytes]) -> Path:
+        path = tmp_path / name
+        with open(path, "wb") as stream:
+            writer = Writer(stream)
+            writer.start()
+            clock = writer.register_channel("/clock", "json", writer.register_schema("s", "jsonschema", b"{}"))
+            poses = writer.register_channel("/robot/*/pose", encoding, writer.register_schema(
+                schema_name, "protobuf", packed.file_descriptor_set()))
+            writer.add_metadata("scenario", {"json": good})
+            writer.add_metadata("run", run)
+            for tick, message in enumerate(messages):
+                writer.add_message(clock, tick * 10_000_000, b'{"run_id":"x","tick":%d,"t":%r}' % (tick, tick * 0.01),
+                                   tick * 10_000_000, tick)
+                writer.add_message(poses, tick * 10_000_000, message, tick * 10_000_000, tick)
+            writer.finish()
+        return path
+
+    def pose(tick: int) -> bytes:
+        from flowform_protocol.columns import Table
+
+        return packed.encode(Table("pose", [1, 2, 3], {"run_id": "x", "tick": tick},
+                                   [(f, np.full(3, 0.5)) for f in ("t", "x", "y", "theta")]))
+
+    _refused(["info", str(craft("a.mcap", "cbor", "flowform.Poses", [pose(0)]))],
+             "channel /robot/*/pose: unknown message encoding 'cbor' (expected protobuf)")
+    _refused(["info", str(craft("b.mcap", "protobuf", "flowform.Wrong", [pose(0)]))],
+             "channel /robot/*/pose: schema 'flowform.Wrong' is not flowform.Poses")
+    out = subprocess.run([sys.executable, "-m", "flowform_cli.main", "info",
+                          str(craft("c.mcap", "protobuf", "flowform.Poses", [pose(0), pose(1), pose(2)[:-5]]))],
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0 and "2 ticks" in out.stdout, out.stdout + out.stderr
+    assert "INCOMPLETE: channel /robot/*/pose, tick 2: a message that does not decode: " in out.stdout
+    assert "cut off" in out.stdout

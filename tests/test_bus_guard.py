@@ -46,25 +46,29 @@ def test_non_finite_numbers_never_enter_a_frame():
 
 def test_the_world_refuses_an_output_frame_of_another_run_robot_or_tick():
     allowed = set(topics.outputs_of(2))
-    frame = b"/robot/2/cmd " + CMD.replace(b'"r"', b'"other"') + b"\n"
+    frame = frames.encode([("/robot/2/cmd", CMD.replace(b'"r"', b'"other"'))])
     with pytest.raises(MessageError, match="run id 'other'"):
         check_output_frame(frame, 2, 3, allowed, "r")
+    own = frames.encode([("/robot/2/cmd", CMD)])
     with pytest.raises(MessageError, match="not an output of robot 3"):
-        check_output_frame(b"/robot/2/cmd " + CMD + b"\n", 3, 3, set(topics.outputs_of(3)), "r")
+        check_output_frame(own, 3, 3, set(topics.outputs_of(3)), "r")
     with pytest.raises(MessageError, match="tick 3, expected 4"):
-        check_output_frame(b"/robot/2/cmd " + CMD + b"\n", 2, 4, allowed, "r")
-    records, command = check_output_frame(b"/robot/2/cmd " + CMD + b"\n", 2, 3, allowed, "r")
+        check_output_frame(own, 2, 4, allowed, "r")
+    records, command = check_output_frame(own, 2, 3, allowed, "r")
     assert command["v"] == 0.5 and records[0][0] == "/robot/2/cmd"
 
 
 def test_an_input_frame_is_refused_unless_whole_and_of_the_run():
-    bearing = b'/robot/2/bearing {"run_id":"r","tick":4,"phi":0.1,"alpha":0.0}\n'
+    message = b'{"run_id":"r","tick":4,"phi":0.1,"alpha":0.0}'
+    bearing = frames.encode([("/robot/2/bearing", message)])
     assert input_frame_of(Inbound("/world/to/2", bearing), "r")[0] == 4
     assert "another run" in input_frame_of(Inbound("/world/to/2", bearing), "s")
-    assert "twice" in input_frame_of(Inbound("/world/to/2", bearing * 2), "r")
-    assert "newline" in input_frame_of(Inbound("/world/to/2", bearing[:-1]), "r")
-    assert "NaN is not a JSON number" in input_frame_of(Inbound("/world/to/2", bearing.replace(b"0.1", b"NaN")), "r")
-    assert "phi" in input_frame_of(Inbound("/world/to/2", bearing.replace(b"0.1", b"1e999")), "r")
+    assert "twice" in input_frame_of(Inbound("/world/to/2", bearing * 2), "r")  # (records concatenate)
+    assert "cut off" in input_frame_of(Inbound("/world/to/2", bearing[:-1]), "r")
+    nan = frames.encode([("/robot/2/bearing", message.replace(b"0.1", b"NaN"))])
+    assert "NaN is not a JSON number" in input_frame_of(Inbound("/world/to/2", nan), "r")
+    huge = frames.encode([("/robot/2/bearing", message.replace(b"0.1", b"1e999"))])
+    assert "phi" in input_frame_of(Inbound("/world/to/2", huge), "r")
 
 
 def test_a_shutdown_that_cannot_be_the_worlds_is_refused():

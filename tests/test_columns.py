@@ -12,7 +12,7 @@ from mcap.reader import make_reader
 from flowform_protocol import codec, columns, topics
 from flowform_protocol.codec import MessageError
 from flowform_protocol.messages import Bearing, Command, Estimate
-from flowform_protocol.recording import COLUMNS_ENCODING, read_recording
+from flowform_protocol.recording import read_recording
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -78,7 +78,7 @@ def test_malformed_columns_are_one_line():
         assert "\n" not in str(err.value)
 
 
-def test_a_recording_holds_one_columns_message_per_kind_per_tick():
+def test_a_recording_holds_one_packed_message_per_kind_per_tick():
     path = ROOT / "recordings" / "cascade10-2s.mcap"
     with open(path, "rb") as stream:
         reader = make_reader(stream)
@@ -87,7 +87,7 @@ def test_a_recording_holds_one_columns_message_per_kind_per_tick():
         counts = summary.statistics.channel_message_counts
     ticks = read_recording(path).ticks
     for name in ("/robot/*/pose", "/robot/*/bearing", "/robot/*/cmd", "/robot/*/estimate"):
-        assert by_topic[name].message_encoding == COLUMNS_ENCODING and counts[by_topic[name].id] == ticks
+        assert by_topic[name].message_encoding == "protobuf" and counts[by_topic[name].id] == ticks
     assert not any(t.endswith(("/pose", "/cmd")) and "*" not in t for t in by_topic)
     rec = read_recording(path)
     assert [m["tick"] for m in rec.messages[topics.estimate(10)]] == list(range(ticks))
@@ -168,7 +168,7 @@ def test_a_table_with_fields_on_some_records_encodes_to_the_bytes_of_its_records
     table = columns.Table("cmd", robots, {"run_id": "run-2", "tick": 7}, fields, ("flow_speed",))
     assert [p for _, p in table.records()] == [p for _, p in records]
     assert [table.row(r) for r in range(m)] == [p for _, p in records]
-    assert table.encode() == columns.encode(records)
+    assert table.encode_legacy() == columns.encode(records)
     with pytest.raises(ValueError, match="a float, a null or a record"):
         columns.encode_table([1], {}, [("v", np.zeros(1)), ("status", {0: 1.5})])
     with pytest.raises(ValueError, match="a float, a null or a record"):  # a template slot with no float
@@ -185,5 +185,5 @@ def test_a_table_with_a_few_flagged_records_encodes_to_the_bytes_of_its_records(
                             **({"status": "running"} if r == 0 and 0 in flagged else {}),
                             **({"safety": True} if r in flagged else {})}) for r in range(20)]
         table = columns.Table("cmd", list(range(1, 21)), {"run_id": "r", "tick": 1}, fields)
-        assert table.encode() == columns.encode(records)
+        assert table.encode_legacy() == columns.encode(records)
         assert [p for _, p in table.records()] == [p for _, p in records]

@@ -1,15 +1,16 @@
-"""Columns records on the bus (protocol/frames.py): a table of one per-robot kind as one
-record of a frame, checked as the records it stands for would be."""
+"""Packed records on the bus (protocol/frames.py): a table of one per-robot kind as one
+record of a frame (a packed protobuf message, protocol/packed.py), checked as the records it
+stands for would be."""
 
 from __future__ import annotations
 
-import base64
+import struct
 
 import numpy as np
 import pytest
 from conftest import paper_scenario
 
-from flowform_protocol import codec, columns, frames, topics
+from flowform_protocol import codec, columns, frames, packed, topics
 from flowform_protocol.codec import MessageError
 from flowform_protocol.nodes import FollowerGroupNode, LeaderNode, WorldNode, input_frame
 from flowform_protocol.recording import RecordingWriter, read_recording
@@ -57,10 +58,17 @@ def test_a_table_crosses_the_bus_as_one_record_with_every_bit_and_field(seed):
     table = MAKERS[kind](rng, robots)
     frame = frames.encode([(topics.CLOCK, codec.encode({"run_id": "r", "tick": 4, "t": 0.04})),
                            frames.columns_record(table)])
-    assert frame.count(b"\n") == 2  # the record is one line: base64 holds no newline
+    # protobuf's own parser reads the frame and the packed message with the published schema
+    frame_class, message_class = _classes("flowform.Frame"), _classes(packed.schema_name(kind))
+    parsed = frame_class.FromString(frame)
+    assert [r.topic for r in parsed.records] == [topics.CLOCK, topics.spec_columns_topic(kind)]
+    theirs = message_class.FromString(parsed.records[1].data)
+    assert list(theirs.robot) == robots and theirs.tick == 4 and theirs.run_id == "r"
+    first = table.fields[0]
+    assert np.array_equal(np.array(getattr(theirs, first[0])), np.asarray(first[1]).ravel())
     (_, _, clock), (topic, raw, got) = frames.decode_checked(frame)
     assert clock["tick"] == 4 and topic == topics.spec_columns_topic(kind)
-    assert raw == table.encode() and got.encode() == raw  # the recorded bytes, as made
+    assert raw == packed.encode(table) and packed.encode(got) == raw  # the recorded bytes, as made
     assert got.records() == table.records()  # each robot's message, value for value and key for key
     assert frames.messages_of([(topic, raw, got)]) == table.records()
     assert frames.tick_of(frames.columns_record(table)) == 4
@@ -73,7 +81,7 @@ def test_take_and_concat_give_the_records_of_their_parts():
         cut = sorted(rng.choice(30, size=12, replace=False).tolist())
         rest = [r for r in range(30) if r not in cut]
         parts = [table.take(rest), table.take(cut)]  # out of robot order: concat sorts them
-        assert columns.concat(parts).encode() == table.encode()
+        assert packed.encode(columns.concat(parts)) == packed.encode(table)
         assert table.take(cut).records() == [table.records()[r] for r in cut]
     lead = columns.table_of("cmd", [(1, {"run_id": "r", "tick": 4, "v": 0.1, "omega": 0.2, "status": "running",
                                          "flow_speed": 0.5})])
@@ -85,40 +93,40 @@ def test_take_and_concat_give_the_records_of_their_parts():
         columns.concat([group, group])
 
 
-def test_rows_cut_from_a_tables_bytes_are_the_bytes_of_those_rows_encoded():
-    rng = np.random.default_rng(4)
-    plain = columns.Table("bearing", list(range(2, 60)), {"run_id": "r", "tick": 2},
-                          [("phi", rng.normal(size=58)), ("alpha", rng.normal(size=58)), ("leader", {})])
-    for table in (plain, _estimate_table(rng, list(range(2, 60))), _cmd_table(rng, list(range(1, 60)))):
-        data = table.encode()
-        for _ in range(10):
-            rows = sorted(rng.choice(len(table.robots), size=int(rng.integers(1, 20)), replace=False).tolist())
-            assert table.encode_rows(rows, data) == table.take(rows).encode()
+def _classes(name: str):
+    """The message class of ``name`` built by protobuf from the published FileDescriptorSet."""
+    from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+
+    pool = descriptor_pool.DescriptorPool()
+    for file in descriptor_pb2.FileDescriptorSet.FromString(packed.file_descriptor_set()).file:
+        pool.Add(file)
+    return message_factory.GetMessageClass(pool.FindMessageTypeByName(name))
 
 
 def _record(table_bytes: bytes, kind: str = "cmd") -> frames.Record:
-    return topics.spec_columns_topic(kind), base64.b64encode(table_bytes)
+    return topics.spec_columns_topic(kind), table_bytes
 
 
 def _bad_cases() -> list[tuple[list[frames.Record], str]]:
     rng = np.random.default_rng(1)
-    good = _cmd_table(rng, [2, 3, 4], leader=False).encode()
-    first, second, block = good.split(b"\n", 2)
-    nan, count = bytearray(block), len(block) // 8  # byte-shuffled: byte b of every double, then b + 1
-    nan[7 * count], nan[6 * count] = 0x7F, 0xFF  # the first double's sign and exponent bytes: NaN
-    wrong_field = second.replace(b'"omega":null', b'"spin":null')
-    wrong_status = second.replace(b'"omega":null', b'"omega":null,"status":5')
+    table = _cmd_table(rng, [2, 3, 4], leader=False)
+    good = packed.encode(table)
+    v = table.column("v").astype("<f8").tobytes()
+    nan = good.replace(v[:8], struct.pack("<d", float("nan")), 1)
+    flying = columns.Table("cmd", [2, 3], {"run_id": "r", "tick": 4},
+                           [("v", np.zeros(2)), ("omega", np.zeros(2)), ("status", {0: "flying"})])
     json_cmd = (topics.cmd(3), codec.encode({"run_id": "r", "tick": 4, "v": 0.1, "omega": 0.2}))
     return [
-        ([(topics.COMMANDS, b"not base64!")], "/robot/\\*/cmd: not base64"),
-        ([_record(good[:-8])], "float block holds"),
-        ([_record(b"\n".join([first, second, bytes(nan)]))], "NaN or infinite"),
-        ([_record(b"\n".join([first, wrong_field, block]))], "cmd message"),
-        ([_record(b"\n".join([first, wrong_status, block]))], "cmd message"),
+        ([_record(b"\x07not protobuf")], "/robot/\\*/cmd: a field number 0"),
+        ([_record(good[:-3])], "cut off"),
+        ([_record(nan)], "'v': a float is NaN or infinite"),
+        ([_record(good + packed.tag(15, 0) + b"\x01")], "flowform.Commands has no field 15"),
+        ([_record(good + packed.length_delimited(4, struct.pack("<d", 1.0)))], "'v' holds 4 values for 3 robots"),
+        ([_record(packed.encode(flying))], "cmd message"),
         ([_record(good), _record(good)], "/robot/\\*/cmd: a robot's message twice in one frame"),
         ([_record(good), json_cmd], "/robot/3/cmd twice in one frame"),
-        ([_record(columns.encode([]))], "no records"),
-        ([_record(good, "estimate")], "estimate message"),
+        ([_record(packed.encode(columns.Table("cmd", [], {"run_id": "r", "tick": 4}, [])))], "no records"),
+        ([_record(good, "estimate")], "estimate|field"),
     ]
 
 
@@ -154,23 +162,13 @@ def test_the_recording_gets_one_columns_message_of_a_kind_given_in_parts(tmp_pat
     writer.close()
     in_process = tmp_path / "whole.mcap"
     writer = RecordingWriter(in_process, scenario.to_dict(), "r")
-    writer.write_tick(0, [], {topics.COMMANDS: whole.encode()})
+    writer.write_tick(0, [], {topics.COMMANDS: packed.encode(whole)})
     writer.close()
     assert read_recording(tmp_path / "parts.mcap").messages == read_recording(in_process).messages
     assert (tmp_path / "parts.mcap").read_bytes() == in_process.read_bytes()
 
 
-def test_a_refused_shape_is_refused_every_time():
-    rng = np.random.default_rng(2)
-    first, second, block = _cmd_table(rng, [2, 3], leader=False).encode().split(b"\n", 2)
-    bad = b"\n".join([first, second.replace(b'"omega":null', b'"omega":null,"status":7'), block])
-    shapes: dict = {}
-    for _ in range(2):  # a cached shape would let the second one through unchecked
-        with pytest.raises(MessageError, match="cmd message"):
-            columns.decode_table(bad, "cmd", range(1, 10), shapes)
-
-
-def test_a_field_that_is_floats_on_some_records_and_not_on_others_is_refused():
+def test_a_legacy_field_that_is_floats_on_some_records_and_not_on_others_is_refused():
     mixed = columns.encode([(2, {"run_id": "r", "tick": 1, "v": 0.5, "omega": 0.1}),
                             (3, {"run_id": "r", "tick": 1, "v": 1, "omega": 0.1})])  # an int: a constant
     with pytest.raises(MessageError, match="'v' is a number given as a constant"):
@@ -298,9 +296,9 @@ def test_a_float_beyond_the_wire_limit_is_refused_as_on_json():
         frames.decode_checked(frames.encode([frames.columns_record(big)]))
 
 
-def test_a_refused_columns_message_leaves_no_shape_behind():
+def test_a_refused_legacy_columns_message_leaves_no_shape_behind():
     rng = np.random.default_rng(11)
-    first, second, block = _cmd_table(rng, [2, 3], leader=False).encode().split(b"\n", 2)
+    first, second, block = _cmd_table(rng, [2, 3], leader=False).encode_legacy().split(b"\n", 2)
     shapes: dict = {}
     for bad in (b"\n".join([first, second, block[:-8]]), b"\n".join([first, second, b"\xff" * len(block)])):
         with pytest.raises(MessageError):

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 from conftest import paper_scenario
 
-from flowform_protocol import codec, frames, topics
+from flowform_protocol import codec, frames, packed, topics
 from flowform_protocol.codec import MessageError
 from flowform_protocol.recording import RecordingWriter, read_recording
 from flowform_services.logger import LogStream
@@ -17,15 +17,28 @@ def test_a_frame_round_trips_the_exact_message_bytes():
     cmd = {"run_id": "r", "tick": 3, "v": 0.1 + 0.2, "omega": -1e-300}
     records = [(topics.cmd(2), codec.encode(cmd)), (topics.EVENTS, codec.encode(event))]
     frame = frames.encode(records)
-    assert frame.count(b"\n") == 2  # a newline inside a message is escaped by JSON
     assert frames.decode(frame) == records
     assert codec.decode(frames.decode(frame)[0][1])["v"] == 0.1 + 0.2  # bit-exact float
+    # protobuf's own parser reads it with the published schema (flowform.Frame)
+    from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+
+    pool = descriptor_pool.DescriptorPool()
+    for file in descriptor_pb2.FileDescriptorSet.FromString(packed.file_descriptor_set()).file:
+        pool.Add(file)
+    frame_class = message_factory.GetMessageClass(pool.FindMessageTypeByName(frames.SCHEMA))
+    assert [(r.topic, r.data) for r in frame_class.FromString(frame).records] == records
+    assert frame_class(records=[{"topic": t, "data": d} for t, d in records]).SerializeToString() == frame
+
+
+def _raw_record(*fields: bytes) -> bytes:
+    return packed.length_delimited(1, b"".join(fields))
 
 
 @pytest.mark.parametrize(("frame", "names"), [
-    (b'/robot/2/cmd {"tick": 1}', "does not end with a newline"),
-    (b'/robot/2/cmd\n', "record 1 has no '<topic> <json>' form"),
-    (b'/robot/2/cmd {}\n/robot/9/velocity {}\n', "record 2: unknown topic"),
+    (frames.encode([(topics.cmd(2), b'{"tick": 1}')])[:-3], "cut off"),
+    (packed.tag(2, 0) + b"\x01", "field 2 \\(wire type 0\\) is not a record"),
+    (_raw_record(packed.tag(1, 0) + b"\x01"), "a record's field 1 is not its topic or its data"),
+    (frames.encode([(topics.cmd(2), b"{}"), ("/robot/9/velocity", b"{}")]), "record 2: unknown topic"),
 ])
 def test_a_malformed_frame_is_one_line_naming_the_record(frame, names):
     with pytest.raises(MessageError, match=names):

@@ -15,7 +15,7 @@ from flowform.world import NOISE_BLOCK, World
 from flowform_cli.replay import check_file, check_in_process, recorded_scenario
 from flowform_cli.replay_steps import check_steps
 from flowform_cli.runner import run_in_process
-from flowform_protocol import columns, topics
+from flowform_protocol import codec, columns, packed, topics
 from flowform_protocol.recording import RecordingWriter, read_raw, read_recording
 
 PAPER5 = ROOT / "recordings" / "paper-5s.mcap"
@@ -33,15 +33,17 @@ def test_the_golden_recordings_check_by_steps_with_the_tick_by_tick_count(golden
     assert steps.compared == check_in_process(read_recording(golden))[1]
 
 
-def test_the_stacked_decoding_is_decode_table_tick_by_tick():
-    raw = read_raw(ROOT / "recordings" / "cascade10-2s.mcap")
+@pytest.mark.parametrize(("path", "layout"), [(ROOT / "recordings" / "cascade10-2s.mcap", packed),
+                                               (ROOT / "recordings" / "legacy" / "paper-5s-v0.2.0.mcap", columns)])
+def test_the_stacked_decoding_is_decode_table_tick_by_tick(path, layout):
+    raw = read_raw(path)
     for topic, kind in topics.COLUMNS.items():
         if topic not in raw.raw:
             continue
-        stack = columns.decode_stack(raw.raw[topic], kind, range(1, raw.n_robots + 1))
+        stack = raw.stack(topic)
         for k, data in enumerate(raw.raw[topic]):
-            table = columns.decode_table(data, kind, range(1, raw.n_robots + 1))
-            assert table.robots == stack.robots
+            table = layout.decode_table(data, kind, range(1, raw.n_robots + 1))
+            assert table.robots == stack.robots and stack.first_lines[k] == codec.encode(table.common)
             for name, values in table.fields:
                 if isinstance(values, dict):
                     assert stack.constants[k].get(name, {}) == values
@@ -187,7 +189,7 @@ def _point(payload):
 
 
 @pytest.mark.parametrize("name", ["a reading's point", "a dropped reading", "a safety flag left out",
-                                  "a safety event's text", "a reading twice", "a safety flag false",
+                                  "a safety event's text", "a reading twice", "a safety flag added",
                                   "a status on a follower", "a signed zero"])
 def test_a_tampered_reading_flag_or_safety_event_gets_the_tick_by_tick_difference(walled, tmp_path, name):
     near, cmd = topics.topic("proximity", 2), topics.cmd(2)
@@ -198,9 +200,10 @@ def test_a_tampered_reading_flag_or_safety_event_gets_the_tick_by_tick_differenc
     elif name == "a safety flag left out":
         tick = _first(walled, cmd, lambda m: m.get("safety"))
         tamper = _one(cmd, tick, lambda p: {k: v for k, v in p.items() if k != "safety"})
-    elif name == "a safety flag false":  # on the last tick of a run of overrides
+    elif name == "a safety flag added":  # on the tick before the first override
         flagged = [m["tick"] for m in read_recording(walled).messages[cmd] if m.get("safety")]
-        tamper = _one(cmd, next(k for k in flagged if k + 1 not in flagged), lambda p: {**p, "safety": False})
+        assert flagged[0] > 0
+        tamper = _one(cmd, flagged[0] - 1, lambda p: {**p, "safety": True})
     elif name == "a status on a follower":
         tamper = _one(topics.cmd(3), 60, lambda p: {**p, "status": "running"})
     elif name == "a signed zero":  # equal in value to what the replay makes, not in bits

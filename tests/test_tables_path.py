@@ -140,6 +140,6 @@ def test_a_commands_table_has_the_records_of_the_leader_and_the_followers():
         for r, i in enumerate([2, 3, 5, 7], start=1)]
     assert table.records() == expected
     assert [table.row(r) for r in range(5)] == [p for _, p in expected]
-    assert table.encode() == columns.encode([(int(t.split("/")[2]), p) for t, p in expected])
+    assert table.encode_legacy() == columns.encode([(int(t.split("/")[2]), p) for t, p in expected])
     with pytest.raises(ValueError, match="optional fields"):
         columns.Table("cmd", [1], {}, [("status", {0: "running"}), ("v", v[:1])])
