@@ -535,10 +535,11 @@ def _from_skeleton(data: bytes, kind: str, robots_allowed: Collection[int], limi
     return None
 
 
-def _remember(data: bytes, kind: str, table: Table) -> None:
-    """The skeleton of a message just decoded and checked in full."""
+def _skeleton_of(data: bytes, kind: str, table: Table) -> _Skeleton | None:
+    """The skeleton of a message decoded and checked in full (its ``table``); None if one of
+    its double fields comes in parts (an unpacked writer's: not a shape worth one)."""
     by_number = {f.number: f for f in fields_of(kind)}
-    free = np.zeros(len(data), dtype=bool)
+    free = np.zeros(len(data), dtype=bool)  # the bytes that may differ: the doubles and the tick
     doubles, tick = [], None
     for number, _, start, end in _offsets(bytes(data)):
         f = by_number[number]
@@ -547,15 +548,21 @@ def _remember(data: bytes, kind: str, table: Table) -> None:
             free[start:end] = True
         elif f.proto == "double":
             if any(d[0] == f.name for d in doubles):
-                return  # a field in parts (unpacked): not a shape worth a skeleton
+                return None
             doubles.append((f.name, start, end, f.width, f.optional))
             free[start:end] = True
+    fixed = np.flatnonzero(~free)
+    return _Skeleton(fixed, np.frombuffer(bytes(data), dtype=np.uint8)[fixed].copy(), doubles, tick, table)
+
+
+def _remember(data: bytes, kind: str, table: Table) -> None:
+    """The skeleton of a message just decoded and checked in full, for the next ones."""
+    skeleton = _skeleton_of(data, kind, table)
+    if skeleton is None:
+        return
     if len(_SKELETONS) > 256:
         _SKELETONS.clear()
-    fixed = np.flatnonzero(~free)
-    raw = np.frombuffer(bytes(data), dtype=np.uint8)
-    _SKELETONS.setdefault((kind, len(data)), []).insert(0, _Skeleton(fixed, raw[fixed].copy(), doubles, tick,
-                                                                     table))
+    _SKELETONS.setdefault((kind, len(data)), []).insert(0, skeleton)
     del _SKELETONS[(kind, len(data))][4:]
 
 
@@ -690,37 +697,30 @@ def decode_stack(datas: list[bytes], kind: str, robots_allowed: Collection[int])
     for k, data in enumerate(datas):
         by_length.setdefault(len(data), []).append(k)
     tables: dict[int, Table] = {}  # the messages decoded on their own
-    groups = []  # (ticks, first table, array of the bytes, {field: (start, end)}, tick value slice)
+    groups = []  # (ticks, first table, their bytes as an array, the first one's skeleton)
     for ticks in by_length.values():
         first = datas[ticks[0]]
         table = decode_table(first, kind, robots_allowed)
         tables[ticks[0]] = table
         if len(ticks) == 1:
             continue
-        layout = _offsets(first)
-        numbers = {f.number: f for f in fields_of(kind)}
+        skeleton = _skeleton_of(first, kind, table)
+        if skeleton is None:  # each on its own
+            for k in ticks[1:]:
+                tables[k] = decode_table(datas[k], kind, robots_allowed)
+            continue
         block = np.frombuffer(b"".join(datas[k] for k in ticks), dtype=np.uint8).reshape(len(ticks), len(first))
-        free = np.zeros(len(first), dtype=bool)  # the bytes that may differ
-        spans: dict[str, list[tuple[int, int]]] = {}
-        tick_span = None
-        for number, _, start, end in layout:
-            f = numbers[number]
-            if f.name == "tick":
-                tick_span = (start, end)
-                free[start:end] = True
-            elif f.proto == "double":
-                spans.setdefault(f.name, []).append((start, end))
-                free[start:end] = True
-        same = (block[:, ~free] == block[0, ~free]).all(axis=1)
-        if tick_span is not None:  # the tick's varint keeps its length, so its last byte must end it
-            same &= block[:, tick_span[1] - 1] < 0x80
-            if tick_span[1] - tick_span[0] > 1:
-                same &= (block[:, tick_span[0]:tick_span[1] - 1] >= 0x80).all(axis=1)
+        same = (block[:, skeleton.fixed] == skeleton.values).all(axis=1)
+        if skeleton.tick is not None:  # the tick's varint keeps its length, so its last byte must end it
+            start, end = skeleton.tick
+            same &= block[:, end - 1] < 0x80
+            if end - start > 1:
+                same &= (block[:, start:end - 1] >= 0x80).all(axis=1)
         rows = np.flatnonzero(same)
         for r in np.flatnonzero(~same).tolist():
             tables[ticks[r]] = decode_table(datas[ticks[r]], kind, robots_allowed)
         if len(rows) > 1:
-            groups.append(([ticks[r] for r in rows.tolist()], table, block[rows], spans, tick_span))
+            groups.append(([ticks[r] for r in rows.tolist()], table, block[rows], skeleton))
     robots = next(iter(tables.values())).robots
     if any(table.robots != robots for table in tables.values()):
         return None
@@ -734,27 +734,27 @@ def decode_stack(datas: list[bytes], kind: str, robots_allowed: Collection[int])
         constants[k] = {name: v for name, v in table.fields if isinstance(v, dict)}
     for f in doubles:
         present = [dict(table.fields).get(f.name) for table in tables.values()]
-        if all(p is None for p in present) and not any(f.name in g[3] for g in groups):
+        if all(p is None for p in present) and not any(f.name == d[0] for g in groups for d in g[3].doubles):
             continue
         column = out[f.name] = np.full((t, m, f.width) if f.width else (t, m), np.nan)
         for k, table in tables.items():
             value = dict(table.fields).get(f.name)
             if value is not None:
                 column[k] = value
-    for ticks, table, block, spans, tick_span in groups:
+    for ticks, table, block, skeleton in groups:
         at = np.array(ticks, dtype=np.intp)
-        for name, parts in spans.items():
-            f = next(f for f in doubles if f.name == name)
-            values = np.concatenate([block[:, a:b] for a, b in parts], axis=1).copy().view("<f8").astype(float)
-            bad = ~np.isfinite(values) & ~(np.isnan(values) if f.optional else False)
+        for name, start, end, width, optional in skeleton.doubles:
+            values = block[:, start:end].copy().view("<f8").astype(float)
+            bad = ~np.isfinite(values) & ~(np.isnan(values) if optional else False)
             if bad.any():
-                raise MessageError(f"field '{name}': a float is {'infinite' if f.optional else 'NaN or infinite'}")
-            out[name][at] = values.reshape((len(ticks), m, f.width) if f.width else (len(ticks), m))
+                raise MessageError(f"field '{name}': a float is {'infinite' if optional else 'NaN or infinite'}")
+            out[name][at] = values.reshape((len(ticks), m, width) if width else (len(ticks), m))
         shared = {name: v for name, v in table.fields if isinstance(v, dict)}
-        if tick_span is None:
+        if skeleton.tick is None:
             tick_values = [None] * len(ticks)
         else:
-            raw = block[:, tick_span[0]:tick_span[1]].astype(np.uint64) & np.uint64(0x7F)
+            start, end = skeleton.tick
+            raw = block[:, start:end].astype(np.uint64) & np.uint64(0x7F)
             shifts = (7 * np.arange(raw.shape[1])).astype(np.uint64)
             tick_values = (raw << shifts).sum(axis=1).tolist()
         for k, tick in zip(ticks, tick_values, strict=True):
